@@ -1,0 +1,40 @@
+# graspalign: `make demo` and `make test` work on a fresh clone with only python3 present.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+OUT    ?= out
+# Test parallelism: pytest-xdist workers (2 cores here).
+WORKERS ?= 2
+
+.PHONY: demo test lint bench clean venv
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(VENV)/.demo-installed: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[sim]"
+	@touch $@
+
+$(VENV)/.test-installed: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[sim,test]"
+	@touch $@ $(VENV)/.demo-installed
+
+venv: $(VENV)/.demo-installed
+
+demo: $(VENV)/.demo-installed
+	$(BIN)/graspalign demo --out $(OUT)
+
+test: $(VENV)/.test-installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/python -m pytest -n $(WORKERS) -q
+
+lint: $(VENV)/.test-installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+
+bench: $(VENV)/.test-installed
+	$(BIN)/python benchmarks/bench_detect.py
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache

@@ -1,0 +1,194 @@
+"""Pinhole camera model in the OpenCV optical frame, and intrinsics file formats.
+
+Frame: x right, y down, z forward along the optical axis (OpenCV, ROS REP 103 ``*_optical_frame``).
+Units: metres; pixel coordinates ``(u, v)`` with ``u`` the column and ``v`` the row; pixel centres
+at integer coordinates (OpenCV convention), so ``cx = (width - 1) / 2`` for a centred principal point.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Camera", "load_camera"]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics (no distortion; rectify first).
+
+    Attributes:
+        width, height: image size in pixels.
+        fx, fy: focal lengths in pixels.
+        cx, cy: principal point in pixels.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        w, h = self.width, self.height
+        if not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer))) or w < 1 or h < 1:
+            raise InputError(f"camera size must be positive integers, got {w}x{h}")
+        vals = (self.fx, self.fy, self.cx, self.cy)
+        if not all(math.isfinite(float(x)) for x in vals):
+            raise InputError(f"camera intrinsics must be finite, got fx,fy,cx,cy={vals}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if not (-0.5 <= self.cx <= w - 0.5 and -0.5 <= self.cy <= h - 0.5):
+            raise InputError(f"principal point ({self.cx}, {self.cy}) lies outside the {w}x{h} image")
+        object.__setattr__(self, "width", int(w))
+        object.__setattr__(self, "height", int(h))
+        for name in ("fx", "fy", "cx", "cy"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, fov_x_deg: float, fov_y_deg: float | None = None) -> Camera:
+        """Camera with a centred principal point from the horizontal field of view (degrees).
+
+        With ``fov_y_deg`` omitted the pixels are square (fy = fx). Kinect v1: ``from_fov(640, 480, 57)``.
+        """
+        if not (0.0 < fov_x_deg < 180.0) or (fov_y_deg is not None and not (0.0 < fov_y_deg < 180.0)):
+            raise InputError(f"field of view must be in (0, 180) degrees, got {fov_x_deg}, {fov_y_deg}")
+        fx = (width / 2.0) / math.tan(math.radians(fov_x_deg) / 2.0)
+        fy = fx if fov_y_deg is None else (height / 2.0) / math.tan(math.radians(fov_y_deg) / 2.0)
+        return cls(width, height, fx, fy, (width - 1) / 2.0, (height - 1) / 2.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def fov_x_deg(self) -> float:
+        return math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx)))
+
+    def scaled(self, factor: float) -> Camera:
+        """The same camera for an image resized by ``factor`` (e.g. 0.5 for half resolution)."""
+        w = max(1, round(self.width * factor))
+        h = max(1, round(self.height * factor))
+        sx, sy = w / self.width, h / self.height
+        return Camera(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
+    def with_size(self, width: int, height: int) -> Camera:
+        return replace(self, width=width, height=height)
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-pixel ray slopes ``(x/z, y/z)``: two arrays of shape ``(width,)`` and ``(height,)``."""
+        u = (np.arange(self.width, dtype=np.float64) - self.cx) / self.fx
+        v = (np.arange(self.height, dtype=np.float64) - self.cy) / self.fy
+        return u, v
+
+    def backproject(self, depth: np.ndarray) -> np.ndarray:
+        """Points ``(H, W, 3)`` in the optical frame from a depth image ``(H, W)`` (z in metres).
+
+        Invalid depth (0/NaN) gives NaN points where NaN, zero points where 0: mask with ``depth > 0``.
+        """
+        self._check_shape(depth)
+        xs, ys = self.rays()
+        z = depth.astype(np.float64, copy=False)
+        return np.stack([z * xs[None, :], z * ys[:, None], z], axis=-1)
+
+    def backproject_pixels(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Points ``(N, 3)`` from pixel coordinates ``u, v`` (any float) and depths ``z`` (metres)."""
+        u = np.asarray(u, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        z = np.asarray(z, dtype=np.float64)
+        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Pixel coordinates ``(..., 2)`` as ``(u, v)`` of points ``(..., 3)`` in the optical frame."""
+        p = np.asarray(points, dtype=np.float64)
+        z = p[..., 2]
+        return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
+
+    def pixel_size(self, z: float) -> float:
+        """Metric size in metres of one pixel at depth ``z`` (geometric mean of x and y)."""
+        return float(z) / math.sqrt(self.fx * self.fy)
+
+    def _check_shape(self, depth: np.ndarray) -> None:
+        if depth.shape[:2] != (self.height, self.width):
+            raise InputError(
+                f"depth image is {depth.shape[1]}x{depth.shape[0]} but the camera is {self.width}x{self.height}"
+            )
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy}
+
+
+def _num(d: dict, key: str, path: str) -> float:
+    if key not in d:
+        raise InputError(f"{path}: intrinsics lack the field '{key}'")
+    val = d[key]
+    if isinstance(val, bool) or not isinstance(val, (int, float)):
+        raise InputError(f"{path}: intrinsics field '{key}' must be a number, got {val!r}")
+    return float(val)
+
+
+def _int(d: dict, key: str, path: str) -> int:
+    val = _num(d, key, path)
+    if val != int(val):
+        raise InputError(f"{path}: intrinsics field '{key}' must be an integer, got {val}")
+    return int(val)
+
+
+def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
+    """Parse the three accepted JSON layouts (see :func:`load_camera`)."""
+    if not isinstance(d, dict):
+        raise InputError(f"{path}: intrinsics must be a JSON object")
+    if "intrinsic_matrix" in d:  # Open3D PinholeCameraIntrinsic: 9 numbers, column-major
+        m = d["intrinsic_matrix"]
+        if (not isinstance(m, list) or len(m) != 9
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in m)):
+            raise InputError(f"{path}: 'intrinsic_matrix' must be a list of 9 numbers (column-major 3x3)")
+        k = np.asarray(m, dtype=np.float64).reshape(3, 3, order="F")
+        if abs(k[0, 1]) > 1e-9 or abs(k[1, 0]) > 1e-9 or abs(k[2, 2] - 1.0) > 1e-9:
+            raise InputError(f"{path}: 'intrinsic_matrix' is not a pinhole matrix without skew")
+        return Camera(_int(d, "width", path), _int(d, "height", path), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
+    if "_fx" in d:  # gqcnn / autolab_core CameraIntrinsics .intr
+        return Camera(_int(d, "_width", path), _int(d, "_height", path), _num(d, "_fx", path),
+                      _num(d, "_fy", path), _num(d, "_cx", path), _num(d, "_cy", path))
+    if "fx" in d:
+        return Camera(_int(d, "width", path), _int(d, "height", path), _num(d, "fx", path),
+                      _num(d, "fy", path), _num(d, "cx", path), _num(d, "cy", path))
+    raise InputError(
+        f"{path}: unknown intrinsics layout: expected Open3D 'intrinsic_matrix', gqcnn '_fx', or plain 'fx' keys"
+    )
+
+
+def load_camera(path: str | Path) -> Camera:
+    """Load intrinsics from a JSON file.
+
+    Accepted layouts:
+      * Open3D ``PinholeCameraIntrinsic``: ``width``, ``height``, ``intrinsic_matrix`` (9 numbers, column-major);
+      * gqcnn / autolab ``.intr``: ``_fx``, ``_fy``, ``_cx``, ``_cy``, ``_width``, ``_height``;
+      * plain: ``fx``, ``fy``, ``cx``, ``cy``, ``width``, ``height``.
+
+    Raises:
+        InputError: missing/unreadable file, invalid JSON, unknown layout, invalid values.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, expected an intrinsics JSON file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read intrinsics ({exc.strerror or exc})") from None
+    if len(raw) > 1_000_000:
+        raise InputError(f"{p}: intrinsics file is larger than 1 MB")
+    try:
+        d = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{p}: intrinsics are not valid JSON ({exc})") from None
+    return camera_from_dict(d, str(p))
