@@ -1,0 +1,210 @@
+"""Finger footprints against the depth image, grasp depth, and the metric grasp (paper 3.1, and beyond).
+
+The paper tests four points of the double T-beam for being inside the object, and the depth direction
+separately. We sweep the *whole* finger footprints (finger_thickness along the closing axis x
+finger_width along the jaw axis) down their descent to the grasp depth: for every candidate we sample the
+scene height relative to the target's top plane on a grid of points along the closing line (1 mm apart)
+and across the pads, projected into the depth image at the top of the descent and at the fingertip. From
+that profile come, per candidate grasp depth:
+
+* the object's width at the fingertip level (contacts where the profile drops below it),
+* the jaw centre midway between the contacts (eq. 1, so closing does not push the object),
+* the finger footprints: collision-free when nothing in them rises above the fingertip level,
+* the floor limit: fingertips never go below the support plane.
+
+A neighbour closer than a finger blocks a deep grasp; a shallower pinch above it is tried next.
+All geometry is metric in the camera optical frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Camera
+from .gripper import Gripper
+from .results import Grasp, Rejection
+from .tbeam import BeamCandidate
+
+__all__ = ["CollisionConfig", "evaluate_candidates", "score_weights"]
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    """Parameters of the metric grasp evaluation.
+
+    Attributes:
+        step: sample spacing along the closing line (m).
+        lanes: number of sample lanes across the pad width.
+        levels: grasp depths tried, deepest first, between ``gripper.finger_depth`` and ``gripper.min_depth``.
+        occupancy_tol: material counts as "above the fingertip" when this much above it (m): sensor noise.
+        floor_margin: fingertips stay at least this far above the support plane (m).
+        min_gap: smallest free gap between pad and object per side when approaching (m).
+        max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
+    """
+
+    step: float = 0.001
+    lanes: int = 5
+    levels: int = 4
+    occupancy_tol: float = 0.004
+    floor_margin: float = 0.004
+    min_gap: float = 0.004
+    max_center_shift: float = 0.02
+
+
+# Documented score: weighted mean of terms in [0, 1].
+score_weights: dict[str, float] = {
+    "antipodality": 0.25,  # the contour edges' normals agree with the closing line
+    "centring": 0.15,      # the closing line passes near the surface centroid (less torque)
+    "contact": 0.20,       # fraction of the pad width touching the object on both sides
+    "depth": 0.15,         # grasp depth / deepest possible depth
+    "clearance": 0.10,     # free gap beyond the pads / the preferred gap
+    "width_margin": 0.15,  # 1 - width / max_opening: prefers the narrow side of an object
+}
+
+
+def _lift(camera: Camera, px: np.ndarray, n: np.ndarray, p0: np.ndarray) -> np.ndarray:
+    """3-D points ``(..., 3)`` where the pixel rays ``(..., 2)`` meet the plane through p0 with normal n."""
+    r = np.stack([(px[..., 0] - camera.cx) / camera.fx, (px[..., 1] - camera.cy) / camera.fy,
+                  np.ones(px.shape[:-1])], axis=-1)
+    t = (p0 @ n) / (r @ n)
+    return r * t[..., None]
+
+
+def _first_free(occ: np.ndarray) -> np.ndarray:
+    """Index of the first sample where ``occ`` is False for two in a row (robust to one noisy sample)."""
+    free2 = ~occ & ~np.concatenate([occ[..., 1:], np.zeros((*occ.shape[:-1], 1), bool)], axis=-1)
+    any_free = free2.any(axis=-1)
+    first = np.argmax(free2, axis=-1)
+    return np.where(any_free, first, occ.shape[-1])
+
+
+def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandidate], top_normal: np.ndarray,
+                        top_point: np.ndarray, surface_centroid_px: tuple[float, float], gripper: Gripper,
+                        support_height_of: callable | None, config: CollisionConfig = CollisionConfig()
+                        ) -> tuple[list[Grasp], list[Rejection]]:
+    """Turn T-beam placements into metric, collision-free grasps.
+
+    Args:
+        depth: float32 ``(H, W)`` metres, 0 = invalid (treated as free space: shadows border objects).
+        cands: T-beam placements in pixels.
+        top_normal, top_point: the target's top plane (camera frame, normal towards the camera).
+        surface_centroid_px: ``(u, v)`` of the top surface's centroid, for the centring term.
+        support_height_of: maps ``(N, 3)`` points to heights above the support plane (m), or ``None``.
+    Returns:
+        accepted grasps (unsorted) and rejections with reasons.
+    """
+    if not cands:
+        return [], []
+    n = top_normal / np.linalg.norm(top_normal)
+    a = -n  # approach: from the gripper into the scene
+    cen_px = np.array([c.center for c in cands], dtype=np.float64)
+    dir_px = np.array([c.direction for c in cands], dtype=np.float64)
+    g0 = _lift(camera, cen_px, n, top_point)  # (C, 3) on the top plane
+    g1 = _lift(camera, cen_px + 5.0 * dir_px, n, top_point)
+    cl = g1 - g0
+    cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
+    jaw = np.cross(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
+    half = gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006
+    s = np.arange(-half, half + 1e-9, config.step)  # (S,)
+    lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)  # (J,)
+    if support_height_of is not None:
+        h_top = support_height_of(g0)  # (C,)
+    else:
+        h_top = np.full(len(cands), np.inf)
+    d_max = np.minimum(gripper.finger_depth, h_top - config.floor_margin)
+    # Sample points (C, S, J, K): along the closing line, across the pads, at the top and at depth d_max.
+    ks = np.stack([np.zeros(len(cands)), np.maximum(d_max, 0.0)], axis=1)  # (C, 2)
+    q = (g0[:, None, None, None, :] + s[None, :, None, None, None] * cl[:, None, None, None, :]
+         + lanes[None, None, :, None, None] * jaw[:, None, None, None, :]
+         + ks[:, None, None, :, None] * a[None, None, None, None, :])
+    uv = camera.project(q)
+    ui = np.rint(uv[..., 0]).astype(np.int64)
+    vi = np.rint(uv[..., 1]).astype(np.int64)
+    inside = (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height)
+    z = np.where(inside, depth[np.clip(vi, 0, camera.height - 1), np.clip(ui, 0, camera.width - 1)], 0.0)
+    pts = camera.backproject_pixels(ui, vi, z)
+    t = (pts - top_point) @ n  # height relative to the top plane (m), <= 0 below it
+    t = np.where(z > 0, t, -np.inf)
+    # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
+    # finger collisions from both the top and the fingertip projections (occluded space counts as full).
+    prof_lane = t[..., 0]  # (C, S, J)
+    prof = prof_lane.max(axis=2)  # (C, S)
+    prof_col = t.max(axis=(2, 3))  # (C, S)
+    i0 = len(s) // 2
+    grasps: list[Grasp] = []
+    rejections: list[Rejection] = []
+    dpref = gripper.clearance / 2.0
+    for ci, cand in enumerate(cands):
+        if not np.isfinite(d_max[ci]) or d_max[ci] < gripper.min_depth:
+            rejections.append(Rejection(cand.center, _ang(cand), "too_shallow"))
+            continue
+        reason = "too_shallow"
+        for d in np.linspace(d_max[ci], gripper.min_depth, config.levels):
+            level = -d + config.occupancy_tol
+            occ = prof[ci] > level
+            if not occ[i0 - 1:i0 + 2].any():
+                reason = "no_antipodal"  # nothing under the beam centre at this level
+                continue
+            jp = i0 + _first_free(occ[i0:])
+            jm = i0 - _first_free(occ[:i0 + 1][::-1])
+            if jp >= len(s) or jm < 0:
+                reason = "too_wide"
+                continue
+            sp, sm = s[jp] - config.step / 2.0, s[jm] + config.step / 2.0
+            width = sp - sm
+            if width + 2 * config.min_gap > gripper.max_opening:
+                reason = "too_wide"
+                continue
+            mid = 0.5 * (sp + sm)
+            if abs(mid) > config.max_center_shift:
+                reason = "too_wide"
+                continue
+            # Pads: try the preferred gap, then the smallest one.
+            ok_gap = None
+            for gap in (min(dpref, (gripper.max_opening - width) / 2.0), config.min_gap):
+                lo_p, hi_p = sp + gap, sp + gap + gripper.finger_thickness
+                lo_m, hi_m = sm - gap - gripper.finger_thickness, sm - gap
+                in_p = (s >= lo_p) & (s <= hi_p)
+                in_m = (s >= lo_m) & (s <= hi_m)
+                if not (prof_col[ci][in_p] > -d).any() and not (prof_col[ci][in_m] > -d).any():
+                    ok_gap = gap
+                    break
+            if ok_gap is None:
+                reason = "collision"
+                continue
+            # Contact: lanes in which the object reaches within 2 mm of both contacts.
+            near_p = (s > sp - 0.003) & (s < sp)
+            near_m = (s < sm + 0.003) & (s > sm)
+            lane_occ = prof_lane[ci] > level
+            contact = float(np.mean(lane_occ[near_p].any(axis=0) & lane_occ[near_m].any(axis=0)))
+            centre = g0[ci] + mid * cl[ci] + d * a
+            opening = width + 2 * ok_gap
+            rot = np.stack([cl[ci], jaw[ci], a], axis=1)
+            contacts = np.stack([centre + (sm - mid) * cl[ci], centre + (sp - mid) * cl[ci]])
+            cpx = camera.project(g0[ci] + mid * cl[ci])
+            dc = np.asarray(surface_centroid_px) - cpx
+            dpx = np.asarray(cand.direction)
+            perp = abs(dc[0] * dpx[1] - dc[1] * dpx[0]) * (np.linalg.norm(centre) / camera.fx)
+            terms = {
+                "antipodality": float(np.clip((cand.antipodality - 0.94) / 0.06, 0.0, 1.0)),
+                "centring": float(max(0.0, 1.0 - perp / max(gripper.finger_width, 1e-3))),
+                "contact": contact,
+                "depth": float(d / gripper.finger_depth),
+                "clearance": float(min(1.0, ok_gap / max(dpref, 1e-6))),
+                "width_margin": float(max(0.0, 1.0 - width / gripper.max_opening)),
+            }
+            score = sum(score_weights[k] * v for k, v in terms.items())
+            grasps.append(Grasp(position=centre, rotation=rot, width=float(width), opening=float(opening),
+                                depth=float(d), score=float(score), pixel=(float(cpx[0]), float(cpx[1])),
+                                contacts=contacts))
+            break
+        else:
+            rejections.append(Rejection(cand.center, _ang(cand), reason))
+    return grasps, rejections
+
+
+def _ang(c: BeamCandidate) -> float:
+    return math.atan2(c.direction[1], c.direction[0])

@@ -1,0 +1,144 @@
+"""Rotation-robust contour of a surface mask as a polygon of straight edges (paper 3.1, Fig. 2).
+
+The paper connects edge points with a rule set to avoid jagged edges on rotated objects. We take OpenCV's
+boundary (``findContours``), find the corners with Douglas-Peucker (``approxPolyDP``), then refit every
+edge by total least squares to all boundary points between its corners and intersect neighbouring lines.
+A box rotated by 0, 20 or 45 degrees gets the same straight edges and lengths within a pixel: the line fit
+averages the staircase of a rotated raster edge instead of following it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["Contour", "ContourConfig", "extract_contour"]
+
+
+@dataclass(frozen=True)
+class ContourConfig:
+    """Parameters of the polygon extraction.
+
+    Attributes:
+        epsilon_px: Douglas-Peucker tolerance for corner finding (pixels).
+        epsilon_rel: the tolerance at least this fraction of the perimeter (keeps big noisy shapes simple).
+        smooth_px: radius of the morphological open/close smoothing the mask before tracing (pixels).
+    """
+
+    epsilon_px: float = 1.5
+    epsilon_rel: float = 0.008
+    smooth_px: int = 1
+
+
+@dataclass(frozen=True)
+class Contour:
+    """A closed polygon in pixel coordinates with positive shoelace area in ``(u, v)``.
+
+    Attributes:
+        vertices: ``(N, 2)`` float ``(u, v)`` corners; edge i runs from vertex i to vertex i+1.
+        boundary: ``(M, 2)`` int traced boundary pixels.
+        normals: ``(N, 2)`` unit outward normals of the edges.
+        lengths: ``(N,)`` edge lengths in pixels.
+    """
+
+    vertices: np.ndarray
+    boundary: np.ndarray
+    normals: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def midpoints(self) -> np.ndarray:
+        return 0.5 * (self.vertices + np.roll(self.vertices, -1, axis=0))
+
+    @property
+    def directions(self) -> np.ndarray:
+        d = np.roll(self.vertices, -1, axis=0) - self.vertices
+        return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
+def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Total least-squares line through ``(K, 2)`` points: centroid and unit direction."""
+    c = pts.mean(axis=0)
+    if len(pts) < 2:
+        return c, np.array([1.0, 0.0])
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    return c, vt[0]
+
+
+def _edge_normals(v: np.ndarray) -> np.ndarray:
+    """Unit outward normals ``(N, 2)`` of a polygon with positive shoelace area in (u, v)."""
+    d = np.roll(v, -1, axis=0) - v
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return np.stack([d[:, 1], -d[:, 0]], axis=1)
+
+
+def _intersect(c1: np.ndarray, d1: np.ndarray, c2: np.ndarray, d2: np.ndarray) -> np.ndarray | None:
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) < 0.17:  # nearly parallel lines (< ~10 deg): no stable corner
+        return None
+    t = ((c2[0] - c1[0]) * d2[1] - (c2[1] - c1[1]) * d2[0]) / den
+    return c1 + t * d1
+
+
+def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -> Contour | None:
+    """The outer polygon of the largest blob in a bool ``(H, W)`` mask, or ``None`` if it is too small.
+
+    Vertices lie on the boundary between surface and background pixels (half a pixel outside the outermost
+    surface pixel centres), so edge-to-edge distances equal the object's extent in pixels.
+    """
+    m = mask.astype(np.uint8)
+    if config.smooth_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.smooth_px + 1,) * 2)
+        m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
+    cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cnts:
+        return None
+    cnt = max(cnts, key=cv2.contourArea)
+    if len(cnt) < 8 or cv2.contourArea(cnt) < 16:
+        return None
+    boundary = cnt[:, 0, :].astype(np.int32)
+    perim = cv2.arcLength(cnt, True)
+    eps = max(config.epsilon_px, config.epsilon_rel * perim)
+    approx = cv2.approxPolyDP(cnt, eps, True)[:, 0, :]
+    # Indices of the corners along the boundary, in order.
+    idx = []
+    for p in approx:
+        d = np.abs(boundary - p).sum(axis=1)
+        idx.append(int(np.argmin(d)))
+    order = np.argsort(idx)
+    idx = [idx[i] for i in order]
+    n = len(idx)
+    lines = []
+    bpts = boundary.astype(np.float64)
+    for i in range(n):
+        a, b = idx[i], idx[(i + 1) % n]
+        seg = bpts[a:b + 1] if b > a else np.vstack([bpts[a:], bpts[:b + 1]])
+        # Drop the corner neighbourhoods: rounded raster corners bias the line fit.
+        k = len(seg)
+        trim = min(k // 5, 3)
+        core = seg[trim:k - trim] if k - 2 * trim >= 2 else seg
+        lines.append(_fit_line(core))
+    verts = []
+    for i in range(n):
+        c1, d1 = lines[i - 1]
+        c2, d2 = lines[i]
+        p = _intersect(c1, d1, c2, d2)
+        verts.append(bpts[idx[i]] if p is None or np.linalg.norm(p - bpts[idx[i]]) > 3 * eps + 2 else p)
+    v = np.asarray(verts, dtype=np.float64)
+    if len(v) < 3:
+        return None
+    # Orientation: positive shoelace area in (u, v); the outward normal of edge direction (du, dv) is then
+    # (dv, -du).
+    area = 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+    if area < 0:
+        v = v[::-1]
+    normals = _edge_normals(v)
+    # Move every edge half a pixel outwards: the traced boundary runs through the outermost pixel centres,
+    # the object's edge lies half a pixel further out. Each vertex moves along the bisector of its edges.
+    s = np.roll(normals, 1, axis=0) + normals
+    cos_half = np.maximum(np.linalg.norm(s, axis=1) / 2.0, 0.3)
+    v = v + 0.5 * s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12) / cos_half[:, None]
+    lengths = np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1)
+    return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)

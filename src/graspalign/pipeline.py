@@ -1,0 +1,280 @@
+"""The grasp pipeline of the paper's Fig. 1: view -> target -> surface -> contour -> T-beam -> collision ->
+grasps, or, when there is none, -> planes -> realignment -> a new view.
+
+``detect`` and ``realign`` are pure functions of one depth image; ``grasp_loop`` closes the loop over a
+caller-supplied ``view(pose) -> depth`` that can move the camera.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .collision import CollisionConfig, evaluate_candidates
+from .contour import ContourConfig, extract_contour
+from .errors import InputError
+from .gripper import Gripper
+from .planes import PlaneConfig
+from .realign import realign as _realign_plane
+from .results import Detection, Grasp, Realignment, Target
+from .surface import SurfaceConfig, segment_surface
+from .target import TargetConfig, fit_support_plane, height_map, select_target, workspace_mask
+from .tbeam import TBeamConfig, place_tbeams
+
+__all__ = ["DetectConfig", "LoopResult", "View", "centre_pose", "detect", "grasp_loop", "prepare_depth", "realign"]
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """All detection parameters; the defaults reproduce the paper where it gives numbers.
+
+    Attributes:
+        top_k: number of grasps returned, best first.
+        fill_holes_px: invalid pixels with a valid neighbour within this radius are filled with the farthest
+            neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
+        downsample: image scale factor in (0, 1] applied before detection (the paper downsampled; 1 = off).
+        realign_on_failure: compute a realignment when no grasp is found.
+    """
+
+    top_k: int = 5
+    fill_holes_px: int = 2
+    downsample: float = 1.0
+    realign_on_failure: bool = True
+    target: TargetConfig = field(default_factory=TargetConfig)
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    contour: ContourConfig = field(default_factory=ContourConfig)
+    tbeam: TBeamConfig = field(default_factory=TBeamConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    planes: PlaneConfig = field(default_factory=PlaneConfig)
+
+
+def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray:
+    """Validate a depth image and return it as float32 ``(H, W)`` metres with 0 for every invalid pixel.
+
+    Accepts ``(H, W)`` or ``(H, W, 1)`` of any real dtype; NaN, inf and negative values become 0.
+    Raises:
+        InputError: wrong shape, non-numeric dtype, size mismatch with ``camera``, no valid pixel.
+    """
+    d = np.asarray(depth)
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.ndim != 2:
+        raise InputError(f"depth must be an HxW (or HxWx1) array, got shape {d.shape}")
+    if d.shape[0] < 2 or d.shape[1] < 2:
+        raise InputError(f"depth image {d.shape[1]}x{d.shape[0]} is too small")
+    if d.dtype.kind not in "fiu" or d.dtype.kind == "b":
+        raise InputError(f"depth must be a real numeric array, got dtype {d.dtype}")
+    if camera is not None and d.shape != (camera.height, camera.width):
+        raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the camera is {camera.width}x{camera.height}")
+    with np.errstate(invalid="ignore", over="ignore"):
+        z = d.astype(np.float32)
+        z[~np.isfinite(z) | (z < 0)] = 0.0
+    if not (z > 0).any():
+        raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
+    return z
+
+
+def _fill_holes(z: np.ndarray, radius: int) -> np.ndarray:
+    if radius <= 0:
+        return z
+    hole = z == 0
+    if not hole.any():
+        return z
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    far = cv2.dilate(z, k)  # max over the window: invalid (0) never wins against a valid depth
+    out = z.copy()
+    out[hole] = far[hole]
+    return out
+
+
+def _scale_grasp_pixels(grasps: tuple[Grasp, ...], f: float) -> tuple[Grasp, ...]:
+    from dataclasses import replace
+
+    return tuple(replace(g, pixel=((g.pixel[0] + 0.5) / f - 0.5, (g.pixel[1] + 0.5) / f - 0.5)) for g in grasps)
+
+
+def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
+           roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None,
+           config: DetectConfig | None = None) -> Detection:
+    """Detect parallel-jaw grasps on the nearest object of a depth image (paper 3.1).
+
+    Args:
+        depth: ``(H, W)`` depth in metres along the optical axis; 0/NaN/inf invalid.
+        camera: intrinsics matching the image size.
+        gripper: finger geometry (default: Robotiq 2F-85).
+        roi: ``(x0, y0, x1, y1)`` pixels, inclusive-exclusive: the workspace.
+        mask: bool/nonzero ``(H, W)``: allowed pixels (combined with ``roi``).
+        config: detection parameters.
+    Returns:
+        A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
+        grasp was found (and a plane exists).
+    """
+    cfg = config or DetectConfig()
+    grip = gripper or Gripper()
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    z = prepare_depth(depth, camera)
+    allowed = workspace_mask(z.shape, roi, mask)
+    f = float(cfg.downsample)
+    if not (0.0 < f <= 1.0):
+        raise InputError(f"downsample must be in (0, 1], got {f}")
+    cam = camera
+    if f < 1.0:
+        cam = camera.scaled(f)
+        z = cv2.resize(z, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        allowed = cv2.resize(allowed.astype(np.uint8), (cam.width, cam.height),
+                             interpolation=cv2.INTER_NEAREST).astype(bool)
+    z = _fill_holes(z, cfg.fill_holes_px)
+    t1 = time.perf_counter()
+    timing["prepare"] = (t1 - t0) * 1e3
+    plane = fit_support_plane(z, cam, allowed, cfg.target)
+    heights = height_map(z, cam, plane)
+    t2 = time.perf_counter()
+    timing["support"] = (t2 - t1) * 1e3
+    sel = select_target(z, cam, heights, allowed, cfg.target)
+    t3 = time.perf_counter()
+    timing["target"] = (t3 - t2) * 1e3
+    support_n = None if plane is None else plane.normal
+    if sel is None:
+        timing["total"] = (time.perf_counter() - t0) * 1e3
+        return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
+    surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface)
+    t4 = time.perf_counter()
+    timing["surface"] = (t4 - t3) * 1e3
+    u, v = sel.seed_px
+    seed_point = cam.backproject_pixels(u, v, z[v, u])
+    grasps: list[Grasp] = []
+    rejections = []
+    contour_px = None
+    surface_mask = None
+    n_surface = 0
+    if surf is not None:
+        surface_mask = surf.mask
+        n_surface = surf.pixels
+        contour = extract_contour(surf.mask, cfg.contour)
+        t5 = time.perf_counter()
+        timing["contour"] = (t5 - t4) * 1e3
+        if contour is not None:
+            contour_px = contour.vertices
+            cands, missed = place_tbeams(contour, cfg.tbeam)
+            t6 = time.perf_counter()
+            timing["tbeam"] = (t6 - t5) * 1e3
+            from .results import Rejection
+
+            rejections = [Rejection(p, a, "no_antipodal") for p, a in missed]
+            support_fn = plane.height if plane is not None else None
+            vs, us = np.nonzero(surf.mask)
+            grasps, rej = evaluate_candidates(z, cam, cands, surf.normal, surf.point,
+                                              (float(us.mean()), float(vs.mean())), grip, support_fn,
+                                              cfg.collision)
+            rejections += rej
+            timing["collision"] = (time.perf_counter() - t6) * 1e3
+    grasps.sort(key=lambda g: -g.score)
+    top = tuple(grasps[: cfg.top_k])
+    h_seed = float(plane.height(seed_point)) if plane is not None else float("nan")
+    target = Target(pixel=(u, v), point=seed_point, surface_pixels=n_surface, height=h_seed)
+    realignment = None
+    if not top and cfg.realign_on_failure:
+        t7 = time.perf_counter()
+        realignment = _realign_plane(z, cam, (u, v), cfg.planes)
+        timing["realign"] = (time.perf_counter() - t7) * 1e3
+    if f < 1.0:
+        top = _scale_grasp_pixels(top, f)
+        target = Target(pixel=(round((u + 0.5) / f - 0.5), round((v + 0.5) / f - 0.5)), point=seed_point,
+                        surface_pixels=n_surface, height=h_seed)
+        if contour_px is not None:
+            contour_px = (contour_px + 0.5) / f - 0.5
+        surface_mask = None
+        rejections = []
+    timing["total"] = (time.perf_counter() - t0) * 1e3
+    return Detection(camera.width, camera.height, target, top, realignment, tuple(rejections), contour_px,
+                     surface_mask, support_n, timing)
+
+
+def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
+            roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None,
+            config: DetectConfig | None = None) -> Realignment | None:
+    """The end tool realignment of paper 3.2 for the nearest object of a depth image, or ``None``.
+
+    Selects the target exactly like :func:`detect`, then fits planes around its z_min point.
+    """
+    cfg = config or DetectConfig()
+    z = _fill_holes(prepare_depth(depth, camera), cfg.fill_holes_px)
+    allowed = workspace_mask(z.shape, roi, mask)
+    plane = fit_support_plane(z, camera, allowed, cfg.target)
+    sel = select_target(z, camera, height_map(z, camera, plane), allowed, cfg.target)
+    if sel is None:
+        return None
+    return _realign_plane(z, camera, sel.seed_px, cfg.planes)
+
+
+View = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """Outcome of :func:`grasp_loop`.
+
+    Attributes:
+        grasp: the best grasp, expressed in the INITIAL camera frame, or ``None``.
+        grasp_pose: 4x4 pose of that grasp in the initial camera frame, or ``None``.
+        views: ``(camera pose in the initial camera frame, Detection)`` for every view taken.
+        reorientations: number of realignments performed.
+    """
+
+    grasp: Grasp | None
+    grasp_pose: np.ndarray | None
+    views: tuple[tuple[np.ndarray, Detection], ...]
+    reorientations: int
+
+
+def centre_pose(point: np.ndarray, standoff: float | None = None) -> np.ndarray:
+    """Pose (in the current camera frame) of a camera with the same orientation whose optical axis passes
+    through ``point`` at distance ``standoff`` (default: the point's current depth): paper Fig. 1b."""
+    p = np.asarray(point, dtype=np.float64)
+    d = float(p[2]) if standoff is None else float(standoff)
+    t = np.eye(4)
+    t[:3, 3] = p - np.array([0.0, 0.0, d])
+    return t
+
+
+def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
+    from dataclasses import replace
+
+    r = pose[:3, :3]
+    return replace(grasp, position=r @ grasp.position + pose[:3, 3], rotation=r @ grasp.rotation,
+                   contacts=grasp.contacts @ r.T + pose[:3, 3])
+
+
+def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, max_reorientations: int = 3,
+               centre: bool = True, config: DetectConfig | None = None,
+               roi: tuple[int, int, int, int] | None = None) -> LoopResult:
+    """detect -> (realign -> detect)* for a caller that can move the camera.
+
+    ``view(pose)`` must return a depth image taken from ``pose``, a 4x4 camera pose in the initial camera
+    frame. With ``centre`` the camera first moves to put the nearest object on its optical axis (paper
+    Fig. 1b); the ROI applies to the first view only (later views look at the target by construction).
+    """
+    poses: list[tuple[np.ndarray, Detection]] = []
+    pose = np.eye(4)
+    det = detect(view(pose), camera, gripper, roi=roi, config=config)
+    poses.append((pose, det))
+    if det.target is not None and centre:
+        pose = pose @ centre_pose(det.target.point)
+        det = detect(view(pose), camera, gripper, config=config)
+        poses.append((pose, det))
+    k = 0
+    while det.best is None and det.realignment is not None and k < max_reorientations:
+        pose = pose @ det.realignment.camera_pose
+        det = detect(view(pose), camera, gripper, config=config)
+        poses.append((pose, det))
+        k += 1
+    if det.best is None:
+        return LoopResult(None, None, tuple(poses), k)
+    g = _grasp_in(det.best, pose)
+    return LoopResult(g, g.pose(), tuple(poses), k)

@@ -1,0 +1,113 @@
+"""The target's connected top surface around the seed (paper 3.1).
+
+The paper clusters the points of a camera-facing surface by their depth value. We grow the surface by the
+distance to a local plane fitted around the seed, which is the same depth band when the plane faces the
+camera and still works when it is tilted, then keep the connected region that contains the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+
+__all__ = ["Surface", "SurfaceConfig", "segment_surface"]
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """Parameters of surface segmentation.
+
+    Attributes:
+        seed_radius: half size of the window around the seed for the initial plane (m).
+        tolerance: base distance to the plane for surface membership (m); grows like Kinect noise with z^2.
+        curvature_tolerance: extra tolerance for gently curved tops (m), e.g. a lying cylinder's crest.
+        iterations: refits of the plane on the grown surface.
+    """
+
+    seed_radius: float = 0.008
+    tolerance: float = 0.004
+    curvature_tolerance: float = 0.002
+    iterations: int = 2
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A planar-ish top surface.
+
+    Attributes:
+        mask: bool ``(H, W)`` surface pixels (holes from dropouts filled).
+        normal: unit plane normal in the camera frame, towards the camera.
+        point: a point on the plane (the surface centroid, m).
+        pixels: number of surface pixels.
+    """
+
+    mask: np.ndarray
+    normal: np.ndarray
+    point: np.ndarray
+    pixels: int
+
+
+def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    n = vt[2]
+    return (-n if n @ c > 0 else n), c
+
+
+def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int], region: np.ndarray,
+                    config: SurfaceConfig = SurfaceConfig()) -> Surface | None:
+    """Grow the surface through the seed inside ``region`` (bool ``(H, W)``, e.g. the object's component).
+
+    Works on the bounding box of ``region`` only, so the cost scales with the object, not the image.
+    Returns ``None`` when the seed has too few valid neighbours to fit a plane.
+    """
+    ys, xs = np.nonzero(region)
+    if ys.size == 0:
+        return None
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    reg = region[y0:y1, x0:x1]
+    z = depth[y0:y1, x0:x1].astype(np.float64)
+    valid = (z > 0) & reg
+    u0, v0 = seed_px
+    zs = float(depth[v0, u0]) if depth[v0, u0] > 0 else float(np.median(z[valid]))
+    r = max(2, round(config.seed_radius * camera.fx / zs))
+    win = np.zeros_like(valid)
+    win[max(0, v0 - y0 - r):v0 - y0 + r + 1, max(0, u0 - x0 - r):u0 - x0 + r + 1] = True
+    wv = win & valid
+    if wv.sum() < 6:
+        return None
+    gx = (np.arange(x0, x1) - camera.cx) / camera.fx
+    gy = (np.arange(y0, y1) - camera.cy) / camera.fy
+    pts = np.stack([z * gx[None, :], z * gy[:, None], z], axis=-1)
+    n, c = _plane_lsq(pts[wv])
+    tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
+    lab = None
+    for _ in range(config.iterations + 1):
+        dist = np.abs((pts - c) @ n)
+        cand = valid & (dist < tol)
+        # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
+        cand8 = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) & reg
+        _, lab = cv2.connectedComponents(cand8.astype(np.uint8), connectivity=4)
+        sl = lab[v0 - y0, u0 - x0]
+        if sl == 0:  # seed fell off (noise): take the component under the seed window with most pixels
+            under = lab[win]
+            under = under[under > 0]
+            if under.size == 0:
+                return None
+            sl = int(np.bincount(under).argmax())
+        surf = lab == sl
+        sp = surf & valid
+        if sp.sum() < 6:
+            return None
+        n, c = _plane_lsq(pts[sp])
+    # Fill interior holes (dropouts) so the contour is the outer boundary.
+    filled = surf.astype(np.uint8)
+    cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(filled, cnts, -1, 1, thickness=cv2.FILLED)
+    mask = np.zeros(depth.shape, dtype=bool)
+    mask[y0:y1, x0:x1] = filled.astype(bool)
+    return Surface(mask=mask, normal=n, point=c, pixels=int(mask.sum()))

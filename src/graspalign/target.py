@@ -1,0 +1,216 @@
+"""Support-plane removal and robust nearest-object (z_min) selection (paper 3, Fig. 1b).
+
+"Nearest object" means *highest above the fitted support plane* (table, bin floor), inside the workspace
+ROI/mask, never the raw minimum depth: a tilted table's near edge or the robot's own arms can be closer to
+the camera than any object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+
+__all__ = [
+    "SupportPlane",
+    "TargetConfig",
+    "TargetSelection",
+    "fit_support_plane",
+    "height_map",
+    "select_target",
+    "workspace_mask",
+]
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """Parameters of support-plane fitting and target selection.
+
+    Attributes:
+        support_threshold: RANSAC inlier distance for the support plane (m); ~3 sigma of Kinect noise at 1 m.
+        support_iterations: RANSAC hypotheses for the support plane.
+        support_stride: pixel subsampling stride for the support fit (speed; the plane has many points).
+        min_support_fraction: smallest inlier fraction of the sampled points to accept a support plane.
+        min_height: a pixel belongs to an object when it stands this far above the support (m).
+        min_object_area: smallest object top area to be a target (m^2), removes speckle and edge noise.
+        top_percentile: the object's height is this percentile of its pixel heights (robust z_min).
+        seed: RNG seed of the RANSAC.
+    """
+
+    support_threshold: float = 0.006
+    support_iterations: int = 128
+    support_stride: int = 6
+    min_support_fraction: float = 0.2
+    min_height: float = 0.010
+    min_object_area: float = 2.0e-4
+    top_percentile: float = 95.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    """The support plane ``normal @ p + offset = 0`` in the camera frame, ``normal`` towards the camera.
+
+    ``height(p) = normal @ p + offset`` is the signed height of a point above the support (m).
+    """
+
+    normal: np.ndarray
+    offset: float
+    inlier_fraction: float
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        return np.asarray(points) @ self.normal + self.offset
+
+
+@dataclass(frozen=True)
+class TargetSelection:
+    """The chosen target.
+
+    Attributes:
+        seed_px: ``(u, v)`` of the seed pixel near the top of the nearest object.
+        height: robust top height of the object above the support (m), or its negated depth without support.
+        component: bool ``(H, W)`` mask of the object's above-support region (may include touching neighbours).
+        objects: bool ``(H, W)`` mask of every pixel above the support inside the workspace.
+    """
+
+    seed_px: tuple[int, int]
+    height: float
+    component: np.ndarray
+    objects: np.ndarray
+
+
+def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None,
+                   mask: np.ndarray | None = None) -> np.ndarray:
+    """Bool ``(H, W)`` of allowed pixels from an ROI ``(x0, y0, x1, y1)`` (inclusive-exclusive) and a mask."""
+    h, w = shape
+    allowed = np.ones(shape, dtype=bool)
+    if roi is not None:
+        x0, y0, x1, y1 = (int(r) for r in roi)
+        if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
+            raise InputError(f"ROI {roi} is empty or outside the {w}x{h} image (x0,y0,x1,y1 with x0<x1, y0<y1)")
+        allowed[:] = False
+        allowed[y0:y1, x0:x1] = True
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape != shape:
+            raise InputError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth image is {w}x{h}")
+        allowed &= m.astype(bool)
+    return allowed
+
+
+def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane of ``(N, 3)`` points: unit normal towards the camera (n_z < 0) and offset."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    n = vt[2]
+    if n[2] > 0:
+        n = -n
+    return n, float(-n @ c)
+
+
+def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
+                      config: TargetConfig = TargetConfig()) -> SupportPlane | None:
+    """RANSAC plane with the most inliers among subsampled allowed pixels, refined by least squares.
+
+    Returns ``None`` when no plane holds ``min_support_fraction`` of the points (e.g. a close-up view that
+    sees only an object). Deterministic for a given ``config.seed``.
+    """
+    s = max(1, config.support_stride)
+    sub = depth[::s, ::s]
+    ok = (sub > 0) & allowed[::s, ::s]
+    vs, us = np.nonzero(ok)
+    if len(vs) < 30:
+        return None
+    pts = camera.backproject_pixels(us * s, vs * s, sub[vs, us])
+    rng = np.random.default_rng(config.seed)
+    n_hyp = config.support_iterations
+    idx = rng.integers(0, len(pts), size=(n_hyp, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norm = np.linalg.norm(normals, axis=1)
+    good = norm > 1e-9
+    if not good.any():
+        return None
+    normals = normals[good] / norm[good, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[good])
+    # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
+    zref = float(np.median(pts[:, 2]))
+    thr = config.support_threshold * max(1.0, zref) ** 2
+    # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
+    probe = pts[rng.choice(len(pts), size=min(len(pts), 768), replace=False)]
+    counts = (np.abs(probe @ normals.T + offsets) < thr).sum(axis=0)
+    best = int(np.argmax(counts))
+    inl = np.abs(pts @ normals[best] + offsets[best]) < thr
+    for _ in range(2):  # refine: LSQ on inliers, then re-select inliers
+        n, off = _fit_plane_lsq(pts[inl])
+        inl = np.abs(pts @ n + off) < thr
+    frac = float(inl.mean())
+    if frac < config.min_support_fraction:
+        return None
+    return SupportPlane(normal=n, offset=off, inlier_fraction=frac)
+
+
+def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None) -> np.ndarray:
+    """Float32 ``(H, W)`` height above the support (m), NaN where depth is invalid.
+
+    Without a support plane, heights are ``max valid depth - depth`` (the farthest surface as reference).
+    """
+    z = depth.astype(np.float32, copy=False)
+    valid = z > 0
+    if plane is None:
+        zmax = float(z[valid].max()) if valid.any() else 0.0
+        h = np.where(valid, zmax - z, np.nan).astype(np.float32)
+        return h
+    xs, ys = camera.rays()
+    n = plane.normal
+    # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one fused multiply-add per pixel.
+    a = (n[0] * xs[None, :] + n[1] * ys[:, None] + n[2]).astype(np.float32)
+    h = z * a + np.float32(plane.offset)
+    h[~valid] = np.nan
+    return h
+
+
+def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowed: np.ndarray,
+                  config: TargetConfig = TargetConfig()) -> TargetSelection | None:
+    """The object standing highest above the support inside ``allowed``, or ``None`` when there is none.
+
+    Objects are connected components of pixels higher than ``min_height``; speckle is removed by a
+    morphological opening and by ``min_object_area``. The component's height is a high percentile of its
+    heights, so single noisy pixels cannot win; the seed is its highest pixel of a 5x5-median height image.
+    """
+    with np.errstate(invalid="ignore"):
+        above = (heights > config.min_height) & allowed
+    above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    if n_lab <= 1:
+        return None
+    valid_z = depth[depth > 0]
+    zref = float(np.median(valid_z)) if valid_z.size else 1.0
+    px_area = (zref / camera.fx) * (zref / camera.fy)
+    min_px = max(12, int(config.min_object_area / px_area))
+    best_label, best_h = -1, -np.inf
+    for lab in range(1, n_lab):
+        if stats[lab, cv2.CC_STAT_AREA] < min_px:
+            continue
+        x, y, w, h = stats[lab, :4]
+        hv = heights[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+        hv = hv[np.isfinite(hv)]
+        if hv.size < min_px:
+            continue
+        top = float(np.percentile(hv, config.top_percentile))
+        if top > best_h:
+            best_label, best_h = lab, top
+    if best_label < 0:
+        return None
+    comp = labels == best_label
+    x, y, w, h = stats[best_label, :4]
+    crop = np.where(comp[y:y + h, x:x + w], np.nan_to_num(heights[y:y + h, x:x + w], nan=0.0), 0.0)
+    smooth = cv2.medianBlur(crop.astype(np.float32), 5) if min(w, h) >= 5 else crop.astype(np.float32)
+    smooth[~comp[y:y + h, x:x + w]] = -np.inf
+    vy, ux = np.unravel_index(int(np.argmax(smooth)), smooth.shape)
+    return TargetSelection(seed_px=(int(x + ux), int(y + vy)), height=best_h, component=comp,
+                           objects=above.astype(bool))
