@@ -21,7 +21,7 @@ from .errors import InputError
 from .gripper import Gripper
 from .planes import PlaneConfig
 from .realign import realign as _realign_plane
-from .results import Detection, Grasp, Realignment, Target
+from .results import Detection, Grasp, Realignment, Rejection, Target
 from .surface import SurfaceConfig, segment_surface
 from .target import TargetConfig, fit_support_plane, height_map, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
@@ -92,6 +92,15 @@ def _fill_holes(z: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+def _component_at(mask: np.ndarray, px: tuple[int, int]) -> np.ndarray:
+    """The 8-connected part of ``mask`` that contains pixel ``px`` (or the largest part)."""
+    _, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    k = lab[px[1], px[0]]
+    if k == 0:
+        k = int(np.bincount(lab[lab > 0]).argmax()) if (lab > 0).any() else 0
+    return lab == k
+
+
 def _scale_grasp_pixels(grasps: tuple[Grasp, ...], f: float) -> tuple[Grasp, ...]:
     from dataclasses import replace
 
@@ -149,31 +158,41 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     u, v = sel.seed_px
     seed_point = cam.backproject_pixels(u, v, z[v, u])
     grasps: list[Grasp] = []
-    rejections = []
+    rejections: list[Rejection] = []
     contour_px = None
     surface_mask = None
     n_surface = 0
+    support_fn = plane.height if plane is not None else None
+
+    def search(region: np.ndarray, normal: np.ndarray, point: np.ndarray) -> tuple[list[Grasp], np.ndarray | None]:
+        t_a = time.perf_counter()
+        contour = extract_contour(region, cfg.contour)
+        t_b = time.perf_counter()
+        timing["contour"] = timing.get("contour", 0.0) + (t_b - t_a) * 1e3
+        if contour is None:
+            return [], None
+        cands, missed = place_tbeams(contour, cfg.tbeam)
+        t_c = time.perf_counter()
+        timing["tbeam"] = timing.get("tbeam", 0.0) + (t_c - t_b) * 1e3
+        rejections.extend(Rejection(p, a, "no_antipodal") for p, a in missed)
+        vs, us = np.nonzero(region)
+        found, rej = evaluate_candidates(z, cam, cands, normal, point, (float(us.mean()), float(vs.mean())), grip,
+                                         support_fn, cfg.collision)
+        rejections.extend(rej)
+        timing["collision"] = timing.get("collision", 0.0) + (time.perf_counter() - t_c) * 1e3
+        return found, contour.vertices
+
     if surf is not None:
         surface_mask = surf.mask
         n_surface = surf.pixels
-        contour = extract_contour(surf.mask, cfg.contour)
-        t5 = time.perf_counter()
-        timing["contour"] = (t5 - t4) * 1e3
-        if contour is not None:
-            contour_px = contour.vertices
-            cands, missed = place_tbeams(contour, cfg.tbeam)
-            t6 = time.perf_counter()
-            timing["tbeam"] = (t6 - t5) * 1e3
-            from .results import Rejection
-
-            rejections = [Rejection(p, a, "no_antipodal") for p, a in missed]
-            support_fn = plane.height if plane is not None else None
-            vs, us = np.nonzero(surf.mask)
-            grasps, rej = evaluate_candidates(z, cam, cands, surf.normal, surf.point,
-                                              (float(us.mean()), float(vs.mean())), grip, support_fn,
-                                              cfg.collision)
-            rejections += rej
-            timing["collision"] = (time.perf_counter() - t6) * 1e3
+        grasps, contour_px = search(surf.mask, surf.normal, surf.point)
+    if not grasps and plane is not None:
+        # Beyond the paper: when the top surface offers no grasp (a small knob, a curved or uneven top),
+        # grasp the object's whole silhouette, measured from a support-parallel plane at its top.
+        comp = _component_at(sel.component, (u, v))
+        found, cpx = search(comp, plane.normal, seed_point)
+        if found:
+            grasps, contour_px, surface_mask, n_surface = found, cpx, comp, int(comp.sum())
     grasps.sort(key=lambda g: -g.score)
     top = tuple(grasps[: cfg.top_k])
     h_seed = float(plane.height(seed_point)) if plane is not None else float("nan")

@@ -26,12 +26,15 @@ class SurfaceConfig:
         tolerance: base distance to the plane for surface membership (m); grows like Kinect noise with z^2.
         curvature_tolerance: extra tolerance for gently curved tops (m), e.g. a lying cylinder's crest.
         iterations: refits of the plane on the grown surface.
+        edge_step: a depth step larger than this within a 3x3 neighbourhood is an edge the surface
+            does not cross (m).
     """
 
     seed_radius: float = 0.008
     tolerance: float = 0.004
     curvature_tolerance: float = 0.002
     iterations: int = 2
+    edge_step: float = 0.006
 
 
 @dataclass(frozen=True)
@@ -83,8 +86,20 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     gx = (np.arange(x0, x1) - camera.cx) / camera.fx
     gy = (np.arange(y0, y1) - camera.cy) / camera.fy
     pts = np.stack([z * gx[None, :], z * gy[:, None], z], axis=-1)
-    n, c = _plane_lsq(pts[wv])
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
+    # Depth edges (a 3x3 max-min step above edge_step) separate touching objects of similar height,
+    # where the plane distance alone would leak through the shallow groove between them.
+    zf = np.where(valid, z, 0).astype(np.float32)
+    k3 = np.ones((3, 3), np.uint8)
+    step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
+    valid = valid & (step < config.edge_step)
+    wp = pts[wv]
+    n, c = _plane_lsq(wp)
+    for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
+        keep = np.abs((wp - c) @ n) < tol
+        if keep.sum() < 6:
+            break
+        n, c = _plane_lsq(wp[keep])
     lab = None
     for _ in range(config.iterations + 1):
         dist = np.abs((pts - c) @ n)

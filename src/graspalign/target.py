@@ -38,6 +38,7 @@ class TargetConfig:
         min_height: a pixel belongs to an object when it stands this far above the support (m).
         min_object_area: smallest object top area to be a target (m^2), removes speckle and edge noise.
         top_percentile: the object's height is this percentile of its pixel heights (robust z_min).
+        plateau_band: pixels within this of the top height form the top plateau holding the seed (m).
         seed: RNG seed of the RANSAC.
     """
 
@@ -48,6 +49,7 @@ class TargetConfig:
     min_height: float = 0.010
     min_object_area: float = 2.0e-4
     top_percentile: float = 95.0
+    plateau_band: float = 0.005
     seed: int = 0
 
 
@@ -180,7 +182,7 @@ def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowe
 
     Objects are connected components of pixels higher than ``min_height``; speckle is removed by a
     morphological opening and by ``min_object_area``. The component's height is a high percentile of its
-    heights, so single noisy pixels cannot win; the seed is its highest pixel of a 5x5-median height image.
+    heights, so single noisy pixels cannot win; the seed is its highest pixel of the innermost pixel of its top plateau.
     """
     with np.errstate(invalid="ignore"):
         above = (heights > config.min_height) & allowed
@@ -208,9 +210,15 @@ def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowe
         return None
     comp = labels == best_label
     x, y, w, h = stats[best_label, :4]
-    crop = np.where(comp[y:y + h, x:x + w], np.nan_to_num(heights[y:y + h, x:x + w], nan=0.0), 0.0)
-    smooth = cv2.medianBlur(crop.astype(np.float32), 5) if min(w, h) >= 5 else crop.astype(np.float32)
-    smooth[~comp[y:y + h, x:x + w]] = -np.inf
-    vy, ux = np.unravel_index(int(np.argmax(smooth)), smooth.shape)
+    # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
+    # single highest pixel would often sit on a noisy edge, where no plane fits.
+    hc = np.nan_to_num(heights[y:y + h, x:x + w], nan=-np.inf)
+    cc = comp[y:y + h, x:x + w]
+    band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
+    plateau = (cc & (hc >= best_h - band)).astype(np.uint8)
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) & cc.astype(np.uint8)
+    plateau = np.pad(plateau, 1)
+    dist = cv2.distanceTransform(plateau, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
     return TargetSelection(seed_px=(int(x + ux), int(y + vy)), height=best_h, component=comp,
                            objects=above.astype(bool))
