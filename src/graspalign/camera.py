@@ -153,15 +153,23 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in m)):
             raise InputError(f"{path}: 'intrinsic_matrix' must be a list of 9 numbers (column-major 3x3)")
         k = np.asarray(m, dtype=np.float64).reshape(3, 3, order="F")
-        if abs(k[0, 1]) > 1e-9 or abs(k[1, 0]) > 1e-9 or abs(k[2, 2] - 1.0) > 1e-9:
-            raise InputError(f"{path}: 'intrinsic_matrix' is not a pinhole matrix without skew")
-        return Camera(_int(d, "width", path), _int(d, "height", path), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
-    if "_fx" in d:  # gqcnn / autolab_core CameraIntrinsics .intr
-        return Camera(_int(d, "_width", path), _int(d, "_height", path), _num(d, "_fx", path),
-                      _num(d, "_fy", path), _num(d, "_cx", path), _num(d, "_cy", path))
-    if "fx" in d:
-        return Camera(_int(d, "width", path), _int(d, "height", path), _num(d, "fx", path),
-                      _num(d, "fy", path), _num(d, "cx", path), _num(d, "cy", path))
+        off = (k[0, 1], k[1, 0], k[2, 0], k[2, 1], k[2, 2] - 1.0)
+        if any(abs(x) > 1e-9 for x in off):
+            raise InputError(f"{path}: 'intrinsic_matrix' is not a column-major pinhole matrix without skew")
+        args = (_int(d, "width", path), _int(d, "height", path), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
+    elif "_fx" in d:  # gqcnn / autolab_core CameraIntrinsics .intr
+        args = (_int(d, "_width", path), _int(d, "_height", path), _num(d, "_fx", path),
+                _num(d, "_fy", path), _num(d, "_cx", path), _num(d, "_cy", path))
+    elif "fx" in d:
+        args = (_int(d, "width", path), _int(d, "height", path), _num(d, "fx", path),
+                _num(d, "fy", path), _num(d, "cx", path), _num(d, "cy", path))
+    else:
+        args = None
+    if args is not None:
+        try:
+            return Camera(*args)
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
     raise InputError(
         f"{path}: unknown intrinsics layout: expected Open3D 'intrinsic_matrix', gqcnn '_fx', or plain 'fx' keys"
     )

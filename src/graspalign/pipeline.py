@@ -271,29 +271,38 @@ def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
 
 
 def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, max_reorientations: int = 3,
-               centre: bool = True, config: DetectConfig | None = None,
-               roi: tuple[int, int, int, int] | None = None) -> LoopResult:
+               centre: bool = True, standoff: float | None = None, config: DetectConfig | None = None,
+               roi: tuple[int, int, int, int] | None = None,
+               workspace: Callable[[np.ndarray], np.ndarray | None] | None = None) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
     ``view(pose)`` must return a depth image taken from ``pose``, a 4x4 camera pose in the initial camera
-    frame. With ``centre`` the camera first moves to put the nearest object on its optical axis (paper
-    Fig. 1b); the ROI applies to the first view only (later views look at the target by construction).
+    frame. With ``centre`` the camera first moves to put the nearest object on its optical axis at
+    ``standoff`` metres (default: its current distance), as in the paper's Fig. 1b. ``roi`` applies to the
+    first view only; ``workspace(pose)``, when given, returns the allowed-pixel mask of every view (e.g. the
+    inside of a bin, whose walls must never be the target).
     """
-    poses: list[tuple[np.ndarray, Detection]] = []
+    if max_reorientations < 0:
+        raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
+    views: list[tuple[np.ndarray, Detection]] = []
+
+    def look(pose: np.ndarray, first: bool = False) -> Detection:
+        mask = workspace(pose) if workspace is not None else None
+        d = detect(view(pose), camera, gripper, roi=roi if first else None, mask=mask, config=config)
+        views.append((pose, d))
+        return d
+
     pose = np.eye(4)
-    det = detect(view(pose), camera, gripper, roi=roi, config=config)
-    poses.append((pose, det))
+    det = look(pose, first=True)
     if det.target is not None and centre:
-        pose = pose @ centre_pose(det.target.point)
-        det = detect(view(pose), camera, gripper, config=config)
-        poses.append((pose, det))
+        pose = pose @ centre_pose(det.target.point, standoff)
+        det = look(pose)
     k = 0
     while det.best is None and det.realignment is not None and k < max_reorientations:
         pose = pose @ det.realignment.camera_pose
-        det = detect(view(pose), camera, gripper, config=config)
-        poses.append((pose, det))
+        det = look(pose)
         k += 1
     if det.best is None:
-        return LoopResult(None, None, tuple(poses), k)
+        return LoopResult(None, None, tuple(views), k)
     g = _grasp_in(det.best, pose)
-    return LoopResult(g, g.pose(), tuple(poses), k)
+    return LoopResult(g, g.pose(), tuple(views), k)

@@ -1,0 +1,402 @@
+"""Loading and validating depth images and masks from files, and writing 16-bit depth PNGs.
+
+Accepted depth formats (the extension decides, case-insensitive):
+
+* ``.npy``: float arrays are metres; integer arrays are raw sensor units scaled by ``depth_scale``
+  (e.g. millimetres with the default 0.001). Shape ``(H, W)`` or ``(H, W, 1)``.
+* ``.npz``: the array ``depth`` (same rules as ``.npy``) and optionally ``K``, a 3x3 intrinsic matrix.
+* ``.png``: single-channel 16-bit, raw units scaled by ``depth_scale``.
+* ``.tif`` / ``.tiff``: single-channel 16-bit (scaled by ``depth_scale``) or 32/64-bit float (metres).
+
+Safety: nothing is ever unpickled; ``.npy`` headers and PNG/TIFF headers are checked *before* any pixel
+memory is allocated, so a hostile file cannot claim a billion pixels; truncated files are refused.
+Every problem raises :class:`~graspalign.errors.InputError` whose message starts with the file path.
+In the result, depth is float32 metres and ``0`` marks invalid pixels (NaN, inf and negative values
+are mapped to 0).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["DepthImage", "load_depth", "load_mask", "save_depth_png"]
+
+DEPTH_FORMATS = (".npy", ".npz", ".png", ".tif", ".tiff")
+MASK_FORMATS = (".png", ".npy")
+_PNG_SIG = b"\x89PNG\r\n\x1a\n"
+_PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+_PNG_COLOR = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
+
+
+@dataclass(frozen=True)
+class DepthImage:
+    """A loaded depth image.
+
+    Attributes:
+        depth: float32 ``(H, W)`` metres along the optical axis, 0 = invalid.
+        K: ``(3, 3)`` intrinsic matrix stored with the depth (``.npz`` only), else ``None``.
+        path: the file it came from.
+    """
+
+    depth: np.ndarray
+    K: np.ndarray | None = field(default=None)
+    path: str = ""
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Bool ``(H, W)``: pixels with a depth measurement."""
+        return self.depth > 0
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _check_file(path: str | os.PathLike[str], formats: tuple[str, ...], what: str) -> tuple[Path, str]:
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory, expected a {what} file")
+    if not p.exists():
+        raise InputError(f"{p}: no such file")
+    ext = p.suffix.lower()
+    if ext not in formats:
+        raise InputError(f"{p}: unsupported {what} format '{ext or '(none)'}'; expected one of "
+                         f"{', '.join(formats)}")
+    return p, ext
+
+
+def _read_bytes(p: Path, limit: int, max_pixels: int) -> bytes:
+    try:
+        size = p.stat().st_size
+        if size > limit:
+            raise InputError(f"{p}: file is {size} bytes, larger than any image within the limit "
+                             f"max_pixels={max_pixels}")
+        return p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+
+
+def _check_pixels(p: Path, shape: tuple[int, ...], max_pixels: int) -> None:
+    n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    if n > max_pixels:
+        raise InputError(f"{p}: array of shape {shape} has {n} elements, more than the limit "
+                         f"max_pixels={max_pixels}")
+
+
+def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """Shape, fortran order and dtype of the ``.npy`` stream at ``fp`` without reading its data."""
+    fmt = np.lib.format
+    try:
+        version = fmt.read_magic(fp)
+        if version == (1, 0):
+            shape, fortran, dtype = fmt.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, fortran, dtype = fmt.read_array_header_2_0(fp)
+        else:
+            reader = getattr(fmt, "_read_array_header", None)
+            if reader is None:
+                raise InputError(f"{p}: unsupported .npy format version {version}")
+            shape, fortran, dtype = reader(fp, version)
+    except InputError:
+        raise
+    except (ValueError, SyntaxError, EOFError, OSError, struct.error) as exc:
+        raise InputError(f"{p}: not a valid .npy file or corrupt header ({exc})") from None
+    if dtype.hasobject:
+        raise InputError(f"{p}: array holds Python objects (dtype {dtype}); refusing to unpickle")
+    if dtype.names is not None or dtype.subdtype is not None:
+        raise InputError(f"{p}: structured dtype {dtype} is not a depth array")
+    return tuple(int(s) for s in shape), bool(fortran), dtype
+
+
+def _read_npy_array(fp: BinaryIO, p: Path, max_pixels: int, total_size: int | None) -> np.ndarray:
+    """Read one ``.npy`` array from ``fp`` after checking its header (size, dtype, truncation)."""
+    shape, fortran, dtype = _read_npy_header(fp, p)
+    _check_pixels(p, shape, max_pixels)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if total_size is not None and total_size - fp.tell() < nbytes:
+        raise InputError(f"{p}: truncated file: header promises {nbytes} data bytes for shape {shape} "
+                         f"{dtype}, only {total_size - fp.tell()} present")
+    data = fp.read(nbytes)
+    if len(data) < nbytes:
+        raise InputError(f"{p}: truncated file: expected {nbytes} data bytes, got {len(data)}")
+    arr = np.frombuffer(data, dtype=dtype)
+    return arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)
+
+
+def _to_2d(arr: np.ndarray, p: Path) -> np.ndarray:
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != 2:
+        raise InputError(f"{p}: depth must be a 2-D (H, W) or (H, W, 1) array, got shape {arr.shape}")
+    if arr.size == 0:
+        raise InputError(f"{p}: depth array is empty (shape {arr.shape})")
+    return arr
+
+
+def _to_metres(arr: np.ndarray, p: Path, depth_scale: float) -> np.ndarray:
+    """float32 metres with invalid values mapped to 0; refuses non-numeric and all-invalid depth."""
+    arr = _to_2d(arr, p)
+    kind = arr.dtype.kind
+    if kind == "f":
+        d = arr.astype(np.float32)
+    elif kind in "iu":
+        d = (arr.astype(np.float64) * depth_scale).astype(np.float32)
+    else:
+        raise InputError(f"{p}: depth dtype {arr.dtype} is not numeric (expected float metres or "
+                         "integer sensor units)")
+    d[~(np.isfinite(d) & (d > 0))] = 0.0
+    if not np.any(d > 0):
+        raise InputError(f"{p}: no valid depth pixel (all zero, negative, NaN or inf)")
+    return d
+
+
+def _check_scale(depth_scale: float) -> None:
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"depth_scale must be a positive number of metres per unit, got {depth_scale}")
+
+
+# ------------------------------------------------------------------------------------------ image headers
+def _png_header(b: bytes, p: Path) -> tuple[int, int, int, int]:
+    """Width, height, bit depth and colour type from the PNG IHDR chunk."""
+    if len(b) < 33 or b[:8] != _PNG_SIG or b[12:16] != b"IHDR":
+        raise InputError(f"{p}: not a PNG file (bad signature or header)")
+    w, h, bit, color = struct.unpack(">IIBB", b[16:26])
+    if w == 0 or h == 0:
+        raise InputError(f"{p}: PNG has zero size {w}x{h}")
+    if _PNG_IEND not in b[-64:]:  # tolerate a little trailing junk after IEND
+        raise InputError(f"{p}: truncated PNG (no IEND chunk at the end)")
+    return w, h, bit, color
+
+
+def _tiff_header(b: bytes, p: Path) -> tuple[int, int, int, int, int] | None:
+    """Width, height, bits per sample, samples per pixel and sample format (1 uint, 2 int, 3 float) of the
+    first TIFF image, or ``None`` for BigTIFF (left to the decoder)."""
+    if len(b) < 8 or b[:4] not in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        raise InputError(f"{p}: not a TIFF file (bad signature)")
+    if b[2:4] in (b"+\x00", b"\x00+"):
+        return None
+    e = "<" if b[:2] == b"II" else ">"
+    try:
+        (ifd,) = struct.unpack(e + "I", b[4:8])
+        (n,) = struct.unpack(e + "H", b[ifd:ifd + 2])
+        tags: dict[int, int] = {}
+        for i in range(n):
+            tag, typ, count = struct.unpack(e + "HHI", b[ifd + 2 + 12 * i: ifd + 10 + 12 * i])
+            raw = b[ifd + 10 + 12 * i: ifd + 14 + 12 * i]
+            if typ == 3:  # SHORT: first value inline (enough for the tags used here)
+                (val,) = struct.unpack(e + "H", raw[:2])
+            elif typ == 4:  # LONG
+                (val,) = struct.unpack(e + "I", raw)
+            else:
+                continue
+            if count > 1 and typ == 3 and count * 2 > 4:
+                (off,) = struct.unpack(e + "I", raw)  # values stored elsewhere: read the first
+                (val,) = struct.unpack(e + "H", b[off:off + 2])
+            tags[tag] = val
+    except struct.error:
+        raise InputError(f"{p}: truncated or corrupt TIFF header") from None
+    if 256 not in tags or 257 not in tags:
+        raise InputError(f"{p}: TIFF header lacks the image size")
+    return tags[256], tags[257], tags.get(258, 1), tags.get(277, 1), tags.get(339, 1)
+
+
+@contextmanager
+def _quiet_cv2() -> Iterator[None]:
+    """Silence OpenCV's own stderr logging while decoding a possibly corrupt file."""
+    import cv2
+
+    logging = getattr(getattr(cv2, "utils", None), "logging", None)
+    if logging is None:
+        yield
+        return
+    old = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        logging.setLogLevel(old)
+
+
+def _decode(b: bytes, p: Path) -> np.ndarray:
+    import cv2
+
+    with _quiet_cv2():
+        try:
+            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            raise InputError(f"{p}: corrupt image ({exc})") from None
+    if img is None:
+        raise InputError(f"{p}: corrupt or truncated image, OpenCV cannot decode it")
+    return img
+
+
+def _load_png_depth(p: Path, max_pixels: int) -> np.ndarray:
+    b = _read_bytes(p, max_pixels * 4 + (1 << 20), max_pixels)
+    w, h, bit, color = _png_header(b, p)
+    if bit != 16 or color != 0:
+        raise InputError(f"{p}: {bit}-bit {_PNG_COLOR.get(color, 'unknown')} PNG; a depth PNG must be "
+                         "single-channel 16-bit (grayscale, raw units times depth_scale)")
+    _check_pixels(p, (h, w), max_pixels)
+    img = _decode(b, p)
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise InputError(f"{p}: decoded as {img.dtype} {img.shape}; a depth PNG must be single-channel 16-bit")
+    return img
+
+
+def _load_tiff_depth(p: Path, max_pixels: int) -> np.ndarray:
+    b = _read_bytes(p, max_pixels * 8 + (1 << 20), max_pixels)
+    hdr = _tiff_header(b, p)
+    if hdr is not None:
+        w, h, bits, spp, fmt = hdr
+        if spp != 1 or not ((bits == 16 and fmt in (1, 2)) or (bits in (32, 64) and fmt == 3)):
+            kind = {1: "unsigned", 2: "signed", 3: "float"}.get(fmt, "unknown")
+            raise InputError(f"{p}: {spp}-channel {bits}-bit {kind} TIFF; a depth TIFF must be single-channel "
+                             "16-bit (raw units) or 32/64-bit float (metres)")
+        _check_pixels(p, (h, w), max_pixels)
+    img = _decode(b, p)
+    if img.ndim != 2 or img.dtype not in (np.uint16, np.int16, np.float32, np.float64):
+        raise InputError(f"{p}: decoded as {img.dtype} {img.shape}; a depth TIFF must be single-channel "
+                         "16-bit or float")
+    _check_pixels(p, img.shape, max_pixels)
+    return img
+
+
+def _load_npy(p: Path, max_pixels: int) -> np.ndarray:
+    try:
+        with open(p, "rb") as f:
+            return _read_npy_array(f, p, max_pixels, os.fstat(f.fileno()).st_size)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+
+
+def _load_npz(p: Path, max_pixels: int) -> tuple[np.ndarray, np.ndarray | None]:
+    try:
+        with zipfile.ZipFile(p) as z:
+            names = {n[:-4] if n.endswith(".npy") else n: n for n in z.namelist()}
+            if "depth" not in names:
+                raise InputError(f"{p}: .npz has no array named 'depth' (found: "
+                                 f"{', '.join(sorted(names)) or 'none'})")
+
+            def member(key: str, limit: int) -> np.ndarray:
+                info = z.getinfo(names[key])
+                with z.open(info) as f:
+                    # The archive's declared uncompressed size reveals truncated members early.
+                    return _read_npy_array(f, Path(f"{p}[{key}]"), limit, info.file_size)
+
+            depth = member("depth", max_pixels)
+            K = member("K", 9) if "K" in names else None
+    except InputError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError) as exc:
+        raise InputError(f"{p}: corrupt or truncated .npz archive ({exc})") from None
+    if K is not None:
+        K = _check_K(K, p, depth.shape)
+    return depth, K
+
+
+def _check_K(K: np.ndarray, p: Path, shape: tuple[int, ...]) -> np.ndarray:
+    if K.shape != (3, 3) or K.dtype.kind not in "fiu":
+        raise InputError(f"{p}: 'K' must be a numeric 3x3 matrix, got {K.dtype} {K.shape}")
+    K = K.astype(np.float64)
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise InputError(f"{p}: 'K' is not a valid intrinsic matrix (positive focal lengths, last row 0 0 1)")
+    h, w = shape[0], shape[1]
+    if not (-0.5 <= K[0, 2] <= w - 0.5 and -0.5 <= K[1, 2] <= h - 0.5):
+        raise InputError(f"{p}: principal point ({K[0, 2]}, {K[1, 2]}) of 'K' lies outside the {w}x{h} image")
+    return K
+
+
+# ----------------------------------------------------------------------------------------------- public
+def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001,
+               max_pixels: int = 50_000_000) -> DepthImage:
+    """Load a depth image as float32 metres (0 = invalid).
+
+    Args:
+        path: ``.npy``, ``.npz``, ``.png`` or ``.tif``/``.tiff`` file (see the module docstring).
+        depth_scale: metres per raw unit for integer data (0.001 = millimetres); float data is metres.
+        max_pixels: refuse arrays with more elements than this, checked from the header before reading.
+
+    Raises:
+        InputError: missing file, directory, unsupported or corrupt/truncated file, object or
+            non-numeric dtype, wrong shape, too many pixels, or no valid depth pixel.
+    """
+    _check_scale(depth_scale)
+    p, ext = _check_file(path, DEPTH_FORMATS, "depth image")
+    K = None
+    if ext == ".npy":
+        raw = _load_npy(p, max_pixels)
+    elif ext == ".npz":
+        raw, K = _load_npz(p, max_pixels)
+    elif ext == ".png":
+        raw = _load_png_depth(p, max_pixels)
+    else:
+        raw = _load_tiff_depth(p, max_pixels)
+    return DepthImage(_to_metres(raw, p, depth_scale), K, str(p))
+
+
+def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray, depth_scale: float = 0.001) -> Path:
+    """Write depth ``(H, W)`` metres as a 16-bit PNG of ``round(depth / depth_scale)`` units, atomically.
+
+    Invalid pixels (0, negative, NaN, inf) are written as 0.
+
+    Raises:
+        InputError: not a ``.png`` path, not a 2-D array, or a depth beyond ``65535 * depth_scale``.
+    """
+    from .fileio import atomic_write_image
+
+    _check_scale(depth_scale)
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise InputError(f"{p}: save_depth_png writes PNG files; use a .png extension")
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2 or d.size == 0:
+        raise InputError(f"{p}: depth must be a non-empty 2-D (H, W) array, got shape {d.shape}")
+    ok = np.isfinite(d) & (d > 0)
+    units = np.where(ok, np.round(np.where(ok, d, 0.0) / depth_scale), 0.0)
+    if units.max() > 65535:
+        raise InputError(f"{p}: depth {d[ok].max():.4g} m exceeds the 16-bit range "
+                         f"{65535 * depth_scale:.4g} m at depth_scale={depth_scale}")
+    return atomic_write_image(p, units.astype(np.uint16))
+
+
+def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
+              max_pixels: int = 50_000_000) -> np.ndarray:
+    """Load a region-of-interest mask: bool ``(H, W)``, True (non-zero in any channel) = allowed.
+
+    Args:
+        path: an 8- or 16-bit PNG (grayscale or colour) or a ``.npy`` array (bool or numeric, ``(H, W)``
+            or ``(H, W, 1)``).
+        shape: the expected ``(H, W)`` (the depth image's).
+
+    Raises:
+        InputError: missing/corrupt file, unsupported format, NaN values, or a shape other than ``shape``.
+    """
+    p, ext = _check_file(path, MASK_FORMATS, "mask")
+    if ext == ".npy":
+        m = _load_npy(p, max_pixels)
+        if m.dtype.kind not in "biuf":
+            raise InputError(f"{p}: mask dtype {m.dtype} is not bool or numeric")
+        if m.dtype.kind == "f" and np.isnan(m).any():
+            raise InputError(f"{p}: mask contains NaN")
+        m = _to_2d(m, p)
+        mask = m != 0
+    else:
+        b = _read_bytes(p, max_pixels * 8 + (1 << 20), max_pixels)
+        w, h, bit, _ = _png_header(b, p)
+        _check_pixels(p, (h, w), max_pixels)
+        if bit not in (1, 2, 4, 8, 16):
+            raise InputError(f"{p}: unsupported PNG bit depth {bit}")
+        img = _decode(b, p)
+        mask = img != 0 if img.ndim == 2 else np.any(img != 0, axis=2)
+    if mask.shape != tuple(shape):
+        raise InputError(f"{p}: mask is {mask.shape[1]}x{mask.shape[0]} but the depth image is "
+                         f"{shape[1]}x{shape[0]}")
+    return mask
