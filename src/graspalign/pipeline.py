@@ -35,6 +35,8 @@ class DetectConfig:
 
     Attributes:
         top_k: number of grasps returned, best first.
+        candidate_batch: T-beam placements evaluated per batch; evaluation stops once 2 x top_k grasps are
+            accepted (placements are ordered by antipodality and centrality first).
         fill_holes_px: invalid pixels with a valid neighbour within this radius are filled with the farthest
             neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
         downsample: image scale factor in (0, 1] applied before detection (the paper downsampled; 1 = off).
@@ -42,6 +44,7 @@ class DetectConfig:
     """
 
     top_k: int = 5
+    candidate_batch: int = 16
     fill_holes_px: int = 2
     downsample: float = 1.0
     realign_on_failure: bool = True
@@ -176,9 +179,23 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         timing["tbeam"] = timing.get("tbeam", 0.0) + (t_c - t_b) * 1e3
         rejections.extend(Rejection(p, a, "no_antipodal") for p, a in missed)
         vs, us = np.nonzero(region)
-        found, rej = evaluate_candidates(z, cam, cands, normal, point, (float(us.mean()), float(vs.mean())), grip,
-                                         support_fn, cfg.collision)
-        rejections.extend(rej)
+        centroid = (float(us.mean()), float(vs.mean()))
+        # Evaluate the most promising placements first (antipodal, central) in batches and stop once
+        # enough grasps are found: the metric evaluation is the expensive stage.
+        if cands:
+            cen = np.array([c.center for c in cands])
+            off = np.linalg.norm(cen - np.array(centroid), axis=1) / max(1.0, float(np.sqrt(len(us))))
+            order = np.argsort(-(np.array([c.antipodality for c in cands]) - 0.5 * off), kind="stable")
+            cands = [cands[i] for i in order]
+        found: list[Grasp] = []
+        batch = max(8, cfg.candidate_batch)
+        for b0 in range(0, len(cands), batch):
+            got, rej = evaluate_candidates(z, cam, cands[b0:b0 + batch], normal, point, centroid, grip, support_fn,
+                                           cfg.collision)
+            found += got
+            rejections.extend(rej)
+            if len(found) >= 2 * cfg.top_k:
+                break
         timing["collision"] = timing.get("collision", 0.0) + (time.perf_counter() - t_c) * 1e3
         return found, contour.vertices
 

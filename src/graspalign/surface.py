@@ -92,6 +92,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     zf = np.where(valid, z, 0).astype(np.float32)
     k3 = np.ones((3, 3), np.uint8)
     step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
+    valid_all = valid
     valid = valid & (step < config.edge_step)
     wp = pts[wv]
     n, c = _plane_lsq(wp)
@@ -119,6 +120,9 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         if sp.sum() < 6:
             return None
         n, c = _plane_lsq(pts[sp])
+    # The edge cut also removed the surface's own rim pixels (they neighbour the drop): give them back.
+    dist = np.abs((pts - c) @ n)
+    surf = cv2.dilate(surf.astype(np.uint8), k3).astype(bool) & valid_all & (dist < tol) | surf
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = surf.astype(np.uint8)
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

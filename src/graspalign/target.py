@@ -39,6 +39,7 @@ class TargetConfig:
         min_object_area: smallest object top area to be a target (m^2), removes speckle and edge noise.
         top_percentile: the object's height is this percentile of its pixel heights (robust z_min).
         plateau_band: pixels within this of the top height form the top plateau holding the seed (m).
+        selection_stride: subsampling of the image for finding object components (speed).
         seed: RNG seed of the RANSAC.
     """
 
@@ -50,6 +51,7 @@ class TargetConfig:
     min_object_area: float = 2.0e-4
     top_percentile: float = 95.0
     plateau_band: float = 0.005
+    selection_stride: int = 2
     seed: int = 0
 
 
@@ -76,13 +78,11 @@ class TargetSelection:
         seed_px: ``(u, v)`` of the seed pixel near the top of the nearest object.
         height: robust top height of the object above the support (m), or its negated depth without support.
         component: bool ``(H, W)`` mask of the object's above-support region (may include touching neighbours).
-        objects: bool ``(H, W)`` mask of every pixel above the support inside the workspace.
     """
 
     seed_px: tuple[int, int]
     height: float
     component: np.ndarray
-    objects: np.ndarray
 
 
 def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None,
@@ -182,43 +182,66 @@ def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowe
 
     Objects are connected components of pixels higher than ``min_height``; speckle is removed by a
     morphological opening and by ``min_object_area``. The component's height is a high percentile of its
-    heights, so single noisy pixels cannot win; the seed is its highest pixel of the innermost pixel of its top plateau.
+    heights, so single noisy pixels cannot win; the seed is the innermost pixel of its top plateau.
+    Components are found on an image subsampled by ``selection_stride`` (speed), then the chosen one is
+    traced at full resolution inside its bounding box.
     """
+    s = max(1, int(config.selection_stride))
+    hs, al = heights[::s, ::s], allowed[::s, ::s]
     with np.errstate(invalid="ignore"):
-        above = (heights > config.min_height) & allowed
-    above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        above = ((hs > config.min_height) & al).astype(np.uint8)
+    above = cv2.morphologyEx(above, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
     if n_lab <= 1:
         return None
-    valid_z = depth[depth > 0]
+    sub = depth[::8, ::8]
+    valid_z = sub[sub > 0]
     zref = float(np.median(valid_z)) if valid_z.size else 1.0
-    px_area = (zref / camera.fx) * (zref / camera.fy)
-    min_px = max(12, int(config.min_object_area / px_area))
+    px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
+    min_px = max(4, int(config.min_object_area / px_area))
     best_label, best_h = -1, -np.inf
-    for lab in range(1, n_lab):
-        if stats[lab, cv2.CC_STAT_AREA] < min_px:
+    for lab in np.nonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
+        if lab == 0:
             continue
         x, y, w, h = stats[lab, :4]
-        hv = heights[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+        hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
         hv = hv[np.isfinite(hv)]
         if hv.size < min_px:
             continue
         top = float(np.percentile(hv, config.top_percentile))
         if top > best_h:
-            best_label, best_h = lab, top
+            best_label, best_h = int(lab), top
     if best_label < 0:
         return None
-    comp = labels == best_label
     x, y, w, h = stats[best_label, :4]
+    cc = labels[y:y + h, x:x + w] == best_label
     # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
     # single highest pixel would often sit on a noisy edge, where no plane fits.
-    hc = np.nan_to_num(heights[y:y + h, x:x + w], nan=-np.inf)
-    cc = comp[y:y + h, x:x + w]
+    hc = np.nan_to_num(hs[y:y + h, x:x + w], nan=-np.inf)
     band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
     plateau = (cc & (hc >= best_h - band)).astype(np.uint8)
-    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) & cc.astype(np.uint8)
-    plateau = np.pad(plateau, 1)
-    dist = cv2.distanceTransform(plateau, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    k = max(3, 5 // s * 2 - 1)
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc.astype(np.uint8)
+    dist = cv2.distanceTransform(np.pad(plateau, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
     vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    return TargetSelection(seed_px=(int(x + ux), int(y + vy)), height=best_h, component=comp,
-                           objects=above.astype(bool))
+    u, v = int((x + ux) * s), int((y + vy) * s)
+    if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
+        win = depth[max(0, v - 2):v + 3, max(0, u - 2):u + 3]
+        if (win > 0).any():
+            dv, du = np.unravel_index(int(np.argmax(win > 0)), win.shape)
+            u, v = max(0, u - 2) + int(du), max(0, v - 2) + int(dv)
+    # Full-resolution component: the upsampled label grown by a pixel, cut by the full-resolution heights.
+    H, W = depth.shape
+    x0, y0 = max(0, x * s - s), max(0, y * s - s)
+    x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
+    up = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cu = np.repeat(np.repeat(cc.astype(np.uint8), s, axis=0), s, axis=1)
+    oy, ox = y * s - y0, x * s - x0
+    hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
+    up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
+    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).astype(bool)
+    with np.errstate(invalid="ignore"):
+        up &= (heights[y0:y1, x0:x1] > config.min_height) & allowed[y0:y1, x0:x1]
+    comp = np.zeros((H, W), dtype=bool)
+    comp[y0:y1, x0:x1] = up
+    return TargetSelection(seed_px=(u, v), height=best_h, component=comp)

@@ -58,53 +58,35 @@ class BeamCandidate:
     source: str
 
 
+def _exits(origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised :func:`ray_polygon_exit` for ``(P, 2)`` rays: distances ``(P,)`` (inf: none) and edges."""
+    a = contour.vertices
+    e = np.roll(a, -1, axis=0) - a  # (E, 2)
+    den = dirs[:, 0:1] * e[None, :, 1] - dirs[:, 1:2] * e[None, :, 0]  # (P, E)
+    w = a[None, :, :] - origins[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]) / den
+        s = (w[..., 0] * dirs[:, 1:2] - w[..., 1] * dirs[:, 0:1]) / den
+    facing = dirs @ contour.normals.T > 0
+    ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (s >= -1e-9) & (s <= 1 + 1e-9) & facing
+    if skip is not None:
+        ok[np.arange(len(skip)), skip] = False
+    t = np.where(ok, t, np.inf)
+    j = np.argmin(t, axis=1)
+    return t[np.arange(len(j)), j], j
+
+
 def ray_polygon_exit(origin: np.ndarray, direction: np.ndarray, contour: Contour,
                      skip: int | None = None) -> tuple[float, int] | None:
-    """Distance along a ray to the farthest-first exit through the polygon boundary.
+    """Distance along a ray to its first exit through the polygon boundary.
 
     Returns ``(t, edge_index)`` of the nearest crossing with ``t > 1e-6`` through an edge whose outward
     normal faces the ray (an exit), skipping edge ``skip``; ``None`` when the ray leaves nowhere.
     """
-    v = contour.vertices
-    a = v
-    b = np.roll(v, -1, axis=0)
-    e = b - a
-    den = direction[0] * e[:, 1] - direction[1] * e[:, 0]
-    w = a - origin
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / den
-        s = (w[:, 0] * direction[1] - w[:, 1] * direction[0]) / den
-    facing = contour.normals @ direction > 0
-    ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (s >= -1e-9) & (s <= 1 + 1e-9) & facing
-    if skip is not None:
-        ok[skip] = False
-    if not ok.any():
-        return None
-    i = int(np.argmin(np.where(ok, t, np.inf)))
-    return float(t[i]), i
-
-
-def _beam_from(origin: np.ndarray, inward: np.ndarray, contour: Contour, skip: int | None,
-               cos_max: float) -> BeamCandidate | None:
-    hit = ray_polygon_exit(origin, inward, contour, skip)
-    if hit is None:
-        return None
-    t, j = hit
-    nj = contour.normals[j]
-    cos_j = float(nj @ inward)
-    if cos_j < cos_max:
-        return None
-    # Close along the bisector of both edges' normals: the best antipodal line for slightly tapered sides.
-    if skip is not None:
-        d = nj - contour.normals[skip]
-        d = d / max(np.linalg.norm(d), 1e-12)
-        cos_i = float(-contour.normals[skip] @ d)
-        anti = min(cos_i, float(nj @ d))
-    else:
-        d, anti = inward, cos_j
-    g = origin + 0.5 * t * inward  # eq. (1): G = S + (c / 2) (cos delta, -sin delta) in pixels
-    return BeamCandidate(center=(float(g[0]), float(g[1])), direction=(float(d[0]), float(d[1])), width_px=t,
-                         antipodality=anti, source="edge" if skip is not None else "sweep")
+    t, j = _exits(np.asarray(origin, float)[None], np.asarray(direction, float)[None], contour,
+                  None if skip is None else np.array([skip]))
+    return None if not np.isfinite(t[0]) else (float(t[0]), int(j[0]))
 
 
 def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
@@ -116,37 +98,50 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     """
     cos_max = math.cos(math.radians(config.antipodal_deg))
     v = contour.vertices
+    nrm = contour.normals
+    n_e = len(v)
+    fr = np.asarray(config.fractions, dtype=np.float64)
+    long_edge = contour.lengths >= config.min_edge_px
+    # Placements: every fraction on long edges, the centre on short ones.
+    ei = np.concatenate([np.repeat(np.nonzero(long_edge)[0], len(fr)), np.nonzero(~long_edge)[0]])
+    fi = np.concatenate([np.tile(fr, int(long_edge.sum())), np.full(int((~long_edge).sum()), 0.5)])
+    b = np.roll(v, -1, axis=0)
+    inward = -nrm[ei]
+    origins = v[ei] + fi[:, None] * (b[ei] - v[ei]) + 1e-3 * inward
+    t, j = _exits(origins, inward, contour, ei)
     out: list[BeamCandidate] = []
     missed: list[tuple[tuple[float, float], float]] = []
-    for i in range(len(v)):
-        a, b = v[i], v[(i + 1) % len(v)]
-        fr = config.fractions if contour.lengths[i] >= config.min_edge_px else (0.5,)
-        inward = -contour.normals[i]
-        for f in fr:
-            s = a + f * (b - a) + 1e-3 * inward
-            c = _beam_from(s, inward, contour, i, cos_max)
-            if c is None:
-                missed.append(((float(s[0]), float(s[1])), math.atan2(inward[1], inward[0])))
-            else:
-                out.append(c)
-    if config.sweep_directions > 0:
+    hit = np.isfinite(t)
+    cos_j = np.where(hit, np.einsum("ij,ij->i", nrm[j], inward), -1.0)
+    good = hit & (cos_j >= cos_max)
+    # Close along the bisector of both edges' normals: the best antipodal line for slightly tapered sides.
+    d = nrm[j] - nrm[ei]
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    anti = np.minimum(np.einsum("ij,ij->i", -nrm[ei], d), np.einsum("ij,ij->i", nrm[j], d))
+    g = origins + 0.5 * t[:, None] * inward  # eq. (1): G = S + (c / 2) (cos delta, -sin delta), in pixels
+    for k in np.nonzero(good)[0]:
+        out.append(BeamCandidate(center=(float(g[k, 0]), float(g[k, 1])), direction=(float(d[k, 0]), float(d[k, 1])),
+                                 width_px=float(t[k]), antipodality=float(anti[k]), source="edge"))
+    for k in np.nonzero(~good)[0]:
+        missed.append(((float(origins[k, 0]), float(origins[k, 1])), math.atan2(inward[k, 1], inward[k, 0])))
+    if config.sweep_directions > 0 and n_e >= 3:
         centroid = v.mean(axis=0)
-        for k in range(config.sweep_directions):
-            ang = math.pi * k / config.sweep_directions
-            d = np.array([math.cos(ang), math.sin(ang)])
-            fwd = ray_polygon_exit(centroid, d, contour)
-            back = ray_polygon_exit(centroid, -d, contour)
-            if fwd is None or back is None:
+        ang = np.pi * np.arange(config.sweep_directions) / config.sweep_directions
+        dd = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        org = np.repeat(centroid[None], len(dd), axis=0)
+        t1, j1 = _exits(org, dd, contour)
+        t2, j2 = _exits(org, -dd, contour)
+        ok = np.isfinite(t1) & np.isfinite(t2)
+        a2 = np.minimum(np.einsum("ij,ij->i", nrm[j1], dd), np.einsum("ij,ij->i", -nrm[j2], dd))
+        for k in range(len(dd)):
+            if not ok[k]:
                 continue
-            t1, j1 = fwd
-            t2, j2 = back
-            anti = min(float(contour.normals[j1] @ d), float(-contour.normals[j2] @ d))
-            if anti < cos_max:
-                missed.append(((float(centroid[0]), float(centroid[1])), ang))
+            if a2[k] < cos_max:
+                missed.append(((float(centroid[0]), float(centroid[1])), float(ang[k])))
                 continue
-            g = centroid + 0.5 * (t1 - t2) * d
-            out.append(BeamCandidate(center=(float(g[0]), float(g[1])), direction=(float(d[0]), float(d[1])),
-                                     width_px=t1 + t2, antipodality=anti, source="sweep"))
+            gk = centroid + 0.5 * (t1[k] - t2[k]) * dd[k]
+            out.append(BeamCandidate(center=(float(gk[0]), float(gk[1])), direction=(float(dd[k, 0]), float(dd[k, 1])),
+                                     width_px=float(t1[k] + t2[k]), antipodality=float(a2[k]), source="sweep"))
     return _dedupe(out, config), missed
 
 
