@@ -217,7 +217,8 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     realignment = None
     if not top and cfg.realign_on_failure:
         t7 = time.perf_counter()
-        realignment = _realign_plane(z, cam, (u, v), cfg.planes)
+        realignment = _realign_target(z, cam, (u, v), sel.component, surf.mask if surf is not None else None,
+                                      cfg.planes)
         timing["realign"] = (time.perf_counter() - t7) * 1e3
     if f < 1.0:
         top = _scale_grasp_pixels(top, f)
@@ -246,7 +247,35 @@ def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     sel = select_target(z, camera, height_map(z, camera, plane), allowed, cfg.target)
     if sel is None:
         return None
-    return _realign_plane(z, camera, sel.seed_px, cfg.planes)
+    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface)
+    return _realign_target(z, camera, sel.seed_px, sel.component, surf.mask if surf is not None else None,
+                           cfg.planes)
+
+
+def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
+                    surface: np.ndarray | None, planes: PlaneConfig) -> Realignment | None:
+    """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
+
+    Beyond the paper: when the seed lies inside a large flat top whose window sees no neighbouring face,
+    the planes are searched again around points just inside the top's boundary (the middles of its
+    longest edges), where the neighbouring faces meet it; the realignment with most inliers wins.
+    """
+    best = _realign_plane(z, cam, seed, planes, surface_mask=component)
+    if best is not None or surface is None:
+        return best
+    contour = extract_contour(surface)
+    if contour is None:
+        return None
+    inset = 0.5 * planes.window_px * cam.width / planes.reference_width
+    found = []
+    for i in np.argsort(-contour.lengths)[:4]:
+        p = contour.midpoints[i] - inset * contour.normals[i]
+        pu, pv = round(float(p[0])), round(float(p[1]))
+        if 0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]:
+            r = _realign_plane(z, cam, (pu, pv), planes, surface_mask=component)
+            if r is not None:
+                found.append(r)
+    return max(found, key=lambda r: r.plane.inliers) if found else None
 
 
 View = Callable[[np.ndarray], np.ndarray]
