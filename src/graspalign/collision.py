@@ -43,15 +43,19 @@ class CollisionConfig:
         floor_margin: fingertips stay at least this far above the support plane (m).
         min_gap: smallest free gap between pad and object per side when approaching (m).
         max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
+        max_approach_tilt_deg: largest angle between the approach axis and the optical axis. The depth image
+            shows the approach corridor only when the camera looks along it; a steeper surface is left to
+            the realignment, which turns the camera to face it (paper 3.2).
     """
 
     step: float = 0.001
     lanes: int = 5
     levels: int = 4
     occupancy_tol: float = 0.004
-    floor_margin: float = 0.004
+    floor_margin: float = 0.003
     min_gap: float = 0.004
     max_center_shift: float = 0.02
+    max_approach_tilt_deg: float = 30.0
 
 
 # Documented score: weighted mean of terms in [0, 1].
@@ -100,6 +104,8 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
         return [], []
     n = top_normal / np.linalg.norm(top_normal)
     a = -n  # approach: from the gripper into the scene
+    if a[2] < math.cos(math.radians(config.max_approach_tilt_deg)):
+        return [], [Rejection(c.center, _ang(c), "too_tilted") for c in cands]
     cen_px = np.array([c.center for c in cands], dtype=np.float64)
     dir_px = np.array([c.direction for c in cands], dtype=np.float64)
     g0 = _lift(camera, cen_px, n, top_point)  # (C, 3) on the top plane
@@ -107,9 +113,14 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     cl = g1 - g0
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
     jaw = np.cross(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
-    half = gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006
+    palm_c, palm_j = gripper.palm_size
+    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0)
     s = np.arange(-half, half + 1e-9, config.step)  # (S,)
-    lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)  # (J,)
+    pad_lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
+    # Extra lanes under the palm, which is wider than the pads along the jaw axis.
+    extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
+    lanes = np.concatenate([pad_lanes, extra, -extra])  # (J,)
+    n_pad = len(pad_lanes)
     if support_height_of is not None:
         h_top = support_height_of(g0)  # (C,)
     else:
@@ -130,9 +141,12 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     t = np.where(z > 0, t, -np.inf)
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
-    prof_lane = t[..., 0]  # (C, S, J)
+    prof_lane = t[:, :, :n_pad, 0]  # (C, S, J)
     prof = prof_lane.max(axis=2)  # (C, S)
-    prof_col = t.max(axis=(2, 3))  # (C, S)
+    prof_col = t[:, :, :n_pad].max(axis=(2, 3))  # (C, S)
+    # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
+    palm_in = np.abs(s) <= palm_c / 2.0
+    palm_top = np.where(palm_in[None], t[..., 0].max(axis=2), -np.inf).max(axis=1)  # (C,)
     i0 = len(s) // 2
     grasps: list[Grasp] = []
     rejections: list[Rejection] = []
@@ -144,6 +158,9 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
         reason = "too_shallow"
         for d in np.linspace(d_max[ci], gripper.min_depth, config.levels):
             level = -d + config.occupancy_tol
+            if palm_top[ci] > -d + gripper.finger_length - config.occupancy_tol:
+                reason = "collision"  # the palm would hit something standing above the target
+                continue
             occ = prof[ci] > level
             if not occ[i0 - 1:i0 + 2].any():
                 reason = "no_antipodal"  # nothing under the beam centre at this level

@@ -35,7 +35,7 @@ class Gripper:
     finger_width: float = 0.022
     finger_thickness: float = 0.012
     finger_depth: float = 0.040
-    min_depth: float = 0.008
+    min_depth: float = 0.005
     clearance: float = 0.016
     max_force: float = 60.0
     name: str = "robotiq-2f85"
@@ -56,6 +56,16 @@ class Gripper:
             raise InputError(
                 f"gripper min_depth {self.min_depth} must be smaller than finger_depth {self.finger_depth}"
             )
+
+    @property
+    def finger_length(self) -> float:
+        """Fingertip to palm underside (m): the usable depth plus a 10 mm margin."""
+        return self.finger_depth + 0.010
+
+    @property
+    def palm_size(self) -> tuple[float, float]:
+        """Palm footprint (m) along the closing axis and the jaw axis: it spans the fully open fingers."""
+        return (self.max_opening + 2.0 * self.finger_thickness + 0.010, max(self.finger_width + 0.020, 0.040))
 
     def to_dict(self) -> dict[str, float | str]:
         return asdict(self)

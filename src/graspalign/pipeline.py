@@ -26,7 +26,17 @@ from .surface import SurfaceConfig, segment_surface
 from .target import TargetConfig, fit_support_plane, height_map, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
 
-__all__ = ["DetectConfig", "LoopResult", "View", "centre_pose", "detect", "grasp_loop", "prepare_depth", "realign"]
+__all__ = [
+    "DetectConfig",
+    "LoopResult",
+    "View",
+    "centre_pose",
+    "detect",
+    "grasp_loop",
+    "prepare_depth",
+    "realign",
+    "realign_detection",
+]
 
 
 @dataclass(frozen=True)
@@ -233,23 +243,51 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
                      surface_mask, support_n, timing)
 
 
+def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None = None,
+                      mask: np.ndarray | None = None, config: DetectConfig | None = None) -> Detection:
+    """The end tool realignment (paper 3.2) as a :class:`Detection` without grasps: target + realignment.
+
+    Selects the target exactly like :func:`detect`, then fits planes around its z_min point whether or
+    not a grasp would exist; ``realignment`` is ``None`` only when no valid plane exists.
+    """
+    cfg = config or DetectConfig()
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    z = _fill_holes(prepare_depth(depth, camera), cfg.fill_holes_px)
+    allowed = workspace_mask(z.shape, roi, mask)
+    t1 = time.perf_counter()
+    timing["prepare"] = (t1 - t0) * 1e3
+    plane = fit_support_plane(z, camera, allowed, cfg.target)
+    sel = select_target(z, camera, height_map(z, camera, plane), allowed, cfg.target)
+    t2 = time.perf_counter()
+    timing["target"] = (t2 - t1) * 1e3
+    support_n = None if plane is None else plane.normal
+    if sel is None:
+        timing["total"] = (time.perf_counter() - t0) * 1e3
+        return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
+    u, v = sel.seed_px
+    point = camera.backproject_pixels(u, v, z[v, u])
+    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface)
+    height = float(plane.height(point)) if plane is not None else float("nan")
+    target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
+    t3 = time.perf_counter()
+    timing["surface"] = (t3 - t2) * 1e3
+    realignment = _realign_target(z, camera, (u, v), sel.component, surf.mask if surf is not None else None,
+                                  cfg.planes)
+    timing["realign"] = (time.perf_counter() - t3) * 1e3
+    timing["total"] = (time.perf_counter() - t0) * 1e3
+    return Detection(camera.width, camera.height, target, (), realignment,
+                     surface_mask=None if surf is None else surf.mask, support_normal=support_n, timing_ms=timing)
+
+
 def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
             roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None,
             config: DetectConfig | None = None) -> Realignment | None:
     """The end tool realignment of paper 3.2 for the nearest object of a depth image, or ``None``.
 
-    Selects the target exactly like :func:`detect`, then fits planes around its z_min point.
+    ``gripper`` is accepted for symmetry with :func:`detect` (planes do not depend on it).
     """
-    cfg = config or DetectConfig()
-    z = _fill_holes(prepare_depth(depth, camera), cfg.fill_holes_px)
-    allowed = workspace_mask(z.shape, roi, mask)
-    plane = fit_support_plane(z, camera, allowed, cfg.target)
-    sel = select_target(z, camera, height_map(z, camera, plane), allowed, cfg.target)
-    if sel is None:
-        return None
-    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface)
-    return _realign_target(z, camera, sel.seed_px, sel.component, surf.mask if surf is not None else None,
-                           cfg.planes)
+    return realign_detection(depth, camera, roi, mask, config).realignment
 
 
 def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
@@ -349,6 +387,12 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
         det = look(pose)
         k += 1
     if det.best is None:
+        # The closer, centred or realigned views usually see better; when they find nothing, an earlier
+        # view's grasp still stands (the scene has not changed), the most recent one first.
+        for p, d in reversed(views[:-1]):
+            if d.best is not None:
+                g = _grasp_in(d.best, p)
+                return LoopResult(g, g.pose(), tuple(views), k)
         return LoopResult(None, None, tuple(views), k)
     g = _grasp_in(det.best, pose)
     return LoopResult(g, g.pose(), tuple(views), k)

@@ -47,7 +47,7 @@ class TargetConfig:
     support_iterations: int = 128
     support_stride: int = 6
     min_support_fraction: float = 0.2
-    min_height: float = 0.010
+    min_height: float = 0.006
     min_object_area: float = 2.0e-4
     top_percentile: float = 95.0
     plateau_band: float = 0.005

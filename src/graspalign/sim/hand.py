@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 # --- geometry and mass -------------------------------------------------------------------------------
-FINGER_MARGIN = 0.010  # finger length beyond finger_depth before the palm (m)
+FINGER_MARGIN = 0.010  # finger length beyond finger_depth before the palm (m): Gripper.finger_length
 PALM_HEIGHT = 0.050  # along the approach axis (m)
 PALM_MASS = 0.70  # kg; with two 0.10 kg fingers the hand weighs 0.9 kg like a Robotiq 2F-85
 FINGER_MASS = 0.10  # kg
@@ -107,7 +107,7 @@ def add_hand(spec: mujoco.MjSpec, gripper: Gripper, name: str = "hand") -> None:
         raise InputError(f"gripper must be a Gripper, got {type(gripper).__name__}")
     if not name or not isinstance(name, str):
         raise InputError("hand name must be a non-empty string")
-    length = gripper.finger_depth + FINGER_MARGIN
+    length = gripper.finger_length
     q_max = gripper.max_opening / 2.0
     t, w = gripper.finger_thickness, gripper.finger_width
     box = mujoco.mjtGeom.mjGEOM_BOX
@@ -119,7 +119,7 @@ def add_hand(spec: mujoco.MjSpec, gripper: Gripper, name: str = "hand") -> None:
     hand.add_geom(
         name=f"{name}_palm",
         type=box,
-        size=[q_max + t + 0.005, max(w / 2.0 + 0.01, 0.02), PALM_HEIGHT / 2.0],
+        size=[gripper.palm_size[0] / 2.0, gripper.palm_size[1] / 2.0, PALM_HEIGHT / 2.0],
         pos=[0.0, 0.0, -length - PALM_HEIGHT / 2.0],
         mass=PALM_MASS,
         group=GROUP_HAND,

@@ -24,6 +24,7 @@ from ..pipeline import DetectConfig, LoopResult, grasp_loop
 from . import hand as hand_mod
 from . import scenes
 from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
+from .physics import GROUP_HAND
 
 __all__ = ["Attempt", "RunConfig", "run_scene", "workspace_polygon"]
 
@@ -107,7 +108,7 @@ def _hit_body(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, di
     """Body id hit first by a ray (hand hidden), or -1."""
     geomid = np.array([-1], dtype=np.int32)
     groups = np.ones(6, np.uint8)
-    groups[scenes.GROUP_HAND] = 0
+    groups[GROUP_HAND] = 0
     d = mujoco.mj_ray(model, data, origin, direction / np.linalg.norm(direction), groups, 1, -1, geomid)
     if d < 0 or geomid[0] < 0:
         return -1
@@ -135,6 +136,7 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     model, data = scene.model, scene.data
     handles = hand_mod.hand_handles(model)
     sensor = DepthSensor(model, camera, backend=cfg.backend, noise=cfg.noise)
+    backend = sensor.backend
     body_to_instance = {b: inst for inst, b in scene.object_bodies.items()}
     key_of = {p.instance: p.key for p in scene.placements}
     poly, rim = workspace_polygon(cfg.setup)
@@ -220,5 +222,5 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     if attempts:
         attempts[0].record["timing_s"]["scene_build"] = round(build_s, 4)
     for a in attempts:
-        a.record["render_backend"] = sensor.backend
+        a.record["render_backend"] = backend
     return attempts
