@@ -63,9 +63,9 @@ score_weights: dict[str, float] = {
     "antipodality": 0.25,  # the contour edges' normals agree with the closing line
     "centring": 0.15,      # the closing line passes near the surface centroid (less torque)
     "contact": 0.20,       # fraction of the pad width touching the object on both sides
-    "depth": 0.15,         # grasp depth / deepest possible depth
+    "depth": 0.10,         # grasp depth / deepest possible depth
     "clearance": 0.10,     # free gap beyond the pads / the preferred gap
-    "width_margin": 0.15,  # 1 - width / max_opening: prefers the narrow side of an object
+    "width_margin": 0.20,  # 1 - width / max_opening: prefers the narrow side of an object
 }
 
 
@@ -127,7 +127,11 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
         h_top = np.full(len(cands), np.inf)
     d_max = np.minimum(gripper.finger_depth, h_top - config.floor_margin)
     # Sample points (C, S, J, K): along the closing line, across the pads, at the top and at depth d_max.
-    ks = np.stack([np.zeros(len(cands)), np.maximum(d_max, 0.0)], axis=1)  # (C, 2)
+    # Descent levels: the top, then every grasp depth tried (each level's fingertip projection is sampled
+    # at its own depth, so space occluded only deeper down does not block a shallower pinch).
+    fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
+    depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    ks = np.concatenate([np.zeros((len(cands), 1)), depths], axis=1)  # (C, 1 + L)
     q = (g0[:, None, None, None, :] + s[None, :, None, None, None] * cl[:, None, None, None, :]
          + lanes[None, None, :, None, None] * jaw[:, None, None, None, :]
          + ks[:, None, None, :, None] * a[None, None, None, None, :])
@@ -143,7 +147,10 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
     prof_lane = t[:, :, :n_pad, 0]  # (C, S, J)
     prof = prof_lane.max(axis=2)  # (C, S)
-    prof_col = t[:, :, :n_pad].max(axis=(2, 3))  # (C, S)
+    # Where along the closing axis the camera actually sees each sample's surface point: on a side wall
+    # visible to an off-axis camera, the contact lies at the wall, not where the ray crosses the top plane.
+    s_seen = np.where(z[:, :, :n_pad, 0] > 0, np.einsum("csjk,ck->csj", pts[:, :, :n_pad, 0] - g0[:, None, None],
+                                                        cl), np.nan)
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
     palm_in = np.abs(s) <= palm_c / 2.0
     palm_top = np.where(palm_in[None], t[..., 0].max(axis=2), -np.inf).max(axis=1)  # (C,)
@@ -156,7 +163,9 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
             rejections.append(Rejection(cand.center, _ang(cand), "too_shallow"))
             continue
         reason = "too_shallow"
-        for d in np.linspace(d_max[ci], gripper.min_depth, config.levels):
+        for li in range(config.levels):
+            d = float(depths[ci, li])
+            prof_col = t[ci, :, :n_pad][:, :, [0, 1 + li]].max(axis=(1, 2))  # (S,) top and this fingertip
             level = -d + config.occupancy_tol
             if palm_top[ci] > -d + gripper.finger_length - config.occupancy_tol:
                 reason = "collision"  # the palm would hit something standing above the target
@@ -171,6 +180,14 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
                 reason = "too_wide"
                 continue
             sp, sm = s[jp] - config.step / 2.0, s[jm] + config.step / 2.0
+            # Contacts at the outermost seen material of the occupied run (see s_seen above).
+            lane_occ_ = prof_lane[ci] > level
+            seen_p = np.where(lane_occ_[i0:jp], s_seen[ci, i0:jp], np.nan)
+            seen_m = np.where(lane_occ_[jm + 1:i0 + 1], s_seen[ci, jm + 1:i0 + 1], np.nan)
+            if np.isfinite(seen_p).any():
+                sp = min(sp, float(np.nanmax(seen_p)))
+            if np.isfinite(seen_m).any():
+                sm = max(sm, float(np.nanmin(seen_m)))
             width = sp - sm
             if width + 2 * config.min_gap > gripper.max_opening:
                 reason = "too_wide"
@@ -186,7 +203,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
                 lo_m, hi_m = sm - gap - gripper.finger_thickness, sm - gap
                 in_p = (s >= lo_p) & (s <= hi_p)
                 in_m = (s >= lo_m) & (s <= hi_m)
-                if not (prof_col[ci][in_p] > -d).any() and not (prof_col[ci][in_m] > -d).any():
+                if not (prof_col[in_p] > -d).any() and not (prof_col[in_m] > -d).any():
                     ok_gap = gap
                     break
             if ok_gap is None:

@@ -28,7 +28,7 @@ class ContourConfig:
     """
 
     epsilon_px: float = 1.5
-    epsilon_rel: float = 0.008
+    epsilon_rel: float = 0.02
     smooth_px: int = 1
 
 

@@ -1,0 +1,98 @@
+"""The closed loop ``grasp_loop`` over a ray-cast ``view(pose)``.
+
+``pose`` is the camera pose in the initial camera frame, so the view renders from
+``T_world_cam = T_world_cam0 @ pose``; results expressed in the initial camera frame map to the world
+with ``T_world_cam0``. Ground truth: the box the test places.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from graspalign.pipeline import grasp_loop
+from graspalign.synthetic import Box, DepthNoise, Scene, render, to_camera, to_world, top_down_pose
+
+T0 = top_down_pose(0.65)
+DOWN = np.array([0.0, 0.0, -1.0])
+BOXES = [Box.on_table((0.06, 0.04, 0.05), x=0.08, y=-0.05, yaw_deg=25.0),
+         Box.on_table((0.07, 0.035, 0.04), x=-0.06, y=0.07, yaw_deg=70.0)]
+
+
+def make_view(scene: Scene, camera, seed: int, calls: list[np.ndarray] | None = None):
+    """``view(pose) -> depth`` rendering from ``T0 @ pose`` with Kinect noise of a fixed seed."""
+
+    def view(pose: np.ndarray) -> np.ndarray:
+        if calls is not None:
+            calls.append(np.array(pose, copy=True))
+        return render(scene, camera, T0 @ pose, noise=DepthNoise(), rng=np.random.default_rng(seed)).depth
+
+    return view
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("box", BOXES, ids=["60x40x50", "70x35x40"])
+def test_loop_grasps_box_in_the_centred_view_without_reorientation(box, seed, kinect, gripper, world_grasp,
+                                                                   angle, grasp_conventions):
+    calls: list[np.ndarray] = []
+    res = grasp_loop(make_view(Scene((box,)), kinect, seed, calls), kinect, gripper)
+    assert res.reorientations == 0
+    assert len(res.views) == 2 and len(calls) == 2
+    for (pose, _), called in zip(res.views, calls, strict=True):
+        np.testing.assert_array_equal(pose, called)
+    (p0, d0), (p1, d1) = res.views
+    np.testing.assert_allclose(p0, np.eye(4))
+    # Centring (Fig. 1b): same orientation, the first view's target point on the new optical axis.
+    np.testing.assert_allclose(p1[:3, :3], np.eye(3), atol=1e-12)
+    q = to_camera(to_world(d0.target.point, T0), T0 @ p1)
+    assert np.hypot(q[0], q[1]) < 1e-9 and q[2] == pytest.approx(d0.target.point[2], abs=1e-9)
+    assert d1.best is not None
+    # The loop's grasp is the centred view's best grasp, expressed in the initial camera frame.
+    g = res.grasp
+    assert g is not None
+    grasp_conventions(g, gripper)
+    np.testing.assert_allclose(res.grasp_pose, g.pose(), atol=1e-12)
+    np.testing.assert_allclose(to_world(g.position, T0), to_world(d1.best.position, T0 @ p1), atol=1e-9)
+    # Against the box.
+    wg = world_grasp(g, T0)
+    short = box.R[:, int(np.argmin(box.size[:2]))]
+    assert g.width == pytest.approx(min(box.size[:2]), abs=0.006)
+    assert angle(wg.closing, short, undirected=True) <= 6.0
+    assert np.linalg.norm(wg.position[:2] - box.c[:2]) <= 0.005
+    assert angle(wg.approach, DOWN) <= 5.0
+    assert wg.position[2] == pytest.approx(box.size[2] - g.depth, abs=0.002)
+    np.testing.assert_allclose(np.linalg.norm(wg.contacts - wg.position, axis=1), g.width / 2, atol=1e-6)
+
+
+def test_loop_without_centring_takes_one_view(kinect, gripper, world_grasp):
+    box = BOXES[0]
+    res = grasp_loop(make_view(Scene((box,)), kinect, 0), kinect, gripper, centre=False)
+    assert len(res.views) == 1 and res.reorientations == 0
+    np.testing.assert_allclose(res.views[0][0], np.eye(4))
+    assert res.grasp is not None
+    assert np.linalg.norm(world_grasp(res.grasp, T0).position[:2] - box.c[:2]) <= 0.005
+
+
+def test_loop_on_empty_table_returns_no_grasp(kinect, gripper):
+    res = grasp_loop(make_view(Scene(()), kinect, 0), kinect, gripper)
+    assert res.grasp is None and res.grasp_pose is None
+    assert len(res.views) == 1 and res.views[0][1].target is None
+
+
+def _json_without_timing(det) -> dict:
+    d = json.loads(det.to_json())
+    d.pop("timing_ms")  # wall-clock milliseconds, the only field allowed to differ between runs
+    return d
+
+
+def test_loop_is_deterministic(kinect, gripper):
+    scene = Scene((BOXES[1],))
+    a = grasp_loop(make_view(scene, kinect, 3), kinect, gripper)
+    b = grasp_loop(make_view(scene, kinect, 3), kinect, gripper)
+    assert len(a.views) == len(b.views)
+    for (pa, da), (pb, db) in zip(a.views, b.views, strict=True):
+        np.testing.assert_array_equal(pa, pb)
+        assert _json_without_timing(da) == _json_without_timing(db)
+    np.testing.assert_array_equal(a.grasp_pose, b.grasp_pose)

@@ -1,0 +1,117 @@
+"""Target selection (paper 3, Fig. 1b): the support plane, the nearest object, the workspace ROI/mask.
+
+"Which object" is checked with the renderer's ground-truth labels at the target pixel (index into the
+scene's shapes, -1 = table); planes against the world z axis seen from the camera pose the test sets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspalign.pipeline import detect
+from graspalign.synthetic import Box, Cylinder, to_camera, top_down_pose
+
+REAL_TILT_DEG = 12.7  # the gqcnn primesense frames look 12.7 deg off vertical
+
+
+def target_label(det, rendering) -> int:
+    assert det.target is not None, "no target selected"
+    u, v = det.target.pixel
+    return int(rendering.labels[v, u])
+
+
+def table_normal_in_camera(T_world_cam: np.ndarray) -> np.ndarray:
+    """World +z (up, towards a camera above the table) in the camera optical frame, ``(3,)``."""
+    return np.asarray(T_world_cam)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("tilt", [0.0, REAL_TILT_DEG])
+def test_empty_table_gives_no_target_and_no_grasp(tilt, seed, render_scene, kinect, gripper):
+    r = render_scene([], pose=top_down_pose(0.65, tilt_deg=tilt), seed=seed)
+    det = detect(r.depth, kinect, gripper)
+    assert det.target is None
+    assert det.grasps == ()
+    assert det.realignment is None
+
+
+@pytest.mark.parametrize("tilt", [0.0, REAL_TILT_DEG, 25.0])
+def test_support_normal_is_the_table_normal(tilt, render_scene, kinect, gripper, angle):
+    T = top_down_pose(0.65, tilt_deg=tilt)
+    r = render_scene([Box.on_table((0.06, 0.04, 0.05))], pose=T, seed=3)
+    det = detect(r.depth, kinect, gripper)
+    assert det.support_normal is not None
+    assert angle(det.support_normal, table_normal_in_camera(T)) < 0.5
+
+
+@pytest.mark.parametrize("far", [(0.15, 0.08), (-0.14, -0.10), (0.0, 0.13)])
+def test_taller_object_wins_even_when_farther_from_the_image_centre(far, render_scene, kinect, gripper,
+                                                                    world_grasp):
+    """A 120 mm high, 12 mm radius cylinder off to the side and a low 100 x 80 x 30 mm box in the middle:
+    the target is the cylinder, and so is the grasp."""
+    cyl = Cylinder.upright(0.012, 0.12, *far)
+    low = Box.on_table((0.10, 0.08, 0.03))
+    r = render_scene([low, cyl], seed=1)
+    det = detect(r.depth, kinect, gripper)
+    assert target_label(det, r) == 1
+    assert det.target.height == pytest.approx(0.12, abs=0.005)
+    assert det.best is not None
+    assert np.linalg.norm(world_grasp(det.best, r.T_world_cam).position[:2] - cyl.c[:2]) < 0.005
+
+
+@pytest.mark.parametrize("height", [0.02, 0.04])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tilted_table_near_edge_closer_than_object_does_not_become_target(height, seed, render_scene, kinect,
+                                                                          gripper, world_grasp):
+    """Camera tilted 12.7 deg: the table's near image edge is closer to the camera than the top of a
+    low box in the middle. The raw z_min is the table; the target must still be the box."""
+    T = top_down_pose(0.65, tilt_deg=REAL_TILT_DEG)
+    box = Box.on_table((0.06, 0.04, height))
+    r = render_scene([box], pose=T, seed=seed)
+    table_min = r.exact_depth[r.labels == -1].min()
+    assert table_min < r.exact_depth[r.labels == 0].min(), "scene must put the table edge nearest"
+    det = detect(r.depth, kinect, gripper)
+    assert target_label(det, r) == 0
+    assert det.target.height == pytest.approx(height, abs=0.004)
+    assert det.best is not None
+    wg = world_grasp(det.best, T)
+    assert np.linalg.norm(wg.position[:2] - box.c[:2]) < 0.005
+    assert 0.0 <= wg.position[2] < height
+
+
+TWO = [Box.on_table((0.05, 0.04, 0.03), x=-0.10), Box.on_table((0.05, 0.04, 0.06), x=0.10)]  # low, high
+
+
+def _pixel_of(point_world: np.ndarray, kinect, T: np.ndarray) -> np.ndarray:
+    return kinect.project(to_camera(point_world, T))
+
+
+def test_without_workspace_the_higher_of_two_boxes_is_the_target(render_scene, kinect, gripper):
+    r = render_scene(TWO, seed=0)
+    assert target_label(detect(r.depth, kinect, gripper), r) == 1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_roi_around_the_lower_box_makes_it_the_target(seed, render_scene, kinect, gripper, world_grasp):
+    r = render_scene(TWO, seed=seed)
+    u, v = np.rint(_pixel_of(np.array([-0.10, 0.0, 0.03]), kinect, r.T_world_cam)).astype(int)
+    roi = (u - 60, v - 60, u + 60, v + 60)
+    det = detect(r.depth, kinect, gripper, roi=roi)
+    assert target_label(det, r) == 0
+    assert det.best is not None
+    assert np.linalg.norm(world_grasp(det.best, r.T_world_cam).position[:2] - TWO[0].c[:2]) < 0.005
+    x0, y0, x1, y1 = roi
+    assert x0 <= det.best.pixel[0] < x1 and y0 <= det.best.pixel[1] < y1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mask_excluding_the_higher_box_makes_the_lower_one_the_target(seed, render_scene, kinect, gripper):
+    r = render_scene(TWO, seed=seed)
+    mask = np.zeros((kinect.height, kinect.width), dtype=np.uint8)
+    mask[:, : kinect.width // 2] = 255  # the left half holds the lower box (world -x is image left)
+    assert r.labels[mask > 0].max() == 0
+    det = detect(r.depth, kinect, gripper, mask=mask)
+    assert target_label(det, r) == 0
+    assert det.best is not None
+    assert r.labels[round(det.best.pixel[1]), round(det.best.pixel[0])] == 0
