@@ -110,8 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
                 description="Model-free parallel-jaw grasp detection from depth images, with RANSAC "
                             "plane-based camera realignment (Vogt et al., CIRP ICME 2022).")
     p.add_argument("--version", action="version", version=f"graspalign {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{detect,realign,demo}",
-                           parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", required=True,
+                           metavar="{detect,realign,demo,evaluate,evaluate-report}", parser_class=_Parser)
 
     common = _Parser(add_help=False)
     common.add_argument("depth", nargs="+", metavar="DEPTH",
@@ -150,6 +150,11 @@ def build_parser() -> argparse.ArgumentParser:
                                       "detect on each and on the real PrimeSense frames when present, write "
                                       "JSON + overlay PNG per scene and print a table.")
     demo.add_argument("--out", metavar="DIR", default="out", help="output directory (default: out)")
+    demo.add_argument("--no-sim", action="store_true", help="skip the simulated setup-2 run")
+    from .evaluation.cli import add_evaluate_parser, add_evaluate_report_parser  # light: no mujoco import
+
+    add_evaluate_parser(sub)
+    add_evaluate_report_parser(sub)
     return p
 
 
@@ -465,6 +470,15 @@ def run_demo(out: str | Path = "out", *, seed: int = DEMO_SEED, real: bool = Tru
     return 2 if failed else 0
 
 
+def _demo_sim(out: str) -> int:
+    """The simulated part of the demo: one setup-2 evaluation (objects a-f, 2 runs) with report and plots."""
+    from .evaluation.cli import main as evaluate_main
+
+    dest = str(Path(out) / "sim-setup2")
+    print(f"\nSimulated evaluation, setup 2 (objects a-f, 2 runs) -> {dest}", file=sys.stderr)
+    return evaluate_main(["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0", "--out", dest])
+
+
 # ---------------------------------------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``graspalign`` console script; returns the exit code (0 ok, 2 bad input)."""
@@ -475,7 +489,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
         if args.command == "demo":
-            return run_demo(args.out)
+            rc = run_demo(args.out)
+            if not args.no_sim:
+                rc = max(rc, _demo_sim(args.out))
+            return rc
+        if args.command == "evaluate":
+            from .evaluation.cli import run_evaluate
+
+            return run_evaluate(args)
+        if args.command == "evaluate-report":
+            from .evaluation.cli import run_evaluate_report
+
+            return run_evaluate_report(args)
         return _run_files(args)
     except KeyboardInterrupt:
         print("graspalign: interrupted", file=sys.stderr)

@@ -1,0 +1,228 @@
+"""The ``graspalign evaluate`` and ``graspalign evaluate-report`` subcommands.
+
+``graspalign.cli`` adds them with :func:`add_evaluate_parser` / :func:`add_evaluate_report_parser` and calls
+``args.handler(args)``; ``python -m graspalign.evaluation.cli evaluate ...`` runs them stand-alone.
+Exit codes: 0 done, 1 done but some trials ended in harness errors, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+__all__ = ["add_evaluate_parser", "add_evaluate_report_parser", "main", "run_evaluate", "run_evaluate_report"]
+
+_EVAL_EPILOG = """examples:
+  graspalign evaluate --setup 1 --objects a-f --trials 10 --out results/s1-af
+  graspalign evaluate --setup 3 --objects a-f --trials 10 --workers 2 --out results/s3-af
+  graspalign evaluate --setup 1 --objects g-l --trials 10 --out results/s1-gl --resume
+  graspalign evaluate --setup 2 --objects a-f --trials 10 --backend ray --ray-address auto --out results/s2-af
+  graspalign evaluate-report results/s1-af results/s2-af results/s3-af results/s1-gl
+
+writes DIR/trials.jsonl (one record per object attempt), summary.json (deterministic for a seed),
+timing.json (wall clock), report.md with success_rates.png and views_montage.png, views/*.png
+"""
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
+    return v
+
+
+def _pos_int(s: str) -> int:
+    v = _nonneg_int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``evaluate`` to an ``argparse`` subparsers object; returns the new parser (handler set)."""
+    p = subparsers.add_parser(
+        "evaluate",
+        help="run the paper's simulated pick evaluation (setups 1-3)",
+        description="Run the paper's evaluation protocol (Section 4) in the MuJoCo simulation: setup 1 "
+        "runs every object alone TRIALS times; setups 2 and 3 run TRIALS scenes with all objects.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EVAL_EPILOG,
+    )
+    p.add_argument(
+        "--setup",
+        type=int,
+        choices=(1, 2, 3),
+        required=True,
+        help="1 isolated objects, 2 a group a few cm apart, 3 a dense bin",
+    )
+    p.add_argument("--objects", required=True, metavar="KEYS", help="object keys: a-f, g-l, a,c,e or all")
+    p.add_argument(
+        "--trials",
+        type=_pos_int,
+        required=True,
+        metavar="N",
+        help="setup 1: runs per object; setups 2/3: runs of the whole scene (paper: 10)",
+    )
+    p.add_argument(
+        "--max-reorientations",
+        type=_nonneg_int,
+        default=1,
+        metavar="K",
+        help="realignments allowed per attempt (paper: 1; 0 = single view); default 1",
+    )
+    p.add_argument(
+        "--gripper",
+        default="robotiq-2f85",
+        metavar="FILE|PRESET",
+        help="gripper JSON file or preset; default robotiq-2f85",
+    )
+    p.add_argument("--seed", type=_nonneg_int, default=0, metavar="S", help="master seed; default 0")
+    p.add_argument(
+        "--workers",
+        type=_pos_int,
+        default=None,
+        metavar="W",
+        help="worker processes (default: all cores); with --backend ray and no cluster: local CPUs",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("process", "inline", "ray"),
+        default="process",
+        help="local worker processes (default), this process (debugging; a crash ends the run) or Ray tasks",
+    )
+    p.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        default=None,
+        help="Ray cluster to join (default: $RAY_ADDRESS, else start a local instance)",
+    )
+    p.add_argument("--noise", choices=("on", "off"), default="on", help="Kinect v1 noise model; default on")
+    p.add_argument(
+        "--render",
+        choices=("auto", "egl", "osmesa", "raycast"),
+        default="auto",
+        help="depth rendering backend; default auto",
+    )
+    p.add_argument(
+        "--keep-images",
+        type=_nonneg_int,
+        default=6,
+        metavar="N",
+        help="keep the views of the first N runs for the montage; default 6",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--resume", action="store_true", help="continue the evaluation in DIR")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run_evaluate)
+    return p
+
+
+def add_evaluate_report_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``evaluate-report`` (combine several evaluation directories into one report)."""
+    p = subparsers.add_parser(
+        "evaluate-report",
+        help="combine evaluation directories into one report.md",
+        description="Write report.md and plots combining several `graspalign evaluate` directories.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EVAL_EPILOG,
+    )
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="evaluation directories (with summary.json)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="report directory (default: DIR for one directory, else their common parent)",
+    )
+    p.set_defaults(handler=run_evaluate_report)
+    return p
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Execute ``evaluate``; prints a short summary to stderr. Returns the exit code."""
+    from ..gripper import load_gripper
+    from .protocol import EvalConfig
+    from .runner import evaluate
+
+    try:
+        cfg = EvalConfig(
+            setup=args.setup,
+            objects=args.objects,
+            trials=args.trials,
+            max_reorientations=args.max_reorientations,
+            seed=args.seed,
+            gripper=load_gripper(args.gripper),
+            noise=args.noise == "on",
+            render_backend=args.render,
+            keep_images=args.keep_images,
+        )
+        summary = evaluate(
+            cfg,
+            args.out,
+            workers=args.workers,
+            backend=args.backend,
+            resume=args.resume,
+            ray_address=args.ray_address,
+            progress=not args.quiet,
+        )
+    except InputError as exc:
+        print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"graspalign evaluate: interrupted; continue with --resume --out {args.out}", file=sys.stderr)
+        return 130
+    o = summary["overall"]
+    per = ", ".join(f"{k} {v['successes']}/{v['attempts']}" for k, v in summary["per_object"].items())
+    rate = "n/a" if o["rate"] is None else f"{100 * o['rate']:.0f} %"
+    print(
+        f"setup {cfg.setup}: {o['successes']}/{o['attempts']} grasped ({rate}, 95 % CI "
+        f"{100 * o['ci95'][0]:.0f}-{100 * o['ci95'][1]:.0f} %); {per}",
+        file=sys.stderr,
+    )
+    print(f"wrote {Path(args.out) / 'summary.json'} and report.md", file=sys.stderr)
+    errors = summary["failures"].get("error", 0)
+    if errors:
+        print(
+            f"graspalign evaluate: {errors} attempt(s) ended in harness errors; see 'error' in trials.jsonl",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def run_evaluate_report(args: argparse.Namespace) -> int:
+    """Execute ``evaluate-report``. Returns the exit code."""
+    from .report import write_report
+
+    out = args.out or (
+        args.dirs[0] if len(args.dirs) == 1 else os.path.commonpath([os.path.abspath(d) for d in args.dirs])
+    )
+    try:
+        path = write_report(args.dirs, out)
+    except InputError as exc:
+        print(f"graspalign evaluate-report: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m graspalign.evaluation.cli {evaluate,evaluate-report} ...``."""
+    parser = argparse.ArgumentParser(prog="python -m graspalign.evaluation.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_evaluate_parser(sub)
+    add_evaluate_report_parser(sub)
+    args = parser.parse_args(argv)
+    return int(args.handler(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
