@@ -476,7 +476,8 @@ def _demo_sim(out: str) -> int:
 
     dest = str(Path(out) / "sim-setup2")
     print(f"\nSimulated evaluation, setup 2 (objects a-f, 2 runs) -> {dest}", file=sys.stderr)
-    return evaluate_main(["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0", "--out", dest])
+    return evaluate_main(["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0",
+                          "--out", dest])
 
 
 # ---------------------------------------------------------------------------------------------------- main
