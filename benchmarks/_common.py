@@ -249,8 +249,9 @@ class Frame:
 
 def dense_scene(seed: int = 0, n: int = 10, spread: float = 0.07) -> Scene:
     """Setup-3-like dense clutter: ``n`` mixed shapes whose centres lie within ``+-spread`` m of the
-    origin, so that they overlap in the view; about a third rest on top of an earlier shape (stacked)
-    and some lean (tilted boxes interpenetrating the table or a neighbour, which a ray cast allows).
+    origin, plus a 30 mm tall hexagonal prism at the origin, so that they overlap in the view; about a
+    third rest on top of an earlier shape (stacked) and some lean (tilted boxes interpenetrating the table
+    or a neighbour, which a ray cast allows).
 
     Deterministic in ``seed``.
     """

@@ -45,6 +45,12 @@ class RunConfig:
         noise: the Kinect model (``KinectNoise.off()`` for ablations).
         backend: depth rendering backend ("auto", "egl", "osmesa", "raycast").
         keep_images: return the depth views for montages.
+        detect: detection parameters.
+        focal_error: relative error of the intrinsics the detector is given (fx, fy scaled by 1 + e);
+            the sensor renders with the true ones (sensor-fault study).
+        pose_error_deg, pose_error_m: hand-eye calibration error: the camera really sits at
+            ``T_believed @ E`` with E a rotation of this angle about a random axis and a translation of
+            this length in a random direction, drawn once per run; grasps are executed in the believed frame.
     """
 
     setup: int
@@ -56,6 +62,9 @@ class RunConfig:
     backend: str = "auto"
     keep_images: bool = False
     detect: DetectConfig = field(default_factory=DetectConfig)
+    focal_error: float = 0.0
+    pose_error_deg: float = 0.0
+    pose_error_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +106,21 @@ def _workspace_mask(camera: Camera, T_world_cam: np.ndarray, poly: np.ndarray, r
     return mask.astype(bool)
 
 
+def _pose_error(rng: np.random.Generator, angle_deg: float, dist_m: float) -> np.ndarray:
+    """A 4x4 rigid error: rotation by ``angle_deg`` about a random axis, translation of ``dist_m``."""
+    e = np.eye(4)
+    if angle_deg:
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        a = np.radians(angle_deg)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        e[:3, :3] = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+    if dist_m:
+        d = rng.normal(size=3)
+        e[:3, 3] = dist_m * d / np.linalg.norm(d)
+    return e
+
+
 def _top_down(x: float, y: float, height: float) -> np.ndarray:
     t = np.eye(4)
     t[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical z down, x along world x, y along world -y
@@ -125,7 +149,12 @@ def _grasp_record(g: Any, T_world_grasp: np.ndarray) -> dict[str, Any]:
 def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     """Execute one run; returns one :class:`Attempt` per object in the scene, in the order attempted."""
     rng = np.random.default_rng(cfg.seed)
-    camera = KINECT_V1
+    camera = KINECT_V1  # what the sensor renders with
+    seen = camera  # what the detector is told
+    if cfg.focal_error:
+        f = 1.0 + cfg.focal_error
+        seen = Camera(camera.width, camera.height, camera.fx * f, camera.fy * f, camera.cx, camera.cy)
+    E = _pose_error(np.random.default_rng([cfg.seed, 7]), cfg.pose_error_deg, cfg.pose_error_m)
     wall0 = time.perf_counter()
 
     def extra(spec: mujoco.MjSpec) -> None:
@@ -153,7 +182,7 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             def view(pose: np.ndarray, _T0: np.ndarray = T0, _images: list = images,
                      _render_ms: list = render_ms) -> np.ndarray:
                 t = time.perf_counter()
-                depth = sensor.render(data, _T0 @ pose, rng=rng)
+                depth = sensor.render(data, _T0 @ pose @ E, rng=rng)
                 _render_ms.append((time.perf_counter() - t) * 1e3)
                 if cfg.keep_images:
                     _images.append((depth, None))
@@ -163,7 +192,7 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                 return _workspace_mask(camera, _T0 @ pose, poly, rim)
 
             t_det = time.perf_counter()
-            loop: LoopResult = grasp_loop(view, camera, cfg.gripper, max_reorientations=cfg.max_reorientations,
+            loop: LoopResult = grasp_loop(view, seen, cfg.gripper, max_reorientations=cfg.max_reorientations,
                                           centre=True, standoff=STANDOFF, config=cfg.detect, workspace=workspace)
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3
             views = []
@@ -180,8 +209,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             last_pose, last_det = loop.views[-1]
             target_inst = None
             if last_det.target is not None:
-                Tw = T0 @ last_pose
-                p = last_det.target.point
+                Tw = T0 @ last_pose @ E  # the harness knows the true camera pose and intrinsics
+                p = camera.backproject_pixels(*last_det.target.pixel, 1.0)
                 b = _hit_body(model, data, Tw[:3, 3], Tw[:3, :3] @ (p / np.linalg.norm(p)))
                 target_inst = body_to_instance.get(b)
             record: dict[str, Any] = {"setup": cfg.setup, "run": run_index, "seed": cfg.seed,
