@@ -354,13 +354,13 @@ def select(frame: Frame) -> TargetView | None:
     """Target selection of :func:`graspalign.pipeline.detect` through the public ``target`` functions
     (support plane, height map, nearest object), or ``None`` when nothing stands above the support."""
     from graspalign.pipeline import DetectConfig, prepare_depth
-    from graspalign.target import fit_support_plane, height_map, select_target, workspace_mask
+    from graspalign.target import fit_support_plane, select_target, workspace_mask
 
     cfg = DetectConfig().target
     z = prepare_depth(frame.depth, frame.camera)
     allowed = workspace_mask(z.shape, frame.roi)
     plane = fit_support_plane(z, frame.camera, allowed, cfg)
-    sel = select_target(z, frame.camera, height_map(z, frame.camera, plane), allowed, cfg)
+    sel = select_target(z, frame.camera, plane, allowed, cfg)
     if sel is None:
         return None
     return TargetView(z, (int(sel.seed_px[0]), int(sel.seed_px[1])), sel.component)

@@ -77,6 +77,45 @@ def _lift(camera: Camera, px: np.ndarray, n: np.ndarray, p0: np.ndarray) -> np.n
     return r * t[..., None]
 
 
+def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, jaw: np.ndarray, a: np.ndarray,
+            s: np.ndarray, lanes: np.ndarray, ks: np.ndarray, n: np.ndarray, p0: np.ndarray, seen_k0: bool = False
+            ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Scene heights over the top plane at the sample points ``g0 + s cl + lane jaw + k a``.
+
+    Returns ``t`` ``(C, S, J, K)``: height relative to the top plane (m) of what the camera sees at each
+    sample's pixel (``-inf`` where the depth is invalid) and, with ``seen_k0``, the
+    closing-axis coordinate ``(C, S, J)`` of the seen point at the top level (NaN where invalid).
+    Computed per coordinate with ``t = z (n . ray) - n . p0``: no 3-vector temporaries.
+    """
+    f32 = np.float32
+    s32, l32, k32 = s.astype(f32), lanes.astype(f32), ks.astype(f32)
+
+    def comp(i: int) -> np.ndarray:  # float32: millimetre geometry needs no more, and halves the traffic
+        g, c, j = (x[:, i, None, None, None].astype(f32) for x in (g0, cl, jaw))
+        return g + s32[None, :, None, None] * c + l32[None, None, :, None] * j + k32[:, None, None, :] * f32(a[i])
+    qz = comp(2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ui = np.rint(comp(0) * (f32(camera.fx) / qz) + f32(camera.cx)).astype(np.intp)
+        vi = np.rint(comp(1) * (f32(camera.fy) / qz) + f32(camera.cy)).astype(np.intp)
+    inside = (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height) & (qz > 0)
+    np.clip(ui, 0, camera.width - 1, out=ui)
+    np.clip(vi, 0, camera.height - 1, out=vi)
+    z = np.where(inside, depth[vi, ui], f32(0.0))
+    # n . ray per pixel from two small tables (columns and rows).
+    xs, ys = camera.rays()
+    nx = (n[0] * xs).astype(f32)
+    ny = (n[1] * ys + n[2]).astype(f32)
+    t = z * (nx[ui] + ny[vi]) - f32(n @ p0)
+    t[z <= 0] = -np.inf
+    seen = None
+    if seen_k0:
+        z0, u0, v0 = z[..., 0], ui[..., 0], vi[..., 0]
+        seen = (z0 * (cl[:, 0, None, None] * xs[u0] + cl[:, 1, None, None] * ys[v0] + cl[:, 2, None, None])
+                - (g0 * cl).sum(axis=1)[:, None, None])
+        seen[z0 <= 0] = np.nan
+    return t, seen
+
+
 def _first_free(occ: np.ndarray) -> np.ndarray:
     """Index of the first sample where ``occ`` is False for two in a row (robust to one noisy sample)."""
     free2 = ~occ & ~np.concatenate([occ[..., 1:], np.zeros((*occ.shape[:-1], 1), bool)], axis=-1)
@@ -119,8 +158,6 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     pad_lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
     # Extra lanes under the palm, which is wider than the pads along the jaw axis.
     extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
-    lanes = np.concatenate([pad_lanes, extra, -extra])  # (J,)
-    n_pad = len(pad_lanes)
     if support_height_of is not None:
         h_top = support_height_of(g0)  # (C,)
     else:
@@ -132,28 +169,17 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
     depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     ks = np.concatenate([np.zeros((len(cands), 1)), depths], axis=1)  # (C, 1 + L)
-    q = (g0[:, None, None, None, :] + s[None, :, None, None, None] * cl[:, None, None, None, :]
-         + lanes[None, None, :, None, None] * jaw[:, None, None, None, :]
-         + ks[:, None, None, :, None] * a[None, None, None, None, :])
-    uv = camera.project(q)
-    ui = np.rint(uv[..., 0]).astype(np.int64)
-    vi = np.rint(uv[..., 1]).astype(np.int64)
-    inside = (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height)
-    z = np.where(inside, depth[np.clip(vi, 0, camera.height - 1), np.clip(ui, 0, camera.width - 1)], 0.0)
-    pts = camera.backproject_pixels(ui, vi, z)
-    t = (pts - top_point) @ n  # height relative to the top plane (m), <= 0 below it
-    t = np.where(z > 0, t, -np.inf)
+    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, ks, n, top_point, seen_k0=True)
+    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, np.concatenate([extra, -extra]), ks[:, :1], n,
+                          top_point)
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
-    prof_lane = t[:, :, :n_pad, 0]  # (C, S, J)
+    prof_lane = t_pad[..., 0]  # (C, S, J)
     prof = prof_lane.max(axis=2)  # (C, S)
-    # Where along the closing axis the camera actually sees each sample's surface point: on a side wall
-    # visible to an off-axis camera, the contact lies at the wall, not where the ray crosses the top plane.
-    s_seen = np.where(z[:, :, :n_pad, 0] > 0, np.einsum("csjk,ck->csj", pts[:, :, :n_pad, 0] - g0[:, None, None],
-                                                        cl), np.nan)
+    t_padmax = t_pad.max(axis=2)  # (C, S, K)
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
     palm_in = np.abs(s) <= palm_c / 2.0
-    palm_top = np.where(palm_in[None], t[..., 0].max(axis=2), -np.inf).max(axis=1)  # (C,)
+    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[..., 0].max(axis=2)), -np.inf).max(axis=1)  # (C,)
     i0 = len(s) // 2
     grasps: list[Grasp] = []
     rejections: list[Rejection] = []
@@ -165,7 +191,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
         reason = "too_shallow"
         for li in range(config.levels):
             d = float(depths[ci, li])
-            prof_col = t[ci, :, :n_pad][:, :, [0, 1 + li]].max(axis=(1, 2))  # (S,) top and this fingertip
+            prof_col = np.maximum(t_padmax[ci, :, 0], t_padmax[ci, :, 1 + li])  # (S,) top and this fingertip
             level = -d + config.occupancy_tol
             if palm_top[ci] > -d + gripper.finger_length - config.occupancy_tol:
                 reason = "collision"  # the palm would hit something standing above the target

@@ -23,7 +23,7 @@ from .planes import PlaneConfig
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
 from .surface import SurfaceConfig, segment_surface
-from .target import TargetConfig, fit_support_plane, height_map, select_target, workspace_mask
+from .target import TargetConfig, fit_support_plane, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
 
 __all__ = [
@@ -45,7 +45,7 @@ class DetectConfig:
 
     Attributes:
         top_k: number of grasps returned, best first.
-        candidate_batch: T-beam placements evaluated per batch; evaluation stops once 2 x top_k grasps are
+        candidate_batch: T-beam placements evaluated per batch; evaluation stops once top_k + 3 grasps are
             accepted (placements are ordered by antipodality and centrality first).
         fill_holes_px: invalid pixels with a valid neighbour within this radius are filled with the farthest
             neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
@@ -54,7 +54,7 @@ class DetectConfig:
     """
 
     top_k: int = 5
-    candidate_batch: int = 16
+    candidate_batch: int = 12
     fill_holes_px: int = 2
     downsample: float = 1.0
     realign_on_failure: bool = True
@@ -86,7 +86,7 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
         raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the camera is {camera.width}x{camera.height}")
     with np.errstate(invalid="ignore", over="ignore"):
         z = d.astype(np.float32)
-        z[~np.isfinite(z) | (z < 0)] = 0.0
+        z[~((z > 0) & (z < np.inf))] = 0.0  # NaN, inf, negative and zero: one pass
     if not (z > 0).any():
         raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
     return z
@@ -155,17 +155,16 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     t1 = time.perf_counter()
     timing["prepare"] = (t1 - t0) * 1e3
     plane = fit_support_plane(z, cam, allowed, cfg.target)
-    heights = height_map(z, cam, plane)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
-    sel = select_target(z, cam, heights, allowed, cfg.target)
+    sel = select_target(z, cam, plane, allowed, cfg.target)
     t3 = time.perf_counter()
     timing["target"] = (t3 - t2) * 1e3
     support_n = None if plane is None else plane.normal
     if sel is None:
         timing["total"] = (time.perf_counter() - t0) * 1e3
         return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
-    surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface)
+    surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
     t4 = time.perf_counter()
     timing["surface"] = (t4 - t3) * 1e3
     u, v = sel.seed_px
@@ -188,15 +187,24 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         t_c = time.perf_counter()
         timing["tbeam"] = timing.get("tbeam", 0.0) + (t_c - t_b) * 1e3
         rejections.extend(Rejection(p, a, "no_antipodal") for p, a in missed)
-        vs, us = np.nonzero(region)
-        centroid = (float(us.mean()), float(vs.mean()))
+        m = cv2.moments(region.view(np.uint8), binaryImage=True)
+        if m["m00"] <= 0:
+            return [], None
+        centroid = (m["m10"] / m["m00"], m["m01"] / m["m00"])
+        area = m["m00"]
         # Evaluate the most promising placements first (antipodal, central) in batches and stop once
         # enough grasps are found: the metric evaluation is the expensive stage.
         if cands:
             cen = np.array([c.center for c in cands])
-            off = np.linalg.norm(cen - np.array(centroid), axis=1) / max(1.0, float(np.sqrt(len(us))))
+            off = np.linalg.norm(cen - np.array(centroid), axis=1) / max(1.0, float(np.sqrt(area)))
             order = np.argsort(-(np.array([c.antipodality for c in cands]) - 0.5 * off), kind="stable")
             cands = [cands[i] for i in order]
+        # The paper's T-beam test: antipodal edges farther apart than the opened gripper do not fit.
+        px_m = float(point[2]) / np.sqrt(cam.fx * cam.fy)
+        wide = [c for c in cands if c.width_px * px_m > grip.max_opening + 0.005]
+        rejections.extend(Rejection(c.center, float(np.arctan2(c.direction[1], c.direction[0])), "too_wide")
+                          for c in wide)
+        cands = [c for c in cands if c.width_px * px_m <= grip.max_opening + 0.005]
         found: list[Grasp] = []
         batch = max(8, cfg.candidate_batch)
         for b0 in range(0, len(cands), batch):
@@ -204,7 +212,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
                                            cfg.collision)
             found += got
             rejections.extend(rej)
-            if len(found) >= 2 * cfg.top_k:
+            if len(found) >= cfg.top_k + 3:
                 break
         timing["collision"] = timing.get("collision", 0.0) + (time.perf_counter() - t_c) * 1e3
         return found, contour.vertices
@@ -258,7 +266,7 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
     t1 = time.perf_counter()
     timing["prepare"] = (t1 - t0) * 1e3
     plane = fit_support_plane(z, camera, allowed, cfg.target)
-    sel = select_target(z, camera, height_map(z, camera, plane), allowed, cfg.target)
+    sel = select_target(z, camera, plane, allowed, cfg.target)
     t2 = time.perf_counter()
     timing["target"] = (t2 - t1) * 1e3
     support_n = None if plane is None else plane.normal
@@ -267,7 +275,7 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
         return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
     u, v = sel.seed_px
     point = camera.backproject_pixels(u, v, z[v, u])
-    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface)
+    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
     height = float(plane.height(point)) if plane is not None else float("nan")
     target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
     t3 = time.perf_counter()

@@ -55,23 +55,29 @@ class Surface:
 
 
 def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane (normal towards the camera, centroid) via the 3x3 scatter matrix."""
     c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    n = vt[2]
+    d = p - c
+    _, vecs = np.linalg.eigh(d.T @ d)
+    n = vecs[:, 0]
     return (-n if n @ c > 0 else n), c
 
 
 def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int], region: np.ndarray,
-                    config: SurfaceConfig = SurfaceConfig()) -> Surface | None:
+                    config: SurfaceConfig = SurfaceConfig(),
+                    bbox: tuple[int, int, int, int] | None = None) -> Surface | None:
     """Grow the surface through the seed inside ``region`` (bool ``(H, W)``, e.g. the object's component).
 
-    Works on the bounding box of ``region`` only, so the cost scales with the object, not the image.
+    Works on the bounding box of ``region`` only (``bbox = (x0, y0, x1, y1)`` when known), so the cost
+    scales with the object, not the image.
     Returns ``None`` when the seed has too few valid neighbours to fit a plane.
     """
-    ys, xs = np.nonzero(region)
-    if ys.size == 0:
+    if bbox is None:
+        x, y, w, h = cv2.boundingRect(region.view(np.uint8))
+        bbox = (x, y, x + w, y + h)
+    x0, y0, x1, y1 = bbox
+    if x1 <= x0 or y1 <= y0 or not region[y0:y1, x0:x1].any():
         return None
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     reg = region[y0:y1, x0:x1]
     z = depth[y0:y1, x0:x1].astype(np.float64)
     valid = (z > 0) & reg
@@ -85,7 +91,18 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         return None
     gx = (np.arange(x0, x1) - camera.cx) / camera.fx
     gy = (np.arange(y0, y1) - camera.cy) / camera.fy
-    pts = np.stack([z * gx[None, :], z * gy[:, None], z], axis=-1)
+    z32 = z.astype(np.float32)
+
+    def points(m: np.ndarray) -> np.ndarray:
+        vv, uu = np.nonzero(m)
+        zz = z[vv, uu]
+        return np.stack([zz * gx[uu], zz * gy[vv], zz], axis=1)
+
+    def distance(n: np.ndarray, c: np.ndarray) -> np.ndarray:
+        # |n . (p - c)| with p = z (gx, gy, 1): one multiply-add per pixel from row/column tables.
+        a = (n[0] * gx).astype(np.float32)[None, :] + (n[1] * gy + n[2]).astype(np.float32)[:, None]
+        return np.abs(z32 * a - np.float32(n @ c))
+
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
     # Depth edges (a 3x3 max-min step above edge_step) separate touching objects of similar height,
     # where the plane distance alone would leak through the shallow groove between them.
@@ -94,7 +111,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
     valid_all = valid
     valid = valid & (step < config.edge_step)
-    wp = pts[wv]
+    wp = points(wv)
     n, c = _plane_lsq(wp)
     for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
         keep = np.abs((wp - c) @ n) < tol
@@ -103,7 +120,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         n, c = _plane_lsq(wp[keep])
     lab = None
     for _ in range(config.iterations + 1):
-        dist = np.abs((pts - c) @ n)
+        dist = distance(n, c)
         cand = valid & (dist < tol)
         # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
         cand8 = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) & reg
@@ -119,9 +136,9 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         sp = surf & valid
         if sp.sum() < 6:
             return None
-        n, c = _plane_lsq(pts[sp])
+        n, c = _plane_lsq(points(sp))
     # The edge cut also removed the surface's own rim pixels (they neighbour the drop): give them back.
-    dist = np.abs((pts - c) @ n)
+    dist = distance(n, c)
     surf = cv2.dilate(surf.astype(np.uint8), k3).astype(bool) & valid_all & (dist < tol) | surf
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = surf.astype(np.uint8)

@@ -45,7 +45,7 @@ class TargetConfig:
 
     support_threshold: float = 0.006
     support_iterations: int = 128
-    support_stride: int = 6
+    support_stride: int = 8
     min_support_fraction: float = 0.2
     min_height: float = 0.006
     min_object_area: float = 2.0e-4
@@ -78,11 +78,13 @@ class TargetSelection:
         seed_px: ``(u, v)`` of the seed pixel near the top of the nearest object.
         height: robust top height of the object above the support (m), or its negated depth without support.
         component: bool ``(H, W)`` mask of the object's above-support region (may include touching neighbours).
+        bbox: ``(x0, y0, x1, y1)`` pixel box (inclusive-exclusive) that contains ``component``.
     """
 
     seed_px: tuple[int, int]
     height: float
     component: np.ndarray
+    bbox: tuple[int, int, int, int] | None = None
 
 
 def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None,
@@ -105,10 +107,15 @@ def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None
 
 
 def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane of ``(N, 3)`` points: unit normal towards the camera (n_z < 0) and offset."""
+    """Least-squares plane of ``(N, 3)`` points: unit normal towards the camera (n_z < 0) and offset.
+
+    The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (same result as
+    an SVD of the centred points, far cheaper for thousands of points).
+    """
     c = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
-    n = vt[2]
+    d = points - c
+    _, vecs = np.linalg.eigh(d.T @ d)
+    n = vecs[:, 0]
     if n[2] > 0:
         n = -n
     return n, float(-n @ c)
@@ -140,7 +147,7 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     normals = normals[good] / norm[good, None]
     offsets = -np.einsum("ij,ij->i", normals, a[good])
     # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
-    zref = float(np.median(pts[:, 2]))
+    zref = float(np.median(pts[::16, 2]))
     thr = config.support_threshold * max(1.0, zref) ** 2
     # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
     probe = pts[rng.choice(len(pts), size=min(len(pts), 768), replace=False)]
@@ -156,27 +163,30 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     return SupportPlane(normal=n, offset=off, inlier_fraction=frac)
 
 
-def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None) -> np.ndarray:
-    """Float32 ``(H, W)`` height above the support (m), NaN where depth is invalid.
+def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, stride: int = 1,
+               box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """Float32 height above the support (m), NaN where depth is invalid.
 
+    Computed on ``depth[y0:y1:stride, x0:x1:stride]`` for ``box = (x0, y0, x1, y1)`` (default: the image).
     Without a support plane, heights are ``max valid depth - depth`` (the farthest surface as reference).
     """
-    z = depth.astype(np.float32, copy=False)
+    x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
+    z = depth[y0:y1:stride, x0:x1:stride].astype(np.float32, copy=False)
     valid = z > 0
     if plane is None:
-        zmax = float(z[valid].max()) if valid.any() else 0.0
-        h = np.where(valid, zmax - z, np.nan).astype(np.float32)
-        return h
+        zmax = float(depth[depth > 0].max()) if (depth > 0).any() else 0.0
+        return np.where(valid, np.float32(zmax) - z, np.float32(np.nan))
     xs, ys = camera.rays()
     n = plane.normal
-    # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one fused multiply-add per pixel.
-    a = (n[0] * xs[None, :] + n[1] * ys[:, None] + n[2]).astype(np.float32)
-    h = z * a + np.float32(plane.offset)
+    # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one multiply-add per pixel.
+    ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
+    ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
+    h = z * (ax[None, :] + ay[:, None]) + np.float32(plane.offset)
     h[~valid] = np.nan
     return h
 
 
-def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowed: np.ndarray,
+def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
                   config: TargetConfig = TargetConfig()) -> TargetSelection | None:
     """The object standing highest above the support inside ``allowed``, or ``None`` when there is none.
 
@@ -187,7 +197,7 @@ def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowe
     traced at full resolution inside its bounding box.
     """
     s = max(1, int(config.selection_stride))
-    hs, al = heights[::s, ::s], allowed[::s, ::s]
+    hs, al = height_map(depth, camera, plane, stride=s), allowed[::s, ::s]
     with np.errstate(invalid="ignore"):
         above = ((hs > config.min_height) & al).astype(np.uint8)
     above = cv2.morphologyEx(above, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
@@ -241,7 +251,7 @@ def select_target(depth: np.ndarray, camera: Camera, heights: np.ndarray, allowe
     up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
     up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).astype(bool)
     with np.errstate(invalid="ignore"):
-        up &= (heights[y0:y1, x0:x1] > config.min_height) & allowed[y0:y1, x0:x1]
+        up &= (height_map(depth, camera, plane, box=(x0, y0, x1, y1)) > config.min_height) & allowed[y0:y1, x0:x1]
     comp = np.zeros((H, W), dtype=bool)
     comp[y0:y1, x0:x1] = up
-    return TargetSelection(seed_px=(u, v), height=best_h, component=comp)
+    return TargetSelection(seed_px=(u, v), height=best_h, component=comp, bbox=(x0, y0, x1, y1))
