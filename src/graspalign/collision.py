@@ -43,6 +43,11 @@ class CollisionConfig:
         floor_margin: fingertips stay at least this far above the support plane (m).
         min_gap: smallest free gap between pad and object per side when approaching (m).
         max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
+        palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
+        slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
+            when, within ``slope_window`` outside a contact, the surface is still less than ``slope_window``
+            below the contact level: the contact is on a face steeper than 45 deg from vertical (a lying
+            cylinder's crest), where the squeeze pushes the pads up and off (m).
         max_approach_tilt_deg: largest angle between the approach axis and the optical axis. The depth image
             shows the approach corridor only when the camera looks along it; a steeper surface is left to
             the realignment, which turns the camera to face it (paper 3.2).
@@ -56,6 +61,9 @@ class CollisionConfig:
     min_gap: float = 0.004
     max_center_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
+    palm_margin: float = 0.005
+    slope_window: float = 0.004
+    slope_max_depth: float = 0.020
 
 
 # Documented score: weighted mean of terms in [0, 1].
@@ -116,6 +124,16 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
     return t, seen
 
 
+def _sloped(prof: np.ndarray, s: np.ndarray, sp: float, sm: float, level: float, w: float) -> bool:
+    """True when the profile just outside either contact is still within ``w`` of the contact level."""
+    for lo, hi in ((sp + 0.6 * w, sp + w), (sm - w, sm - 0.6 * w)):
+        seg = prof[(s >= lo) & (s <= hi)]
+        seg = seg[np.isfinite(seg)]
+        if seg.size and float(np.median(seg)) > level - w:
+            return True
+    return False
+
+
 def _first_free(occ: np.ndarray) -> np.ndarray:
     """Index of the first sample where ``occ`` is False for two in a row (robust to one noisy sample)."""
     free2 = ~occ & ~np.concatenate([occ[..., 1:], np.zeros((*occ.shape[:-1], 1), bool)], axis=-1)
@@ -153,7 +171,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
     jaw = np.cross(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
     palm_c, palm_j = gripper.palm_size
-    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0)
+    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
     s = np.arange(-half, half + 1e-9, config.step)  # (S,)
     pad_lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
     # Extra lanes under the palm, which is wider than the pads along the jaw axis.
@@ -180,6 +198,13 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
     palm_in = np.abs(s) <= palm_c / 2.0
     palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[..., 0].max(axis=2)), -np.inf).max(axis=1)  # (C,)
+    # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
+    # only its inner face where the top-plane projection lands, far below its rim (3 mm grid, 5 mm margin).
+    sp3 = s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::3]
+    rim = palm_j / 2.0 + config.palm_margin
+    pl = np.concatenate([pad_lanes, extra, -extra, [rim, -rim]])
+    t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
+    palm_lvl = t_pl.max(axis=(1, 2))  # (C, L)
     i0 = len(s) // 2
     grasps: list[Grasp] = []
     rejections: list[Rejection] = []
@@ -193,7 +218,8 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
             d = float(depths[ci, li])
             prof_col = np.maximum(t_padmax[ci, :, 0], t_padmax[ci, :, 1 + li])  # (S,) top and this fingertip
             level = -d + config.occupancy_tol
-            if palm_top[ci] > -d + gripper.finger_length - config.occupancy_tol:
+            palm_level = -d + gripper.finger_length - config.occupancy_tol
+            if palm_top[ci] > palm_level or palm_lvl[ci, li] > palm_level:
                 reason = "collision"  # the palm would hit something standing above the target
                 continue
             occ = prof[ci] > level
@@ -215,6 +241,9 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
             if np.isfinite(seen_m).any():
                 sm = max(sm, float(np.nanmin(seen_m)))
             width = sp - sm
+            if d <= config.slope_max_depth and _sloped(prof[ci], s, sp, sm, level, config.slope_window):
+                reason = "sloped"
+                continue
             if width + 2 * config.min_gap > gripper.max_opening:
                 reason = "too_wide"
                 continue

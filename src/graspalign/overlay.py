@@ -51,6 +51,7 @@ REASON_COLORS: dict[str, tuple[int, int, int]] = {
     "too_shallow": (0, 230, 255),  # yellow
     "no_antipodal": (255, 160, 60),  # light blue
     "too_tilted": (180, 105, 255),  # pink
+    "sloped": (60, 200, 120),  # green
 }
 _UNKNOWN_REASON = (200, 200, 200)
 _SHIFT = 4  # sub-pixel bits for cv2 drawing

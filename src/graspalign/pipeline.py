@@ -51,6 +51,8 @@ class DetectConfig:
             neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
         downsample: image scale factor in (0, 1] applied before detection (the paper downsampled; 1 = off).
         realign_on_failure: compute a realignment when no grasp is found.
+        silhouette_fallback: when the top surface offers no grasp, try the object's whole silhouette
+            (beyond the paper; off = the paper's top-surface-only detection, for ablations).
     """
 
     top_k: int = 5
@@ -58,6 +60,7 @@ class DetectConfig:
     fill_holes_px: int = 2
     downsample: float = 1.0
     realign_on_failure: bool = True
+    silhouette_fallback: bool = True
     target: TargetConfig = field(default_factory=TargetConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     contour: ContourConfig = field(default_factory=ContourConfig)
@@ -122,7 +125,7 @@ def _scale_grasp_pixels(grasps: tuple[Grasp, ...], f: float) -> tuple[Grasp, ...
 
 def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
            roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None,
-           config: DetectConfig | None = None) -> Detection:
+           config: DetectConfig | None = None, seed_px: tuple[int, int] | None = None) -> Detection:
     """Detect parallel-jaw grasps on the nearest object of a depth image (paper 3.1).
 
     Args:
@@ -132,6 +135,8 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         roi: ``(x0, y0, x1, y1)`` pixels, inclusive-exclusive: the workspace.
         mask: bool/nonzero ``(H, W)``: allowed pixels (combined with ``roi``).
         config: detection parameters.
+        seed_px: ``(u, v)``: detect on the object under this pixel, from this seed, instead of the
+            highest one (used after a realignment, which aims the camera at the chosen plane).
     Returns:
         A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
         grasp was found (and a plane exists).
@@ -157,7 +162,9 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     plane = fit_support_plane(z, cam, allowed, cfg.target)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
-    sel = select_target(z, cam, plane, allowed, cfg.target)
+    if seed_px is not None and f < 1.0:
+        seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
+    sel = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
     t3 = time.perf_counter()
     timing["target"] = (t3 - t2) * 1e3
     support_n = None if plane is None else plane.normal
@@ -221,7 +228,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         surface_mask = surf.mask
         n_surface = surf.pixels
         grasps, contour_px = search(surf.mask, surf.normal, surf.point)
-    if not grasps and plane is not None:
+    if not grasps and plane is not None and cfg.silhouette_fallback:
         # Beyond the paper: when the top surface offers no grasp (a small knob, a curved or uneven top),
         # grasp the object's whole silhouette, measured from a support-parallel plane at its top.
         comp = _component_at(sel.component, (u, v))
@@ -332,16 +339,18 @@ class LoopResult:
     """Outcome of :func:`grasp_loop`.
 
     Attributes:
-        grasp: the best grasp, expressed in the INITIAL camera frame, or ``None``.
+        grasp: the chosen grasp, expressed in the INITIAL camera frame, or ``None``.
         grasp_pose: 4x4 pose of that grasp in the initial camera frame, or ``None``.
         views: ``(camera pose in the initial camera frame, Detection)`` for every view taken.
         reorientations: number of realignments performed.
+        grasp_view: index into ``views`` of the view whose detection gave ``grasp``, or ``None``.
     """
 
     grasp: Grasp | None
     grasp_pose: np.ndarray | None
     views: tuple[tuple[np.ndarray, Detection], ...]
     reorientations: int
+    grasp_view: int | None = None
 
 
 def centre_pose(point: np.ndarray, standoff: float | None = None) -> np.ndarray:
@@ -362,10 +371,17 @@ def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
                    contacts=grasp.contacts @ r.T + pose[:3, 3])
 
 
+def _risky(g: Grasp, min_depth: float, max_tilt_deg: float) -> bool:
+    """A grasp worth improving on: a shallow pinch, or an approach far off the camera's axis (the camera
+    then did not see the approach corridor)."""
+    return g.depth < min_depth or float(np.degrees(np.arccos(np.clip(g.approach[2], -1.0, 1.0)))) > max_tilt_deg
+
+
 def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, max_reorientations: int = 3,
                centre: bool = True, standoff: float | None = None, config: DetectConfig | None = None,
                roi: tuple[int, int, int, int] | None = None,
-               workspace: Callable[[np.ndarray], np.ndarray | None] | None = None) -> LoopResult:
+               workspace: Callable[[np.ndarray], np.ndarray | None] | None = None,
+               risky_depth: float = 0.010, risky_tilt_deg: float = 15.0) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
     ``view(pose)`` must return a depth image taken from ``pose``, a 4x4 camera pose in the initial camera
@@ -373,34 +389,49 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
     ``standoff`` metres (default: its current distance), as in the paper's Fig. 1b. ``roi`` applies to the
     first view only; ``workspace(pose)``, when given, returns the allowed-pixel mask of every view (e.g. the
     inside of a bin, whose walls must never be the target).
+
+    Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
+    ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
+    the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
+    latest non-risky one of any view, else the latest one.
     """
     if max_reorientations < 0:
         raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
     views: list[tuple[np.ndarray, Detection]] = []
+    safe: tuple[Grasp, int] | None = None
+    latest: tuple[Grasp, int] | None = None
+    aim = (round(camera.cx), round(camera.cy))
 
-    def look(pose: np.ndarray, first: bool = False) -> Detection:
+    def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> tuple[Detection, bool]:
+        nonlocal safe, latest
         mask = workspace(pose) if workspace is not None else None
-        d = detect(view(pose), camera, gripper, roi=roi if first else None, mask=mask, config=config)
+        depth = view(pose)
+        d = detect(depth, camera, gripper, roi=roi if first else None, mask=mask, config=config, seed_px=seed)
         views.append((pose, d))
-        return d
+        risky = d.best is not None and _risky(d.best, risky_depth, risky_tilt_deg)
+        if d.best is not None:
+            latest = (_grasp_in(d.best, pose), len(views) - 1)
+            if not risky:
+                safe = latest
+        if risky and d.realignment is None:
+            d_re = realign_detection(depth, camera, roi=roi if first else None, mask=mask, config=config)
+            from dataclasses import replace
+
+            d = replace(d, realignment=d_re.realignment)
+            views[-1] = (pose, d)
+        return d, risky
 
     pose = np.eye(4)
-    det = look(pose, first=True)
+    det, risky = look(pose, first=True)
     if det.target is not None and centre:
         pose = pose @ centre_pose(det.target.point, standoff)
-        det = look(pose)
+        det, risky = look(pose)
     k = 0
-    while det.best is None and det.realignment is not None and k < max_reorientations:
+    while (det.best is None or risky) and det.realignment is not None and k < max_reorientations:
         pose = pose @ det.realignment.camera_pose
-        det = look(pose)
+        det, risky = look(pose, seed=aim)
         k += 1
-    if det.best is None:
-        # The closer, centred or realigned views usually see better; when they find nothing, an earlier
-        # view's grasp still stands (the scene has not changed), the most recent one first.
-        for p, d in reversed(views[:-1]):
-            if d.best is not None:
-                g = _grasp_in(d.best, p)
-                return LoopResult(g, g.pose(), tuple(views), k)
+    pick = safe or latest
+    if pick is None:
         return LoopResult(None, None, tuple(views), k)
-    g = _grasp_in(det.best, pose)
-    return LoopResult(g, g.pose(), tuple(views), k)
+    return LoopResult(pick[0], pick[0].pose(), tuple(views), k, grasp_view=pick[1])

@@ -187,14 +187,16 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
 
 
 def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
-                  config: TargetConfig = TargetConfig()) -> TargetSelection | None:
+                  config: TargetConfig = TargetConfig(),
+                  prefer_px: tuple[int, int] | None = None) -> TargetSelection | None:
     """The object standing highest above the support inside ``allowed``, or ``None`` when there is none.
 
     Objects are connected components of pixels higher than ``min_height``; speckle is removed by a
     morphological opening and by ``min_object_area``. The component's height is a high percentile of its
     heights, so single noisy pixels cannot win; the seed is the innermost pixel of its top plateau.
     Components are found on an image subsampled by ``selection_stride`` (speed), then the chosen one is
-    traced at full resolution inside its bounding box.
+    traced at full resolution inside its bounding box. With ``prefer_px`` (e.g. the point a realigned
+    camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed.
     """
     s = max(1, int(config.selection_stride))
     hs, al = height_map(depth, camera, plane, stride=s), allowed[::s, ::s]
@@ -221,6 +223,17 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         top = float(np.percentile(hv, config.top_percentile))
         if top > best_h:
             best_label, best_h = int(lab), top
+    pref = None
+    if prefer_px is not None:
+        pu, pv = int(prefer_px[0]), int(prefer_px[1])
+        if 0 <= pv < depth.shape[0] and 0 <= pu < depth.shape[1]:
+            lab = int(labels[min(pv // s, labels.shape[0] - 1), min(pu // s, labels.shape[1] - 1)])
+            if lab > 0 and stats[lab, cv2.CC_STAT_AREA] >= min_px:
+                x, y, w, h = stats[lab, :4]
+                hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+                hv = hv[np.isfinite(hv)]
+                if hv.size:
+                    best_label, best_h, pref = lab, float(np.percentile(hv, config.top_percentile)), (pu, pv)
     if best_label < 0:
         return None
     x, y, w, h = stats[best_label, :4]
@@ -234,7 +247,7 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc.astype(np.uint8)
     dist = cv2.distanceTransform(np.pad(plateau, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
     vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    u, v = int((x + ux) * s), int((y + vy) * s)
+    u, v = pref if pref is not None else (int((x + ux) * s), int((y + vy) * s))
     if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
         win = depth[max(0, v - 2):v + 3, max(0, u - 2):u + 3]
         if (win > 0).any():

@@ -29,6 +29,8 @@ class TBeamConfig:
         antipodal_deg: largest angle between the beam's closing line and the opposite edge's normal.
         sweep_directions: closing directions swept through the surface centroid (0 disables the sweep).
         dedupe_px, dedupe_deg: placements closer than this in position and angle are merged.
+        vertex_antipodality: the antipodality credited to a face-vertex placement (a flat face pinched
+            against an opposite corner, whose contact normal is undefined).
     """
 
     fractions: tuple[float, ...] = (0.5, 0.3, 0.7, 0.15, 0.85)
@@ -37,6 +39,7 @@ class TBeamConfig:
     sweep_directions: int = 12
     dedupe_px: float = 2.0
     dedupe_deg: float = 6.0
+    vertex_antipodality: float = 0.95
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,8 @@ class BeamCandidate:
         direction: unit closing direction in the image ``(du, dv)``.
         width_px: distance between the two edges along the closing line (pixels).
         antipodality: cosine of the worse of the two edge-normal angles to the closing line.
-        source: ``"edge"`` (T-beam on an edge) or ``"sweep"`` (centroid sweep).
+        source: ``"edge"`` (T-beam on an edge), ``"vertex"`` (an edge against the opposite corner) or
+            ``"sweep"`` (centroid sweep).
     """
 
     center: tuple[float, float]
@@ -122,7 +126,24 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     for k in np.nonzero(good)[0]:
         out.append(BeamCandidate(center=(float(g[k, 0]), float(g[k, 1])), direction=(float(d[k, 0]), float(d[k, 1])),
                                  width_px=float(t[k]), antipodality=float(anti[k]), source="edge"))
-    for k in np.nonzero(~good)[0]:
+    # Face-vertex placements: a ray from an edge that leaves through (or next to) a convex vertex whose two
+    # edges both face it pinches that vertex against the flat face, e.g. a prism standing on its triangle.
+    vtx_ok = np.zeros(len(good), bool)
+    if hit.any():
+        tt = np.where(hit, t, 0.0)
+        exitp = origins + tt[:, None] * inward
+        dv = np.linalg.norm(exitp[:, None, :] - v[None, :, :], axis=2)  # (P, E) distances to the vertices
+        kv = np.argmin(dv, axis=1)
+        near = dv[np.arange(len(kv)), kv] <= np.maximum(3.0, 0.08 * tt)
+        cone = ((np.einsum("ij,ij->i", nrm[(kv - 1) % n_e], inward) > 0.2)
+                & (np.einsum("ij,ij->i", nrm[kv], inward) > 0.2))
+        vtx_ok = hit & ~good & near & cone
+        for k in np.nonzero(vtx_ok)[0]:
+            gk = origins[k] + 0.5 * t[k] * inward[k]
+            out.append(BeamCandidate(center=(float(gk[0]), float(gk[1])),
+                                     direction=(float(inward[k, 0]), float(inward[k, 1])), width_px=float(t[k]),
+                                     antipodality=config.vertex_antipodality, source="vertex"))
+    for k in np.nonzero(~good & ~vtx_ok)[0]:
         missed.append(((float(origins[k, 0]), float(origins[k, 1])), math.atan2(inward[k, 1], inward[k, 0])))
     if config.sweep_directions > 0 and n_e >= 3:
         centroid = v.mean(axis=0)

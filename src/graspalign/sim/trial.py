@@ -180,9 +180,12 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             render_ms: list[float] = []
 
             def view(pose: np.ndarray, _T0: np.ndarray = T0, _images: list = images,
-                     _render_ms: list = render_ms) -> np.ndarray:
+                     _render_ms: list = render_ms, _attempt: int = len(attempts)) -> np.ndarray:
                 t = time.perf_counter()
-                depth = sensor.render(data, _T0 @ pose @ E, rng=rng)
+                # Each (attempt, view) draws its own sensor noise: an extra view (a realignment) leaves every
+                # later view of the run unchanged, so K=0 and K=1 runs are paired comparisons.
+                noise_rng = np.random.default_rng([cfg.seed, _attempt, len(_render_ms)])
+                depth = sensor.render(data, _T0 @ pose @ E, rng=noise_rng)
                 _render_ms.append((time.perf_counter() - t) * 1e3)
                 if cfg.keep_images:
                     _images.append((depth, None))
@@ -205,18 +208,26 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                               "detect_ms": round(det.timing_ms.get("total", 0.0), 3)})
             if cfg.keep_images:
                 images = [(img, det) for (img, _), (_, det) in zip(images, loop.views, strict=True)]
-            # Which object did the pipeline target? The body hit by the last view's ray through its seed.
-            last_pose, last_det = loop.views[-1]
+            # Which object did the pipeline target? The body under the executed grasp's centre (a ray down its
+            # approach axis), else the body hit by the ray through the seed of the view the grasp came from
+            # (or of the last view that saw a target).
+            seen_views = [i for i, (_, d) in enumerate(loop.views) if d.target is not None]
+            ref = loop.grasp_view if loop.grasp_view is not None else (seen_views[-1] if seen_views else None)
             target_inst = None
-            if last_det.target is not None:
-                Tw = T0 @ last_pose @ E  # the harness knows the true camera pose and intrinsics
-                p = camera.backproject_pixels(*last_det.target.pixel, 1.0)
-                b = _hit_body(model, data, Tw[:3, 3], Tw[:3, :3] @ (p / np.linalg.norm(p)))
-                target_inst = body_to_instance.get(b)
+            if loop.grasp_pose is not None:
+                Tg = T0 @ loop.grasp_pose
+                a = Tg[:3, 2]
+                target_inst = body_to_instance.get(_hit_body(model, data, Tg[:3, 3] - 0.3 * a, a))
+            if target_inst is None and ref is not None:
+                ref_pose, ref_det = loop.views[ref]
+                Tw = T0 @ ref_pose @ E  # the harness knows the true camera pose and intrinsics
+                ray = Tw[:3, :3] @ camera.backproject_pixels(*ref_det.target.pixel, 1.0)
+                target_inst = body_to_instance.get(_hit_body(model, data, Tw[:3, 3], ray))
             record: dict[str, Any] = {"setup": cfg.setup, "run": run_index, "seed": cfg.seed,
                                       "max_reorientations": cfg.max_reorientations,
-                                      "reorientations": loop.reorientations, "views": views}
-            if last_det.target is None or target_inst is None or target_inst not in remaining:
+                                      "reorientations": loop.reorientations, "grasp_view": loop.grasp_view,
+                                      "views": views}
+            if ref is None or target_inst is None or target_inst not in remaining:
                 # Nothing (or nothing left) is seen as a target: every remaining object fails.
                 for inst in remaining:
                     attempts.append(Attempt({**record, "object": key_of[inst], "instance": inst,
