@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._validate import finite_real
 from .errors import InputError
 
 __all__ = ["Camera", "load_camera"]
@@ -38,11 +39,14 @@ class Camera:
 
     def __post_init__(self) -> None:
         w, h = self.width, self.height
-        if not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer))) or w < 1 or h < 1:
-            raise InputError(f"camera size must be positive integers, got {w}x{h}")
+        if (not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer)))
+                or isinstance(w, bool) or isinstance(h, bool) or w < 1 or h < 1):
+            raise InputError(f"camera size must be positive integers, got {w!r}x{h!r}")
+        if w > 100_000 or h > 100_000:
+            raise InputError(f"camera size {w}x{h} is implausibly large (limit 100000 pixels per side)")
         vals = (self.fx, self.fy, self.cx, self.cy)
-        if not all(math.isfinite(float(x)) for x in vals):
-            raise InputError(f"camera intrinsics must be finite, got fx,fy,cx,cy={vals}")
+        if not all(finite_real(x) is not None for x in vals):
+            raise InputError(f"camera intrinsics must be finite real numbers, got fx,fy,cx,cy={vals!r}")
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         if not (-0.5 <= self.cx <= w - 0.5 and -0.5 <= self.cy <= h - 0.5):
@@ -58,10 +62,13 @@ class Camera:
 
         With ``fov_y_deg`` omitted the pixels are square (fy = fx). Kinect v1: ``from_fov(640, 480, 57)``.
         """
-        if not (0.0 < fov_x_deg < 180.0) or (fov_y_deg is not None and not (0.0 < fov_y_deg < 180.0)):
-            raise InputError(f"field of view must be in (0, 180) degrees, got {fov_x_deg}, {fov_y_deg}")
-        fx = (width / 2.0) / math.tan(math.radians(fov_x_deg) / 2.0)
-        fy = fx if fov_y_deg is None else (height / 2.0) / math.tan(math.radians(fov_y_deg) / 2.0)
+        for fov in (fov_x_deg, fov_y_deg):
+            if fov is not None and not (finite_real(fov) is not None and 1e-3 <= float(fov) < 180.0):
+                raise InputError(f"field of view must be in [0.001, 180) degrees, got {fov_x_deg}, {fov_y_deg}")
+        if not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in (width, height)):
+            raise InputError(f"camera size must be positive integers, got {width!r}x{height!r}")
+        fx = (width / 2.0) / math.tan(math.radians(float(fov_x_deg)) / 2.0)
+        fy = fx if fov_y_deg is None else (height / 2.0) / math.tan(math.radians(float(fov_y_deg)) / 2.0)
         return cls(width, height, fx, fy, (width - 1) / 2.0, (height - 1) / 2.0)
 
     @property
@@ -131,7 +138,7 @@ def _num(d: dict, key: str, path: str) -> float:
     if key not in d:
         raise InputError(f"{path}: intrinsics lack the field '{key}'")
     val = d[key]
-    if isinstance(val, bool) or not isinstance(val, (int, float)):
+    if finite_real(val) is None:
         raise InputError(f"{path}: intrinsics field '{key}' must be a number, got {val!r}")
     return float(val)
 

@@ -7,10 +7,10 @@ Axes of a grasp: the *closing axis* joins the two fingers; the *jaw axis* runs a
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ._validate import finite_real
 from .errors import InputError
 
 __all__ = ["PRESETS", "Gripper", "load_gripper"]
@@ -44,7 +44,7 @@ class Gripper:
         for field in ("max_opening", "finger_width", "finger_thickness", "finger_depth", "min_depth",
                       "clearance", "max_force"):
             val = getattr(self, field)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+            if finite_real(val) is None:
                 raise InputError(f"gripper '{field}' must be a finite number, got {val!r}")
             if val < 0 or (val == 0 and field not in ("min_depth", "clearance")):
                 raise InputError(f"gripper '{field}' must be positive, got {val}")

@@ -69,14 +69,21 @@ class DetectConfig:
     planes: PlaneConfig = field(default_factory=PlaneConfig)
 
 
+MAX_DEPTH = 100.0  # m: larger values are invalid pixels (e.g. a wrong depth scale turning mm into m x 1000)
+
+
 def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray:
     """Validate a depth image and return it as float32 ``(H, W)`` metres with 0 for every invalid pixel.
 
-    Accepts ``(H, W)`` or ``(H, W, 1)`` of any real dtype; NaN, inf and negative values become 0.
+    Accepts ``(H, W)`` or ``(H, W, 1)`` of any real dtype; NaN, inf, negative values and values beyond
+    ``MAX_DEPTH`` (100 m) become 0.
     Raises:
         InputError: wrong shape, non-numeric dtype, size mismatch with ``camera``, no valid pixel.
     """
-    d = np.asarray(depth)
+    try:
+        d = np.asarray(depth)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"depth is not an array: {exc}") from None
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[..., 0]
     if d.ndim != 2:
@@ -89,7 +96,8 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
         raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the camera is {camera.width}x{camera.height}")
     with np.errstate(invalid="ignore", over="ignore"):
         z = d.astype(np.float32)
-        z[~((z > 0) & (z < np.inf))] = 0.0  # NaN, inf, negative and zero: one pass
+        # NaN, inf, negative, zero and beyond MAX_DEPTH (no sensor measures that far): one pass.
+        z[~((z > 0) & (z < MAX_DEPTH))] = 0.0
     if not (z > 0).any():
         raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
     return z

@@ -98,7 +98,8 @@ class Rejection:
     Attributes:
         pixel: ``(u, v)`` of the placement centre.
         angle: closing direction in the image (radians, atan2(dv, du)).
-        reason: one of ``"too_wide"``, ``"no_antipodal"``, ``"collision"``, ``"too_shallow"``, ``"too_tilted"``, ``"sloped"``.
+        reason: one of ``"too_wide"``, ``"no_antipodal"``, ``"collision"``, ``"too_shallow"``, ``"too_tilted"``,
+            ``"sloped"``.
     """
 
     pixel: tuple[float, float]

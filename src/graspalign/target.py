@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._validate import finite_real
 from .camera import Camera
 from .errors import InputError
 
@@ -93,15 +94,20 @@ def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None
     h, w = shape
     allowed = np.ones(shape, dtype=bool)
     if roi is not None:
-        x0, y0, x1, y1 = (int(r) for r in roi)
+        vals = list(roi) if isinstance(roi, (tuple, list, np.ndarray)) else []
+        if len(vals) != 4 or any(finite_real(r) is None or float(r) != int(float(r)) for r in vals):
+            raise InputError(f"ROI must be 4 integers x0,y0,x1,y1, got {roi!r}")
+        x0, y0, x1, y1 = (int(float(r)) for r in vals)
         if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
             raise InputError(f"ROI {roi} is empty or outside the {w}x{h} image (x0,y0,x1,y1 with x0<x1, y0<y1)")
         allowed[:] = False
         allowed[y0:y1, x0:x1] = True
     if mask is not None:
         m = np.asarray(mask)
+        if m.dtype.kind not in "biuf":
+            raise InputError(f"mask must be a boolean or numeric array, got dtype {m.dtype}")
         if m.shape != shape:
-            raise InputError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth image is {w}x{h}")
+            raise InputError(f"mask has shape {m.shape} but the depth image is {h}x{w} (rows x columns)")
         allowed &= m.astype(bool)
     return allowed
 

@@ -122,7 +122,8 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     d = nrm[j] - nrm[ei]
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     anti = np.minimum(np.einsum("ij,ij->i", -nrm[ei], d), np.einsum("ij,ij->i", nrm[j], d))
-    g = origins + 0.5 * t[:, None] * inward  # eq. (1): G = S + (c / 2) (cos delta, -sin delta), in pixels
+    # eq. (1): G = S + (c / 2) (cos delta, -sin delta), in pixels
+    g = origins + 0.5 * np.where(hit, t, 0.0)[:, None] * inward
     for k in np.nonzero(good)[0]:
         out.append(BeamCandidate(center=(float(g[k, 0]), float(g[k, 1])), direction=(float(d[k, 0]), float(d[k, 1])),
                                  width_px=float(t[k]), antipodality=float(anti[k]), source="edge"))
