@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -157,8 +158,8 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
     if "intrinsic_matrix" in d:  # Open3D PinholeCameraIntrinsic: 9 numbers, column-major
         m = d["intrinsic_matrix"]
         if (not isinstance(m, list) or len(m) != 9
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in m)):
-            raise InputError(f"{path}: 'intrinsic_matrix' must be a list of 9 numbers (column-major 3x3)")
+                or not all(finite_real(x) is not None for x in m)):
+            raise InputError(f"{path}: 'intrinsic_matrix' must be a list of 9 numbers, all finite (column-major 3x3)")
         k = np.asarray(m, dtype=np.float64).reshape(3, 3, order="F")
         off = (k[0, 1], k[1, 0], k[2, 0], k[2, 1], k[2, 2] - 1.0)
         if any(abs(x) > 1e-9 for x in off):
@@ -193,17 +194,22 @@ def load_camera(path: str | Path) -> Camera:
     Raises:
         InputError: missing/unreadable file, invalid JSON, unknown layout, invalid values.
     """
+    return camera_from_dict(read_json(path, "intrinsics"), str(path))
+
+
+def read_json(path: str | os.PathLike[str], what: str, limit: int = 1_000_000) -> object:
+    """Parse a small JSON file; every failure is an :class:`InputError` naming the file and ``what``."""
     p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, expected an intrinsics JSON file")
     try:
+        if p.is_dir():
+            raise InputError(f"{p}: is a directory, expected a {what} JSON file")
+        if p.stat().st_size > limit:
+            raise InputError(f"{p}: {what} file is larger than {limit // 1_000_000} MB")
         raw = p.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read intrinsics ({exc.strerror or exc})") from None
-    if len(raw) > 1_000_000:
-        raise InputError(f"{p}: intrinsics file is larger than 1 MB")
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
+        raise InputError(f"{p}: cannot read {what} ({getattr(exc, 'strerror', None) or exc})") from None
     try:
-        d = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{p}: intrinsics are not valid JSON ({exc})") from None
-    return camera_from_dict(d, str(p))
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError covers JSONDecodeError and integers beyond Python's digit limit.
+        raise InputError(f"{p}: {what} is not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None

@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal, NoReturn, TextIO
 
@@ -47,6 +47,7 @@ examples:
   graspalign detect depth.png --depth-scale 0.0001 --fov 58  16-bit PNG in 0.1 mm units
   graspalign detect a.npy b.npz --out results --overlay      results/a.json, results/a.png, ...
   graspalign detect *.npy --roi 40,20,600,350 --top-k 3      JSON Lines on stdout, one per input
+  graspalign detect scene.npy --no-timing > a.json           byte-identical JSON on every run
   graspalign realign scene.npy --gripper franka-hand         where to move the camera
   graspalign demo --out out                                  synthetic + real scenes, a table
 
@@ -134,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="grasps returned (default 5)")
     common.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json per input instead of stdout")
     common.add_argument("--overlay", action="store_true", help="also write DIR/<stem>.png (needs --out)")
+    common.add_argument("--no-timing", action="store_true",
+                        help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
+                             "input then gives byte-identical output (for diffs, caches and regression tests)")
     common.add_argument("-q", "--quiet", action="store_true", help="no per-input summary on stderr")
 
     sub.add_parser("detect", parents=[common], formatter_class=fmt, epilog=_EPILOG,
@@ -207,6 +211,7 @@ class _Options:
     out: Path | None
     overlay: bool
     quiet: bool
+    no_timing: bool = False
 
 
 def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) -> tuple[Camera, str | None]:
@@ -260,6 +265,8 @@ def _process(src: str, stem: str, opts: _Options, jsonl: bool) -> bool:
         _error(_prefixed(src, exc))
         return False
     doc = det.to_dict(source=src)
+    if opts.no_timing:  # wall-clock times are the only part of the document that varies between runs
+        del doc["timing_ms"]
     written: list[str] = []
     if opts.out is not None:
         json_path = opts.out / f"{stem}.json"
@@ -268,7 +275,8 @@ def _process(src: str, stem: str, opts: _Options, jsonl: bool) -> bool:
             if opts.overlay:
                 from .overlay import save_overlay
 
-                png = save_overlay(opts.out / f"{stem}.png", img.depth, det, cam, opts.gripper, roi=opts.roi)
+                shown = replace(det, timing_ms={}) if opts.no_timing else det  # no "... ms" caption either
+                png = save_overlay(opts.out / f"{stem}.png", img.depth, shown, cam, opts.gripper, roi=opts.roi)
                 written.append(str(png))
         except InputError as exc:
             _error(str(exc))
@@ -298,7 +306,7 @@ def _options(args: argparse.Namespace) -> _Options:
     gripper = load_gripper(args.gripper)
     out = Path(args.out) if args.out is not None else None
     return _Options(args.command, camera, args.intrinsics, args.fov, args.depth_scale, gripper, args.roi,
-                    args.mask, args.top_k, out, args.overlay, args.quiet)
+                    args.mask, args.top_k, out, args.overlay, args.quiet, args.no_timing)
 
 
 def _make_dir(d: Path) -> bool:

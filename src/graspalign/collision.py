@@ -43,6 +43,7 @@ class CollisionConfig:
         floor_margin: fingertips stay at least this far above the support plane (m).
         min_gap: smallest free gap between pad and object per side when approaching (m).
         max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
+        min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
         slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
             when, within ``slope_window`` outside a contact, the surface is still less than ``slope_window``
@@ -62,6 +63,7 @@ class CollisionConfig:
     max_center_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
     palm_margin: float = 0.005
+    min_width: float = 0.003
     slope_window: float = 0.004
     slope_max_depth: float = 0.020
 
@@ -241,6 +243,9 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
             if np.isfinite(seen_m).any():
                 sm = max(sm, float(np.nanmin(seen_m)))
             width = sp - sm
+            if width < config.min_width:
+                reason = "no_antipodal"  # a speck, not an object between the fingers
+                continue
             if d <= config.slope_max_depth and _sloped(prof[ci], s, sp, sm, level, config.slope_window):
                 reason = "sloped"
                 continue

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import os
 import struct
+import sys
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -107,8 +110,9 @@ def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.d
             shape, fortran, dtype = reader(fp, version)
     except InputError:
         raise
-    except (ValueError, SyntaxError, EOFError, OSError, struct.error) as exc:
-        raise InputError(f"{p}: not a valid .npy file or corrupt header ({exc})") from None
+    except (ValueError, SyntaxError, EOFError, OSError, struct.error, tokenize.TokenError, MemoryError,
+            RecursionError) as exc:
+        raise InputError(f"{p}: not a valid .npy file or corrupt header ({type(exc).__name__}: {exc})") from None
     if dtype.hasobject:
         raise InputError(f"{p}: array holds Python objects (dtype {dtype}); refusing to unpickle")
     if dtype.names is not None or dtype.subdtype is not None:
@@ -145,14 +149,12 @@ def _to_metres(arr: np.ndarray, p: Path, depth_scale: float) -> np.ndarray:
     """float32 metres with invalid values mapped to 0; refuses non-numeric and all-invalid depth."""
     arr = _to_2d(arr, p)
     kind = arr.dtype.kind
-    if kind == "f":
-        d = arr.astype(np.float32)
-    elif kind in "iu":
-        d = (arr.astype(np.float64) * depth_scale).astype(np.float32)
-    else:
+    if kind not in "fiu":
         raise InputError(f"{p}: depth dtype {arr.dtype} is not numeric (expected float metres or "
                          "integer sensor units)")
-    d[~(np.isfinite(d) & (d > 0))] = 0.0
+    with np.errstate(over="ignore", invalid="ignore"):  # huge values and NaN payloads become invalid below
+        d = arr.astype(np.float32) if kind == "f" else (arr.astype(np.float64) * depth_scale).astype(np.float32)
+        d[~(np.isfinite(d) & (d > 0))] = 0.0
     if not np.any(d > 0):
         raise InputError(f"{p}: no valid depth pixel (all zero, negative, NaN or inf)")
     return d
@@ -225,10 +227,31 @@ def _quiet_cv2() -> Iterator[None]:
         logging.setLogLevel(old)
 
 
+@contextmanager
+def _quiet_stderr_fd() -> Iterator[None]:
+    """Point file descriptor 2 at /dev/null: libpng and libtiff print decoding errors from C."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        null = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(null, 2)
+        finally:
+            os.close(null)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _decode(b: bytes, p: Path) -> np.ndarray:
     import cv2
 
-    with _quiet_cv2():
+    with _quiet_cv2(), _quiet_stderr_fd():
         try:
             img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED)
         except cv2.error as exc:
@@ -295,8 +318,10 @@ def _load_npz(p: Path, max_pixels: int) -> tuple[np.ndarray, np.ndarray | None]:
             K = member("K", 9) if "K" in names else None
     except InputError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError) as exc:
-        raise InputError(f"{p}: corrupt or truncated .npz archive ({exc})") from None
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, zlib.error, RuntimeError,
+            NotImplementedError) as exc:
+        # RuntimeError: encrypted member; NotImplementedError: unsupported compression or zip version.
+        raise InputError(f"{p}: corrupt or unsupported .npz archive ({type(exc).__name__}: {exc})") from None
     if K is not None:
         K = _check_K(K, p, depth.shape)
     return depth, K

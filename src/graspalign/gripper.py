@@ -6,11 +6,11 @@ Axes of a grasp: the *closing axis* joins the two fingers; the *jaw axis* runs a
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ._validate import finite_real
+from .camera import read_json
 from .errors import InputError
 
 __all__ = ["PRESETS", "Gripper", "load_gripper"]
@@ -49,6 +49,8 @@ class Gripper:
             if val < 0 or (val == 0 and field not in ("min_depth", "clearance")):
                 raise InputError(f"gripper '{field}' must be positive, got {val}")
             object.__setattr__(self, field, float(val))
+        if not isinstance(self.name, str) or len(self.name) > 200:
+            raise InputError(f"gripper 'name' must be a short string, got {self.name!r}")
         if self.max_opening > 1.0 or self.finger_width > 0.5 or self.finger_thickness > 0.5 \
                 or self.finger_depth > 1.0:
             raise InputError("gripper dimensions larger than a metre are not plausible; give metres, not mm")
@@ -90,12 +92,13 @@ def load_gripper(spec: str | Path) -> Gripper:
     if s in PRESETS:
         return PRESETS[s]
     p = Path(s)
-    if not p.exists():
-        raise InputError(f"{s}: not a gripper preset ({', '.join(PRESETS)}) nor an existing file")
     try:
-        d = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{p}: cannot read gripper JSON ({exc})") from None
+        exists = p.exists()
+    except (OSError, ValueError):
+        exists = False
+    if not exists:
+        raise InputError(f"{s}: not a gripper preset ({', '.join(PRESETS)}) nor an existing file")
+    d = read_json(p, "gripper")
     if not isinstance(d, dict):
         raise InputError(f"{p}: gripper must be a JSON object")
     allowed = set(Gripper.__dataclass_fields__)
@@ -107,4 +110,7 @@ def load_gripper(spec: str | Path) -> Gripper:
     if missing:
         raise InputError(f"{p}: gripper lacks field(s) {sorted(missing)}")
     d.setdefault("name", "custom")
-    return Gripper(**d)
+    try:
+        return Gripper(**d)
+    except InputError as exc:
+        raise InputError(f"{p}: {exc}") from None

@@ -8,6 +8,7 @@ Exit codes: 0 done, 1 done but some trials ended in harness errors, 2 bad input,
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -24,6 +25,8 @@ _EVAL_EPILOG = """examples:
   graspalign evaluate --setup 1 --objects g-l --trials 10 --out results/s1-gl --resume
   graspalign evaluate --setup 2 --objects a-f --trials 10 --backend ray --ray-address auto --out results/s2-af
   graspalign evaluate-report results/s1-af results/s2-af results/s3-af results/s1-gl
+  graspalign evaluate --setup 1 --objects a-f --trials 10 --noise-scale 4 --dropout 0.1 --out results/faults
+  graspalign evaluate --setup 2 --objects a-f --trials 10 --pose-error-deg 2 --pose-error-mm 5 --out results/pose
 
 writes DIR/trials.jsonl (one record per object attempt), summary.json (deterministic for a seed),
 timing.json (wall clock), report.md with success_rates.png and views_montage.png, views/*.png
@@ -45,6 +48,45 @@ def _pos_int(s: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
     return v
+
+
+def _float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {s}")
+    return v
+
+
+def _nonneg_float(s: str) -> float:
+    v = _float(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v:g}")
+    return v
+
+
+def _probability(s: str) -> float:
+    v = _float(s)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1] (e.g. 0.05 for 5 %), got {v:g}")
+    return v
+
+
+def _add_fault_arguments(p: argparse.ArgumentParser) -> None:
+    """The sensor-fault study (recorded in config.json; defaults: no fault, results as without the flags)."""
+    g = p.add_argument_group("sensor faults", "simulate a worse sensor or a miscalibrated camera (defaults: none)")
+    g.add_argument("--noise-scale", type=_nonneg_float, default=1.0, metavar="X",
+                   help="multiply the Kinect v1 axial depth noise by X (0 = none); default 1")
+    g.add_argument("--dropout", type=_probability, default=None, metavar="P",
+                   help="probability of an invalid (dropped) pixel, e.g. 0.05; default: the Kinect model's 0.005")
+    g.add_argument("--focal-error", type=_float, default=0.0, metavar="E",
+                   help="relative error of the focal length the detector is told, e.g. 0.05 or -0.05; default 0")
+    g.add_argument("--pose-error-deg", type=_nonneg_float, default=0.0, metavar="A",
+                   help="hand-eye error: camera rotated by A degrees about a random axis (per run); default 0")
+    g.add_argument("--pose-error-mm", type=_nonneg_float, default=0.0, metavar="D",
+                   help="hand-eye error: camera shifted by D mm in a random direction (per run); default 0")
 
 
 def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -119,6 +161,7 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="N",
         help="keep the views of the first N runs for the montage; default 6",
     )
+    _add_fault_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--resume", action="store_true", help="continue the evaluation in DIR")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -163,6 +206,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
             noise=args.noise == "on",
             render_backend=args.render,
             keep_images=args.keep_images,
+            noise_scale=args.noise_scale,
+            dropout=args.dropout,
+            focal_error=args.focal_error,
+            pose_error_deg=args.pose_error_deg,
+            pose_error_mm=args.pose_error_mm,
         )
         summary = evaluate(
             cfg,

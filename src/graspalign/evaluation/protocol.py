@@ -9,10 +9,15 @@ Each task's seed comes from ``numpy.random.SeedSequence`` over (seed, setup, obj
 a task's result does not depend on which other tasks run, how many workers run them or in which order.
 A task executes one :func:`graspalign.sim.trial.run_scene` and returns one JSON record per object
 attempt; an exception becomes one ``"reason": "error"`` record per object carrying the traceback.
+
+Sensor faults (``noise_scale``, ``dropout``, ``focal_error``, ``pose_error_deg``, ``pose_error_mm``) degrade the
+simulated sensor or the calibration the detector is given; they never change a task's seed, so a fault study
+run with one master seed compares conditions on the same scenes.
 """
 
 from __future__ import annotations
 
+import math
 import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -24,6 +29,7 @@ from ..errors import InputError
 from ..gripper import Gripper
 
 __all__ = [
+    "FAULT_DEFAULTS",
     "RENDER_BACKENDS",
     "EvalConfig",
     "Task",
@@ -42,6 +48,15 @@ RENDER_BACKENDS = (
     "osmesa",
     "raycast",
 )  # sim.kinect.BACKENDS plus "auto"; not imported: no mujoco
+# Sensor-fault fields of EvalConfig and their no-fault defaults. At these values a field is left out of
+# to_dict(), so configurations (and resume checks) of evaluations made before the fields existed are unchanged.
+FAULT_DEFAULTS: dict[str, float | None] = {
+    "noise_scale": 1.0,
+    "dropout": None,
+    "focal_error": 0.0,
+    "pose_error_deg": 0.0,
+    "pose_error_mm": 0.0,
+}
 
 
 @dataclass(frozen=True)
@@ -60,6 +75,15 @@ class EvalConfig:
         render_backend: depth rendering backend of the simulator ("auto", "egl", "osmesa", "raycast").
         keep_images: tasks with index below this keep their views for the report's montage (bounds memory
             and disk; the images do not influence any result).
+        noise_scale: sensor fault: multiplies the Kinect model's axial noise (0 = none, 1 = the model, 4 = four
+            times); needs ``noise``.
+        dropout: sensor fault: probability that a pixel reads invalid, in [0, 1]; ``None`` keeps the Kinect
+            model's 0.005. Needs ``noise``.
+        focal_error: sensor fault: relative error of the focal lengths the detector is told (0.05: it believes
+            fx, fy 5 % larger than the sensor's), in (-1, 1].
+        pose_error_deg, pose_error_mm: hand-eye calibration fault: the camera really sits rotated by this angle
+            (degrees, about a random axis) and shifted by this distance (millimetres, random direction) from
+            where the robot believes, drawn once per run from its seed; grasps execute in the believed frame.
     """
 
     setup: int
@@ -71,6 +95,11 @@ class EvalConfig:
     noise: bool = True
     render_backend: str = "auto"
     keep_images: int = 6
+    noise_scale: float = 1.0
+    dropout: float | None = None
+    focal_error: float = 0.0
+    pose_error_deg: float = 0.0
+    pose_error_mm: float = 0.0
 
     def __post_init__(self) -> None:
         from ..sim.objects import parse_object_keys  # lazy: mujoco
@@ -102,11 +131,40 @@ class EvalConfig:
                 f"render backend must be one of {', '.join(RENDER_BACKENDS)}, got {self.render_backend!r}"
             )
         object.__setattr__(self, "noise", bool(self.noise))
+        self._check_faults()
+
+    def _check_faults(self) -> None:
+        for name in FAULT_DEFAULTS:
+            val = getattr(self, name)
+            if val is None and name == "dropout":
+                continue
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(float(val)):
+                raise InputError(f"evaluation {name} must be a finite number, got {val!r}")
+            object.__setattr__(self, name, float(val))
+        if self.noise_scale < 0:
+            raise InputError(f"noise_scale must be >= 0 (a multiple of the Kinect noise), got {self.noise_scale}")
+        if self.dropout is not None and not 0.0 <= self.dropout <= 1.0:
+            raise InputError(f"dropout is a probability in [0, 1], got {self.dropout}")
+        if not -1.0 < self.focal_error <= 1.0:
+            raise InputError(f"focal_error is relative and must be in (-1, 1], got {self.focal_error}")
+        if not 0.0 <= self.pose_error_deg <= 180.0 or self.pose_error_mm < 0:
+            raise InputError(f"pose errors must be in [0, 180] degrees and >= 0 mm, got {self.pose_error_deg} deg, "
+                             f"{self.pose_error_mm} mm")
+        if not self.noise and (self.noise_scale != 1.0 or self.dropout is not None):
+            raise InputError("noise_scale and dropout modify the Kinect noise model: they need noise on")
+
+    def faults(self) -> dict[str, float]:
+        """The sensor-fault fields that differ from :data:`FAULT_DEFAULTS` (empty: a fault-free evaluation)."""
+        return {k: getattr(self, k) for k, v in FAULT_DEFAULTS.items() if getattr(self, k) != v}
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able fields (objects as a list, gripper as its dict)."""
+        """JSON-able fields (objects as a list, gripper as its dict); fault fields only when set."""
         d = asdict(self)
         d["objects"] = list(self.objects)
+        for k, v in FAULT_DEFAULTS.items():
+            if d[k] == v:
+                del d[k]
         return d
 
     @classmethod
@@ -198,15 +256,22 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
     from ..sim.kinect import KinectNoise
     from ..sim.trial import RunConfig
 
+    if cfg.noise:
+        noise = KinectNoise(scale=cfg.noise_scale, **({} if cfg.dropout is None else {"dropout": cfg.dropout}))
+    else:
+        noise = KinectNoise.off()
     return RunConfig(
         setup=task.setup,
         objects=task.objects,
         seed=task.seed,
         max_reorientations=cfg.max_reorientations,
         gripper=cfg.gripper,
-        noise=KinectNoise() if cfg.noise else KinectNoise.off(),
+        noise=noise,
         backend=cfg.render_backend,
         keep_images=task.keep_images,
+        focal_error=cfg.focal_error,
+        pose_error_deg=cfg.pose_error_deg,
+        pose_error_m=cfg.pose_error_mm / 1000.0,
     )
 
 

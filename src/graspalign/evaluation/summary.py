@@ -118,6 +118,7 @@ def summarize(
         "max_reorientations": cfg.max_reorientations,
         "seed": cfg.seed,
         "noise": cfg.noise,
+        **({"faults": cfg.faults()} if cfg.faults() else {}),
         "gripper": cfg.gripper.to_dict(),
         "tasks": {"total": int(total), "completed": len({r["task"] for r in recs})},
         "overall": rate_stats(succ, att),
