@@ -97,9 +97,10 @@ def test_box_under_camera_tilted_like_real_frames_closes_on_short_side(render_sc
 
 
 def test_tilted_camera_never_puts_a_finger_into_space_it_cannot_see(render_scene, kinect, gripper, world_grasp):
-    """With the box's short side along the tilt, the box hides the table behind its far wall: a finger
-    there could hit anything. The short-side grasp is then offered only as a pinch shallow enough to stay in
-    visible space, and every grasp's width matches the box's true extent along its closing axis."""
+    """With the box's short side along the tilt, the box hides a band of the table behind its far wall: a
+    finger there could hit anything. Every short-side grasp keeps its far pad outside that band at the
+    pad's fingertip height (it opens wider or pinches higher), and every grasp's width matches the box's
+    true extent along its closing axis."""
     T = top_down_pose(0.65, tilt_deg=12.7, tilt_axis="x")
     box = Box.on_table((0.06, 0.04, 0.05), yaw_deg=0.0)
     r = render_scene([box], pose=T, seed=0)
@@ -112,7 +113,17 @@ def test_tilted_camera_never_puts_a_finger_into_space_it_cannot_see(render_scene
         extent = box.size[0] if axis[0] > axis[1] else box.size[1]
         assert abs(g.width - extent) < 0.006, (g.width, extent)
     assert short and long_
-    assert max(g.depth for g in short) < min(g.depth for g in long_) - 0.01
+    eye = T[:3, 3]
+    h = box.size[2]
+    far_sign = -np.sign(eye[1] - box.c[1])  # the face on the side away from the camera
+    far_y = box.c[1] + far_sign * box.size[1] / 2.0
+    tan_ray = abs(far_y - eye[1]) / (eye[2] - h)  # the ray over the far top edge
+    for g in short:
+        wg = world_grasp(g, T)
+        tip_z = float(wg.position[2])
+        hidden = (h - tip_z) * tan_ray  # length of the hidden band beyond the far face at the tip height
+        pad_inner = (g.opening - g.width) / 2.0  # gap from the far contact to the far pad's inner face
+        assert pad_inner >= hidden - 0.002, (pad_inner, hidden, tip_z)
 
 
 @pytest.mark.parametrize(("x", "y", "yaw"), [(0.10, 0.0, 0.0), (-0.10, 0.0, 0.0), (0.0, 0.08, 90.0)])

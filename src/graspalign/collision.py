@@ -42,6 +42,7 @@ class CollisionConfig:
         occupancy_tol: material counts as "above the fingertip" when this much above it (m): sensor noise.
         floor_margin: fingertips stay at least this far above the support plane (m).
         min_gap: smallest free gap between pad and object per side when approaching (m).
+        max_gap: widest gap per side tried first when the space beside the object is free (m).
         max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
         min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
@@ -60,6 +61,7 @@ class CollisionConfig:
     occupancy_tol: float = 0.004
     floor_margin: float = 0.003
     min_gap: float = 0.004
+    max_gap: float = 0.020
     max_center_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
     palm_margin: float = 0.005
@@ -256,9 +258,11 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
             if abs(mid) > config.max_center_shift:
                 reason = "too_wide"
                 continue
-            # Pads: try the preferred gap, then the smallest one.
+            # Pads: open as wide as the free space and the stroke allow (up to max_gap per side: slack for
+            # calibration error, the dominant fault), then the preferred gap, then the smallest one.
+            room = (gripper.max_opening - width) / 2.0
             ok_gap = None
-            for gap in (min(dpref, (gripper.max_opening - width) / 2.0), config.min_gap):
+            for gap in (min(config.max_gap, room), min(dpref, room), config.min_gap):
                 lo_p, hi_p = sp + gap, sp + gap + gripper.finger_thickness
                 lo_m, hi_m = sm - gap - gripper.finger_thickness, sm - gap
                 in_p = (s >= lo_p) & (s <= hi_p)
