@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 
 from graspalign.camera import Camera
 from graspalign.errors import InputError
-from graspalign.planes import PlaneConfig, PlaneSet, find_planes, fit_plane, paper_planes, ransac_planes
+from graspalign.planes import (
+    PlaneConfig,
+    PlaneSet,
+    _draws,
+    _smallest_eigvec,
+    find_planes,
+    fit_plane,
+    paper_planes,
+    ransac_planes,
+    window_points,
+)
 from graspalign.results import Plane
 from graspalign.synthetic import Box, DepthNoise, Scene, face_normals, render, rot, top_down_pose
 
@@ -281,6 +292,116 @@ def test_fit_plane_recovers_a_noisy_plane_and_faces_the_camera() -> None:
     assert n @ c < 0
     assert abs((c - c_true) @ n_true) < 3e-4
     assert rms == pytest.approx(0.001, rel=0.15)
+
+
+def test_fit_plane_is_exact_on_a_noiseless_plane_far_from_the_camera() -> None:
+    # 5 m away, 2 cm across: raw second moments would cancel ~10 of 16 digits; the fit must not.
+    n_true = np.array([0.2, -0.1, -1.0]) / math.sqrt(1.05)
+    e1 = np.cross(n_true, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n_true, e1)
+    ab = np.random.default_rng(1).uniform(-0.01, 0.01, size=(300, 2))
+    c_true = np.array([0.3, -0.2, 5.0])
+    n, c, rms = fit_plane(c_true + ab[:, :1] * e1 + ab[:, 1:] * e2)
+    assert _angle(n, n_true) < 1e-6
+    assert abs((c - c_true) @ n_true) < 1e-12 and rms < 1e-12
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+@pytest.mark.parametrize(
+    "eigenvalues",
+    [
+        (1e-6, 2e-4, 5e-4),  # a noisy planar patch: noise^2 << in-plane spread^2
+        (0.0, 1e-4, 3e-4),  # noise-free
+        (1e-9, 4e-4, 4e-4),  # an isotropic patch: the two large eigenvalues coincide
+        (1e-30, 1e-26, 1e-25),  # tiny units
+        (1e-6, 3e-6, 3e-4),  # an elongated patch (a 6 mm x 6 cm strip): the two small ones are close
+        (1e-5, 1e-2, 1e7),  # extremely elongated
+    ],
+)
+def test_closed_form_eigenvector_is_the_smallest_eigendirection(
+    eigenvalues: tuple[float, float, float],
+) -> None:
+    rng = np.random.default_rng(7)
+    lo, mid, hi = eigenvalues
+    tol = 1e-13 * hi / (mid - lo) + 1e-14  # rad: rounding of |A| against the gap
+    for _ in range(50):
+        rot = _rotation(rng)
+        a = rot @ np.diag(eigenvalues) @ rot.T
+        n = np.array(_smallest_eigvec(a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2]))
+        assert abs(float(np.linalg.norm(n)) - 1.0) < 1e-12
+        assert float(np.linalg.norm(np.cross(n, rot[:, 0]))) < tol  # sin of the angle: exact when small
+
+
+def test_closed_form_eigenvector_of_a_multiple_of_the_identity_is_a_unit_vector() -> None:
+    n = np.array(_smallest_eigvec(2.0, 0.0, 0.0, 2.0, 0.0, 2.0))
+    assert abs(float(np.linalg.norm(n)) - 1.0) < 1e-12
+
+
+@pytest.mark.parametrize("n", [1, 3, 2517, 3 * 2**30, 2**32 - 5, 2**32])
+@pytest.mark.parametrize("t", [0, 1, 63, 64])
+def test_cached_draws_equal_the_numpy_generator_stream(n: int, t: int) -> None:
+    # The random triangles must be exactly those of numpy.random.default_rng(seed): integers, then doubles
+    # (3 * 2^30 and 2^32 - 5 make Lemire's method reject often, exercising the exact replay).
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        k, u = _draws(seed, n, t, 4 * t + 1)
+        np.testing.assert_array_equal(k, rng.integers(0, n, size=t))
+        np.testing.assert_array_equal(u, rng.random(4 * t + 1))
+
+
+def test_window_points_are_the_back_projected_window_pixels() -> None:
+    # The roof's window: |du|, |dv| < window_px * scale, valid, within depth_window_grid of A's depth.
+    depth, _, _ = _roof(KINECT, SEED, Z_A, 20.0, (30.0, 45.0))
+    depth[SEED[1] + 5, SEED[0] - 7] = 0.0  # one invalid pixel in the window
+    cfg = PlaneConfig()
+    scale = KINECT.width / cfg.reference_width
+    grid = Z_A / math.sqrt(KINECT.fx * KINECT.fy) * scale
+    v, u = np.mgrid[0 : KINECT.height, 0 : KINECT.width]
+    expect = (
+        (np.abs(u - SEED[0]) < cfg.window_px * scale)
+        & (np.abs(v - SEED[1]) < cfg.window_px * scale)
+        & (depth > 0)
+        & (np.abs(depth - Z_A) < cfg.depth_window_grid * grid)
+    )
+    points, pixels = window_points(depth, KINECT, SEED, cfg)
+    assert {(int(a), int(b)) for a, b in pixels} == set(
+        zip(u[expect].tolist(), v[expect].tolist(), strict=True)
+    )
+    z = depth[pixels[:, 1], pixels[:, 0]]
+    np.testing.assert_allclose(points, KINECT.backproject_pixels(pixels[:, 0], pixels[:, 1], z), atol=1e-12)
+    # Every inlier find_planes reports is one of these points; a mask removes points.
+    found = find_planes(depth, KINECT, SEED, cfg)
+    window = {(int(a), int(b)) for a, b in pixels}
+    assert all({(int(a), int(b)) for a, b in px} <= window for px in found.pixels)
+    left = u < SEED[0]
+    _, masked = window_points(depth, KINECT, SEED, cfg, mask=left | (u == SEED[0]))
+    assert np.all(masked[:, 0] <= SEED[0]) and 0 < len(masked) < len(pixels)
+
+
+def test_window_points_without_valid_depth_is_none() -> None:
+    assert window_points(np.zeros((KINECT.height, KINECT.width), np.float32), KINECT, SEED) is None
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1e-6, 1e6, 1e30])
+def test_tiny_and_huge_depth_scales_give_valid_planes_without_warnings(scale: float) -> None:
+    # Nonsense units must not overflow or underflow: the inlier threshold (metric Kinect noise) then
+    # swallows or splits the window, but every plane is a valid, camera-facing plane of the points.
+    depth, _, _ = _roof(KINECT, SEED, Z_A, 20.0, (30.0, 45.0))
+    scaled = depth.astype(np.float64) * scale
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for method in ("ransac", "paper"):
+            found = find_planes(scaled, KINECT, SEED, PlaneConfig(method=method))
+            assert len(found.planes) >= 1
+            for p in found.planes:
+                assert abs(float(np.linalg.norm(p.normal)) - 1.0) < 1e-9 and float(p.normal @ p.point) < 0
+                assert np.all(np.isfinite(p.point)) and math.isfinite(p.rms)
+                assert np.linalg.norm(p.point - found.anchor) < 0.1 * scale  # in the window around A
 
 
 def test_bad_inputs_raise_input_error() -> None:

@@ -256,6 +256,22 @@ def test_look_along_rejects_degenerate_input() -> None:
         look_along(np.array([0.0, 0.0, -1.0]), np.zeros(3), 0.0, np.array([0.0, 1.0, 0.0]))
 
 
+def test_look_along_rejects_non_finite_or_misshaped_vectors() -> None:
+    good = np.array([0.0, 0.0, -1.0])
+    for bad in (
+        np.array([np.nan, 0.0, -1.0]),
+        np.array([0.0, np.inf, -1.0]),
+        np.zeros(2),
+        [[0.0, 0.0, -1.0]],
+    ):
+        with pytest.raises(InputError):
+            look_along(bad, np.zeros(3), 0.3, np.array([0.0, -1.0, 0.0]))  # type: ignore[arg-type]
+        with pytest.raises(InputError):
+            look_along(good, bad, 0.3, np.array([0.0, -1.0, 0.0]))  # type: ignore[arg-type]
+    with pytest.raises(InputError):
+        look_along(good, np.zeros(3), float("nan"), np.array([0.0, -1.0, 0.0]))
+
+
 def test_realign_rejects_bad_options() -> None:
     depth = np.full((KINECT.height, KINECT.width), 0.6, np.float32)
     with pytest.raises(InputError):

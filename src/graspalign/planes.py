@@ -27,9 +27,10 @@ Resolution independence
 
 Beyond the paper (``method="ransac"``, the default)
     The triangle planes seed a RANSAC whose other hypotheses are random small triangles in the window
-    (a numpy Generator seeded by ``PlaneConfig.seed``). Hypotheses are scored on the window subsampled
-    to the reference resolution; planes are extracted greedily (most inliers first, their points
-    removed), each refined by SVD least squares with a metric inlier threshold of
+    (drawn by a numpy Generator seeded by ``PlaneConfig.seed``). Hypotheses are scored on the window
+    subsampled to the reference resolution; planes are extracted greedily (most inliers first, their
+    points removed), each refined by least squares (re-select the inliers, refit, until the inlier set
+    no longer changes or ``refine_iterations`` are done) with a metric inlier threshold of
     ``inlier_sigmas`` standard deviations of the Kinect v1 axial noise at A's depth
     (Nguyen, Izadi and Lovell 2012: ``0.0012 + 0.0019 (z - 0.4)^2`` m). Near-duplicates are merged,
     then every point is re-assigned to its nearest plane and the planes refitted (k-planes), which
@@ -44,9 +45,10 @@ Normals point towards the camera: ``normal @ point < 0``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -62,6 +64,7 @@ __all__ = [
     "kinect_sigma",
     "paper_planes",
     "ransac_planes",
+    "window_points",
 ]
 
 
@@ -93,7 +96,8 @@ class PlaneConfig:
             Kinect v1 per Nguyen et al. 2012.
         inlier_sigmas: RANSAC inlier threshold in noise standard deviations at A's depth.
         min_inlier_m: floor of the inlier threshold (m), for (nearly) noise-free input.
-        refine_iterations: SVD refit / inlier re-selection rounds per plane.
+        refine_iterations: most least-squares refit / inlier re-selection rounds per plane (and of
+            the k-planes re-assignment); a round whose inlier set equals the last one's ends them.
         max_planes: most planes extracted from the window.
         max_tilt_deg: planes whose normal is tilted more than this from the optical axis are rejected.
     """
@@ -196,7 +200,9 @@ def kinect_sigma(z: float | np.ndarray, config: PlaneConfig = PlaneConfig()) -> 
 
 
 def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least-squares plane through ``(N >= 3, 3)`` points by SVD.
+    """Least-squares plane through ``(N >= 3, 3)`` points: the eigenvector of the smallest eigenvalue of
+    their 3 x 3 scatter matrix about the centroid (the plane an SVD of the centred points gives, without
+    decomposing an ``(N, 3)`` matrix).
 
     Returns:
         ``(normal, centroid, rms)``: unit normal ``(3,)`` oriented towards the camera origin
@@ -206,29 +212,86 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
         raise InputError(f"fit_plane needs (N >= 3, 3) points, got shape {p.shape}")
     c = p.mean(axis=0)
-    _, s, vt = np.linalg.svd(p - c, full_matrices=False)
-    n = vt[2]
+    d = p - c  # centred first: raw second moments at z ~ 1 m would cancel most digits
+    n = np.linalg.eigh(d.T @ d)[1][:, 0]
     if n @ c > 0:
         n = -n
-    return n, c, float(s[2] / math.sqrt(p.shape[0]))
+    r = d @ n  # the residuals directly: an eigenvalue would carry a rounding error of eps |scatter|
+    return n, c, math.sqrt(float(r @ r) / p.shape[0])
 
 
 # ------------------------------------------------------------------------------------------------ window
-@dataclass(frozen=True)
-class _Window:
-    """The back-projected window around ``A``; grid arrays are ``(h, w)`` of the image slice."""
+# Hot-path notes. A call is a few hundred numpy operations on arrays of a few thousand elements, so it
+# is bound by per-operation overhead (and, right after other work, by cache misses on the interpreter's
+# and numpy's own code), not by arithmetic. The code therefore prefers C-level entry points (ufuncs with
+# ``out=``, ``np.putmask``, ``ndarray.compress``/``take``) to Python-level helpers (``np.stack``,
+# ``np.array_equal``, boolean-mask indexing of 2-D arrays, ``np.argmin`` along axis 0: each 5-20x
+# slower here), scalar Python for 3-vectors and 3 x 3 matrices, and float32 for the one large matrix
+# (glibc serves a repeated allocation above its mmap threshold, 128 kB, with fresh pages every time).
 
-    grid_pts: np.ndarray  # (h, w, 3) points, NaN where the depth is invalid or masked
-    usable: np.ndarray  # (h, w) bool: valid depth inside the depth window (consensus points)
-    points: np.ndarray  # (N, 3) the usable points
-    rows: np.ndarray  # (N,) slice rows of the usable points
+
+class _Window(NamedTuple):
+    """The back-projected window around ``A`` (an ``(h, w)`` slice of the image).
+
+    Points are stored relative to ``A`` and in units of ``unit``, the power of two nearest above A's
+    depth: ``q = (p - A) / unit``. Relative to A they are a few cm, so moment sums lose no digits; the
+    power-of-two unit makes every computation scale-free (no overflow or underflow at any depth scale)
+    without changing a single rounding. They are transposed, so that every hot product is one contiguous
+    BLAS call: ``moments`` rows are ``qx, qy, qz, 1, qx qx, qx qy, qx qz, qy qy, qy qz, qz qz`` of the N
+    usable points, ``[n, off] @ moments[:4]`` the signed distances (in units) to the plane
+    ``n @ q + off = 0``, and ``moments @ mask`` a subset's coordinate sums, count and second-moment sums
+    in one product.
+    """
+
+    z: np.ndarray  # (h, w) float64 depth of the slice (m)
+    valid: np.ndarray  # (h, w) bool: valid depth, allowed by the mask (the triangles' vertices)
+    xs: np.ndarray  # (w,) x / z of the slice columns
+    ys: np.ndarray  # (h,) y / z of the slice rows
+    moments: np.ndarray  # (10, N), see above
+    rows: np.ndarray  # (N,) slice rows of the usable points (valid, inside the depth window), row-major
     cols: np.ndarray  # (N,) slice columns
+    lattice: np.ndarray  # (N,) bool: on the reference-resolution pixel lattice through A
+    a_pos: int  # index of A among the N points
     origin: tuple[int, int]  # (u0, v0) of the slice in the image
     a_idx: tuple[int, int]  # (row, col) of A in the slice
-    anchor: np.ndarray  # (3,)
+    anchor: np.ndarray  # (3,) A in the camera frame (m)
+    unit: float  # length unit of the stored points (m), a power of two
     scale: float  # full-resolution pixels per reference pixel
     grid: float  # metres per grid unit at A's depth
     area: int  # nominal window pixel count (2r + 1)^2, independent of image borders
+
+    @property
+    def n_points(self) -> int:
+        return self.rows.shape[0]
+
+    @property
+    def points(self) -> np.ndarray:
+        """``(N, 3)`` usable points in the camera frame (m)."""
+        return self.moments[:3].T * self.unit + self.anchor
+
+    def pixels(self, sel: np.ndarray) -> np.ndarray:
+        """Image pixels ``(K, 2)`` int64 ``(u, v)`` of the points selected by the ``(N,)`` bool ``sel``."""
+        out = np.empty((int(np.count_nonzero(sel)), 2), dtype=np.int64)
+        np.add(self.cols.compress(sel), self.origin[0], out=out[:, 0])
+        np.add(self.rows.compress(sel), self.origin[1], out=out[:, 1])
+        return out
+
+
+@functools.lru_cache(maxsize=8)
+def _rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """``camera.rays()`` as read-only arrays, computed once per camera."""
+    xs, ys = camera.rays()
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_index(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column ``(h * w,)`` int64 of every flat index of an ``(h, w)`` grid (a lookup is cheaper
+    than an integer division). Read-only, cached."""
+    rows, cols = np.divmod(np.arange(h * w, dtype=np.int64), w)
+    rows.flags.writeable = cols.flags.writeable = False
+    return rows, cols
 
 
 def _check_inputs(
@@ -241,7 +304,7 @@ def _check_inputs(
         raise InputError(
             f"depth must be a ({camera.height}, {camera.width}) array for this camera, got shape {d.shape}"
         )
-    if not np.issubdtype(d.dtype, np.number) or np.issubdtype(d.dtype, np.complexfloating):
+    if d.dtype.kind not in "iuf":  # real numbers: not bool, complex, object, ...
         raise InputError(f"depth must be a real numeric array, got dtype {d.dtype}")
     try:
         u, v = (int(x) for x in seed_px)
@@ -272,8 +335,8 @@ def _window(
     u0, u1 = max(0, u - r), min(camera.width, u + r + 1)
     v0, v1 = max(0, v - r), min(camera.height, v + r + 1)
     z = depth[v0:v1, u0:u1].astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(z) & (z > 0)
+    valid = z > 0
+    valid &= z < np.inf  # both comparisons are False for NaN
     if mask is not None:
         valid &= mask[v0:v1, u0:u1]
     ai, aj = v - v0, u - u0
@@ -291,88 +354,369 @@ def _window(
         else:
             k = int(np.argmin(d2))
         return _window(depth, camera, int(cc[k] + u0), int(rr[k] + v0), cfg, mask, recentre=False)
-    xs = (np.arange(u0, u1, dtype=np.float64) - camera.cx) / camera.fx
-    ys = (np.arange(v0, v1, dtype=np.float64) - camera.cy) / camera.fy
-    zn = np.where(valid, z, np.nan)
-    grid_pts = np.stack([zn * xs[None, :], zn * ys[:, None], zn], axis=-1)
+    h, w = z.shape
+    xs_all, ys_all = _rays(camera)
+    xs, ys = xs_all[u0:u1], ys_all[v0:v1]
     za = float(z[ai, aj])
+    ax, ay = za * float(xs[aj]), za * float(ys[ai])
+    unit = math.ldexp(1.0, max(-1000, min(1000, math.frexp(za)[1])))  # za / unit in [0.5, 1): exact
+    inv = 1.0 / unit
     grid = camera.pixel_size(za) * scale
-    usable = valid.copy()
     if cfg.depth_window_grid is not None:
-        usable &= np.abs(zn - za) < cfg.depth_window_grid * grid
-    rows, cols = np.nonzero(usable)
+        usable = np.abs(z - za) < cfg.depth_window_grid * grid
+        usable &= valid
+    else:
+        usable = valid
+    flat = usable.ravel().nonzero()[0]  # row-major
+    row_of, col_of = _grid_index(h, w)
+    rows, cols = row_of.take(flat), col_of.take(flat)
+    mom = np.empty((10, flat.shape[0]))
+    zu = z.take(flat)
+    np.multiply(zu, xs.take(cols), out=mom[0])
+    mom[0] -= ax
+    np.multiply(zu, ys.take(rows), out=mom[1])
+    mom[1] -= ay
+    np.subtract(zu, za, out=mom[2])
+    mom[:3] *= inv
+    mom[3] = 1.0
+    np.multiply(mom[0], mom[0:3], out=mom[4:7])  # broadcast row products: no (6, N) temporaries
+    np.multiply(mom[1], mom[1:3], out=mom[7:9])
+    np.multiply(mom[2], mom[2], out=mom[9])
+    step = max(1, round(scale))
+    on_lattice = np.zeros(h * w, dtype=bool)
+    on_lattice.reshape(h, w)[ai % step :: step, aj % step :: step] = True
     return _Window(
-        grid_pts,
-        usable,
-        grid_pts[rows, cols],
+        z,
+        valid,
+        xs,
+        ys,
+        mom,
         rows,
         cols,
+        on_lattice.take(flat),
+        int(np.count_nonzero(usable.ravel()[: ai * w + aj])),
         (u0, v0),
         (ai, aj),
-        grid_pts[ai, aj].copy(),
+        np.array([ax, ay, za]),
+        unit,
         scale,
         grid,
         (2 * r + 1) ** 2,
     )
 
 
-def _triangle_planes(
-    grid_pts: np.ndarray,
-    ci: np.ndarray,
-    cj: np.ndarray,
-    bi: np.ndarray,
-    bj: np.ndarray,
-    di: np.ndarray,
-    dj: np.ndarray,
+# -------------------------------------------------------------------------------------------- hypotheses
+@functools.lru_cache(maxsize=32)
+def _fan(n_triangles: int, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column offsets ``(3, n_triangles)`` (vertex ``A, B_k, C_k``) of the paper's fan of
+    triangles around A (Fig. 4): ``B_k, C_k`` at ``radius_px`` and angles ``k`` and ``k + 1`` times
+    ``360 / n_triangles`` degrees. Cached: read-only arrays shared between calls."""
+    ang = 2.0 * np.pi * np.arange(n_triangles + 1) / n_triangles
+    di = np.rint(radius_px * np.sin(ang)).astype(np.int64)
+    dj = np.rint(radius_px * np.cos(ang)).astype(np.int64)
+    zero = np.zeros(n_triangles, dtype=np.int64)
+    off_i, off_j = np.stack([zero, di[:-1], di[1:]]), np.stack([zero, dj[:-1], dj[1:]])
+    off_i.flags.writeable = off_j.flags.writeable = False
+    return off_i, off_j
+
+
+def _triangle_planes(win: _Window, ti: np.ndarray, tj: np.ndarray) -> np.ndarray:
+    """Planes through triangles given by the slice indices ``(3, M)`` of their vertices, one triangle
+    per column.
+
+    Returns:
+        ``(4, M)``: columns ``[unit normal, offset]`` with ``normal @ q + offset = 0`` for window points
+        ``q`` (see :class:`_Window`), the normal along the span vectors' cross product (not oriented);
+        all NaN for a degenerate triangle (a vertex outside the slice or without depth, or collinear
+        vertices), so that it has no inliers.
+    """
+    h, w = win.z.shape
+    m = ti.shape[1]
+    inside = ti.view(np.uint64) < h  # negative indices wrap to huge values
+    inside &= tj.view(np.uint64) < w
+    flat = ti * w
+    flat += tj
+    np.putmask(flat, ~inside, 0)  # any pixel: its value is discarded
+    zt = win.z.take(flat).ravel()  # (3M,) vertex depths
+    inside &= win.valid.take(flat)
+    np.putmask(zt, ~inside.ravel(), np.nan)
+    v = np.empty((3, 3 * m))  # the vertices as window points
+    np.multiply(zt, win.xs.take(tj.ravel(), mode="clip"), out=v[0])
+    v[0] -= win.anchor[0]
+    np.multiply(zt, win.ys.take(ti.ravel(), mode="clip"), out=v[1])
+    v[1] -= win.anchor[1]
+    np.subtract(zt, win.anchor[2], out=v[2])
+    v *= 1.0 / win.unit
+    a = v[:, :m]
+    e1, e2 = v[:, m : 2 * m] - a, v[:, 2 * m :] - a  # the span vectors
+    hyp = np.empty((4, m))
+    n = hyp[:3]
+    for r, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):  # n = e1 x e2 (row views: no gathers)
+        np.multiply(e1[i], e2[j], out=n[r])
+        n[r] -= e1[j] * e2[i]
+    nn = np.add.reduce(n * n, axis=0)
+    # |n| <= 1e-12 |e1| |e2|: collinear up to rounding; NaN compares False (a missing vertex).
+    ok = nn > 1e-24 * np.add.reduce(e1 * e1, axis=0) * np.add.reduce(e2 * e2, axis=0)
+    n /= np.sqrt(np.where(ok, nn, np.nan))
+    np.add.reduce(n * a, axis=0, out=hyp[3])
+    np.negative(hyp[3], out=hyp[3])
+    return hyp
+
+
+def _seed_planes(win: _Window, cfg: PlaneConfig) -> np.ndarray:
+    """The paper's fan of ``n_triangles`` triangle planes around A (Fig. 4): ``(4, K)`` columns
+    ``[unit normal towards the camera, offset]`` (see :func:`_triangle_planes`), degenerate ones dropped."""
+    off_i, off_j = _fan(cfg.n_triangles, cfg.triangle_px * win.scale)
+    hyp = _triangle_planes(win, off_i + win.a_idx[0], off_j + win.a_idx[1])
+    hyp = hyp[:, ~np.isnan(hyp[3])]
+    # Orient towards the camera centre: flip where normal @ A > 0 (the triangles' centre vertex is A).
+    hyp[:, hyp[:3].T @ win.anchor > 0] *= -1.0
+    return hyp
+
+
+# The random triangles are those of ``rng = numpy.random.default_rng(cfg.seed)``: ``rng.integers(0, N, t)``
+# centres, then ``uniform`` angles and leg lengths. Seeding a Generator and drawing costs more than the
+# rest of the hypothesis generation together in a cold call, so the draws are computed from the cached
+# raw bit stream by numpy's own algorithms (checked against the Generator in the tests), and everything
+# that does not depend on N, the vertex offsets, is cached.
+@functools.lru_cache(maxsize=32)
+def _raw_words(seed: int, count: int) -> np.ndarray:
+    """The first ``count`` 64-bit outputs of ``PCG64(seed)``: the bit stream under
+    ``numpy.random.default_rng(seed)`` (stable across numpy versions, NEP 19). Read-only, cached."""
+    words = np.random.PCG64(seed).random_raw(count)
+    words.flags.writeable = False
+    return words
+
+
+@functools.lru_cache(maxsize=32)
+def _halves(seed: int, t: int) -> np.ndarray:
+    """The first ``t`` 32-bit draws of the stream (each word's low half, then its high half), as
+    uint64. Read-only, cached."""
+    words = _raw_words(seed, (t + 1) // 2)
+    out = np.empty(2 * words.shape[0], dtype=np.uint64)
+    np.bitwise_and(words, 0xFFFFFFFF, out=out[0::2])
+    np.right_shift(words, 32, out=out[1::2])
+    out = out[:t]
+    out.flags.writeable = False
+    return out
+
+
+def _bounded(seed: int, n: int, t: int) -> tuple[np.ndarray, int]:
+    """``rng.integers(0, n, t)`` of ``rng = default_rng(seed)`` for ``1 <= n <= 2^32``: Lemire's nearly
+    divisionless method on the 32-bit draws, numpy's algorithm.
+
+    Returns:
+        ``(k (t,) int64 in [0, n), words)``: the draws and how many 64-bit words they consumed (the
+        doubles drawn next start there; a spare high half stays buffered for 32-bit draws).
+    """
+    if n == 1:  # a one-value range draws nothing
+        return np.zeros(t, dtype=np.int64), 0
+    m = _halves(seed, t) * np.uint64(n)
+    if not np.count_nonzero((m & 0xFFFFFFFF) < n):  # no draw can have been rejected (p < n / 2^32)
+        return (m >> 32).astype(np.int64), (t + 1) // 2
+    threshold, used, count = (2**32 - n) % n, 0, t + 16
+    out: list[int] = []
+    words = _raw_words(seed, count)
+    while len(out) < t:  # replay exactly, with the rejections
+        if used // 2 >= count:
+            count *= 2
+            words = _raw_words(seed, count)
+        w = int(words[used // 2])
+        mm = ((w >> 32) if used % 2 else (w & 0xFFFFFFFF)) * n
+        used += 1
+        if (mm & 0xFFFFFFFF) >= threshold:
+            out.append(mm >> 32)
+    return np.array(out, dtype=np.int64), (used + 1) // 2
+
+
+def _doubles(seed: int, start: int, count: int) -> np.ndarray:
+    """``count`` doubles in [0, 1) (``rng.random``: the top 53 bits) from word ``start`` of the stream."""
+    return (_raw_words(seed, start + count)[start:] >> 11) * 2.0**-53
+
+
+def _draws(seed: int, n: int, t: int, n_doubles: int) -> tuple[np.ndarray, np.ndarray]:
+    """``rng.integers(0, n, t)`` then ``rng.random(n_doubles)`` of ``rng = default_rng(seed)``.
+
+    Returns:
+        ``(k (t,) int64 in [0, n), u (n_doubles,) float64 in [0, 1))``.
+    """
+    if not 1 <= n <= 2**32:  # numpy switches to 64-bit draws: not needed for a window's points
+        rng = np.random.default_rng(seed)
+        return rng.integers(0, n, size=t), rng.random(n_doubles)
+    k, start = _bounded(seed, n, t)
+    return k, _doubles(seed, start, n_doubles)
+
+
+def _offsets_from(
+    u: np.ndarray, n_fan: int, triangle_px: float, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Planes through the triangles (c, b, d) given by slice indices ``(M,)``; returns ``(normals
-    (K, 3) towards the camera, offsets (K,))`` with ``normal @ p + offset = 0``, degenerate ones dropped."""
-    h, w = grid_pts.shape[:2]
-    inside = (bi >= 0) & (bi < h) & (bj >= 0) & (bj < w) & (di >= 0) & (di < h) & (dj >= 0) & (dj < w)
-    ci, cj, bi, bj, di, dj = (x[inside] for x in (ci, cj, bi, bj, di, dj))
-    a, b, c = grid_pts[ci, cj], grid_pts[bi, bj], grid_pts[di, dj]
-    n = np.cross(b - a, c - a)  # the span vectors of the triangle
-    norm = np.linalg.norm(n, axis=1)
-    ok = np.isfinite(norm) & (norm > 1e-12 * (np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - a, axis=1)))
-    n, a, norm = n[ok], a[ok], norm[ok]
-    n /= norm[:, None]
-    off = -np.einsum("ij,ij->i", n, a)
-    flip = off < 0  # normal @ a > 0: faces away from the camera origin
-    n[flip] *= -1.0
-    off[flip] *= -1.0
-    return n, off
+    """Vertex row and column offsets ``(3, n_fan + t)`` from each triangle's centre: the paper's fan
+    (:func:`_fan`), then ``t`` random triangles from the ``4 t`` doubles ``u``: the centre, and two legs
+    of ``uniform(0.5, 1)`` ``triangle_px`` at ``phi = uniform(0, 2 pi)`` and
+    ``phi + uniform(pi / 3, 2 pi / 3)``."""
+    t = u.shape[0] // 4
+    fan_i, fan_j = _fan(n_fan, triangle_px * scale)
+    # uniform(low, high) is low + (high - low) * u, elementwise in this order.
+    ang = np.empty((2, t))
+    np.multiply(u[:t], 2.0 * np.pi, out=ang[0])
+    np.multiply(u[t : 2 * t], 2.0 * np.pi / 3.0 - np.pi / 3.0, out=ang[1])
+    ang[1] += np.pi / 3.0
+    ang[1] += ang[0]
+    rad = (0.5 + 0.5 * u[2 * t :].reshape(2, t)) * triangle_px * scale
+    zero = np.zeros((1, t), dtype=np.int64)
+    off_i = np.hstack([fan_i, np.vstack([zero, np.rint(rad * np.sin(ang)).astype(np.int64)])])
+    off_j = np.hstack([fan_j, np.vstack([zero, np.rint(rad * np.cos(ang)).astype(np.int64)])])
+    return off_i, off_j
 
 
-def _seed_triangles(win: _Window, cfg: PlaneConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The paper's fan of ``n_triangles`` triangles around A (Fig. 4)."""
-    ang = 2.0 * np.pi * np.arange(cfg.n_triangles + 1) / cfg.n_triangles
-    rad = cfg.triangle_px * win.scale
-    di = np.rint(rad * np.sin(ang)).astype(np.int64)
-    dj = np.rint(rad * np.cos(ang)).astype(np.int64)
-    ai, aj = win.a_idx
-    full = np.full(cfg.n_triangles, ai), np.full(cfg.n_triangles, aj)
-    return _triangle_planes(
-        win.grid_pts, full[0], full[1], ai + di[:-1], aj + dj[:-1], ai + di[1:], aj + dj[1:]
+@functools.lru_cache(maxsize=64)
+def _offsets(
+    n_fan: int, seed: int, t: int, triangle_px: float, scale: float, start: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_offsets_from` the doubles at word ``start`` of ``default_rng(seed)``'s stream. Read-only
+    arrays, cached."""
+    off_i, off_j = _offsets_from(_doubles(seed, start, 4 * t), n_fan, triangle_px, scale)
+    off_i.flags.writeable = off_j.flags.writeable = False
+    return off_i, off_j
+
+
+def _hypotheses(win: _Window, cfg: PlaneConfig) -> np.ndarray:
+    """All RANSAC hypotheses ``(4, M)`` (see :func:`_triangle_planes`): the paper's fan around A, then
+    ``ransac_trials`` random triangles centred on usable points, drawn as by
+    ``numpy.random.default_rng(cfg.seed)`` (see :func:`_offsets`)."""
+    n_fan, t, n = cfg.n_triangles, cfg.ransac_trials, win.n_points
+    if n <= 2**32:
+        k, start = _bounded(cfg.seed, n, t)
+        off_i, off_j = _offsets(n_fan, cfg.seed, t, cfg.triangle_px, win.scale, start)
+    else:  # numpy draws 64-bit integers: not for a window of a few thousand points
+        k, u = _draws(cfg.seed, n, t, 4 * t)
+        off_i, off_j = _offsets_from(u, n_fan, cfg.triangle_px, win.scale)
+    centre = np.empty(n_fan + t, dtype=np.int64)
+    centre[:n_fan] = win.a_pos
+    centre[n_fan:] = k
+    return _triangle_planes(win, off_i + win.rows.take(centre), off_j + win.cols.take(centre))
+
+
+# ---------------------------------------------------------------------------------------------- fitting
+def _rows_null_vector(
+    c00: float, a01: float, a02: float, c11: float, a12: float, c22: float
+) -> tuple[float, float, float] | None:
+    """Unit vector orthogonal to the rows of the symmetric ``[[c00, a01, a02], [a01, c11, a12], [a02, a12,
+    c22]]`` (rank 2): their longest cross product; ``None`` if all vanish (rank < 2)."""
+    best = (0.0, 0.0, 0.0, 0.0)
+    for x, y, z in (
+        (a01 * a12 - a02 * c11, a02 * a01 - c00 * a12, c00 * c11 - a01 * a01),
+        (a01 * c22 - a02 * a12, a02 * a02 - c00 * c22, c00 * a12 - a01 * a02),
+        (c11 * c22 - a12 * a12, a12 * a02 - a01 * c22, a01 * a12 - c11 * a02),
+    ):
+        nn = x * x + y * y + z * z
+        if nn > best[3]:
+            best = (x, y, z, nn)
+    x, y, z, nn = best
+    if not (nn > 0.0 and math.isfinite(nn)):
+        return None
+    norm = math.sqrt(nn)
+    return x / norm, y / norm, z / norm
+
+
+def _smallest_eigvec(
+    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
+) -> tuple[float, float, float]:
+    """Unit eigenvector of the smallest eigenvalue of the symmetric 3 x 3 matrix ``[[a00, a01, a02],
+    [a01, a11, a12], [a02, a12, a22]]``, in closed form (Python floats: ~5x faster than
+    ``np.linalg.eigh`` on one 3 x 3 matrix, and the refinement fits again and again).
+
+    The eigenvalues come from Smith's trigonometric formula (Comm. ACM 4(4), 1961). The eigenvector of
+    the better separated end of the spectrum is the longest cross product of two rows of ``A - lambda I``
+    (they span the plane orthogonal to it): the smallest one's directly (a planar patch: noise^2 far
+    below both in-plane spreads), else the largest one's first and then the smaller of the 2 x 2
+    problem orthogonal to it by a Jacobi rotation (an elongated patch, where the two small eigenvalues
+    are close compared with the large one and the formula's smallest eigenvalue is only accurate to
+    ~1e-8 of the largest), as in Eberly's robust 3 x 3 eigensolver. The error is then ~1e-16
+    ``|A| / (lambda_1 - lambda_0)`` rad. LAPACK is the fallback when ``A`` is a multiple of the identity
+    or of rank one (every direction in the smallest eigenspace is an answer).
+    """
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    if p2 > 0.0 and math.isfinite(p2):
+        pp = math.sqrt(p2)
+        det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+        phi = math.acos(max(-1.0, min(1.0, det / (2.0 * p2 * pp)))) / 3.0
+        hi = q + 2.0 * pp * math.cos(phi)  # largest
+        lo = q + 2.0 * pp * math.cos(phi + 2.0 * math.pi / 3.0)  # smallest
+        mid = 3.0 * q - hi - lo
+        if mid - lo >= hi - mid:
+            v = _rows_null_vector(a00 - lo, a01, a02, a11 - lo, a12, a22 - lo)
+            if v is not None:
+                return v
+        else:
+            w = _rows_null_vector(a00 - hi, a01, a02, a11 - hi, a12, a22 - hi)
+            if w is not None:
+                wx, wy, wz = w
+                # An orthonormal basis (u, t) of the plane orthogonal to w.
+                if abs(wx) > abs(wy):
+                    inv = 1.0 / math.sqrt(wx * wx + wz * wz)
+                    ux, uy, uz = -wz * inv, 0.0, wx * inv
+                else:
+                    inv = 1.0 / math.sqrt(wy * wy + wz * wz)
+                    ux, uy, uz = 0.0, wz * inv, -wy * inv
+                tx, ty, tz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+                aux = a00 * ux + a01 * uy + a02 * uz
+                auy = a01 * ux + a11 * uy + a12 * uz
+                auz = a02 * ux + a12 * uy + a22 * uz
+                atx = a00 * tx + a01 * ty + a02 * tz
+                aty = a01 * tx + a11 * ty + a12 * tz
+                atz = a02 * tx + a12 * ty + a22 * tz
+                buu = ux * aux + uy * auy + uz * auz
+                but = tx * aux + ty * auy + tz * auz
+                btt = tx * atx + ty * aty + tz * atz
+                # The smaller eigenvector of [[buu, but], [but, btt]] is at angle theta + 90 deg.
+                theta = 0.5 * math.atan2(2.0 * but, buu - btt)
+                c, s = -math.sin(theta), math.cos(theta)
+                return c * ux + s * tx, c * uy + s * ty, c * uz + s * tz
+    m = np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
+    nx, ny, nz = np.linalg.eigh(m)[1][:, 0].tolist()
+    return nx, ny, nz
+
+
+class _Fit(NamedTuple):
+    """A least-squares plane of a subset of the window points."""
+
+    h: np.ndarray  # (4,) [unit normal towards the camera, offset]: normal @ q + offset = 0 (window units)
+    centroid: np.ndarray  # (3,) in the camera frame (m)
+    rms: float  # RMS point-to-plane distance (m)
+    inliers: int  # number of points
+
+
+def _fit(s: np.ndarray, win: _Window) -> _Fit:
+    """Least-squares plane of a subset of the window points from its moments ``s`` (10,) (a sum of
+    ``win.moments`` columns, count >= 3).
+
+    The scatter about the centroid is ``E[q q^T] - c c^T``; with ``q`` relative to A (a few cm) that
+    cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
+    """
+    x, y, z, k, xx, xy, xz, yy, yz, zz = s.tolist()
+    cx, cy, cz = x / k, y / k, z / k
+    a00, a01, a02 = xx / k - cx * cx, xy / k - cx * cy, xz / k - cx * cz
+    a11, a12, a22 = yy / k - cy * cy, yz / k - cy * cz, zz / k - cz * cz
+    nx, ny, nz = _smallest_eigvec(a00, a01, a02, a11, a12, a22)
+    ax, ay, az = win.anchor.tolist()
+    unit = win.unit
+    px, py, pz = cx * unit + ax, cy * unit + ay, cz * unit + az
+    if nx * px + ny * py + nz * pz > 0:  # face the camera centre
+        nx, ny, nz = -nx, -ny, -nz
+    var = (
+        nx * (a00 * nx + a01 * ny + a02 * nz)
+        + ny * (a01 * nx + a11 * ny + a12 * nz)
+        + nz * (a02 * nx + a12 * ny + a22 * nz)
     )
-
-
-def _random_triangles(
-    win: _Window, cfg: PlaneConfig, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """``ransac_trials`` random triangles: usable centre, legs 0.5-1 ``triangle_px``, 60-120 deg apart."""
-    t = cfg.ransac_trials
-    if t == 0 or win.points.shape[0] == 0:
-        return np.zeros((0, 3)), np.zeros(0)
-    k = rng.integers(0, win.points.shape[0], size=t)
-    phi = rng.uniform(0.0, 2.0 * np.pi, size=t)
-    psi = phi + rng.uniform(np.pi / 3.0, 2.0 * np.pi / 3.0, size=t)
-    rad = rng.uniform(0.5, 1.0, size=(2, t)) * cfg.triangle_px * win.scale
-    ci, cj = win.rows[k], win.cols[k]
-    bi = ci + np.rint(rad[0] * np.sin(phi)).astype(np.int64)
-    bj = cj + np.rint(rad[0] * np.cos(phi)).astype(np.int64)
-    di = ci + np.rint(rad[1] * np.sin(psi)).astype(np.int64)
-    dj = cj + np.rint(rad[1] * np.cos(psi)).astype(np.int64)
-    return _triangle_planes(win.grid_pts, ci, cj, bi, bj, di, dj)
+    return _Fit(
+        np.array([nx, ny, nz, -(nx * cx + ny * cy + nz * cz)]),
+        np.array([px, py, pz]),
+        math.sqrt(max(var, 0.0)) * unit,
+        round(k),
+    )
 
 
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
@@ -387,25 +731,23 @@ def _tilt_deg(normal: np.ndarray) -> float:
 def _finish(
     found: list[tuple[Plane, np.ndarray]], win: _Window, cfg: PlaneConfig, threshold: float
 ) -> PlaneSet:
-    """Reject by orientation, rank by (inliers desc, rms asc) and package with pixels."""
+    """Reject by orientation, rank by (inliers desc, rms asc) and package with pixels; each plane comes
+    with its ``(N,)`` bool inlier mask over the window points."""
     accepted: list[tuple[Plane, np.ndarray]] = []
     rejected: list[tuple[Plane, str]] = []
-    for plane, idx in found:
+    for plane, sel in found:
         if plane.normal[2] >= 0.0:
             rejected.append((plane, "faces_away"))
         elif _tilt_deg(plane.normal) > cfg.max_tilt_deg:
             rejected.append((plane, "too_tilted"))
         else:
-            accepted.append((plane, idx))
-    accepted.sort(key=lambda pi: (-pi[0].inliers, pi[0].rms))
-    u0, v0 = win.origin
-    pixels = tuple(
-        np.stack([win.cols[idx] + u0, win.rows[idx] + v0], axis=1).astype(np.int64) for _, idx in accepted
-    )
+            accepted.append((plane, sel))
+    accepted.sort(key=lambda ps: (-ps[0].inliers, ps[0].rms))
     ai, aj = win.a_idx
+    u0, v0 = win.origin
     return PlaneSet(
         tuple(p for p, _ in accepted),
-        pixels,
+        tuple(win.pixels(sel) for _, sel in accepted),
         tuple(rejected),
         (aj + u0, ai + v0),
         win.anchor,
@@ -422,7 +764,153 @@ def _min_count(win: _Window, cfg: PlaneConfig) -> int:
     return max(3, math.ceil(cfg.min_support * win.area))
 
 
+# ------------------------------------------------------------------------------------------------ ransac
+def _extract(
+    win: _Window, cfg: PlaneConfig, thr: float, min_count: int
+) -> list[tuple[np.ndarray, _Fit, bool]]:
+    """Greedy RANSAC extraction of at most ``max_planes`` planes with disjoint inliers within ``thr``
+    (window units) of their plane.
+
+    Returns:
+        Per plane in extraction order ``(mask, fit, exact)``: the inlier mask ``(N,)`` bool, its last
+        least-squares fit, and whether that fit is of exactly ``mask`` (else of the previous selection).
+    """
+    mom = win.moments
+    hyp = _hypotheses(win, cfg)  # (4, M)
+    # Score every hypothesis once on the window subsampled to the reference resolution. float32: the
+    # (M, S) matrix is half the size, and its relative rounding (6e-8 of distances of at most a few
+    # units) cannot matter against the threshold. Degenerate (NaN) hypotheses have no inliers.
+    lattice = win.lattice
+    hits = hyp.T.astype(np.float32) @ mom[:4].compress(lattice, axis=1).astype(np.float32)  # (M, S)
+    np.abs(hits, out=hits)
+    np.less(hits, min(thr, 1e30), out=hits)  # 1.0 for an inlier, else 0.0 (thr clamped to float32)
+    sub_min = max(3, math.ceil(min_count * hits.shape[1] / win.n_points))
+    free_sub = np.ones(hits.shape[1], dtype=np.float32)  # 1.0 while a lattice point is not taken
+    q_free = mom[:4].copy()  # homogeneous points; w = NaN once taken by a plane: no distance < thr
+    planes: list[tuple[np.ndarray, _Fit, bool]] = []
+    for _ in range(2 * cfg.max_planes):  # bounded: hypotheses that fail to refine are dropped
+        if len(planes) >= cfg.max_planes:
+            break
+        counts = hits @ free_sub  # exact: integers below 2^24
+        k = int(np.argmax(counts))
+        if counts[k] < sub_min:
+            break
+        # Refine: select the inliers, refit, repeat. A selection equal to the previous one refits to the
+        # same plane (a fixed point), so stopping there gives what further rounds would.
+        h = hyp[:, k]
+        fit = prev = None
+        exact = False  # whether `fit` is of exactly `sel`
+        for _ in range(cfg.refine_iterations):
+            d = h @ q_free
+            sel = np.abs(d, out=d) < thr
+            if prev is not None and not np.count_nonzero(sel != prev):
+                exact = True
+                break
+            if np.count_nonzero(sel) < 3:
+                break
+            prev = sel
+            fit = _fit(mom @ sel, win)
+            h = fit.h
+        else:
+            d = h @ q_free
+            sel = np.abs(d, out=d) < thr  # what the last fit selects
+        if fit is None or np.count_nonzero(sel) < min_count:
+            hits[k] = 0.0
+            continue
+        n, off = h[:3], float(h[3])
+        # The same face split by a poor first fit: merge with the earlier plane and refit.
+        for j, (mj, fj, _) in enumerate(planes):
+            if _angle_deg(n, fj.h[:3]) < cfg.merge_angle_deg:
+                sj = mom[:4] @ mj  # the earlier plane's centroid must lie on this one
+                if abs(float(sj[:3] @ n) / float(sj[3]) + off) < thr:
+                    sel = sel | mj
+                    planes[j] = (sel, _fit(mom @ sel, win), True)
+                    break
+        else:
+            planes.append((sel, fit, exact))
+        np.putmask(q_free[3], sel, np.nan)  # (boolean-mask assignment is ~10x slower)
+        np.putmask(free_sub, sel.compress(lattice), 0.0)
+    return planes
+
+
+def _reassign(
+    win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[tuple[np.ndarray, _Fit, bool]]
+) -> list[tuple[np.ndarray, _Fit]]:
+    """k-planes polish of the greedy planes: assign every point within ``thr`` (window units) to its
+    nearest plane, refit, until the assignment is stable (at most ``refine_iterations`` rounds); sets
+    that shrink below ``min_count`` are dropped.
+
+    Greedy extraction gives the first plane every point within the threshold, including a band of its
+    neighbour along their common edge, which biases its fit (~2 deg at a ridge); this removes that bias.
+
+    Returns:
+        ``(mask (N,) bool, fit of exactly that mask)`` per plane.
+    """
+    mom = win.moments
+    if len(planes) == 1:
+        sel, fit, exact = planes[0]
+        return [(sel, fit if exact else _fit(mom @ sel, win))]
+    sets = np.array([sel for sel, _, _ in planes])  # (K, N)
+    sums = sets.astype(np.float64) @ mom.T  # (K, 10) moments of each set
+    fits: list[_Fit | None] = [f if exact else None for _, f, exact in planes]
+    # Each plane with its last normal, through its set's centroid (a fit's own offset when exact).
+    ph = np.array([f.h for _, f, _ in planes])
+    for i, (_, _, exact) in enumerate(planes):
+        if not exact:
+            ph[i, 3] = -float(ph[i, :3] @ (sums[i, :3] / sums[i, 3]))
+    for _ in range(cfg.refine_iterations):
+        k = sets.shape[0]
+        if k < 2:
+            break
+        dist = ph @ mom[:4]  # (K, N)
+        np.abs(dist, out=dist)
+        # argmin over the K rows (np.argmin along axis 0 is ~20x slower); ties go to the first plane.
+        near = np.zeros(dist.shape[1], dtype=np.int64)
+        best = dist[0].copy()
+        for j in range(1, k):
+            np.putmask(near, dist[j] < best, j)
+            np.minimum(best, dist[j], out=best)
+        new = near == np.arange(k)[:, None]
+        new &= best < thr
+        if not np.count_nonzero(new != sets):
+            break
+        counts = np.add.reduce(new, axis=1)
+        sets = new if counts.min() >= min_count else new.compress(counts >= min_count, axis=0)
+        sums = sets.astype(np.float64) @ mom.T
+        refit = [_fit(s, win) for s in sums]
+        fits = list(refit)
+        if refit:
+            ph = np.array([f.h for f in refit])
+    return [(sets[i], f if f is not None else _fit(sums[i], win)) for i, f in enumerate(fits)]
+
+
 # ------------------------------------------------------------------------------------------------ public
+def window_points(
+    depth: np.ndarray,
+    camera: Camera,
+    seed_px: tuple[int, int],
+    config: PlaneConfig = PlaneConfig(),
+    *,
+    mask: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The local point set that :func:`find_planes` fits around ``seed_px`` (e.g. to run another plane
+    estimator on exactly the same points).
+
+    Args:
+        depth, camera, seed_px, config, mask: as for :func:`find_planes`.
+
+    Returns:
+        ``(points, pixels)``: the usable window points ``(N, 3)`` in the camera frame (m; valid depth,
+        allowed by ``mask``, inside the depth window around ``A``), row-major, and their pixels ``(N, 2)``
+        int ``(u, v)``; ``None`` when the window has no valid depth.
+    """
+    d, u, v, m = _check_inputs(depth, camera, seed_px, mask)
+    win = _window(d, camera, u, v, config, m)
+    if win is None:
+        return None
+    return win.points, win.pixels(np.ones(win.n_points, dtype=bool))
+
+
 def paper_planes(
     depth: np.ndarray,
     camera: Camera,
@@ -451,22 +939,25 @@ def paper_planes(
     if win is None:
         return _empty()
     thr = config.distance_grid * win.grid
-    normals, offsets = _seed_triangles(win, config)
-    if normals.shape[0] == 0 or win.points.shape[0] == 0:
+    hyp = _seed_planes(win, config)
+    if hyp.shape[1] == 0 or win.n_points == 0:
         return _finish([], win, config, thr)
-    dist = np.abs(win.points @ normals.T + offsets)  # (N, M)
-    member = dist < thr
-    counts = member.sum(axis=0)
+    q = win.moments[:4]
+    dist = np.abs(hyp.T @ q)  # (M, N), window units
+    member = dist < thr / win.unit
+    counts = member.sum(axis=1)
     min_count = _min_count(win, config)
     found: list[tuple[Plane, np.ndarray]] = []
     for k in np.argsort(-counts, kind="stable"):
         if counts[k] < min_count:
             break
-        if any(_angle_deg(normals[k], p.normal) < config.merge_angle_deg for p, _ in found):
+        normal = hyp[:3, k].copy()
+        if any(_angle_deg(normal, p.normal) < config.merge_angle_deg for p, _ in found):
             continue
-        idx = np.flatnonzero(member[:, k])
-        rms = float(np.sqrt(np.mean(dist[idx, k] ** 2)))
-        found.append((Plane(normals[k].copy(), win.points[idx].mean(axis=0), int(idx.size), rms), idx))
+        idx = np.flatnonzero(member[k])
+        rms = float(np.sqrt(np.mean(dist[k, idx] ** 2))) * win.unit
+        centroid = q[:3, idx].mean(axis=1) * win.unit + win.anchor
+        found.append((Plane(normal, centroid, int(idx.size), rms), member[k]))
     return _finish(found, win, config, thr)
 
 
@@ -478,7 +969,7 @@ def ransac_planes(
     *,
     mask: np.ndarray | None = None,
 ) -> PlaneSet:
-    """Planes around ``A`` by RANSAC seeded with the paper's triangles, refined by SVD least squares.
+    """Planes around ``A`` by RANSAC seeded with the paper's triangles, refined by least squares.
 
     Args:
         depth: ``(H, W)`` depth (m) matching ``camera``; 0, NaN and inf are invalid.
@@ -497,78 +988,16 @@ def ransac_planes(
     if win is None:
         return _empty()
     thr = max(config.inlier_sigmas * float(kinect_sigma(win.anchor[2], config)), config.min_inlier_m)
-    pts = win.points
-    n_pts = pts.shape[0]
+    n_pts = win.n_points
     min_count = _min_count(win, config)
     if n_pts < min_count:
         return _finish([], win, config, thr)
-    rng = np.random.default_rng(config.seed)
-    sn, so = _seed_triangles(win, config)
-    rn, ro = _random_triangles(win, config, rng)
-    normals, offsets = np.vstack([sn, rn]), np.concatenate([so, ro])
-    if normals.shape[0] == 0:
-        return _finish([], win, config, thr)
-
-    # Score every hypothesis once on the window subsampled to the reference resolution.
-    step = max(1, round(win.scale))
-    ai, aj = win.a_idx
-    sub = np.flatnonzero(((win.rows - ai) % step == 0) & ((win.cols - aj) % step == 0))
-    hits = np.abs(pts[sub] @ normals.T + offsets) < thr  # (S, M)
-    sub_min = max(3, math.ceil(min_count * sub.size / n_pts))
-    free = np.ones(n_pts, dtype=bool)
-    planes: list[tuple[np.ndarray, np.ndarray]] = []  # (normal, inlier indices)
-    for _ in range(2 * config.max_planes):  # bounded: hypotheses that fail to refine are dropped
-        if len(planes) >= config.max_planes:
-            break
-        counts = hits[free[sub]].sum(axis=0)
-        k = int(np.argmax(counts))
-        if counts[k] < sub_min:
-            break
-        n, off = normals[k], offsets[k]
-        idx = np.zeros(0, dtype=np.int64)
-        for _ in range(config.refine_iterations):
-            sel = np.flatnonzero(free & (np.abs(pts @ n + off) < thr))
-            if sel.size < 3:
-                break
-            idx = sel
-            n, c, _ = fit_plane(pts[idx])
-            off = -float(n @ c)
-        idx = np.flatnonzero(free & (np.abs(pts @ n + off) < thr))
-        if idx.size < min_count:
-            hits[:, k] = False
-            continue
-        # The same face split by a poor first fit: merge with the earlier plane and refit.
-        for j, (nj, ij) in enumerate(planes):
-            cj = pts[ij].mean(axis=0)
-            if _angle_deg(n, nj) < config.merge_angle_deg and abs(float(cj @ n) + off) < thr:
-                idx = np.union1d(ij, idx)
-                n, c, _ = fit_plane(pts[idx])
-                planes[j] = (n, idx)
-                break
-        else:
-            planes.append((n, idx))
-        free[idx] = False
-
-    # Greedy extraction gives the first plane every point within the threshold, including a band of
-    # its neighbour along their common edge, which biases its fit (~2 deg at a ridge). Re-assign each
-    # point to its nearest plane and refit, k-planes style, until the assignment is stable.
-    for _ in range(config.refine_iterations):
-        if len(planes) < 2:
-            break
-        nrm = np.array([n for n, _ in planes])
-        offs = np.array([-float(n @ pts[idx].mean(axis=0)) for n, idx in planes])
-        dist = np.abs(pts @ nrm.T + offs)  # (N, K)
-        near = np.argmin(dist, axis=1)
-        ok = dist[np.arange(n_pts), near] < thr
-        new = [np.flatnonzero(ok & (near == j)) for j in range(len(planes))]
-        if all(np.array_equal(a, b) for a, b in zip(new, (i for _, i in planes), strict=True)):
-            break
-        planes = [(fit_plane(pts[idx])[0], idx) for idx in new if idx.size >= min_count]
-
-    found: list[tuple[Plane, np.ndarray]] = []
-    for _, idx in planes:
-        n, c, rms = fit_plane(pts[idx])
-        found.append((Plane(n, c, int(idx.size), rms), idx))
+    thr_u = thr / win.unit
+    greedy = _extract(win, config, thr_u, min_count)
+    found = [
+        (Plane(f.h[:3].copy(), f.centroid, f.inliers, f.rms), sel)
+        for sel, f in (_reassign(win, config, thr_u, min_count, greedy) if greedy else ())
+    ]
     return _finish(found, win, config, thr)
 
 

@@ -31,11 +31,14 @@ from .results import Realignment
 __all__ = ["look_along", "realign"]
 
 
-def _vec3(a: object, name: str) -> np.ndarray:
+def _vec3(a: object, name: str) -> tuple[float, float, float]:
     v = np.asarray(a, dtype=np.float64)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
+    if v.shape != (3,):
         raise InputError(f"{name} must be a finite 3-vector, got {a!r}")
-    return v
+    x, y, z = v.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise InputError(f"{name} must be a finite 3-vector, got {a!r}")
+    return x, y, z
 
 
 def look_along(normal: np.ndarray, point: np.ndarray, standoff: float, up_hint: np.ndarray) -> np.ndarray:
@@ -56,25 +59,32 @@ def look_along(normal: np.ndarray, point: np.ndarray, standoff: float, up_hint: 
     Raises:
         InputError: non-finite input, zero normal, ``standoff <= 0``, or ``up_hint`` parallel to ``normal``.
     """
-    n = _vec3(normal, "normal")
-    p = _vec3(point, "point")
-    up = _vec3(up_hint, "up_hint")
+    # Scalar arithmetic: a handful of 3-vectors, where numpy's per-call overhead would dominate.
+    nx, ny, nz = _vec3(normal, "normal")
+    px, py, pz = _vec3(point, "point")
+    ux, uy, uz = _vec3(up_hint, "up_hint")
     if isinstance(standoff, bool) or not (math.isfinite(float(standoff)) and float(standoff) > 0):
         raise InputError(f"standoff must be a positive distance in metres, got {standoff!r}")
-    nn = float(np.linalg.norm(n))
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     if not nn > 0:
         raise InputError("normal must be non-zero")
-    z = -n / nn
-    y = -(up - (up @ z) * z)
-    ny = float(np.linalg.norm(y))
-    if ny <= 1e-9 * max(1.0, float(np.linalg.norm(up))):
+    zx, zy, zz = -nx / nn, -ny / nn, -nz / nn
+    d = ux * zx + uy * zy + uz * zz
+    yx, yy, yz = -(ux - d * zx), -(uy - d * zy), -(uz - d * zz)
+    ly = math.sqrt(yx * yx + yy * yy + yz * yz)
+    if ly <= 1e-9 * max(1.0, math.sqrt(ux * ux + uy * uy + uz * uz)):
         raise InputError("up_hint is parallel to the normal: the camera's roll is undefined")
-    y /= ny
-    x = np.cross(y, z)
-    pose = np.eye(4)
-    pose[:3, :3] = np.stack([x, y, z], axis=1)
-    pose[:3, 3] = p - float(standoff) * z
-    return pose
+    yx, yy, yz = yx / ly, yy / ly, yz / ly
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # x = y cross z
+    s = float(standoff)
+    return np.array(
+        [
+            [xx, yx, zx, px - s * zx],
+            [xy, yy, zy, py - s * zy],
+            [xz, yz, zz, pz - s * zz],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def realign(
@@ -126,11 +136,11 @@ def realign(
     if not candidates:
         return None
     best = candidates[0]
-    dist = float(standoff) if standoff is not None else float(np.linalg.norm(best.point))
-    z_new = -best.normal
-    # Up hint whose projection makes the new x axis the projection of the old x axis (minimal roll):
-    # with up = x_old x z_new, -y = up / |up| and x = y x z = proj(x_old) / |proj(x_old)|.
-    up = np.cross(np.array([1.0, 0.0, 0.0]), z_new)
-    pose = look_along(best.normal, best.point, dist, up)
-    tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(z_new[2])))))
+    dist = float(standoff) if standoff is not None else math.hypot(*best.point.tolist())
+    # New optical axis z_new = -normal. Up hint whose projection makes the new x axis the projection of
+    # the old x axis (minimal roll): with up = x_old x z_new = (0, -z_new_z, z_new_y), -y = up / |up|
+    # and x = y x z = proj(x_old) / |proj(x_old)|.
+    ny, nz = float(best.normal[1]), float(best.normal[2])
+    pose = look_along(best.normal, best.point, dist, np.array([0.0, nz, -ny]))
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, -nz))))
     return Realignment(best, pose, tilt, candidates)
