@@ -314,3 +314,32 @@ def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
     with pytest.raises(SystemExit) as exc:
         cli_main(["evaluate", "--setup", "5", "--objects", "a", "--trials", "1", "--out", str(tmp_path)])
     assert exc.value.code == 2
+
+
+def once_dying_task(cfg: EvalConfig, task: Task) -> TaskResult:
+    """Kills its worker process the first time it runs task s1-b-t0001 (marker file), then behaves."""
+    marker = Path(os.environ["GRASPALIGN_TEST_MARKER"])
+    if task.task_id == "s1-b-t0001" and not marker.exists():
+        marker.touch()
+        os._exit(3)  # the Ray worker is lost mid-task
+    return fake_task(cfg, task)
+
+
+def test_ray_retries_a_task_whose_worker_was_lost(tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="Ray is not installed (optional extra graspalign[ray])")
+    marker = tmp_path / "died-once"
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             # Workers must import this module (the task function is pickled by reference).
+             runtime_env={"env_vars": {"GRASPALIGN_TEST_MARKER": str(marker),
+                                       "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
+                                                                      os.environ.get("PYTHONPATH", "")])}})
+    try:
+        s = evaluate(CFG1, tmp_path / "ray", backend="ray", task_fn=once_dying_task, progress=False, report=False)
+    finally:
+        ray.shutdown()
+    assert marker.exists()  # the worker really died once
+    recs = {r["task"]: r for r in _lines(tmp_path / "ray" / "trials.jsonl")}
+    assert sorted(recs) == sorted(t.task_id for t in make_tasks(CFG1))  # none lost, none duplicated
+    assert "error" not in s["failures"]  # the retry produced the real outcome
+    for t in make_tasks(CFG1):
+        assert recs[t.task_id]["success"] == fake_outcome(t.seed, t.objects[0])[0]
