@@ -203,10 +203,11 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     palm_in = np.abs(s) <= palm_c / 2.0
     palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[..., 0].max(axis=2)), -np.inf).max(axis=1)  # (C,)
     # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
-    # only its inner face where the top-plane projection lands, far below its rim (3 mm grid, 5 mm margin).
-    sp3 = s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::3]
+    # only its inner face where the top-plane projection lands, far below its rim (5 mm grid, 5 mm margin:
+    # the palm meets walls and whole objects, not specks).
+    sp3 = s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]
     rim = palm_j / 2.0 + config.palm_margin
-    pl = np.concatenate([pad_lanes, extra, -extra, [rim, -rim]])
+    pl = np.linspace(-rim, rim, 5)
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
     palm_lvl = t_pl.max(axis=(1, 2))  # (C, L)
     i0 = len(s) // 2
