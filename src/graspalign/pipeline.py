@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -22,8 +22,8 @@ from .gripper import Gripper
 from .planes import PlaneConfig
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
-from .surface import SurfaceConfig, segment_surface
-from .target import TargetConfig, fit_support_plane, select_target, workspace_mask
+from .surface import Surface, SurfaceConfig, segment_surface
+from .target import SupportPlane, TargetConfig, TargetSelection, fit_support_plane, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
 
 __all__ = [
@@ -126,9 +126,55 @@ def _component_at(mask: np.ndarray, px: tuple[int, int]) -> np.ndarray:
 
 
 def _scale_grasp_pixels(grasps: tuple[Grasp, ...], f: float) -> tuple[Grasp, ...]:
-    from dataclasses import replace
-
     return tuple(replace(g, pixel=((g.pixel[0] + 0.5) / f - 0.5, (g.pixel[1] + 0.5) / f - 0.5)) for g in grasps)
+
+
+@dataclass(frozen=True)
+class _Front:
+    """The stages every entry point shares: validated depth, support plane, target, top surface."""
+
+    z: np.ndarray
+    cam: Camera
+    scale: float
+    plane: SupportPlane | None
+    sel: TargetSelection | None
+    surf: Surface | None
+    timing: dict[str, float]
+    t0: float
+
+
+def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None, mask: np.ndarray | None,
+           cfg: DetectConfig, downsample: float, seed_px: tuple[int, int] | None) -> _Front:
+    """prepare -> workspace -> support plane -> target (z_min) -> top surface, timed per stage."""
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    z = prepare_depth(depth, camera)
+    allowed = workspace_mask(z.shape, roi, mask)
+    f = float(downsample)
+    if not (0.0 < f <= 1.0):
+        raise InputError(f"downsample must be in (0, 1], got {f}")
+    cam = camera
+    if f < 1.0:
+        cam = camera.scaled(f)
+        z = cv2.resize(z, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        allowed = cv2.resize(allowed.astype(np.uint8), (cam.width, cam.height),
+                             interpolation=cv2.INTER_NEAREST).astype(bool)
+        if seed_px is not None:
+            seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
+    z = _fill_holes(z, cfg.fill_holes_px)
+    t1 = time.perf_counter()
+    timing["prepare"] = (t1 - t0) * 1e3
+    plane = fit_support_plane(z, cam, allowed, cfg.target)
+    t2 = time.perf_counter()
+    timing["support"] = (t2 - t1) * 1e3
+    sel = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
+    t3 = time.perf_counter()
+    timing["target"] = (t3 - t2) * 1e3
+    surf = None
+    if sel is not None:
+        surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
+        timing["surface"] = (time.perf_counter() - t3) * 1e3
+    return _Front(z, cam, f, plane, sel, surf, timing, t0)
 
 
 def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
@@ -151,37 +197,13 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     """
     cfg = config or DetectConfig()
     grip = gripper or Gripper()
-    timing: dict[str, float] = {}
-    t0 = time.perf_counter()
-    z = prepare_depth(depth, camera)
-    allowed = workspace_mask(z.shape, roi, mask)
-    f = float(cfg.downsample)
-    if not (0.0 < f <= 1.0):
-        raise InputError(f"downsample must be in (0, 1], got {f}")
-    cam = camera
-    if f < 1.0:
-        cam = camera.scaled(f)
-        z = cv2.resize(z, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-        allowed = cv2.resize(allowed.astype(np.uint8), (cam.width, cam.height),
-                             interpolation=cv2.INTER_NEAREST).astype(bool)
-    z = _fill_holes(z, cfg.fill_holes_px)
-    t1 = time.perf_counter()
-    timing["prepare"] = (t1 - t0) * 1e3
-    plane = fit_support_plane(z, cam, allowed, cfg.target)
-    t2 = time.perf_counter()
-    timing["support"] = (t2 - t1) * 1e3
-    if seed_px is not None and f < 1.0:
-        seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
-    sel = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
-    t3 = time.perf_counter()
-    timing["target"] = (t3 - t2) * 1e3
+    fr = _front(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
+    z, cam, f, plane, sel, surf, timing = fr.z, fr.cam, fr.scale, fr.plane, fr.sel, fr.surf, fr.timing
+    t0 = fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
         timing["total"] = (time.perf_counter() - t0) * 1e3
         return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
-    surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
-    t4 = time.perf_counter()
-    timing["surface"] = (t4 - t3) * 1e3
     u, v = sel.seed_px
     seed_point = cam.backproject_pixels(u, v, z[v, u])
     grasps: list[Grasp] = []
@@ -274,27 +296,17 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
     not a grasp would exist; ``realignment`` is ``None`` only when no valid plane exists.
     """
     cfg = config or DetectConfig()
-    timing: dict[str, float] = {}
-    t0 = time.perf_counter()
-    z = _fill_holes(prepare_depth(depth, camera), cfg.fill_holes_px)
-    allowed = workspace_mask(z.shape, roi, mask)
-    t1 = time.perf_counter()
-    timing["prepare"] = (t1 - t0) * 1e3
-    plane = fit_support_plane(z, camera, allowed, cfg.target)
-    sel = select_target(z, camera, plane, allowed, cfg.target)
-    t2 = time.perf_counter()
-    timing["target"] = (t2 - t1) * 1e3
+    fr = _front(depth, camera, roi, mask, cfg, 1.0, None)  # full resolution: the planes need every pixel
+    z, plane, sel, surf, timing, t0 = fr.z, fr.plane, fr.sel, fr.surf, fr.timing, fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
         timing["total"] = (time.perf_counter() - t0) * 1e3
         return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
     u, v = sel.seed_px
     point = camera.backproject_pixels(u, v, z[v, u])
-    surf = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
     height = float(plane.height(point)) if plane is not None else float("nan")
     target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
     t3 = time.perf_counter()
-    timing["surface"] = (t3 - t2) * 1e3
     realignment = _realign_target(z, camera, (u, v), sel.component, surf.mask if surf is not None else None,
                                   cfg.planes)
     timing["realign"] = (time.perf_counter() - t3) * 1e3
@@ -372,8 +384,6 @@ def centre_pose(point: np.ndarray, standoff: float | None = None) -> np.ndarray:
 
 
 def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
-    from dataclasses import replace
-
     r = pose[:3, :3]
     return replace(grasp, position=r @ grasp.position + pose[:3, 3], rotation=r @ grasp.rotation,
                    contacts=grasp.contacts @ r.T + pose[:3, 3])
@@ -423,8 +433,6 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
                 safe = latest
         if risky and d.realignment is None:
             d_re = realign_detection(depth, camera, roi=roi if first else None, mask=mask, config=config)
-            from dataclasses import replace
-
             d = replace(d, realignment=d_re.realignment)
             views[-1] = (pose, d)
         return d, risky

@@ -180,7 +180,8 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
     z = depth[y0:y1:stride, x0:x1:stride].astype(np.float32, copy=False)
     valid = z > 0
     if plane is None:
-        zmax = float(depth[depth > 0].max()) if (depth > 0).any() else 0.0
+        pos = depth[depth > 0]
+        zmax = float(pos.max()) if pos.size else 0.0
         return np.where(valid, np.float32(zmax) - z, np.float32(np.nan))
     xs, ys = camera.rays()
     n = plane.normal
