@@ -21,17 +21,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
-import threading
-import time
-import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pytest
+from _fuzz import call  # the shared harness (tests/_fuzz.py)
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -44,7 +39,7 @@ from graspalign.results import Detection, Grasp, Realignment
 # ------------------------------------------------------------------------------------------------ profiles
 settings.register_profile(
     "graspalign-ci",
-    deadline=None,  # wall-clock deadlines are flaky on a shared machine: _time_bound catches hangs instead
+    deadline=None,  # wall-clock deadlines are flaky on a shared machine: _fuzz.time_bound catches hangs instead
     database=None,
     derandomize=True,
     print_blob=True,
@@ -62,45 +57,6 @@ def fuzz(max_examples: int) -> settings:
 
 SMALL_BOUND_S = 10.0  # per call on images up to 64x64 (typically < 50 ms; generous for a loaded machine)
 LARGE_BOUND_S = 40.0  # per call on 480x640 (typically 50-300 ms)
-
-
-class Hang(Exception):
-    """A call ran longer than its time bound."""
-
-
-@contextmanager
-def _time_bound(seconds: float) -> Iterator[None]:
-    """Raise :class:`Hang` inside the block after ``seconds`` of wall time (SIGALRM, main thread only;
-    elsewhere the elapsed time is checked afterwards)."""
-    t0 = time.perf_counter()
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
-        yield
-        assert time.perf_counter() - t0 < seconds, f"call took {time.perf_counter() - t0:.1f} s > {seconds} s"
-        return
-
-    def on_alarm(signum: int, frame: Any) -> None:
-        raise Hang(f"call did not return within {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, old)
-
-
-def call(
-    fn: Callable[..., Any], *args: Any, bound: float = SMALL_BOUND_S, **kwargs: Any
-) -> tuple[Any, InputError | None]:
-    """``(result, None)`` or ``(None, the InputError)``; any other exception or any warning propagates."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        with _time_bound(bound):
-            try:
-                return fn(*args, **kwargs), None
-            except InputError as exc:
-                return None, exc
 
 
 def assert_names(exc: InputError | None, problems: set[str]) -> None:

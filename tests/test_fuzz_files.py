@@ -22,21 +22,19 @@ import json
 import math
 import os
 import pickle
-import signal
 import struct
-import threading
 import time
 import warnings
 import zipfile
 import zlib
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pytest
+from _fuzz import call  # the shared harness (tests/_fuzz.py)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -63,47 +61,10 @@ settings.register_profile(
 )
 _DEEP = os.environ.get("GRASPALIGN_FUZZ", "") == "deep"
 _PROFILE = settings.get_profile("graspalign-files-deep" if _DEEP else "graspalign-files-ci")
-BOUND_S = 10.0  # per load; a load takes well under 10 ms
 
 
 def fuzz(max_examples: int) -> settings:
     return settings(_PROFILE, max_examples=max_examples * (10 if _DEEP else 1))
-
-
-class Hang(Exception):
-    """A call ran longer than its time bound."""
-
-
-@contextmanager
-def _time_bound(seconds: float) -> Iterator[None]:
-    """Raise :class:`Hang` in the block after ``seconds`` (SIGALRM in the main thread, else checked after)."""
-    t0 = time.perf_counter()
-    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
-        yield
-        assert time.perf_counter() - t0 < seconds
-        return
-
-    def on_alarm(signum: int, frame: Any) -> None:
-        raise Hang(f"call did not return within {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, on_alarm)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, old)
-
-
-def call(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, InputError | None]:
-    """``(result, None)`` or ``(None, InputError)``; other exceptions and any warning propagate."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        with _time_bound(BOUND_S):
-            try:
-                return fn(*args, **kwargs), None
-            except InputError as exc:
-                return None, exc
 
 
 def assert_refused(exc: InputError | None, path: Path, *words: str) -> None:

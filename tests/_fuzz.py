@@ -1,0 +1,52 @@
+"""Shared harness of the property-based tests: a wall-clock bound and the accept-or-InputError call."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from graspalign.errors import InputError
+
+BOUND_S = 10.0  # per call (typically < 50 ms; generous for a loaded machine)
+
+
+class Hang(Exception):
+    """A call exceeded its wall-clock bound."""
+
+
+@contextmanager
+def time_bound(seconds: float) -> Iterator[None]:
+    """Raise :class:`Hang` inside the block after ``seconds`` of wall time (SIGALRM, main thread only;
+    elsewhere the elapsed time is checked afterwards)."""
+    t0 = time.perf_counter()
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "setitimer"):
+        yield
+        assert time.perf_counter() - t0 < seconds, f"call took {time.perf_counter() - t0:.1f} s > {seconds} s"
+        return
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        raise Hang(f"call did not return within {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def call(fn: Callable[..., Any], *args: Any, bound: float = BOUND_S, **kwargs: Any) -> tuple[Any, InputError | None]:
+    """``(result, None)`` or ``(None, the InputError)``; any other exception or any warning propagates."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with time_bound(bound):
+            try:
+                return fn(*args, **kwargs), None
+            except InputError as exc:
+                return None, exc
