@@ -94,34 +94,50 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
             ) -> tuple[np.ndarray, np.ndarray | None]:
     """Scene heights over the top plane at the sample points ``g0 + s cl + lane jaw + k a``.
 
-    Returns ``t`` ``(C, S, J, K)``: height relative to the top plane (m) of what the camera sees at each
+    Returns ``t`` ``(C, K, J, S)``: height relative to the top plane (m) of what the camera sees at each
     sample's pixel (``-inf`` where the depth is invalid) and, with ``seen_k0``, the
-    closing-axis coordinate ``(C, S, J)`` of the seen point at the top level (NaN where invalid).
-    Computed per coordinate with ``t = z (n . ray) - n . p0``: no 3-vector temporaries.
+    closing-axis coordinate ``(C, J, S)`` of the seen point at the first level (NaN where invalid).
+    Computed per coordinate with ``t = z (n . ray) - n . p0``: no 3-vector temporaries. The long closing
+    axis is the last (contiguous) one, so every numpy loop runs over S samples, not over 1-5 levels.
     """
     f32 = np.float32
     s32, l32, k32 = s.astype(f32), lanes.astype(f32), ks.astype(f32)
 
     def comp(i: int) -> np.ndarray:  # float32: millimetre geometry needs no more, and halves the traffic
         g, c, j = (x[:, i, None, None, None].astype(f32) for x in (g0, cl, jaw))
-        return g + s32[None, :, None, None] * c + l32[None, None, :, None] * j + k32[:, None, None, :] * f32(a[i])
+        return g + s32[None, None, None, :] * c + l32[None, None, :, None] * j + k32[:, :, None, None] * f32(a[i])
     qz = comp(2)
+    h, w = depth.shape
     with np.errstate(divide="ignore", invalid="ignore"):
-        ui = np.rint(comp(0) * (f32(camera.fx) / qz) + f32(camera.cx)).astype(np.intp)
-        vi = np.rint(comp(1) * (f32(camera.fy) / qz) + f32(camera.cy)).astype(np.intp)
-    inside = (ui >= 0) & (ui < camera.width) & (vi >= 0) & (vi < camera.height) & (qz > 0)
-    np.clip(ui, 0, camera.width - 1, out=ui)
-    np.clip(vi, 0, camera.height - 1, out=vi)
-    z = np.where(inside, depth[vi, ui], f32(0.0))
+        r = f32(camera.fx) / qz
+        x = comp(0)
+        x *= r
+        x += f32(camera.cx)
+        np.rint(x, out=x)
+        if camera.fy != camera.fx:
+            r = f32(camera.fy) / qz
+        y = comp(1)
+        y *= r
+        y += f32(camera.cy)
+        np.rint(y, out=y)
+    outside = ~((x >= 0) & (x < w) & (y >= 0) & (y < h) & (qz > 0))
+    ui, vi = x.astype(np.intp), y.astype(np.intp)
+    ui[outside] = 0
+    vi[outside] = 0
+    flat = vi * w
+    flat += ui
+    z = depth.ravel().take(flat)
+    z[outside] = 0.0
     # n . ray per pixel from two small tables (columns and rows).
     xs, ys = camera.rays()
-    nx = (n[0] * xs).astype(f32)
-    ny = (n[1] * ys + n[2]).astype(f32)
-    t = z * (nx[ui] + ny[vi]) - f32(n @ p0)
+    t = (n[0] * xs).astype(f32).take(ui)
+    t += (n[1] * ys + n[2]).astype(f32).take(vi)
+    t *= z
+    t -= f32(n @ p0)
     t[z <= 0] = -np.inf
     seen = None
     if seen_k0:
-        z0, u0, v0 = z[..., 0], ui[..., 0], vi[..., 0]
+        z0, u0, v0 = z[:, 0], ui[:, 0], vi[:, 0]
         seen = (z0 * (cl[:, 0, None, None] * xs[u0] + cl[:, 1, None, None] * ys[v0] + cl[:, 2, None, None])
                 - (g0 * cl).sum(axis=1)[:, None, None])
         seen[z0 <= 0] = np.nan
@@ -144,6 +160,137 @@ def _first_free(occ: np.ndarray) -> np.ndarray:
     any_free = free2.any(axis=-1)
     first = np.argmax(free2, axis=-1)
     return np.where(any_free, first, occ.shape[-1])
+
+
+# Failure reasons of one grasp depth, in the order the checks run (code 0 = accepted).
+_REASONS = ("ok", "collision", "no_antipodal", "too_wide", "sloped")
+_OK, _COLLISION, _NO_ANTIPODAL, _TOO_WIDE, _SLOPED = range(5)
+
+
+@dataclass(frozen=True)
+class _Levels:
+    """Every candidate at every grasp depth, ``(C, L)``: failure code, contacts and jaw placement.
+
+    ``first[c]`` is the deepest accepted depth index (-1: none); ``contact[c]`` the pad contact fraction
+    there. ``sp``/``sm`` are the contacts on the closing axis (m from the beam centre), ``gap`` the pad gap.
+    """
+
+    code: np.ndarray
+    first: np.ndarray
+    sp: np.ndarray
+    sm: np.ndarray
+    width: np.ndarray
+    mid: np.ndarray
+    gap: np.ndarray
+    contact: np.ndarray
+
+
+def _window_median(prof: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.median`` of the finite ``prof[c, lo <= s <= hi]`` for every ``(c, l)`` window, and where defined.
+
+    ``prof (C, S)`` over the sorted samples ``s (S,)``; ``lo, hi (C, L)``. The windows are short runs of
+    samples: gather each run, then take its median with the same float32 arithmetic as ``np.median``.
+    """
+    i_lo = np.searchsorted(s, lo, "left")
+    i_hi = np.searchsorted(s, hi, "right")  # window = samples [i_lo, i_hi)
+    m = max(1, int((i_hi - i_lo).max(initial=0)))
+    idx = i_lo[..., None] + np.arange(m)
+    vals = prof[np.arange(len(prof))[:, None, None], np.minimum(idx, len(s) - 1)]  # (C, L, m)
+    use = (idx < i_hi[..., None]) & np.isfinite(vals)
+    k = use.sum(axis=-1)
+    srt = np.sort(np.where(use, vals, np.inf), axis=-1)
+    hi_v = np.take_along_axis(srt, np.minimum(k // 2, m - 1)[..., None], axis=-1)[..., 0]
+    lo_v = np.take_along_axis(srt, np.maximum(k // 2 - 1, 0)[..., None], axis=-1)[..., 0]
+    with np.errstate(invalid="ignore", over="ignore"):
+        med = np.where(k % 2 == 1, hi_v, (lo_v + hi_v) / prof.dtype.type(2))
+    return med, k > 0
+
+
+def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.ndarray, t_padmax: np.ndarray,
+            palm_top: np.ndarray, palm_lvl: np.ndarray, depths: np.ndarray, gripper: Gripper,
+            config: CollisionConfig) -> _Levels:
+    """The grasp-depth checks for all candidates and depths at once (vectorised over ``(C, L)``).
+
+    Arrays: ``s (S,)`` closing-axis samples (m); ``prof (C, S)`` and ``prof_lane (C, J, S)`` heights over
+    the top plane under the top-level samples; ``s_seen (C, J, S)`` closing coordinate of the seen point;
+    ``t_padmax (C, 1 + L, S)`` pad heights at the top and at each fingertip level; ``palm_top (C,)`` and
+    ``palm_lvl (C, L)`` highest material under the palm; ``depths (C, L)`` grasp depths (m). The checks, in
+    order: palm collision, material under the beam centre, an edge on both sides, a non-speck width, no
+    sloped contact on a shallow pinch, the stroke and centre shift, a free pad footprint at the widest gap
+    that fits. Comparisons against heights use the heights' dtype, exactly like a scalar comparison would.
+    """
+    S = len(s)
+    i0 = S // 2
+    d = depths
+    level = -d + config.occupancy_tol  # (C, L) fingertip level over the top plane
+    lv_h = level.astype(prof.dtype)[..., None]
+    palm_level = -d + gripper.finger_length - config.occupancy_tol
+    code = np.full(d.shape, _OK, np.int8)
+    fail = (palm_top[:, None] > palm_level.astype(palm_top.dtype)) | (palm_lvl > palm_level.astype(palm_lvl.dtype))
+    code[fail] = _COLLISION
+
+    def mark(cond: np.ndarray, c: int) -> None:
+        code[(code == _OK) & cond] = c
+
+    occ = prof[:, None, :] > lv_h  # (C, L, S)
+    mark(~occ[..., i0 - 1:i0 + 2].any(axis=-1), _NO_ANTIPODAL)
+    jp = i0 + _first_free(occ[..., i0:])
+    jm = i0 - _first_free(occ[..., :i0 + 1][..., ::-1])
+    mark((jp >= S) | (jm < 0), _TOO_WIDE)
+    jp_c, jm_c = np.minimum(jp, S - 1), np.maximum(jm, 0)
+    sp = s[jp_c] - config.step / 2.0
+    sm = s[jm_c] + config.step / 2.0
+    # Contacts at the outermost seen material of the occupied run.
+    lane_occ = prof_lane[:, None] > lv_h[..., None]  # (C, L, J, S)
+    r = np.arange(S)
+    seen_ok = np.isfinite(s_seen)[:, None]
+    run_p = lane_occ & ((r >= i0) & (r < jp[..., None]))[:, :, None] & seen_ok
+    run_m = lane_occ & ((r > jm[..., None]) & (r <= i0))[:, :, None] & seen_ok
+    s_seen_b = s_seen[:, None]
+    far_p = np.where(run_p, s_seen_b, -np.inf).max(axis=(-2, -1))
+    far_m = np.where(run_m, s_seen_b, np.inf).min(axis=(-2, -1))
+    sp = np.where(run_p.any(axis=(-2, -1)), np.minimum(sp, far_p), sp)
+    sm = np.where(run_m.any(axis=(-2, -1)), np.maximum(sm, far_m), sm)
+    width = sp - sm
+    mark(width < config.min_width, _NO_ANTIPODAL)
+    # Sloped: just outside either contact the surface is still within slope_window of the contact level.
+    w = config.slope_window
+    sloped = np.zeros(d.shape, bool)
+    for lo, hi in ((sp + 0.6 * w, sp + w), (sm - w, sm - 0.6 * w)):
+        med, has = _window_median(prof, s, lo, hi)
+        sloped |= has & (med.astype(np.float64) > level - w)
+    mark((d <= config.slope_max_depth) & sloped, _SLOPED)
+    mid = 0.5 * (sp + sm)
+    mark((width + 2 * config.min_gap > gripper.max_opening) | (np.abs(mid) > config.max_center_shift), _TOO_WIDE)
+    # Pads: open as wide as the free space and the stroke allow (up to max_gap per side: slack for
+    # calibration error, the dominant fault), then the preferred gap, then the smallest one.
+    room = (gripper.max_opening - width) / 2.0
+    dpref = gripper.clearance / 2.0
+    prof_col = np.maximum(t_padmax[:, None, 0], t_padmax[:, 1:])  # (C, L, S): top and this fingertip
+    blocked = prof_col > (-d).astype(prof_col.dtype)[..., None]
+    gap = np.full(d.shape, np.nan)
+    ft = gripper.finger_thickness
+    for g in (np.minimum(config.max_gap, room), np.minimum(dpref, room), np.full(d.shape, config.min_gap)):
+        lo_p, lo_m = sp + g, sm - g
+        in_p = (s >= lo_p[..., None]) & (s <= (lo_p + ft)[..., None])
+        in_m = (s >= (lo_m - ft)[..., None]) & (s <= lo_m[..., None])
+        free = ~(blocked & in_p).any(axis=-1) & ~(blocked & in_m).any(axis=-1)
+        gap = np.where(np.isnan(gap) & free, g, gap)
+    mark(np.isnan(gap), _COLLISION)
+    ok = code == _OK
+    first = np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1)
+    # Contact at the accepted depth: lanes in which the object reaches within 3 mm of both contacts.
+    ci = np.nonzero(first >= 0)[0]
+    contact = np.zeros(len(d))
+    if ci.size:
+        li = first[ci]
+        lo_c = lane_occ[ci, li]  # (A, J, S)
+        sp_a, sm_a = sp[ci, li][:, None], sm[ci, li][:, None]
+        near_p = (s > sp_a - 0.003) & (s < sp_a)
+        near_m = (s < sm_a + 0.003) & (s > sm_a)
+        both = (lo_c & near_p[:, None]).any(axis=2) & (lo_c & near_m[:, None]).any(axis=2)
+        contact[ci] = both.mean(axis=1)
+    return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
 
 def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandidate], top_normal: np.ndarray,
@@ -185,7 +332,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     else:
         h_top = np.full(len(cands), np.inf)
     d_max = np.minimum(gripper.finger_depth, h_top - config.floor_margin)
-    # Sample points (C, S, J, K): along the closing line, across the pads, at the top and at depth d_max.
+    # Sample points (C, K, J, S): along the closing line, across the pads, at the top and at depth d_max.
     # Descent levels: the top, then every grasp depth tried (each level's fingertip projection is sampled
     # at its own depth, so space occluded only deeper down does not block a shallower pinch).
     fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
@@ -196,12 +343,12 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
                           top_point)
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
-    prof_lane = t_pad[..., 0]  # (C, S, J)
-    prof = prof_lane.max(axis=2)  # (C, S)
-    t_padmax = t_pad.max(axis=2)  # (C, S, K)
+    prof_lane = t_pad[:, 0]  # (C, J, S)
+    prof = prof_lane.max(axis=1)  # (C, S)
+    t_padmax = t_pad.max(axis=2)  # (C, K, S)
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
     palm_in = np.abs(s) <= palm_c / 2.0
-    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[..., 0].max(axis=2)), -np.inf).max(axis=1)  # (C,)
+    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
     # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
     # only its inner face where the top-plane projection lands, far below its rim (5 mm grid, 5 mm margin:
     # the palm meets walls and whole objects, not specks).
@@ -209,99 +356,43 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     rim = palm_j / 2.0 + config.palm_margin
     pl = np.linspace(-rim, rim, 5)
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
-    palm_lvl = t_pl.max(axis=(1, 2))  # (C, L)
-    i0 = len(s) // 2
-    grasps: list[Grasp] = []
+    palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
+    ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
+    lv = _levels(s, prof, prof_lane, s_seen, t_padmax, palm_top, palm_lvl, depths, gripper, config)
     rejections: list[Rejection] = []
-    dpref = gripper.clearance / 2.0
     for ci, cand in enumerate(cands):
-        if not np.isfinite(d_max[ci]) or d_max[ci] < gripper.min_depth:
+        if not ok_d[ci]:
             rejections.append(Rejection(cand.center, _ang(cand), "too_shallow"))
-            continue
-        reason = "too_shallow"
-        for li in range(config.levels):
-            d = float(depths[ci, li])
-            prof_col = np.maximum(t_padmax[ci, :, 0], t_padmax[ci, :, 1 + li])  # (S,) top and this fingertip
-            level = -d + config.occupancy_tol
-            palm_level = -d + gripper.finger_length - config.occupancy_tol
-            if palm_top[ci] > palm_level or palm_lvl[ci, li] > palm_level:
-                reason = "collision"  # the palm would hit something standing above the target
-                continue
-            occ = prof[ci] > level
-            if not occ[i0 - 1:i0 + 2].any():
-                reason = "no_antipodal"  # nothing under the beam centre at this level
-                continue
-            jp = i0 + _first_free(occ[i0:])
-            jm = i0 - _first_free(occ[:i0 + 1][::-1])
-            if jp >= len(s) or jm < 0:
-                reason = "too_wide"
-                continue
-            sp, sm = s[jp] - config.step / 2.0, s[jm] + config.step / 2.0
-            # Contacts at the outermost seen material of the occupied run (see s_seen above).
-            lane_occ_ = prof_lane[ci] > level
-            seen_p = np.where(lane_occ_[i0:jp], s_seen[ci, i0:jp], np.nan)
-            seen_m = np.where(lane_occ_[jm + 1:i0 + 1], s_seen[ci, jm + 1:i0 + 1], np.nan)
-            if np.isfinite(seen_p).any():
-                sp = min(sp, float(np.nanmax(seen_p)))
-            if np.isfinite(seen_m).any():
-                sm = max(sm, float(np.nanmin(seen_m)))
-            width = sp - sm
-            if width < config.min_width:
-                reason = "no_antipodal"  # a speck, not an object between the fingers
-                continue
-            if d <= config.slope_max_depth and _sloped(prof[ci], s, sp, sm, level, config.slope_window):
-                reason = "sloped"
-                continue
-            if width + 2 * config.min_gap > gripper.max_opening:
-                reason = "too_wide"
-                continue
-            mid = 0.5 * (sp + sm)
-            if abs(mid) > config.max_center_shift:
-                reason = "too_wide"
-                continue
-            # Pads: open as wide as the free space and the stroke allow (up to max_gap per side: slack for
-            # calibration error, the dominant fault), then the preferred gap, then the smallest one.
-            room = (gripper.max_opening - width) / 2.0
-            ok_gap = None
-            for gap in (min(config.max_gap, room), min(dpref, room), config.min_gap):
-                lo_p, hi_p = sp + gap, sp + gap + gripper.finger_thickness
-                lo_m, hi_m = sm - gap - gripper.finger_thickness, sm - gap
-                in_p = (s >= lo_p) & (s <= hi_p)
-                in_m = (s >= lo_m) & (s <= hi_m)
-                if not (prof_col[in_p] > -d).any() and not (prof_col[in_m] > -d).any():
-                    ok_gap = gap
-                    break
-            if ok_gap is None:
-                reason = "collision"
-                continue
-            # Contact: lanes in which the object reaches within 2 mm of both contacts.
-            near_p = (s > sp - 0.003) & (s < sp)
-            near_m = (s < sm + 0.003) & (s > sm)
-            lane_occ = prof_lane[ci] > level
-            contact = float(np.mean(lane_occ[near_p].any(axis=0) & lane_occ[near_m].any(axis=0)))
-            centre = g0[ci] + mid * cl[ci] + d * a
-            opening = width + 2 * ok_gap
-            rot = np.stack([cl[ci], jaw[ci], a], axis=1)
-            contacts = np.stack([centre + (sm - mid) * cl[ci], centre + (sp - mid) * cl[ci]])
-            cpx = camera.project(g0[ci] + mid * cl[ci])
-            dc = np.asarray(surface_centroid_px) - cpx
-            dpx = np.asarray(cand.direction)
-            perp = abs(dc[0] * dpx[1] - dc[1] * dpx[0]) * (np.linalg.norm(centre) / camera.fx)
-            terms = {
-                "antipodality": float(np.clip((cand.antipodality - 0.94) / 0.06, 0.0, 1.0)),
-                "centring": float(max(0.0, 1.0 - perp / max(gripper.finger_width, 1e-3))),
-                "contact": contact,
-                "depth": float(d / gripper.finger_depth),
-                "clearance": float(min(1.0, ok_gap / max(dpref, 1e-6))),
-                "width_margin": float(max(0.0, 1.0 - width / gripper.max_opening)),
-            }
-            score = sum(score_weights[k] * v for k, v in terms.items())
-            grasps.append(Grasp(position=centre, rotation=rot, width=float(width), opening=float(opening),
-                                depth=float(d), score=float(score), pixel=(float(cpx[0]), float(cpx[1])),
-                                contacts=contacts))
-            break
-        else:
-            rejections.append(Rejection(cand.center, _ang(cand), reason))
+        elif lv.first[ci] < 0:
+            rejections.append(Rejection(cand.center, _ang(cand), _REASONS[lv.code[ci, -1]]))
+    acc = np.nonzero(ok_d & (lv.first >= 0))[0]
+    if not acc.size:
+        return [], rejections
+    li = lv.first[acc]
+    d, width, mid, gap = depths[acc, li], lv.width[acc, li], lv.mid[acc, li], lv.gap[acc, li]
+    sp, sm = lv.sp[acc, li], lv.sm[acc, li]
+    cl_a, on_top = cl[acc], g0[acc] + mid[:, None] * cl[acc]
+    centre = on_top + d[:, None] * a
+    contacts = np.stack([centre + (sm - mid)[:, None] * cl_a, centre + (sp - mid)[:, None] * cl_a], axis=1)
+    rot = np.stack([cl_a, jaw[acc], np.broadcast_to(a, cl_a.shape)], axis=2)
+    cpx = camera.project(on_top)
+    dc = np.asarray(surface_centroid_px) - cpx
+    dpx = dir_px[acc]
+    dist = np.array([np.linalg.norm(c) for c in centre])  # per row, exactly as a single vector's norm
+    perp = np.abs(dc[:, 0] * dpx[:, 1] - dc[:, 1] * dpx[:, 0]) * (dist / camera.fx)
+    dpref = gripper.clearance / 2.0
+    terms = {
+        "antipodality": np.clip((np.array([cands[i].antipodality for i in acc]) - 0.94) / 0.06, 0.0, 1.0),
+        "centring": np.maximum(0.0, 1.0 - perp / max(gripper.finger_width, 1e-3)),
+        "contact": lv.contact[acc],
+        "depth": d / gripper.finger_depth,
+        "clearance": np.minimum(1.0, gap / max(dpref, 1e-6)),
+        "width_margin": np.maximum(0.0, 1.0 - width / gripper.max_opening),
+    }
+    score = sum(score_weights[k] * v for k, v in terms.items())
+    grasps = [Grasp(position=centre[i], rotation=rot[i], width=float(width[i]), opening=float(width[i] + 2 * gap[i]),
+                    depth=float(d[i]), score=float(score[i]), pixel=(float(cpx[i, 0]), float(cpx[i, 1])),
+                    contacts=contacts[i]) for i in range(len(acc))]
     return grasps, rejections
 
 
