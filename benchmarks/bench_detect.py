@@ -99,7 +99,7 @@ def bench_detect_frames(frames: Sequence[C.Frame], repeats: int, warmup: int = 1
     }
 
 
-def detect_tables(results: dict[str, Any]) -> str:
+def detect_tables(results: dict[str, Any], target_ms: float = 10.0) -> str:
     """The per-scene and per-stage tables of :func:`bench_detect_frames` as Markdown."""
     sc = results["scenes"]
     rows = [
@@ -111,12 +111,13 @@ def detect_tables(results: dict[str, Any]) -> str:
             r["stages"]["total"]["median"],
             r["stages"]["total"]["p95"],
             r["stages"]["total"]["fps"],
+            "ok" if r["stages"]["total"]["median"] <= target_ms else "OVER",
         )
         for n, r in sc.items()
     ]
     parts = [
         C.format_table(
-            ("scene", "group", "grasps", "realigned", "median ms", "p95 ms", "frames/s"),
+            ("scene", "group", "grasps", "realigned", "median ms", "p95 ms", "frames/s", f"<= {target_ms:g} ms"),
             rows,
             "detect per scene (total):",
         )
@@ -174,7 +175,7 @@ def realign_table(results: dict[str, dict[str, Any]], target_ms: float = 3.0) ->
     rows = []
     for n, r in results.items():
         if "skipped" in r:
-            rows.append((n, r["skipped"], "", "", "", "", "", ""))
+            rows.append((n, r["skipped"], "", "", "", "", "", "", ""))
             continue
         p, e = r["plane_stage"], r["end_to_end"]
         yn = lambda b: "yes" if b else "no"  # noqa: E731
@@ -188,6 +189,7 @@ def realign_table(results: dict[str, dict[str, Any]], target_ms: float = 3.0) ->
                 yn(r["found_end_to_end"]),
                 e["median"],
                 e["p95"],
+                "ok" if e["median"] <= target_ms else "OVER",
             )
         )
     return C.format_table(
@@ -200,6 +202,7 @@ def realign_table(results: dict[str, dict[str, Any]], target_ms: float = 3.0) ->
             "found (e2e)",
             "end-to-end median ms",
             "p95",
+            f"<= {target_ms:g} ms",
         ),
         rows,
         "realign per frame:",

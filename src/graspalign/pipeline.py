@@ -144,8 +144,9 @@ class _Front:
 
 
 def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None, mask: np.ndarray | None,
-           cfg: DetectConfig, downsample: float, seed_px: tuple[int, int] | None) -> _Front:
-    """prepare -> workspace -> support plane -> target (z_min) -> top surface, timed per stage."""
+           cfg: DetectConfig, downsample: float, seed_px: tuple[int, int] | None, surface: bool = True) -> _Front:
+    """prepare -> workspace -> support plane -> target (z_min) -> top surface (unless ``surface`` is off),
+    timed per stage."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     z = prepare_depth(depth, camera)
@@ -171,7 +172,7 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     t3 = time.perf_counter()
     timing["target"] = (t3 - t2) * 1e3
     surf = None
-    if sel is not None:
+    if sel is not None and surface:
         surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
         timing["surface"] = (time.perf_counter() - t3) * 1e3
     return _Front(z, cam, f, plane, sel, surf, timing, t0)
@@ -179,7 +180,8 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
 
 def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
            roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None,
-           config: DetectConfig | None = None, seed_px: tuple[int, int] | None = None) -> Detection:
+           config: DetectConfig | None = None, seed_px: tuple[int, int] | None = None, *,
+           realign_if: Callable[[Grasp | None], bool] | None = None) -> Detection:
     """Detect parallel-jaw grasps on the nearest object of a depth image (paper 3.1).
 
     Args:
@@ -191,9 +193,11 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         config: detection parameters.
         seed_px: ``(u, v)``: detect on the object under this pixel, from this seed, instead of the
             highest one (used after a realignment, which aims the camera at the chosen plane).
+        realign_if: ``realign_if(best grasp or None)`` says whether to compute the realignment (on the
+            same target); default: when there is no grasp and ``config.realign_on_failure``.
     Returns:
         A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
-        grasp was found (and a plane exists).
+        grasp was found (or ``realign_if`` asked for it) and a plane exists.
     """
     cfg = config or DetectConfig()
     grip = gripper or Gripper()
@@ -270,9 +274,10 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     h_seed = float(plane.height(seed_point)) if plane is not None else float("nan")
     target = Target(pixel=(u, v), point=seed_point, surface_pixels=n_surface, height=h_seed)
     realignment = None
-    if not top and cfg.realign_on_failure:
+    want = realign_if(top[0] if top else None) if realign_if is not None else not top and cfg.realign_on_failure
+    if want:
         t7 = time.perf_counter()
-        realignment = _realign_target(z, cam, (u, v), sel.component, surf.mask if surf is not None else None,
+        realignment = _realign_target(z, cam, (u, v), sel.component, lambda: None if surf is None else surf.mask,
                                       cfg.planes)
         timing["realign"] = (time.perf_counter() - t7) * 1e3
     if f < 1.0:
@@ -295,8 +300,15 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
     Selects the target exactly like :func:`detect`, then fits planes around its z_min point whether or
     not a grasp would exist; ``realignment`` is ``None`` only when no valid plane exists.
     """
+    return _realign_detection(depth, camera, roi, mask, config, with_surface=True)
+
+
+def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None,
+                       mask: np.ndarray | None, config: DetectConfig | None, with_surface: bool) -> Detection:
+    """:func:`realign_detection`; without ``with_surface`` the top surface is segmented only when the
+    realignment needs it (no plane at the seed), and the result then reports no surface."""
     cfg = config or DetectConfig()
-    fr = _front(depth, camera, roi, mask, cfg, 1.0, None)  # full resolution: the planes need every pixel
+    fr = _front(depth, camera, roi, mask, cfg, 1.0, None, surface=with_surface)  # full resolution for the planes
     z, plane, sel, surf, timing, t0 = fr.z, fr.plane, fr.sel, fr.surf, fr.timing, fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
@@ -307,8 +319,14 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
     height = float(plane.height(point)) if plane is not None else float("nan")
     target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
     t3 = time.perf_counter()
-    realignment = _realign_target(z, camera, (u, v), sel.component, surf.mask if surf is not None else None,
-                                  cfg.planes)
+
+    def surface_mask() -> np.ndarray | None:
+        if with_surface:
+            return None if surf is None else surf.mask
+        s = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
+        return None if s is None else s.mask
+
+    realignment = _realign_target(z, camera, (u, v), sel.component, surface_mask, cfg.planes)
     timing["realign"] = (time.perf_counter() - t3) * 1e3
     timing["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(camera.width, camera.height, target, (), realignment,
@@ -320,22 +338,28 @@ def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
             config: DetectConfig | None = None) -> Realignment | None:
     """The end tool realignment of paper 3.2 for the nearest object of a depth image, or ``None``.
 
-    ``gripper`` is accepted for symmetry with :func:`detect` (planes do not depend on it).
+    ``gripper`` is accepted for symmetry with :func:`detect` (planes do not depend on it). The top surface
+    is segmented only when the planes around the seed find no neighbouring face (same result as
+    :func:`realign_detection`, which always reports the surface).
     """
-    return realign_detection(depth, camera, roi, mask, config).realignment
+    return _realign_detection(depth, camera, roi, mask, config, with_surface=False).realignment
 
 
 def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
-                    surface: np.ndarray | None, planes: PlaneConfig) -> Realignment | None:
+                    surface_of: Callable[[], np.ndarray | None], planes: PlaneConfig) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Beyond the paper: when the seed lies inside a large flat top whose window sees no neighbouring face,
     the planes are searched again around points just inside the top's boundary (the middles of its
     longest edges), where the neighbouring faces meet it; the realignment with most inliers wins.
+    ``surface_of()`` gives the top surface mask (or ``None``), called only then.
     """
     best = _realign_plane(z, cam, seed, planes, surface_mask=component)
-    if best is not None or surface is None:
+    if best is not None:
         return best
+    surface = surface_of()
+    if surface is None:
+        return None
     contour = extract_contour(surface)
     if contour is None:
         return None
@@ -419,22 +443,21 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
     safe: tuple[Grasp, int] | None = None
     latest: tuple[Grasp, int] | None = None
     aim = (round(camera.cx), round(camera.cy))
+    on_failure = (config or DetectConfig()).realign_on_failure
 
     def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> tuple[Detection, bool]:
         nonlocal safe, latest
         mask = workspace(pose) if workspace is not None else None
         depth = view(pose)
-        d = detect(depth, camera, gripper, roi=roi if first else None, mask=mask, config=config, seed_px=seed)
+        # A risky grasp also gets a realignment, on the same target (the aimed one after a realignment).
+        d = detect(depth, camera, gripper, roi=roi if first else None, mask=mask, config=config, seed_px=seed,
+                   realign_if=lambda g: on_failure if g is None else _risky(g, risky_depth, risky_tilt_deg))
         views.append((pose, d))
         risky = d.best is not None and _risky(d.best, risky_depth, risky_tilt_deg)
         if d.best is not None:
             latest = (_grasp_in(d.best, pose), len(views) - 1)
             if not risky:
                 safe = latest
-        if risky and d.realignment is None:
-            d_re = realign_detection(depth, camera, roi=roi if first else None, mask=mask, config=config)
-            d = replace(d, realignment=d_re.realignment)
-            views[-1] = (pose, d)
         return d, risky
 
     pose = np.eye(4)
