@@ -58,9 +58,15 @@ class Contour:
         return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
 
+def _next(a: np.ndarray) -> np.ndarray:
+    """``np.roll(a, -1, axis=0)`` (each row's successor, cyclic) without np.roll's overhead."""
+    return np.concatenate([a[1:], a[:1]])
+
+
 def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total least-squares line through ``(K, 2)`` points: centroid and unit direction."""
-    c = pts.mean(axis=0)
+    # Row-by-row running sum: bit-equal to pts.mean(axis=0), which numpy also sums row after row.
+    c = np.cumsum(pts, axis=0)[-1] / len(pts)
     if len(pts) < 2:
         return c, np.array([1.0, 0.0])
     _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
@@ -69,7 +75,7 @@ def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _edge_normals(v: np.ndarray) -> np.ndarray:
     """Unit outward normals ``(N, 2)`` of a polygon with positive shoelace area in (u, v)."""
-    d = np.roll(v, -1, axis=0) - v
+    d = _next(v) - v
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     return np.stack([d[:, 1], -d[:, 0]], axis=1)
 
@@ -88,11 +94,22 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -
     Vertices lie on the boundary between surface and background pixels (half a pixel outside the outermost
     surface pixel centres), so edge-to-edge distances equal the object's extent in pixels.
     """
-    m = mask.astype(np.uint8)
-    if config.smooth_px > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * config.smooth_px + 1,) * 2)
+    m = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)
+    # Smooth and trace only the mask's bounding box plus a margin: the opening and closing reach 2 r pixels
+    # and findContours needs a zero frame, so the margin keeps every result (and the contour's absolute
+    # coordinates, via the offset) identical to working on the whole image, at a fraction of the cost.
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m))
+    if w == 0 or h == 0:
+        return None
+    r = max(0, config.smooth_px)
+    pad = 2 * r + 2
+    x0, y0 = max(0, x - pad), max(0, y - pad)
+    m = m[y0:min(m.shape[0], y + h + pad), x0:min(m.shape[1], x + w + pad)]
+    m = np.ascontiguousarray(m) if r == 0 else m
+    if r > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
         m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
-    cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(x0, y0))
     if not cnts:
         return None
     cnt = max(cnts, key=cv2.contourArea)
@@ -102,13 +119,9 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -
     perim = cv2.arcLength(cnt, True)
     eps = max(config.epsilon_px, config.epsilon_rel * perim)
     approx = cv2.approxPolyDP(cnt, eps, True)[:, 0, :]
-    # Indices of the corners along the boundary, in order.
-    idx = []
-    for p in approx:
-        d = np.abs(boundary - p).sum(axis=1)
-        idx.append(int(np.argmin(d)))
-    order = np.argsort(idx)
-    idx = [idx[i] for i in order]
+    # Indices of the corners along the boundary (the first L1-nearest boundary point), in order.
+    idx = np.argmin(np.abs(boundary[None, :, :] - approx[:, None, :]).sum(axis=2), axis=1)
+    idx = np.sort(idx).tolist()
     n = len(idx)
     lines = []
     bpts = boundary.astype(np.float64)
@@ -131,14 +144,14 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -
         return None
     # Orientation: positive shoelace area in (u, v); the outward normal of edge direction (du, dv) is then
     # (dv, -du).
-    area = 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+    area = 0.5 * np.sum(v[:, 0] * _next(v[:, 1]) - _next(v[:, 0]) * v[:, 1])
     if area < 0:
         v = v[::-1]
     normals = _edge_normals(v)
     # Move every edge half a pixel outwards: the traced boundary runs through the outermost pixel centres,
     # the object's edge lies half a pixel further out. Each vertex moves along the bisector of its edges.
-    s = np.roll(normals, 1, axis=0) + normals
+    s = np.concatenate([normals[-1:], normals[:-1]]) + normals  # previous edge's normal + this one's
     cos_half = np.maximum(np.linalg.norm(s, axis=1) / 2.0, 0.3)
     v = v + 0.5 * s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12) / cos_half[:, None]
-    lengths = np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1)
+    lengths = np.linalg.norm(_next(v) - v, axis=1)
     return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)

@@ -70,6 +70,9 @@ class DetectConfig:
 
 
 MAX_DEPTH = 100.0  # m: larger values are invalid pixels (e.g. a wrong depth scale turning mm into m x 1000)
+# The largest float32 below MAX_DEPTH: OpenCV's THRESH_TOZERO_INV zeroes values above its threshold, and
+# ``z > _BELOW_MAX_DEPTH`` is ``z >= MAX_DEPTH`` for float32 z.
+_BELOW_MAX_DEPTH = float(np.nextafter(np.float32(MAX_DEPTH), np.float32(0.0)))
 
 
 def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray:
@@ -95,24 +98,28 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
     if camera is not None and d.shape != (camera.height, camera.width):
         raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the camera is {camera.width}x{camera.height}")
     with np.errstate(invalid="ignore", over="ignore"):
-        z = d.astype(np.float32)
-        # NaN, inf, negative, zero and beyond MAX_DEPTH (no sensor measures that far): one pass.
-        z[~((z > 0) & (z < MAX_DEPTH))] = 0.0
-    if not (z > 0).any():
+        # Validity is judged on the float32 value (a float64 just below MAX_DEPTH may round up to it).
+        z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
+    # Zero every pixel that is not in (0, MAX_DEPTH) with three in-place OpenCV passes instead of numpy's
+    # masks and boolean assignment. The first pass also makes the copy when the input is already float32.
+    z = cv2.threshold(z, _BELOW_MAX_DEPTH, 0.0, cv2.THRESH_TOZERO_INV, dst=None if z is d else z)[1]  # >= MAX, +inf
+    cv2.patchNaNs(z, 0.0)  # before the next pass: OpenCV's comparisons do not treat NaN consistently
+    cv2.threshold(z, 0.0, 0.0, cv2.THRESH_TOZERO, dst=z)  # negative, -inf, -0.0 -> +0.0
+    if not z.max() > 0:  # z >= 0 and NaN-free here, so the max is the cheapest test
         raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
     return z
 
 
 def _fill_holes(z: np.ndarray, radius: int) -> np.ndarray:
-    if radius <= 0:
-        return z
-    hole = z == 0
-    if not hole.any():
+    """Fill each invalid (0) pixel of a :func:`prepare_depth` image (>= 0, no NaN) with the largest depth
+    within ``radius`` pixels (m); returns ``z`` itself when nothing is to be filled, else a new array."""
+    if radius <= 0 or z.min() > 0:  # z >= 0, so a positive minimum means no hole
         return z
     k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    far = cv2.dilate(z, k)  # max over the window: invalid (0) never wins against a valid depth
-    out = z.copy()
-    out[hole] = far[hole]
+    out = cv2.dilate(z, k)  # max over the window: invalid (0) never wins against a valid depth
+    # Put the valid pixels back into the (fresh) dilation: OpenCV's masked copy (a uint8 view of the bool
+    # mask) is several times faster than numpy's boolean assignment or copyto(where=).
+    cv2.copyTo(z, (z != 0).view(np.uint8), out)
     return out
 
 

@@ -7,6 +7,9 @@ the camera than any object.
 
 from __future__ import annotations
 
+import functools
+import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -118,13 +121,72 @@ def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (same result as
     an SVD of the centred points, far cheaper for thousands of points).
     """
-    c = points.mean(axis=0)
-    d = points - c
+    # The centroid as a running sum: numpy sums axis 0 of a C-ordered (N, 3) array row after row, which
+    # is exactly what cumsum does, at 60 % of the cost of mean(axis=0) (3-element inner loops).
+    c = np.cumsum(points, axis=0)[-1] / len(points)
+    d = np.empty_like(points)
+    for k in range(3):  # points - c, one column at a time (long inner loops, same values)
+        np.subtract(points[:, k], c[k], out=d[:, k])
     _, vecs = np.linalg.eigh(d.T @ d)
     n = vecs[:, 0]
     if n[2] > 0:
         n = -n
     return n, float(-n @ c)
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a NaN-free 1-D array without its overhead: the same partition and middle values."""
+    h = x.size // 2
+    if x.size % 2:
+        return float(np.partition(x, h)[h])
+    p = np.partition(x, (h - 1, h))
+    return float((p[h - 1] + p[h]) / 2)
+
+
+def _percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` (default "linear" method) of a finite float32 1-D array, bit for bit.
+
+    numpy's own routine costs ~0.1 ms in Python overhead per call; this repeats its arithmetic: the
+    virtual index ``(n - 1) * q / 100``, the two neighbouring order statistics (one partition) and its
+    float32 lerp, which takes the form ``b - (b - a) (1 - t)`` for ``t >= 0.5``.
+    """
+    n = x.size
+    if type(q) not in (int, float) or x.dtype != np.float32:  # other promotions: let numpy decide
+        return float(np.percentile(x, q))
+    virtual = (n - 1) * (q / 100)
+    if virtual >= n - 1:
+        return float(x.max())
+    lo = math.floor(virtual)
+    t = virtual - lo
+    p = np.partition(x, (lo, lo + 1))
+    a, b = p[lo], p[lo + 1]
+    d = b - a
+    return float(b - d * (1 - t) if t >= 0.5 else a + d * t)
+
+
+_RNG = threading.local()  # per thread: a Generator whose state is reset on every use
+
+
+@functools.lru_cache(maxsize=16)
+def _pristine_state(seed: int) -> dict:
+    """The bit-generator state of ``np.random.default_rng(seed)`` (do not mutate)."""
+    return np.random.default_rng(seed).bit_generator.state
+
+
+def _seeded_rng(seed: object) -> np.random.Generator:
+    """A Generator that draws exactly like ``np.random.default_rng(seed)``.
+
+    For integer seeds, a saved pristine state is restored into a per-thread Generator: hashing the seed
+    (SeedSequence) costs ~0.1 ms per call, restoring a state ~1 us.
+    """
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
+        return np.random.default_rng(seed)  # type: ignore[arg-type]
+    state = _pristine_state(int(seed))
+    gen = getattr(_RNG, "gen", None)
+    if gen is None:
+        gen = _RNG.gen = np.random.Generator(np.random.PCG64(0))
+    gen.bit_generator.state = state
+    return gen
 
 
 def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
@@ -135,13 +197,22 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     sees only an object). Deterministic for a given ``config.seed``.
     """
     s = max(1, config.support_stride)
-    sub = depth[::s, ::s]
+    sub = np.ascontiguousarray(depth[::s, ::s])
     ok = (sub > 0) & allowed[::s, ::s]
-    vs, us = np.nonzero(ok)
-    if len(vs) < 30:
+    flat = np.flatnonzero(ok)
+    if len(flat) < 30:
         return None
-    pts = camera.backproject_pixels(us * s, vs * s, sub[vs, us])
-    rng = np.random.default_rng(config.seed)
+    # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
+    # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
+    vs, us = np.divmod(flat, ok.shape[1])
+    zz = sub.ravel()[flat].astype(np.float64)
+    gx = (np.arange(ok.shape[1]) * s - camera.cx) / camera.fx
+    gy = (np.arange(ok.shape[0]) * s - camera.cy) / camera.fy
+    pts = np.empty((len(flat), 3))
+    np.multiply(gx[us], zz, out=pts[:, 0])
+    np.multiply(gy[vs], zz, out=pts[:, 1])
+    pts[:, 2] = zz
+    rng = _seeded_rng(config.seed)
     n_hyp = config.support_iterations
     idx = rng.integers(0, len(pts), size=(n_hyp, 3))
     a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
@@ -153,17 +224,24 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     normals = normals[good] / norm[good, None]
     offsets = -np.einsum("ij,ij->i", normals, a[good])
     # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
-    zref = float(np.median(pts[::16, 2]))
+    zref = _median(pts[::16, 2])
     thr = config.support_threshold * max(1.0, zref) ** 2
     # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
     probe = pts[rng.choice(len(pts), size=min(len(pts), 768), replace=False)]
-    counts = (np.abs(probe @ normals.T + offsets) < thr).sum(axis=0)
+    dist = probe @ normals.T  # (probe, hypotheses); in place below: no more (768, 128) temporaries
+    dist += offsets
+    np.abs(dist, out=dist)
+    # Count inliers as uint8 rows summed into int32 (numpy's bool sum converts every element to int64).
+    counts = np.add.reduce((dist < thr).view(np.uint8), axis=0, dtype=np.int32)
     best = int(np.argmax(counts))
     inl = np.abs(pts @ normals[best] + offsets[best]) < thr
     for _ in range(2):  # refine: LSQ on inliers, then re-select inliers
-        n, off = _fit_plane_lsq(pts[inl])
-        inl = np.abs(pts @ n + off) < thr
-    frac = float(inl.mean())
+        n, off = _fit_plane_lsq(pts.compress(inl, axis=0))  # compress: pts[inl] without fancy indexing
+        new = np.abs(pts @ n + off) < thr
+        if np.array_equal(new, inl):
+            break  # a fixed point: refitting the same inliers would reproduce this plane exactly
+        inl = new
+    frac = float(np.count_nonzero(inl) / inl.size)  # == inl.mean(): an exact count over the same divisor
     if frac < config.min_support_fraction:
         return None
     return SupportPlane(normal=n, offset=off, inlier_fraction=frac)
@@ -177,7 +255,9 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
     Without a support plane, heights are ``max valid depth - depth`` (the farthest surface as reference).
     """
     x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
-    z = depth[y0:y1:stride, x0:x1:stride].astype(np.float32, copy=False)
+    z = depth[y0:y1:stride, x0:x1:stride]
+    # A subsampled view touches every cache line of the full image in each pass: compact it once.
+    z = np.ascontiguousarray(z, dtype=np.float32) if stride > 1 else z.astype(np.float32, copy=False)
     valid = z > 0
     if plane is None:
         pos = depth[depth > 0]
@@ -185,10 +265,12 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
         return np.where(valid, np.float32(zmax) - z, np.float32(np.nan))
     xs, ys = camera.rays()
     n = plane.normal
-    # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one multiply-add per pixel.
+    # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one multiply-add per pixel, in place.
     ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
     ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
-    h = z * (ax[None, :] + ay[:, None]) + np.float32(plane.offset)
+    h = np.add(ax[None, :], ay[:, None])
+    h *= z
+    h += np.float32(plane.offset)
     h[~valid] = np.nan
     return h
 
@@ -208,14 +290,15 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     s = max(1, int(config.selection_stride))
     hs, al = height_map(depth, camera, plane, stride=s), allowed[::s, ::s]
     with np.errstate(invalid="ignore"):
-        above = ((hs > config.min_height) & al).astype(np.uint8)
+        above = ((hs > config.min_height) & al).view(np.uint8)
     above = cv2.morphologyEx(above, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
+    # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n_lab <= 1:
         return None
     sub = depth[::8, ::8]
     valid_z = sub[sub > 0]
-    zref = float(np.median(valid_z)) if valid_z.size else 1.0
+    zref = _median(valid_z) if valid_z.size else 1.0
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
     best_label, best_h = -1, -np.inf
@@ -227,7 +310,7 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         hv = hv[np.isfinite(hv)]
         if hv.size < min_px:
             continue
-        top = float(np.percentile(hv, config.top_percentile))
+        top = _percentile(hv, config.top_percentile)
         if top > best_h:
             best_label, best_h = int(lab), top
     pref = None
@@ -240,19 +323,21 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
                 hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
                 hv = hv[np.isfinite(hv)]
                 if hv.size:
-                    best_label, best_h, pref = lab, float(np.percentile(hv, config.top_percentile)), (pu, pv)
+                    best_label, best_h, pref = lab, _percentile(hv, config.top_percentile), (pu, pv)
     if best_label < 0:
         return None
     x, y, w, h = stats[best_label, :4]
     cc = labels[y:y + h, x:x + w] == best_label
+    cc8 = cc.view(np.uint8)
     # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
     # single highest pixel would often sit on a noisy edge, where no plane fits.
-    hc = np.nan_to_num(hs[y:y + h, x:x + w], nan=-np.inf)
     band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
-    plateau = (cc & (hc >= best_h - band)).astype(np.uint8)
+    with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
+        plateau = (cc & (hs[y:y + h, x:x + w] >= best_h - band)).view(np.uint8)
     k = max(3, 5 // s * 2 - 1)
-    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc.astype(np.uint8)
-    dist = cv2.distanceTransform(np.pad(plateau, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc8
+    padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
     vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
     u, v = pref if pref is not None else (int((x + ux) * s), int((y + vy) * s))
     if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
@@ -265,11 +350,11 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     x0, y0 = max(0, x * s - s), max(0, y * s - s)
     x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
     up = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cu = np.repeat(np.repeat(cc.astype(np.uint8), s, axis=0), s, axis=1)
+    cu = np.repeat(cc8, s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: the cheaper order)
     oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
-    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).astype(bool)
+    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
     with np.errstate(invalid="ignore"):
         up &= (height_map(depth, camera, plane, box=(x0, y0, x1, y1)) > config.min_height) & allowed[y0:y1, x0:x1]
     comp = np.zeros((H, W), dtype=bool)

@@ -9,6 +9,7 @@ contours without straight edges. Everything here is in pixels; ``collision`` mea
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -66,7 +67,7 @@ def _exits(origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.nda
            ) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised :func:`ray_polygon_exit` for ``(P, 2)`` rays: distances ``(P,)`` (inf: none) and edges."""
     a = contour.vertices
-    e = np.roll(a, -1, axis=0) - a  # (E, 2)
+    e = np.concatenate([a[1:], a[:1]]) - a  # (E, 2): next vertex - vertex (np.roll without its overhead)
     den = dirs[:, 0:1] * e[None, :, 1] - dirs[:, 1:2] * e[None, :, 0]  # (P, E)
     w = a[None, :, :] - origins[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -93,6 +94,15 @@ def ray_polygon_exit(origin: np.ndarray, direction: np.ndarray, contour: Contour
     return None if not np.isfinite(t[0]) else (float(t[0]), int(j[0]))
 
 
+@functools.lru_cache(maxsize=8)
+def _sweep(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n`` sweep angles in [0, pi) (rad) and their unit directions ``(n, 2)``; read-only, cached."""
+    ang = np.pi * np.arange(n) / n
+    dd = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    ang.flags.writeable = dd.flags.writeable = False
+    return ang, dd
+
+
 def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
                  ) -> tuple[list[BeamCandidate], list[tuple[tuple[float, float], float]]]:
     """All T-beam placements with an antipodal edge, and the placements without one.
@@ -109,11 +119,10 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     # Placements: every fraction on long edges, the centre on short ones.
     ei = np.concatenate([np.repeat(np.nonzero(long_edge)[0], len(fr)), np.nonzero(~long_edge)[0]])
     fi = np.concatenate([np.tile(fr, int(long_edge.sum())), np.full(int((~long_edge).sum()), 0.5)])
-    b = np.roll(v, -1, axis=0)
+    b = np.concatenate([v[1:], v[:1]])  # next vertices (np.roll without its overhead)
     inward = -nrm[ei]
     origins = v[ei] + fi[:, None] * (b[ei] - v[ei]) + 1e-3 * inward
     t, j = _exits(origins, inward, contour, ei)
-    out: list[BeamCandidate] = []
     missed: list[tuple[tuple[float, float], float]] = []
     hit = np.isfinite(t)
     cos_j = np.where(hit, np.einsum("ij,ij->i", nrm[j], inward), -1.0)
@@ -124,9 +133,11 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     anti = np.minimum(np.einsum("ij,ij->i", -nrm[ei], d), np.einsum("ij,ij->i", nrm[j], d))
     # eq. (1): G = S + (c / 2) (cos delta, -sin delta), in pixels
     g = origins + 0.5 * np.where(hit, t, 0.0)[:, None] * inward
-    for k in np.nonzero(good)[0]:
-        out.append(BeamCandidate(center=(float(g[k, 0]), float(g[k, 1])), direction=(float(d[k, 0]), float(d[k, 1])),
-                                 width_px=float(t[k]), antipodality=float(anti[k]), source="edge"))
+    # Candidates are gathered as arrays (centres, directions, widths) and lists (antipodality, source), and
+    # become BeamCandidate objects only after deduplication.
+    cen_parts, dir_parts, wid_parts = [g[good]], [d[good]], [t[good]]
+    anti_l: list[float] = anti[good].tolist()
+    src_l = ["edge"] * len(anti_l)
     # Face-vertex placements: a ray from an edge that leaves through (or next to) a convex vertex whose two
     # edges both face it pinches that vertex against the flat face, e.g. a prism standing on its triangle.
     vtx_ok = np.zeros(len(good), bool)
@@ -139,52 +150,61 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
         cone = ((np.einsum("ij,ij->i", nrm[(kv - 1) % n_e], inward) > 0.2)
                 & (np.einsum("ij,ij->i", nrm[kv], inward) > 0.2))
         vtx_ok = hit & ~good & near & cone
-        for k in np.nonzero(vtx_ok)[0]:
-            gk = origins[k] + 0.5 * t[k] * inward[k]
-            out.append(BeamCandidate(center=(float(gk[0]), float(gk[1])),
-                                     direction=(float(inward[k, 0]), float(inward[k, 1])), width_px=float(t[k]),
-                                     antipodality=config.vertex_antipodality, source="vertex"))
-    for k in np.nonzero(~good & ~vtx_ok)[0]:
-        missed.append(((float(origins[k, 0]), float(origins[k, 1])), math.atan2(inward[k, 1], inward[k, 0])))
+        tv = t[vtx_ok]
+        cen_parts.append(origins[vtx_ok] + (0.5 * tv)[:, None] * inward[vtx_ok])
+        dir_parts.append(inward[vtx_ok])
+        wid_parts.append(tv)
+        anti_l += [config.vertex_antipodality] * len(tv)
+        src_l += ["vertex"] * len(tv)
+    miss = ~good & ~vtx_ok
+    missed += zip(map(tuple, origins[miss].tolist()),
+                  map(math.atan2, inward[miss, 1].tolist(), inward[miss, 0].tolist()), strict=True)
     if config.sweep_directions > 0 and n_e >= 3:
         centroid = v.mean(axis=0)
-        ang = np.pi * np.arange(config.sweep_directions) / config.sweep_directions
-        dd = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        ang, dd = _sweep(config.sweep_directions)
         org = np.repeat(centroid[None], len(dd), axis=0)
         t1, j1 = _exits(org, dd, contour)
         t2, j2 = _exits(org, -dd, contour)
         ok = np.isfinite(t1) & np.isfinite(t2)
         a2 = np.minimum(np.einsum("ij,ij->i", nrm[j1], dd), np.einsum("ij,ij->i", -nrm[j2], dd))
-        for k in range(len(dd)):
-            if not ok[k]:
-                continue
-            if a2[k] < cos_max:
-                missed.append(((float(centroid[0]), float(centroid[1])), float(ang[k])))
-                continue
-            gk = centroid + 0.5 * (t1[k] - t2[k]) * dd[k]
-            out.append(BeamCandidate(center=(float(gk[0]), float(gk[1])), direction=(float(dd[k, 0]), float(dd[k, 1])),
-                                     width_px=float(t1[k] + t2[k]), antipodality=float(a2[k]), source="sweep"))
-    return _dedupe(out, config), missed
+        c0, c1 = float(centroid[0]), float(centroid[1])
+        missed += [((c0, c1), a) for a in ang[ok & (a2 < cos_max)].tolist()]
+        sw = ok & (a2 >= cos_max)
+        cen_parts.append(centroid + (0.5 * (t1[sw] - t2[sw]))[:, None] * dd[sw])
+        dir_parts.append(dd[sw])
+        wid_parts.append(t1[sw] + t2[sw])
+        anti_l += a2[sw].tolist()
+        src_l += ["sweep"] * int(sw.sum())
+    cen, dirs, wid = np.concatenate(cen_parts), np.concatenate(dir_parts), np.concatenate(wid_parts)
+    keep = _dedupe(cen, dirs, anti_l, config)
+    cen_l, dir_l, wid_l = cen.tolist(), dirs.tolist(), wid.tolist()
+    out: list[BeamCandidate] = []
+    for i in keep:
+        dx, dy = dir_l[i]
+        if dx < 0 or (dx == 0 and dy < 0):
+            dx, dy = -dx, -dy
+        out.append(BeamCandidate((cen_l[i][0], cen_l[i][1]), (dx, dy), wid_l[i], anti_l[i], src_l[i]))
+    return out, missed
 
 
-def _dedupe(cands: list[BeamCandidate], config: TBeamConfig) -> list[BeamCandidate]:
-    if not cands:
+def _dedupe(cen: np.ndarray, dirs: np.ndarray, anti: list[float], config: TBeamConfig) -> list[int]:
+    """Indices of the placements kept, most antipodal first: each one drops the later ones closer than
+    ``dedupe_px`` (centre) and ``dedupe_deg`` (closing line, modulo 180 degrees)."""
+    if not anti:
         return []
-    keep: list[BeamCandidate] = []
-    # Prefer the most antipodal placement among near-duplicates.
-    cands = sorted(cands, key=lambda c: -c.antipodality)
-    cen = np.array([c.center for c in cands])
-    ang = np.array([math.atan2(c.direction[1], c.direction[0]) % math.pi for c in cands])
-    taken = np.zeros(len(cands), dtype=bool)
+    # Prefer the most antipodal placement among near-duplicates (a stable sort: ties keep their order).
+    order = sorted(range(len(anti)), key=lambda i: -anti[i])
+    cen = cen[order]
+    ang = np.array([math.atan2(dy, dx) % math.pi for dx, dy in dirs[order].tolist()])
     tol = math.radians(config.dedupe_deg)
-    for i, c in enumerate(cands):
-        if taken[i]:
-            continue
-        dang = np.abs((ang - ang[i] + math.pi / 2) % math.pi - math.pi / 2)
-        near = (np.linalg.norm(cen - cen[i], axis=1) < config.dedupe_px) & (dang < tol)
-        taken |= near
-        d = c.direction
-        if d[0] < 0 or (d[0] == 0 and d[1] < 0):
-            c = BeamCandidate(c.center, (-d[0], -d[1]), c.width_px, c.antipodality, c.source)
-        keep.append(c)
+    # All pairs at once (row i: the placements near placement i), the same arithmetic as one row at a time.
+    dang = np.abs((ang[None, :] - ang[:, None] + math.pi / 2) % math.pi - math.pi / 2)
+    dx, dy = cen[None, :, 0] - cen[:, None, 0], cen[None, :, 1] - cen[:, None, 1]
+    near = (np.sqrt(dx * dx + dy * dy) < config.dedupe_px) & (dang < tol)  # == norm(cen - cen[i], axis=1) < px
+    taken = np.zeros(len(order), dtype=bool)
+    keep: list[int] = []
+    for i, k in enumerate(order):
+        if not taken[i]:
+            taken |= near[i]
+            keep.append(k)
     return keep
