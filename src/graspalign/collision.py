@@ -19,6 +19,7 @@ All geometry is metric in the camera optical frame.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,16 +145,6 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
     return t, seen
 
 
-def _sloped(prof: np.ndarray, s: np.ndarray, sp: float, sm: float, level: float, w: float) -> bool:
-    """True when the profile just outside either contact is still within ``w`` of the contact level."""
-    for lo, hi in ((sp + 0.6 * w, sp + w), (sm - w, sm - 0.6 * w)):
-        seg = prof[(s >= lo) & (s <= hi)]
-        seg = seg[np.isfinite(seg)]
-        if seg.size and float(np.median(seg)) > level - w:
-            return True
-    return False
-
-
 def _first_free(occ: np.ndarray) -> np.ndarray:
     """Index of the first sample where ``occ`` is False for two in a row (robust to one noisy sample)."""
     free2 = ~occ & ~np.concatenate([occ[..., 1:], np.zeros((*occ.shape[:-1], 1), bool)], axis=-1)
@@ -173,6 +164,8 @@ class _Levels:
 
     ``first[c]`` is the deepest accepted depth index (-1: none); ``contact[c]`` the pad contact fraction
     there. ``sp``/``sm`` are the contacts on the closing axis (m from the beam centre), ``gap`` the pad gap.
+    ``code`` is final up to ``first[c]`` (deeper depths are not tried once one is accepted) and at every
+    depth of a candidate without any accepted one.
     """
 
     code: np.ndarray
@@ -206,18 +199,22 @@ def _window_median(prof: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return med, k > 0
 
 
-def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.ndarray, t_padmax: np.ndarray,
-            palm_top: np.ndarray, palm_lvl: np.ndarray, depths: np.ndarray, gripper: Gripper,
-            config: CollisionConfig) -> _Levels:
+def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.ndarray,
+            fingertip: Callable[[np.ndarray, int], np.ndarray], palm_top: np.ndarray, palm_lvl: np.ndarray,
+            depths: np.ndarray, live: np.ndarray, gripper: Gripper, config: CollisionConfig) -> _Levels:
     """The grasp-depth checks for all candidates and depths at once (vectorised over ``(C, L)``).
 
     Arrays: ``s (S,)`` closing-axis samples (m); ``prof (C, S)`` and ``prof_lane (C, J, S)`` heights over
     the top plane under the top-level samples; ``s_seen (C, J, S)`` closing coordinate of the seen point;
-    ``t_padmax (C, 1 + L, S)`` pad heights at the top and at each fingertip level; ``palm_top (C,)`` and
-    ``palm_lvl (C, L)`` highest material under the palm; ``depths (C, L)`` grasp depths (m). The checks, in
-    order: palm collision, material under the beam centre, an edge on both sides, a non-speck width, no
-    sloped contact on a shallow pinch, the stroke and centre shift, a free pad footprint at the widest gap
-    that fits. Comparisons against heights use the heights' dtype, exactly like a scalar comparison would.
+    ``palm_top (C,)`` and ``palm_lvl (C, L)`` highest material under the palm; ``depths (C, L)`` grasp
+    depths (m); ``live (C,)`` the candidates to decide. ``fingertip(idx, l)`` gives ``(len(idx), S)``, the
+    highest pad sample at depth ``l`` of candidates ``idx``: the pad footprints are sampled only for the
+    depths that pass every other check, deepest first, until one is accepted (the sampling is per
+    candidate, so this is the same result as sampling everything, for a fraction of the cost).
+    The checks, in order: palm collision, material under the beam centre, an edge on both sides, a
+    non-speck width, no sloped contact on a shallow pinch, the stroke and centre shift, a free pad footprint
+    at the widest gap that fits. Comparisons against heights use the heights' dtype, exactly like a scalar
+    comparison would.
     """
     S = len(s)
     i0 = S // 2
@@ -266,19 +263,29 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
     # calibration error, the dominant fault), then the preferred gap, then the smallest one.
     room = (gripper.max_opening - width) / 2.0
     dpref = gripper.clearance / 2.0
-    prof_col = np.maximum(t_padmax[:, None, 0], t_padmax[:, 1:])  # (C, L, S): top and this fingertip
-    blocked = prof_col > (-d).astype(prof_col.dtype)[..., None]
-    gap = np.full(d.shape, np.nan)
     ft = gripper.finger_thickness
-    for g in (np.minimum(config.max_gap, room), np.minimum(dpref, room), np.full(d.shape, config.min_gap)):
-        lo_p, lo_m = sp + g, sm - g
-        in_p = (s >= lo_p[..., None]) & (s <= (lo_p + ft)[..., None])
-        in_m = (s >= (lo_m - ft)[..., None]) & (s <= lo_m[..., None])
-        free = ~(blocked & in_p).any(axis=-1) & ~(blocked & in_m).any(axis=-1)
-        gap = np.where(np.isnan(gap) & free, g, gap)
-    mark(np.isnan(gap), _COLLISION)
-    ok = code == _OK
-    first = np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1)
+    gap = np.full(d.shape, np.nan)
+    first = np.full(len(d), -1)
+    todo = live.copy()
+    for li in range(d.shape[1]):
+        idx = np.nonzero(todo & (code[:, li] == _OK))[0]
+        if not idx.size:
+            continue
+        col = np.maximum(prof[idx], fingertip(idx, li))  # (n, S): top and this fingertip
+        blocked = col > (-d[idx, li]).astype(col.dtype)[:, None]
+        sp_i, sm_i, room_i = sp[idx, li], sm[idx, li], room[idx, li]
+        g_i = np.full(idx.size, np.nan)
+        for g in (np.minimum(config.max_gap, room_i), np.minimum(dpref, room_i), np.full(idx.size, config.min_gap)):
+            lo_p, lo_m = sp_i + g, sm_i - g
+            in_p = (s >= lo_p[:, None]) & (s <= (lo_p + ft)[:, None])
+            in_m = (s >= (lo_m - ft)[:, None]) & (s <= lo_m[:, None])
+            free = ~(blocked & in_p).any(axis=-1) & ~(blocked & in_m).any(axis=-1)
+            g_i = np.where(np.isnan(g_i) & free, g, g_i)
+        found = ~np.isnan(g_i)
+        gap[idx, li] = g_i
+        code[idx[~found], li] = _COLLISION
+        first[idx[found]] = li
+        todo[idx[found]] = False
     # Contact at the accepted depth: lanes in which the object reaches within 3 mm of both contacts.
     ci = np.nonzero(first >= 0)[0]
     contact = np.zeros(len(d))
@@ -332,20 +339,26 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     else:
         h_top = np.full(len(cands), np.inf)
     d_max = np.minimum(gripper.finger_depth, h_top - config.floor_margin)
-    # Sample points (C, K, J, S): along the closing line, across the pads, at the top and at depth d_max.
-    # Descent levels: the top, then every grasp depth tried (each level's fingertip projection is sampled
-    # at its own depth, so space occluded only deeper down does not block a shallower pinch).
+    # Sample points (C, K, J, S): along the closing line, across the pads, at the top and at the grasp
+    # depths. Descent levels: the top, then every grasp depth tried (each level's fingertip projection is
+    # sampled at its own depth, so space occluded only deeper down does not block a shallower pinch); the
+    # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
     fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
     depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     ks = np.concatenate([np.zeros((len(cands), 1)), depths], axis=1)  # (C, 1 + L)
-    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, ks, n, top_point, seen_k0=True)
+    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, ks[:, :1], n, top_point, seen_k0=True)
     t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, np.concatenate([extra, -extra]), ks[:, :1], n,
                           top_point)
+
+    def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
+        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, ks[idx, 1 + li:2 + li], n,
+                       top_point)
+        return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
+
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
     prof_lane = t_pad[:, 0]  # (C, J, S)
     prof = prof_lane.max(axis=1)  # (C, S)
-    t_padmax = t_pad.max(axis=2)  # (C, K, S)
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
     palm_in = np.abs(s) <= palm_c / 2.0
     palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
@@ -358,7 +371,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
     palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
     ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
-    lv = _levels(s, prof, prof_lane, s_seen, t_padmax, palm_top, palm_lvl, depths, gripper, config)
+    lv = _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, ok_d, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .camera import Camera
 from .collision import CollisionConfig, evaluate_candidates
-from .contour import ContourConfig, extract_contour
+from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
 from .planes import PlaneConfig
@@ -223,10 +223,15 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     surface_mask = None
     n_surface = 0
     support_fn = plane.height if plane is not None else None
+    top_contour: list[Contour | None] = []  # the top surface's contour, reused by the realignment
+    x0, y0, x1, y1 = sel.bbox if sel.bbox is not None else (0, 0, cam.width, cam.height)
 
-    def search(region: np.ndarray, normal: np.ndarray, point: np.ndarray) -> tuple[list[Grasp], np.ndarray | None]:
+    def search(region: np.ndarray, normal: np.ndarray, point: np.ndarray, top: bool = False
+               ) -> tuple[list[Grasp], np.ndarray | None]:
         t_a = time.perf_counter()
         contour = extract_contour(region, cfg.contour)
+        if top:
+            top_contour.append(contour)
         t_b = time.perf_counter()
         timing["contour"] = timing.get("contour", 0.0) + (t_b - t_a) * 1e3
         if contour is None:
@@ -235,10 +240,12 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         t_c = time.perf_counter()
         timing["tbeam"] = timing.get("tbeam", 0.0) + (t_c - t_b) * 1e3
         rejections.extend(Rejection(p, a, "no_antipodal") for p, a in missed)
-        m = cv2.moments(region.view(np.uint8), binaryImage=True)
+        # Moments of the target's box only (the region is empty outside it); binary moments are integer
+        # sums, so shifting them back to image coordinates is exact.
+        m = cv2.moments(region[y0:y1, x0:x1].view(np.uint8), binaryImage=True)
         if m["m00"] <= 0:
             return [], None
-        centroid = (m["m10"] / m["m00"], m["m01"] / m["m00"])
+        centroid = ((m["m10"] + x0 * m["m00"]) / m["m00"], (m["m01"] + y0 * m["m00"]) / m["m00"])
         area = m["m00"]
         # Evaluate the most promising placements first (antipodal, central) in batches and stop once
         # enough grasps are found: the metric evaluation is the expensive stage.
@@ -268,14 +275,15 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     if surf is not None:
         surface_mask = surf.mask
         n_surface = surf.pixels
-        grasps, contour_px = search(surf.mask, surf.normal, surf.point)
+        grasps, contour_px = search(surf.mask, surf.normal, surf.point, top=True)
     if not grasps and plane is not None and cfg.silhouette_fallback:
         # Beyond the paper: when the top surface offers no grasp (a small knob, a curved or uneven top),
         # grasp the object's whole silhouette, measured from a support-parallel plane at its top.
-        comp = _component_at(sel.component, (u, v))
+        comp = np.zeros_like(sel.component)  # labelled inside the target's box: same part, less image
+        comp[y0:y1, x0:x1] = _component_at(sel.component[y0:y1, x0:x1], (u - x0, v - y0))
         found, cpx = search(comp, plane.normal, seed_point)
         if found:
-            grasps, contour_px, surface_mask, n_surface = found, cpx, comp, int(comp.sum())
+            grasps, contour_px, surface_mask, n_surface = found, cpx, comp, int(np.count_nonzero(comp))
     grasps.sort(key=lambda g: -g.score)
     top = tuple(grasps[: cfg.top_k])
     h_seed = float(plane.height(seed_point)) if plane is not None else float("nan")
@@ -284,8 +292,12 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     want = realign_if(top[0] if top else None) if realign_if is not None else not top and cfg.realign_on_failure
     if want:
         t7 = time.perf_counter()
-        realignment = _realign_target(z, cam, (u, v), sel.component, lambda: None if surf is None else surf.mask,
-                                      cfg.planes)
+        def contour_of() -> Contour | None:
+            if top_contour and cfg.contour == ContourConfig():
+                return top_contour[0]
+            return None if surf is None else extract_contour(surf.mask)
+
+        realignment = _realign_target(z, cam, (u, v), sel.component, contour_of, cfg.planes)
         timing["realign"] = (time.perf_counter() - t7) * 1e3
     if f < 1.0:
         top = _scale_grasp_pixels(top, f)
@@ -327,13 +339,12 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
     target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
     t3 = time.perf_counter()
 
-    def surface_mask() -> np.ndarray | None:
-        if with_surface:
-            return None if surf is None else surf.mask
-        s = segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
-        return None if s is None else s.mask
+    def contour_of() -> Contour | None:
+        s = surf if with_surface else segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface,
+                                                        bbox=sel.bbox)
+        return None if s is None else extract_contour(s.mask)
 
-    realignment = _realign_target(z, camera, (u, v), sel.component, surface_mask, cfg.planes)
+    realignment = _realign_target(z, camera, (u, v), sel.component, contour_of, cfg.planes)
     timing["realign"] = (time.perf_counter() - t3) * 1e3
     timing["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(camera.width, camera.height, target, (), realignment,
@@ -353,21 +364,19 @@ def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
 
 
 def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
-                    surface_of: Callable[[], np.ndarray | None], planes: PlaneConfig) -> Realignment | None:
+                    contour_of: Callable[[], Contour | None], planes: PlaneConfig) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Beyond the paper: when the seed lies inside a large flat top whose window sees no neighbouring face,
     the planes are searched again around points just inside the top's boundary (the middles of its
     longest edges), where the neighbouring faces meet it; the realignment with most inliers wins.
-    ``surface_of()`` gives the top surface mask (or ``None``), called only then.
+    ``contour_of()`` gives the top surface's contour (default :class:`ContourConfig`) or ``None``, called
+    only then.
     """
     best = _realign_plane(z, cam, seed, planes, surface_mask=component)
     if best is not None:
         return best
-    surface = surface_of()
-    if surface is None:
-        return None
-    contour = extract_contour(surface)
+    contour = contour_of()
     if contour is None:
         return None
     inset = 0.5 * planes.window_px * cam.width / planes.reference_width
