@@ -26,6 +26,7 @@ writes ``DIR/bench.json`` (default ``out/bench/``) with the machine description 
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -56,7 +57,9 @@ def bench_detect_frames(frames: Sequence[C.Frame], repeats: int, warmup: int = 1
     """Per-stage statistics of :func:`detect` per scene, and pooled over the synthetic and real scenes.
 
     Frames with the same ``name`` (different noise seeds of one scene) are cycled through, so the
-    ``repeats`` samples of a scene cover all of them.
+    ``repeats`` samples of a scene cover all of them. The scenes take turns (one call each per round):
+    on a shared machine whose speed drifts by tens of percent over seconds, a slow spell then lands on
+    every scene alike instead of on whichever scene ran during it.
 
     Returns:
         ``{"scenes": {scene: {"group", "frames", "grasps" (of the first frame), "realigned", "stages":
@@ -66,32 +69,34 @@ def bench_detect_frames(frames: Sequence[C.Frame], repeats: int, warmup: int = 1
     by_name: dict[str, list[C.Frame]] = {}
     for f in frames:
         by_name.setdefault(f.name, []).append(f)
+    stage_ms: dict[str, dict[str, list[float]]] = {name: {} for name in by_name}
+    wall: dict[str, list[float]] = {name: [] for name in by_name}
+    first: dict[str, Detection] = {}
+    for group in by_name.values():
+        for f in group[: max(warmup, 0)]:
+            detect(f.depth, f.camera, roi=f.roi)
+    for i in range(repeats):
+        for name, group in by_name.items():
+            f = group[i % len(group)]
+            det, ms = C.timed(lambda f=f: detect(f.depth, f.camera, roi=f.roi))
+            first.setdefault(name, det)
+            wall[name].append(ms)
+            for k, v in det.timing_ms.items():
+                stage_ms[name].setdefault(k, []).append(v)
     scenes: dict[str, dict[str, Any]] = {}
     pooled: dict[str, dict[str, list[float]]] = {g: {} for g in GROUPS}
     for name, group in by_name.items():
-        for f in group[: max(warmup, 0)]:
-            detect(f.depth, f.camera, roi=f.roi)
-        stage_ms: dict[str, list[float]] = {}
-        wall: list[float] = []
-        dets: list[Detection] = []
-        for i in range(repeats):
-            f = group[i % len(group)]
-            det, ms = C.timed(lambda f=f: detect(f.depth, f.camera, roi=f.roi))
-            dets.append(det)
-            wall.append(ms)
-            for k, v in det.timing_ms.items():
-                stage_ms.setdefault(k, []).append(v)
         for g, members in GROUPS.items():
             if group[0].group in members:
-                for k, v in stage_ms.items():
+                for k, v in stage_ms[name].items():
                     pooled[g].setdefault(k, []).extend(v)
         scenes[name] = {
             "group": group[0].group,
             "frames": len(group),
-            "grasps": len(dets[0].grasps),
-            "realigned": dets[0].realignment is not None,
-            "stages": {k: C.summarize(stage_ms[k]) for k in STAGES if k in stage_ms},
-            "wall": C.summarize(wall),
+            "grasps": len(first[name].grasps),
+            "realigned": first[name].realignment is not None,
+            "stages": {k: C.summarize(stage_ms[name][k]) for k in STAGES if k in stage_ms[name]},
+            "wall": C.summarize(wall[name]),
         }
     return {
         "scenes": scenes,
@@ -145,9 +150,11 @@ def bench_realign(frames: Sequence[C.Frame], repeats: int) -> dict[str, dict[str
     ``plane_stage`` times :func:`graspalign.realign.realign` once around the z_min seed, restricted to
     the target's above-support pixels (the first and usually only plane search of ``detect``'s
     ``realign`` stage); ``end_to_end`` times :func:`graspalign.pipeline.realign` from the depth image
-    (validation, hole filling, support plane, target selection, surface, plane searches).
+    (validation, hole filling, support plane, target selection, plane searches; the top surface only
+    when the seed window finds no neighbouring face). Frames take turns, as in :func:`bench_detect_frames`.
     """
     out: dict[str, dict[str, Any]] = {}
+    calls: dict[str, tuple[Callable[[], object], Callable[[], object]]] = {}
     for f in frames:
         if f.name in out:
             continue
@@ -155,19 +162,24 @@ def bench_realign(frames: Sequence[C.Frame], repeats: int) -> dict[str, dict[str
         if tv is None:
             out[f.name] = {"skipped": "no target"}
             continue
-        call = lambda f=f, tv=tv: plane_realign(tv.depth, f.camera, tv.seed_px, surface_mask=tv.component)  # noqa: E731
-        res = call()
-        e2e_res = pipeline_realign(f.depth, f.camera, roi=f.roi)
-        plane = C.time_calls(call, repeats)
-        e2e = C.time_calls(lambda f=f: pipeline_realign(f.depth, f.camera, roi=f.roi), repeats)
+        plane = lambda f=f, tv=tv: plane_realign(tv.depth, f.camera, tv.seed_px, surface_mask=tv.component)  # noqa: E731
+        e2e = lambda f=f: pipeline_realign(f.depth, f.camera, roi=f.roi)  # noqa: E731
+        res, e2e_res = plane(), e2e()  # also the warm-up
+        calls[f.name] = (plane, e2e)
         out[f.name] = {
             "seed_px": tv.seed_px,
             "found": res is not None,
             "found_end_to_end": e2e_res is not None,
             "tilt_deg": None if res is None else res.tilt_deg,
-            "plane_stage": C.summarize(plane),
-            "end_to_end": C.summarize(e2e),
         }
+    ms: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in calls}
+    for _ in range(repeats):
+        for name, (plane, e2e) in calls.items():
+            ms[name][0].append(C.timed(plane)[1])
+            ms[name][1].append(C.timed(e2e)[1])
+    for name, (p_ms, e_ms) in ms.items():
+        out[name]["plane_stage"] = C.summarize(p_ms)
+        out[name]["end_to_end"] = C.summarize(e_ms)
     return out
 
 
@@ -192,6 +204,13 @@ def realign_table(results: dict[str, dict[str, Any]], target_ms: float = 3.0) ->
                 "ok" if e["median"] <= target_ms else "OVER",
             )
         )
+    timed_ = [r for r in results.values() if "skipped" not in r]
+    for label, sel in (("all frames", timed_), ("frames with a plane", [r for r in timed_ if r["found_end_to_end"]]),
+                       ("frames without", [r for r in timed_ if not r["found_end_to_end"]])):
+        if sel:
+            pm = float(np.median([r["plane_stage"]["median"] for r in sel]))
+            em = float(np.median([r["end_to_end"]["median"] for r in sel]))
+            rows.append((f"{label} ({len(sel)}): median of medians", "", pm, "", "", "", em, "", ""))
     return C.format_table(
         (
             "scene",
@@ -525,6 +544,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             report["real_frames"] = why or f"{len(real)} frames from {C.REAL_DIR}"
             frames += real
     first = list({f.name: f for f in reversed(frames)}.values())[::-1]  # one frame per scene, noise seed 0
+    # Long-lived objects (modules, frames) out of the collector's way: a full collection before every
+    # timed call (C.timed) would walk them all and evict the caches, ~0.7 ms a camera loop never pays.
+    gc.freeze()
+    report["gc_frozen_objects"] = gc.get_freeze_count()
     if "detect" in sections:
         report["detect"] = bench_detect_frames(frames, a.repeats)
         print(detect_tables(report["detect"]))
@@ -536,6 +559,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
         report["planes_vs_open3d"] = bench_planes_open3d.bench_planes(first, a.repeats)
         print(bench_planes_open3d.planes_table(report["planes_vs_open3d"]))
+        gc.freeze()  # bench_planes unfreezes on exit
     if "resolution" in sections:
         report["resolution"] = bench_resolution(a.repeats)
         report["resolution"]["plot"] = str(plot_resolution(report["resolution"], a.out / "resolution.png"))
