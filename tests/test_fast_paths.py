@@ -137,3 +137,27 @@ def test_window_median_is_numpys_median_of_each_window(seed: int) -> None:
             assert has[i, j] == (seg.size > 0)
             if seg.size:
                 assert med[i, j] == np.median(seg)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("seed", range(8))
+def test_bbdt_components_equal_opencvs_default_labelling(seed: int, threads: int) -> None:
+    # select_target labels with CCL_BBDT (faster with stats); its labels and stats must be the default's,
+    # also where OpenCV labels in parallel.
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        _check_bbdt(seed)
+    finally:
+        cv2.setNumThreads(before)
+
+
+def _check_bbdt(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    img = (cv2.GaussianBlur(rng.random((240, 320)).astype(np.float32), (0, 0), 1.0 + seed % 4) > 0.5)
+    img = img.astype(np.uint8)
+    n0, lab0, st0, _ = cv2.connectedComponentsWithStats(img, connectivity=8)
+    n1, lab1, st1, _ = cv2.connectedComponentsWithStatsWithAlgorithm(img, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    assert n0 == n1 and n0 > 2
+    np.testing.assert_array_equal(lab0, lab1)
+    np.testing.assert_array_equal(st0, st1)
