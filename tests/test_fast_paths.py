@@ -161,3 +161,12 @@ def _check_bbdt(seed: int) -> None:
     assert n0 == n1 and n0 > 2
     np.testing.assert_array_equal(lab0, lab1)
     np.testing.assert_array_equal(st0, st1)
+
+
+def test_cross3_is_numpys_cross() -> None:
+    from graspalign._linalg import cross3
+
+    rng = np.random.default_rng(0)
+    u, v = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    np.testing.assert_array_equal(cross3(u, v), np.cross(u, v))
+    np.testing.assert_array_equal(cross3(u[0], v), np.cross(u[0], v))  # broadcasting a single vector

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._linalg import cross3
 from .camera import Camera
 from .gripper import Gripper
 from .results import Grasp, Rejection
@@ -240,14 +241,13 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
     # Contacts at the outermost seen material of the occupied run.
     lane_occ = prof_lane[:, None] > lv_h[..., None]  # (C, L, J, S)
     r = np.arange(S)
-    seen_ok = np.isfinite(s_seen)[:, None]
-    run_p = lane_occ & ((r >= i0) & (r < jp[..., None]))[:, :, None] & seen_ok
-    run_m = lane_occ & ((r > jm[..., None]) & (r <= i0))[:, :, None] & seen_ok
+    seen = lane_occ & np.isfinite(s_seen)[:, None]
     s_seen_b = s_seen[:, None]
-    far_p = np.where(run_p, s_seen_b, -np.inf).max(axis=(-2, -1))
-    far_m = np.where(run_m, s_seen_b, np.inf).min(axis=(-2, -1))
-    sp = np.where(run_p.any(axis=(-2, -1)), np.minimum(sp, far_p), sp)
-    sm = np.where(run_m.any(axis=(-2, -1)), np.maximum(sm, far_m), sm)
+    # Selected values are finite, so "any selected" is "max > -inf" (and "min < inf").
+    far_p = np.where(seen & ((r >= i0) & (r < jp[..., None]))[:, :, None], s_seen_b, -np.inf).max(axis=(-2, -1))
+    far_m = np.where(seen & ((r > jm[..., None]) & (r <= i0))[:, :, None], s_seen_b, np.inf).min(axis=(-2, -1))
+    sp = np.where(far_p > -np.inf, np.minimum(sp, far_p), sp)
+    sm = np.where(far_m < np.inf, np.maximum(sm, far_m), sm)
     width = sp - sm
     mark(width < config.min_width, _NO_ANTIPODAL)
     # Sloped: just outside either contact the surface is still within slope_window of the contact level.
@@ -327,7 +327,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     g1 = _lift(camera, cen_px + 5.0 * dir_px, n, top_point)
     cl = g1 - g0
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
-    jaw = np.cross(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
+    jaw = cross3(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
     palm_c, palm_j = gripper.palm_size
     half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
     s = np.arange(-half, half + 1e-9, config.step)  # (S,)

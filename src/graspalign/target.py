@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._linalg import cross3
 from ._validate import finite_real
 from .camera import Camera
 from .errors import InputError
@@ -216,7 +217,7 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     n_hyp = config.support_iterations
     idx = rng.integers(0, len(pts), size=(n_hyp, 3))
     a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
-    normals = np.cross(b - a, c - a)
+    normals = cross3(b - a, c - a)
     norm = np.linalg.norm(normals, axis=1)
     good = norm > 1e-9
     if not good.any():
