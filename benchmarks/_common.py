@@ -165,6 +165,28 @@ def _git_head() -> str | None:
     return r.stdout.strip() or None
 
 
+def speed_probe(repeats: int = 15) -> float:
+    """Median ms of a fixed reference workload like detect's (numpy passes over a 640x480 float32 image, a
+    sort, small-array calls and a Python loop). On a shared machine whose speed drifts, the probe taken
+    next to a measurement says how fast the machine was then: compare runs by their probes too."""
+    rng = np.random.default_rng(0)
+    img = rng.random((480, 640), dtype=np.float32)
+    small = rng.random((12, 5, 130), dtype=np.float32)
+
+    def work() -> float:
+        b = img * np.float32(1.5) + np.float32(0.25)
+        np.sort(b[::8, ::8].ravel())
+        acc = 0.0
+        for _ in range(200):
+            acc += float((small > 0.5).sum())
+        for i in range(2000):
+            acc += i * 0.5
+        return acc
+
+    work()
+    return float(np.median(time_calls(work, repeats, warmup=0)))
+
+
 def machine_info() -> dict[str, Any]:
     """The machine and software the numbers were measured on (CPU model, cores, load, versions, date)."""
     try:

@@ -529,9 +529,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     sections = a.sections.split(",")
     report: dict[str, Any] = {"machine": C.machine_info(), "repeats": a.repeats}
     m = report["machine"]
+    probes = report["speed_probe_ms"] = {"start": C.speed_probe()}
     print(
         f"# machine: {m['cpu_model']}, {m['cores_available']} cores available,"
-        f" load {m['load_average_1_5_15']}, versions {m['versions']}"
+        f" load {m['load_average_1_5_15']}, versions {m['versions']}; speed probe {probes['start']:.2f} ms"
     )
     frames: list[C.Frame] = []
     if {"detect", "realign", "planes"} & set(sections):
@@ -578,6 +579,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             report[name] = fn(a.repeats)
             print(f"{name}: {report[name]}")
     report["machine"]["load_average_at_end"] = C.machine_info()["load_average_1_5_15"]
+    probes["end"] = C.speed_probe()
+    print(f"# speed probe: {probes['start']:.2f} ms at the start, {probes['end']:.2f} ms at the end"
+          " (a fixed reference workload: a slower machine gives a larger number)")
     path = C.write_json(a.out / "bench.json", report)
     print(f"wrote {path}")
     return report

@@ -181,3 +181,14 @@ def test_main_writes_bench_json_with_the_machine(tmp_path: Path) -> None:
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["machine"]["cpu_model"] and data["machine"]["versions"]["numpy"] == np.__version__
     assert "setup3_dense" in data["detect"]["scenes"] and "skipped" in data["simulation"]
+
+
+def test_speed_probe_and_drift_smoke(tmp_path: Path) -> None:
+    import bench_drift
+
+    assert 0.0 < C.speed_probe(3) < 1000.0
+    frames = C.synthetic_frames(SMALL)[:2]
+    res = bench_drift.drift(0.0, frames)  # at least one pair
+    assert res["pairs"] >= 1 and res["detect_ms"]["n"] == res["pairs"]
+    out = bench_drift.main(["--seconds", "0", "--out", str(tmp_path)])
+    assert json.loads((tmp_path / "drift.json").read_text())["pairs"] == out["pairs"]
