@@ -7,6 +7,7 @@ at integer coordinates (OpenCV convention), so ``cx = (width - 1) / 2`` for a ce
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -213,3 +214,12 @@ def read_json(path: str | os.PathLike[str], what: str, limit: int = 1_000_000) -
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         # ValueError covers JSONDecodeError and integers beyond Python's digit limit.
         raise InputError(f"{p}: {what} is not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
+
+
+@functools.lru_cache(maxsize=8)
+def cached_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Camera.rays` as read-only arrays, computed once per camera (the hot paths ask for them many
+    times per frame)."""
+    xs, ys = camera.rays()
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys

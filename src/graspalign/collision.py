@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._linalg import cross3
-from .camera import Camera
+from .camera import Camera, cached_rays
 from .gripper import Gripper
 from .results import Grasp, Rejection
 from .tbeam import BeamCandidate
@@ -131,7 +131,7 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
     z = depth.ravel().take(flat)
     z[outside] = 0.0
     # n . ray per pixel from two small tables (columns and rows).
-    xs, ys = camera.rays()
+    xs, ys = cached_rays(camera)
     t = (n[0] * xs).astype(f32).take(ui)
     t += (n[1] * ys + n[2]).astype(f32).take(vi)
     t *= z

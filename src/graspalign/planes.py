@@ -52,7 +52,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, cached_rays
 from .errors import InputError
 from .results import Plane
 
@@ -277,14 +277,6 @@ class _Window(NamedTuple):
         return out
 
 
-@functools.lru_cache(maxsize=8)
-def _rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """``camera.rays()`` as read-only arrays, computed once per camera."""
-    xs, ys = camera.rays()
-    xs.flags.writeable = ys.flags.writeable = False
-    return xs, ys
-
-
 @functools.lru_cache(maxsize=16)
 def _grid_index(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """Row and column ``(h * w,)`` int64 of every flat index of an ``(h, w)`` grid (a lookup is cheaper
@@ -355,7 +347,7 @@ def _window(
             k = int(np.argmin(d2))
         return _window(depth, camera, int(cc[k] + u0), int(rr[k] + v0), cfg, mask, recentre=False)
     h, w = z.shape
-    xs_all, ys_all = _rays(camera)
+    xs_all, ys_all = cached_rays(camera)
     xs, ys = xs_all[u0:u1], ys_all[v0:v1]
     za = float(z[ai, aj])
     ax, ay = za * float(xs[aj]), za * float(ys[ai])

@@ -17,7 +17,7 @@ import numpy as np
 
 from ._linalg import cross3
 from ._validate import finite_real
-from .camera import Camera
+from .camera import Camera, cached_rays
 from .errors import InputError
 
 __all__ = [
@@ -264,7 +264,7 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
         pos = depth[depth > 0]
         zmax = float(pos.max()) if pos.size else 0.0
         return np.where(valid, np.float32(zmax) - z, np.float32(np.nan))
-    xs, ys = camera.rays()
+    xs, ys = cached_rays(camera)
     n = plane.normal
     # p = z * (xs, ys, 1), so height = z * (n . ray) + offset: one multiply-add per pixel, in place.
     ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
