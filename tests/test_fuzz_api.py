@@ -640,7 +640,7 @@ def gripper_problems(kw: dict[str, Any]) -> set[str]:
         return out
     if any(d[f] > lim for f, lim in _LIMITS.items()):
         return {"metre"}
-    if d["min_depth"] >= d["finger_depth"]:
+    if float(d["min_depth"]) >= float(d["finger_depth"]):  # as the Gripper compares: in float64, not float32
         return {"min_depth"}
     return set()
 
