@@ -170,3 +170,20 @@ def test_cross3_is_numpys_cross() -> None:
     u, v = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
     np.testing.assert_array_equal(cross3(u, v), np.cross(u, v))
     np.testing.assert_array_equal(cross3(u[0], v), np.cross(u[0], v))  # broadcasting a single vector
+
+
+def test_centroid_is_numpys_mean_and_plane_lsq_fits_the_plane() -> None:
+    from graspalign._linalg import centroid, plane_lsq
+
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 7, 1000, 4801):
+        p = rng.normal(0.5, 0.2, (n, 3))
+        np.testing.assert_array_equal(centroid(p), p.mean(axis=0))
+    # Points on z = 0.1 x - 0.2 y + 0.6 with 0.1 mm noise: the normal within 0.01 deg, the centroid exact.
+    xy = rng.uniform(-0.1, 0.1, (500, 2))
+    p = np.column_stack([xy, 0.6 + 0.1 * xy[:, 0] - 0.2 * xy[:, 1] + rng.normal(0, 1e-4, 500)])
+    nrm, c = plane_lsq(p)
+    true = np.array([0.1, -0.2, -1.0]) / np.linalg.norm([0.1, -0.2, -1.0])
+    assert np.degrees(np.arccos(min(1.0, abs(float(nrm @ true))))) < 0.01
+    assert np.linalg.norm(nrm) == pytest.approx(1.0)
+    np.testing.assert_array_equal(c, p.mean(axis=0))

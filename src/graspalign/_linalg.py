@@ -14,3 +14,24 @@ def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
     v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
     return np.stack([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0], axis=-1)
+
+
+def centroid(points: np.ndarray) -> np.ndarray:
+    """``points.mean(axis=0)`` of a C-ordered ``(N, K)`` array, bit for bit, at ~60 % of its cost.
+
+    numpy sums axis 0 of a C-ordered array row after row, which is exactly the running sum of cumsum;
+    mean pays for its 3-element inner loops and wrapper.
+    """
+    return np.cumsum(points, axis=0)[-1] / len(points)
+
+
+def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane of ``(N, 3)`` points: the unit normal (unoriented: callers orient it) and the
+    centroid. The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (the
+    SVD's answer for the centred points, far cheaper for thousands of points)."""
+    c = centroid(points)
+    d = np.empty_like(points)
+    for k in range(3):  # points - c, one column at a time (long inner loops, same values)
+        np.subtract(points[:, k], c[k], out=d[:, k])
+    _, vecs = np.linalg.eigh(d.T @ d)
+    return vecs[:, 0], c

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._linalg import centroid
+
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
 
@@ -65,8 +67,7 @@ def _next(a: np.ndarray) -> np.ndarray:
 
 def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total least-squares line through ``(K, 2)`` points: centroid and unit direction."""
-    # Row-by-row running sum: bit-equal to pts.mean(axis=0), which numpy also sums row after row.
-    c = np.cumsum(pts, axis=0)[-1] / len(pts)
+    c = centroid(pts)
     if len(pts) < 2:
         return c, np.array([1.0, 0.0])
     _, _, vt = np.linalg.svd(pts - c, full_matrices=False)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._linalg import plane_lsq
 from .camera import Camera
 
 __all__ = ["Surface", "SurfaceConfig", "segment_surface"]
@@ -55,15 +56,8 @@ class Surface:
 
 
 def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares plane (normal towards the camera, centroid) via the 3x3 scatter matrix."""
-    # A row-by-row running sum: numpy sums axis 0 of a C-ordered (N, 3) array row after row, so this is
-    # bit-equal to p.mean(axis=0) at ~60 % of its cost.
-    c = np.cumsum(p, axis=0)[-1] / len(p)
-    d = np.empty_like(p)
-    for k in range(3):  # p - c, one column at a time (long inner loops, same values)
-        np.subtract(p[:, k], c[k], out=d[:, k])
-    _, vecs = np.linalg.eigh(d.T @ d)
-    n = vecs[:, 0]
+    """Least-squares plane (normal towards the camera, centroid)."""
+    n, c = plane_lsq(p)
     return (-n if n @ c > 0 else n), c
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._linalg import cross3
+from ._linalg import cross3, plane_lsq
 from ._validate import finite_real
 from .camera import Camera, cached_rays
 from .errors import InputError
@@ -117,19 +117,8 @@ def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None
 
 
 def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane of ``(N, 3)`` points: unit normal towards the camera (n_z < 0) and offset.
-
-    The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (same result as
-    an SVD of the centred points, far cheaper for thousands of points).
-    """
-    # The centroid as a running sum: numpy sums axis 0 of a C-ordered (N, 3) array row after row, which
-    # is exactly what cumsum does, at 60 % of the cost of mean(axis=0) (3-element inner loops).
-    c = np.cumsum(points, axis=0)[-1] / len(points)
-    d = np.empty_like(points)
-    for k in range(3):  # points - c, one column at a time (long inner loops, same values)
-        np.subtract(points[:, k], c[k], out=d[:, k])
-    _, vecs = np.linalg.eigh(d.T @ d)
-    n = vecs[:, 0]
+    """Least-squares plane of ``(N, 3)`` points: unit normal towards the camera (n_z < 0) and offset."""
+    n, c = plane_lsq(points)
     if n[2] > 0:
         n = -n
     return n, float(-n @ c)
