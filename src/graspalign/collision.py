@@ -345,13 +345,13 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
     fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
     depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
-    ks = np.concatenate([np.zeros((len(cands), 1)), depths], axis=1)  # (C, 1 + L)
-    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, ks[:, :1], n, top_point, seen_k0=True)
-    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, np.concatenate([extra, -extra]), ks[:, :1], n,
+    at_top = np.zeros((len(cands), 1))  # the top level, k = 0
+    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, at_top, n, top_point, seen_k0=True)
+    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, np.concatenate([extra, -extra]), at_top, n,
                           top_point)
 
     def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
-        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, ks[idx, 1 + li:2 + li], n,
+        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li:li + 1], n,
                        top_point)
         return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
 
