@@ -8,6 +8,9 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from _mjgeom import geoms as _geoms  # the shared compiled-geometry helpers (tests/sim/_mjgeom.py)
+from _mjgeom import mesh_verts as _mesh_verts
+from _mjgeom import support as _support
 from scipy.spatial import ConvexHull
 
 from graspalign.errors import InputError
@@ -28,40 +31,6 @@ def _model(key: str, pos=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0), table: bool
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     return model, data, model.body(f"obj_{key}").id
-
-
-def _geoms(model: mujoco.MjModel, body: int) -> np.ndarray:
-    return np.flatnonzero(model.geom_bodyid == body)
-
-
-def _mesh_verts(model: mujoco.MjModel, g: int) -> np.ndarray:
-    m = model.geom_dataid[g]
-    a = model.mesh_vertadr[m]
-    return model.mesh_vert[a : a + model.mesh_vertnum[m]]
-
-
-def _support(model: mujoco.MjModel, data: mujoco.MjData, body: int, dirs: np.ndarray) -> np.ndarray:
-    """World-frame support function (n,) of the body's compiled geoms along unit directions (n, 3)."""
-    best = np.full(len(dirs), -np.inf)
-    for g in _geoms(model, body):
-        rot = data.geom_xmat[g].reshape(3, 3)
-        dl = dirs @ rot  # directions in the geom frame
-        s = model.geom_size[g]
-        t = model.geom_type[g]
-        if t == mujoco.mjtGeom.mjGEOM_BOX:
-            h = np.abs(dl) @ s
-        elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            h = s[1] * np.abs(dl[:, 2]) + s[0] * np.hypot(dl[:, 0], dl[:, 1])
-        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            h = s[1] * np.abs(dl[:, 2]) + s[0]
-        elif t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            h = np.linalg.norm(dl * s, axis=1)
-        elif t == mujoco.mjtGeom.mjGEOM_MESH:
-            h = np.max(dl @ _mesh_verts(model, g).T, axis=1)
-        else:
-            raise AssertionError(f"unexpected geom type {t}")
-        best = np.maximum(best, h + dirs @ data.geom_xpos[g])
-    return best
 
 
 def _inside(model: mujoco.MjModel, data: mujoco.MjData, body: int, pts: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from _mjgeom import support as _support  # tests/sim/_mjgeom.py
 
 from graspalign.errors import InputError
 from graspalign.sim.objects import OBJECTS, add_object
@@ -36,28 +37,6 @@ def _ray(model, data, start, direction) -> tuple[float, int]:
     d = np.asarray(direction, float)
     dist = mujoco.mj_ray(model, data, np.asarray(start, float), d / np.linalg.norm(d), None, 1, -1, geomid)
     return dist, int(geomid[0])
-
-
-def _support(model, data, body: int, dirs: np.ndarray) -> np.ndarray:
-    """World-frame support function (n,) of a body's compiled geoms along unit directions (n, 3)."""
-    best = np.full(len(dirs), -np.inf)
-    for g in np.flatnonzero(model.geom_bodyid == body):
-        dl = dirs @ data.geom_xmat[g].reshape(3, 3)
-        s, t = model.geom_size[g], model.geom_type[g]
-        if t == mujoco.mjtGeom.mjGEOM_BOX:
-            h = np.abs(dl) @ s
-        elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            h = s[1] * np.abs(dl[:, 2]) + s[0] * np.hypot(dl[:, 0], dl[:, 1])
-        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            h = s[1] * np.abs(dl[:, 2]) + s[0]
-        elif t == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            h = np.linalg.norm(dl * s, axis=1)
-        else:
-            m = model.geom_dataid[g]
-            v = model.mesh_vert[model.mesh_vertadr[m] : model.mesh_vertadr[m] + model.mesh_vertnum[m]]
-            h = np.max(dl @ v.T, axis=1)
-        best = np.maximum(best, h + dirs @ data.geom_xpos[g])
-    return best
 
 
 _THETA = np.linspace(0, 2 * np.pi, 720, endpoint=False)
