@@ -19,6 +19,7 @@ All geometry is metric in the camera optical frame.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -300,6 +301,113 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
 
+@dataclass(frozen=True)
+class _Geometry:
+    """The sampling frame of one batch of C candidates (camera optical frame, metres).
+
+    ``g0, cl, jaw (C, 3)``: beam centres on the top plane, closing and jaw axes; ``a (3,)``: approach;
+    ``n, p0``: the top plane; ``s (S,)`` closing-axis samples; ``pad (J,)`` pad lanes and ``ext (E,)`` the
+    palm's extra lanes along the jaw axis; ``depths (C, L)`` grasp depths tried, deepest first; ``live (C,)``
+    the candidates with room for a grasp.
+    """
+
+    depth: np.ndarray
+    camera: Camera
+    g0: np.ndarray
+    cl: np.ndarray
+    jaw: np.ndarray
+    a: np.ndarray
+    n: np.ndarray
+    p0: np.ndarray
+    s: np.ndarray
+    pad: np.ndarray
+    ext: np.ndarray
+    depths: np.ndarray
+    live: np.ndarray
+
+
+def _palm_grid(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Closing-axis samples and lanes of the palm underside: a 5 mm grid with a 5 mm margin (the palm meets
+    walls and whole objects, not specks)."""
+    palm_c, palm_j = gripper.palm_size
+    sp3 = geo.s[np.abs(geo.s) <= palm_c / 2.0 + config.palm_margin][::5]
+    rim = palm_j / 2.0 + config.palm_margin
+    return sp3, np.linspace(-rim, rim, 5)
+
+
+def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
+    """Sample the footprints and run the grasp-depth checks with numpy: the reference path."""
+    depth, camera, g0, cl, jaw, a, n, top_point, s = (geo.depth, geo.camera, geo.g0, geo.cl, geo.jaw, geo.a,
+                                                      geo.n, geo.p0, geo.s)
+    pad_lanes, depths = geo.pad, geo.depths
+    at_top = np.zeros((len(g0), 1))  # the top level, k = 0
+    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, at_top, n, top_point, seen_k0=True)
+    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, geo.ext, at_top, n, top_point)
+
+    def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
+        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li:li + 1], n,
+                       top_point)
+        return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
+
+    # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
+    # finger collisions from both the top and the fingertip projections (occluded space counts as full).
+    prof_lane = t_pad[:, 0]  # (C, J, S)
+    prof = prof_lane.max(axis=1)  # (C, S)
+    # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
+    palm_in = np.abs(s) <= gripper.palm_size[0] / 2.0
+    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
+    # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
+    # only its inner face where the top-plane projection lands, far below its rim.
+    sp3, pl = _palm_grid(geo, gripper, config)
+    t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
+    palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
+    return _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, geo.live, gripper, config)
+
+
+try:  # the compiled kernel (setup.py builds it where a C compiler exists); the numpy path is the fallback
+    from . import _ccollision
+except ImportError:  # pragma: no cover - depends on the build
+    _ccollision = None
+
+
+def _use_c() -> bool:
+    """Whether the compiled kernel runs: built, and not switched off with ``GRASPALIGN_NO_C=1``."""
+    return _ccollision is not None and os.environ.get("GRASPALIGN_NO_C", "") in ("", "0")
+
+
+def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
+    """:func:`_levels_numpy` in the compiled kernel: the same operations in the same order, bit-identical
+    (tests/test_fast_paths.py), per candidate, sampling only what the checks read."""
+    f32, f64 = np.float32, np.float64
+    cam, n = geo.camera, geo.n
+    z = geo.depth if geo.depth.dtype == f32 and geo.depth.flags.c_contiguous else np.ascontiguousarray(geo.depth, f32)
+    xs, ys = cached_rays(cam)
+    tx = (n[0] * xs).astype(f32)
+    ty = (n[1] * ys + n[2]).astype(f32)
+    camv = np.array([cam.fx, cam.fy, cam.cx, cam.cy, f32(n @ geo.p0)], f32)
+    g0, cl, jaw = (np.ascontiguousarray(x, f64) for x in (geo.g0, geo.cl, geo.jaw))
+    gcl = (g0 * cl).sum(axis=1)
+    s = np.ascontiguousarray(geo.s, f64)
+    palm_in = (np.abs(s) <= gripper.palm_size[0] / 2.0).astype(np.uint8)
+    sp3, pl = _palm_grid(geo, gripper, config)
+    depths = np.ascontiguousarray(geo.depths, f64)
+    w = config.slope_window
+    par = np.array([config.occupancy_tol, gripper.finger_length, config.step / 2.0, config.min_width, w, 0.6 * w,
+                    config.slope_max_depth, 2 * config.min_gap, gripper.max_opening, config.max_center_shift,
+                    config.max_gap, gripper.clearance / 2.0, gripper.finger_thickness, config.min_gap], f64)
+    shape = depths.shape
+    code = np.empty(shape, np.int8)
+    first = np.empty(len(g0), np.int64)
+    sp, sm, width, mid, gap = (np.empty(shape) for _ in range(5))
+    contact = np.empty(len(g0))
+    _ccollision.levels(z, tx, ty, np.ascontiguousarray(xs, f64), np.ascontiguousarray(ys, f64), camv, g0, cl, jaw,
+                       gcl, np.ascontiguousarray(geo.a, f64), s, np.ascontiguousarray(geo.pad, f64),
+                       np.ascontiguousarray(geo.ext, f64), palm_in, np.ascontiguousarray(sp3, f64),
+                       np.ascontiguousarray(pl, f64), depths, depths - gripper.finger_length,
+                       geo.live.astype(np.uint8), par, code, first, sp, sm, width, mid, gap, contact)
+    return _Levels(code, first, sp, sm, width, mid, gap, contact)
+
+
 def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandidate], top_normal: np.ndarray,
                         top_point: np.ndarray, surface_centroid_px: tuple[float, float], gripper: Gripper,
                         support_height_of: callable | None, config: CollisionConfig = CollisionConfig()
@@ -345,33 +453,10 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
     fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
     depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
-    at_top = np.zeros((len(cands), 1))  # the top level, k = 0
-    t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, at_top, n, top_point, seen_k0=True)
-    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, np.concatenate([extra, -extra]), at_top, n,
-                          top_point)
-
-    def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
-        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li:li + 1], n,
-                       top_point)
-        return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
-
-    # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
-    # finger collisions from both the top and the fingertip projections (occluded space counts as full).
-    prof_lane = t_pad[:, 0]  # (C, J, S)
-    prof = prof_lane.max(axis=1)  # (C, S)
-    # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
-    palm_in = np.abs(s) <= palm_c / 2.0
-    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
-    # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
-    # only its inner face where the top-plane projection lands, far below its rim (5 mm grid, 5 mm margin:
-    # the palm meets walls and whole objects, not specks).
-    sp3 = s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]
-    rim = palm_j / 2.0 + config.palm_margin
-    pl = np.linspace(-rim, rim, 5)
-    t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
-    palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
     ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
-    lv = _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, ok_d, gripper, config)
+    geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, s, pad_lanes, np.concatenate([extra, -extra]),
+                    depths, ok_d)
+    lv = _levels_c(geo, gripper, config) if _use_c() else _levels_numpy(geo, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:
