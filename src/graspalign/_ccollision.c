@@ -24,6 +24,7 @@ typedef struct {
     const float *tx, *ty;   /* float32(n0 * xs), float32(n1 * ys + n2): n . ray per column / row */
     const double *xs, *ys;  /* (u - cx) / fx, (v - cy) / fy */
     float fx, fy, cx, cy, c0; /* float32 intrinsics, c0 = float32(n . p0) */
+    int square;               /* fx == fy */
 } Cam;
 
 /* One sample point g0 + s cl + lane jaw + k a -> height over the top plane (float32, -inf: invalid).
@@ -38,8 +39,9 @@ static inline float sample(const Cam *cam, const float g[3], const float c[3], c
         q[i] = v + k * a[i];
     }
     float qz = q[2];
-    float x = rintf(q[0] * (cam->fx / qz) + cam->cx);
-    float y = rintf(q[1] * (cam->fy / qz) + cam->cy);
+    float rx = cam->fx / qz, ry = cam->square ? rx : cam->fy / qz;  /* the same bits when fx == fy */
+    float x = rintf(q[0] * rx + cam->cx);
+    float y = rintf(q[1] * ry + cam->cy);
     Py_ssize_t ui = 0, vi = 0;
     float z = 0.0f;
     if (x >= 0.0f && x < (float)cam->w && y >= 0.0f && y < (float)cam->h && qz > 0.0f) {
@@ -185,7 +187,7 @@ static PyObject *levels(PyObject *self, PyObject *args) {
     const double tol = par[0], finger_length = par[1], half_step = par[2], min_width = par[3], sw = par[4];
     const double sw06 = par[5], slope_max_depth = par[6], two_min_gap = par[7], max_opening = par[8];
     const double max_center_shift = par[9], max_gap = par[10], dpref = par[11], ft = par[12], min_gap = par[13];
-    Cam cam = {depth, H, W, tx, ty, xs, ys, camp[0], camp[1], camp[2], camp[3], camp[4]};
+    Cam cam = {depth, H, W, tx, ty, xs, ys, camp[0], camp[1], camp[2], camp[3], camp[4], camp[0] == camp[1]};
     const float a[3] = {(float)a64[0], (float)a64[1], (float)a64[2]};
     const Py_ssize_t i0 = S / 2;
 
@@ -240,15 +242,15 @@ static PyObject *levels(PyObject *self, PyObject *args) {
             const double level = -d + tol;
             const float lv = (float)level;
             const float palm_level = (float)((-d + finger_length) - tol);
-            /* The palm's underside at this depth (5 mm grid). */
-            float palm_lvl = -INFINITY;
+            /* The palm's underside at this depth (5 mm grid): only whether anything rises above it. */
+            int cd = palm_top > palm_level ? COLLISION : OK;
             const float kp = (float)palm_k[ix];
-            for (Py_ssize_t p = 0; p < P; p++)
-                for (Py_ssize_t i = 0; i < S3; i++) {
-                    float t = sample(&cam, g, cc, jj, a, (float)sp3[i], (float)pl[p], kp, NULL, NULL, NULL);
-                    if (t > palm_lvl) palm_lvl = t;
-                }
-            int cd = (palm_top > palm_level || palm_lvl > palm_level) ? COLLISION : OK;
+            for (Py_ssize_t p = 0; p < P && cd == OK; p++)
+                for (Py_ssize_t i = 0; i < S3; i++)
+                    if (sample(&cam, g, cc, jj, a, (float)sp3[i], (float)pl[p], kp, NULL, NULL, NULL) > palm_level) {
+                        cd = COLLISION;
+                        break;
+                    }
 #define MARK(cond, val) if (cd == OK && (cond)) cd = (val);
             MARK(!(prof[i0 - 1] > lv || prof[i0] > lv || prof[i0 + 1] > lv), NO_ANTIPODAL)
             Py_ssize_t jp = S, jm = -1;
@@ -286,15 +288,26 @@ static PyObject *levels(PyObject *self, PyObject *args) {
                 /* Pads: the widest free gap of (max_gap, preferred, min_gap), against the top and the
                  * fingertip projections at this depth. */
                 const float kf = (float)d, lim = (float)(-d);
-                for (Py_ssize_t i = 0; i < S; i++) {
-                    float m = -INFINITY;
-                    for (Py_ssize_t jl = 0; jl < J; jl++) {
-                        float t = sample(&cam, g, cc, jj, a, (float)s[i], (float)pad[jl], kf, NULL, NULL, NULL);
-                        if (t > m) m = t;
-                    }
-                    tip[i] = (prof[i] > m ? prof[i] : m) > lim;  /* blocked */
-                }
                 const double gs[3] = {max_gap < room ? max_gap : room, dpref < room ? dpref : room, min_gap};
+                /* Blocked samples (the top or a pad lane above the fingertip level), sampled only where a
+                 * pad of one of the three gaps can be. */
+                double gmin = gs[0], gmax = gs[0];
+                for (int k = 1; k < 3; k++) {
+                    if (gs[k] < gmin) gmin = gs[k];
+                    if (gs[k] > gmax) gmax = gs[k];
+                }
+                for (Py_ssize_t i = 0; i < S; i++) {
+                    const double si = s[i];
+                    /* Outside every window [sp + g, sp + g + ft] and [sm - g - ft, sm - g] (g in gs): never read. */
+                    if (!((si >= sp + gmin && si <= sp + gmax + ft) || (si >= sm - gmax - ft && si <= sm - gmin))) {
+                        tip[i] = 0.0f;
+                        continue;
+                    }
+                    int blocked = prof[i] > lim;
+                    for (Py_ssize_t jl = 0; jl < J && !blocked; jl++)
+                        blocked = sample(&cam, g, cc, jj, a, (float)si, (float)pad[jl], kf, NULL, NULL, NULL) > lim;
+                    tip[i] = (float)blocked;
+                }
                 for (int k = 0; k < 3 && isnan(gap); k++) {
                     const double lo_p = sp + gs[k], lo_m = sm - gs[k], hi_p = lo_p + ft, lo_mm = lo_m - ft;
                     int free_ = 1;
