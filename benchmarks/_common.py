@@ -187,6 +187,13 @@ def speed_probe(repeats: int = 15) -> float:
     return float(np.median(time_calls(work, repeats, warmup=0)))
 
 
+def compiled_kernels() -> dict[str, bool]:
+    """Which optional compiled kernels run (built by setup.py, not switched off by ``GRASPALIGN_NO_C=1``)."""
+    from graspalign import collision
+
+    return {"_ccollision": collision._use_c()}
+
+
 def machine_info() -> dict[str, Any]:
     """The machine and software the numbers were measured on (CPU model, cores, load, versions, date)."""
     try:
@@ -204,6 +211,7 @@ def machine_info() -> dict[str, Any]:
         "load_average_1_5_15": load,
         "platform": platform.platform(),
         "versions": _versions(),
+        "compiled_kernels": compiled_kernels(),
         "threads": {k: os.environ.get(k) for k in THREAD_VARS} | {"cv2": cv2.getNumThreads()},
         "git_head": _git_head(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

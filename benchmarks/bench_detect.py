@@ -532,7 +532,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     probes = report["speed_probe_ms"] = {"start": C.speed_probe()}
     print(
         f"# machine: {m['cpu_model']}, {m['cores_available']} cores available,"
-        f" load {m['load_average_1_5_15']}, versions {m['versions']}; speed probe {probes['start']:.2f} ms"
+        f" load {m['load_average_1_5_15']}, versions {m['versions']}, compiled kernels {m['compiled_kernels']};"
+        f" speed probe {probes['start']:.2f} ms"
     )
     frames: list[C.Frame] = []
     if {"detect", "realign", "planes"} & set(sections):

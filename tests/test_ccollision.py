@@ -72,17 +72,12 @@ def _batch(rng: np.random.Generator, cam: Camera, z: np.ndarray, gripper: Grippe
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)
     a = -n
     jaw = np.cross(a, cl)
-    palm_c, palm_j = gripper.palm_size
-    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
-    s = np.arange(-half, half + 1e-9, config.step)
-    pad = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
-    extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
+    lay = collision._layout(gripper, config)
     d_max = np.minimum(gripper.finger_depth, rng.uniform(-0.01, 0.08, c))
-    fr = np.linspace(1.0, 0.0, config.levels)
-    depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     live = np.isfinite(d_max) & (d_max >= gripper.min_depth)
     live |= rng.random(c) < 0.3  # also decide candidates at every depth whatever their room
-    return _Geometry(z, cam, g0, cl, jaw, a, n, p0, s, pad, np.concatenate([extra, -extra]), depths, live)
+    return _Geometry(z, cam, g0, cl, jaw, a, n, p0, lay, depths, live)
 
 
 def _assert_same(a: collision._Levels, b: collision._Levels) -> None:

@@ -18,6 +18,7 @@ All geometry is metric in the camera optical frame.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable
@@ -306,9 +307,8 @@ class _Geometry:
     """The sampling frame of one batch of C candidates (camera optical frame, metres).
 
     ``g0, cl, jaw (C, 3)``: beam centres on the top plane, closing and jaw axes; ``a (3,)``: approach;
-    ``n, p0``: the top plane; ``s (S,)`` closing-axis samples; ``pad (J,)`` pad lanes and ``ext (E,)`` the
-    palm's extra lanes along the jaw axis; ``depths (C, L)`` grasp depths tried, deepest first; ``live (C,)``
-    the candidates with room for a grasp.
+    ``n, p0``: the top plane; ``lay``: the sample layout; ``depths (C, L)`` grasp depths tried, deepest
+    first; ``live (C,)`` the candidates with room for a grasp.
     """
 
     depth: np.ndarray
@@ -319,30 +319,55 @@ class _Geometry:
     a: np.ndarray
     n: np.ndarray
     p0: np.ndarray
-    s: np.ndarray
-    pad: np.ndarray
-    ext: np.ndarray
+    lay: _Layout
     depths: np.ndarray
     live: np.ndarray
 
 
-def _palm_grid(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Closing-axis samples and lanes of the palm underside: a 5 mm grid with a 5 mm margin (the palm meets
-    walls and whole objects, not specks)."""
+@dataclass(frozen=True)
+class _Layout:
+    """Where the footprints are sampled, in the gripper frame (m): the same for every batch of a gripper.
+
+    ``s (S,)`` along the closing axis (1 ``step`` apart, beyond the opened pads and the palm); ``pad (J,)``
+    lanes across the pads and ``ext (E,)`` the palm's extra lanes (it is wider than the pads); ``palm_in
+    (S,)`` the samples under the palm; ``sp3 (S3,)``, ``pl (P,)``: the palm underside's 5 mm grid with a
+    5 mm margin (the palm meets walls and whole objects, not specks); ``fr (L,)`` the grasp depths as
+    fractions of the deepest, deepest first. Read-only: cached per gripper and configuration.
+    """
+
+    s: np.ndarray
+    pad: np.ndarray
+    ext: np.ndarray
+    palm_in: np.ndarray
+    sp3: np.ndarray
+    pl: np.ndarray
+    fr: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
     palm_c, palm_j = gripper.palm_size
-    sp3 = geo.s[np.abs(geo.s) <= palm_c / 2.0 + config.palm_margin][::5]
+    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
+    s = np.arange(-half, half + 1e-9, config.step)
+    pad = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
+    extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
     rim = palm_j / 2.0 + config.palm_margin
-    return sp3, np.linspace(-rim, rim, 5)
+    lay = _Layout(s, pad, np.concatenate([extra, -extra]), np.abs(s) <= palm_c / 2.0,
+                  np.ascontiguousarray(s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]),
+                  np.linspace(-rim, rim, 5), np.linspace(1.0, 0.0, config.levels))
+    for a in vars(lay).values():
+        a.flags.writeable = False
+    return lay
 
 
 def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
     """Sample the footprints and run the grasp-depth checks with numpy: the reference path."""
     depth, camera, g0, cl, jaw, a, n, top_point, s = (geo.depth, geo.camera, geo.g0, geo.cl, geo.jaw, geo.a,
-                                                      geo.n, geo.p0, geo.s)
-    pad_lanes, depths = geo.pad, geo.depths
+                                                      geo.n, geo.p0, geo.lay.s)
+    pad_lanes, depths = geo.lay.pad, geo.depths
     at_top = np.zeros((len(g0), 1))  # the top level, k = 0
     t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, at_top, n, top_point, seen_k0=True)
-    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, geo.ext, at_top, n, top_point)
+    t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, geo.lay.ext, at_top, n, top_point)
 
     def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
         t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li:li + 1], n,
@@ -354,11 +379,10 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
     prof_lane = t_pad[:, 0]  # (C, J, S)
     prof = prof_lane.max(axis=1)  # (C, S)
     # The palm's underside sweeps the whole palm footprint at finger_length above the fingertips.
-    palm_in = np.abs(s) <= gripper.palm_size[0] / 2.0
-    palm_top = np.where(palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
+    palm_top = np.where(geo.lay.palm_in[None], np.maximum(prof, t_ext[:, 0].max(axis=1)), -np.inf).max(axis=1)  # (C,)
     # ... and sampled at the palm underside itself for every depth tried: a tall wall seen obliquely shows
     # only its inner face where the top-plane projection lands, far below its rim.
-    sp3, pl = _palm_grid(geo, gripper, config)
+    sp3, pl = geo.lay.sp3, geo.lay.pl
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
     palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
     return _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, geo.live, gripper, config)
@@ -387,9 +411,7 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Lev
     camv = np.array([cam.fx, cam.fy, cam.cx, cam.cy, f32(n @ geo.p0)], f32)
     g0, cl, jaw = (np.ascontiguousarray(x, f64) for x in (geo.g0, geo.cl, geo.jaw))
     gcl = (g0 * cl).sum(axis=1)
-    s = np.ascontiguousarray(geo.s, f64)
-    palm_in = (np.abs(s) <= gripper.palm_size[0] / 2.0).astype(np.uint8)
-    sp3, pl = _palm_grid(geo, gripper, config)
+    lay = geo.lay
     depths = np.ascontiguousarray(geo.depths, f64)
     w = config.slope_window
     par = np.array([config.occupancy_tol, gripper.finger_length, config.step / 2.0, config.min_width, w, 0.6 * w,
@@ -401,9 +423,8 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Lev
     sp, sm, width, mid, gap = (np.empty(shape) for _ in range(5))
     contact = np.empty(len(g0))
     _ccollision.levels(z, tx, ty, np.ascontiguousarray(xs, f64), np.ascontiguousarray(ys, f64), camv, g0, cl, jaw,
-                       gcl, np.ascontiguousarray(geo.a, f64), s, np.ascontiguousarray(geo.pad, f64),
-                       np.ascontiguousarray(geo.ext, f64), palm_in, np.ascontiguousarray(sp3, f64),
-                       np.ascontiguousarray(pl, f64), depths, depths - gripper.finger_length,
+                       gcl, np.ascontiguousarray(geo.a, f64), lay.s, lay.pad, lay.ext, lay.palm_in.view(np.uint8),
+                       lay.sp3, lay.pl, depths, depths - gripper.finger_length,
                        geo.live.astype(np.uint8), par, code, first, sp, sm, width, mid, gap, contact)
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
@@ -436,12 +457,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     cl = g1 - g0
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
     jaw = cross3(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
-    palm_c, palm_j = gripper.palm_size
-    half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
-    s = np.arange(-half, half + 1e-9, config.step)  # (S,)
-    pad_lanes = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
-    # Extra lanes under the palm, which is wider than the pads along the jaw axis.
-    extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
+    lay = _layout(gripper, config)
     if support_height_of is not None:
         h_top = support_height_of(g0)  # (C,)
     else:
@@ -451,11 +467,9 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # depths. Descent levels: the top, then every grasp depth tried (each level's fingertip projection is
     # sampled at its own depth, so space occluded only deeper down does not block a shallower pinch); the
     # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
-    fr = np.linspace(1.0, 0.0, config.levels)  # deepest first
-    depths = gripper.min_depth + fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
-    geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, s, pad_lanes, np.concatenate([extra, -extra]),
-                    depths, ok_d)
+    geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
     lv = _levels_c(geo, gripper, config) if _use_c() else _levels_numpy(geo, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
