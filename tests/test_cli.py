@@ -334,7 +334,16 @@ def test_help_shows_examples_and_version_prints_it(capsys):
     assert main(["detect", "--help"]) == 0
     assert "graspalign detect scene.npy --intrinsics" in capsys.readouterr().out
     assert main(["--version"]) == 0
-    assert capsys.readouterr().out.strip() == f"graspalign {__version__}"
+    from graspalign import collision
+
+    kernel = "numpy" if collision._ccollision is None else "compiled"  # built: tests/test_ccollision.py
+    assert capsys.readouterr().out.strip() == f"graspalign {__version__} (collision kernel: {kernel})"
+
+
+def test_version_says_when_the_numpy_collision_path_runs(capsys, monkeypatch):
+    monkeypatch.setenv("GRASPALIGN_NO_C", "1")
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"graspalign {__version__} (collision kernel: numpy)"
 
 
 # ------------------------------------------------------------------------------------------------- demo
