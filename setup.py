@@ -11,7 +11,7 @@ _FLAGS = ["-O2", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-strict
 
 setup(
     ext_modules=[
-        Extension("graspalign._ccollision", ["src/graspalign/_ccollision.c"], extra_compile_args=_FLAGS,
-                  optional=True),
+        Extension(f"graspalign.{name}", [f"src/graspalign/{name}.c"], extra_compile_args=_FLAGS, optional=True)
+        for name in ("_ccollision", "_cfront")
     ],
 )

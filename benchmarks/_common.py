@@ -189,9 +189,9 @@ def speed_probe(repeats: int = 15) -> float:
 
 def compiled_kernels() -> dict[str, bool]:
     """Which optional compiled kernels run (built by setup.py, not switched off by ``GRASPALIGN_NO_C=1``)."""
-    from graspalign import collision
+    from graspalign import _native
 
-    return {"_ccollision": collision._use_c()}
+    return _native.status()
 
 
 def machine_info() -> dict[str, Any]:

@@ -9,13 +9,16 @@ for a grasp, unusual grippers and configurations. Every output must be equal bit
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
+import subprocess
+import sys
 import sysconfig
 
 import numpy as np
 import pytest
 
-from graspalign import collision
+from graspalign import _native, collision
 from graspalign import synthetic as S
 from graspalign.camera import Camera
 from graspalign.collision import CollisionConfig, _Geometry, _levels_c, _levels_numpy, _lift
@@ -23,20 +26,25 @@ from graspalign.gripper import Gripper
 from graspalign.pipeline import DetectConfig, detect
 
 _HAS_CC = shutil.which(sysconfig.get_config_var("CC").split()[0] if sysconfig.get_config_var("CC") else "cc")
-needs_kernel = pytest.mark.skipif(collision._ccollision is None, reason="graspalign._ccollision is not built "
+needs_kernel = pytest.mark.skipif(_native.ccollision is None, reason="graspalign._ccollision is not built "
                                   "(no C compiler at install time): only the numpy path exists to test")
 
 
-def test_kernel_is_built_where_a_compiler_exists() -> None:
+def test_kernels_are_built_where_a_compiler_exists() -> None:
     if not _HAS_CC:
-        pytest.skip("no C compiler on this machine: the numpy fallback is the only path")
-    assert collision._ccollision is not None, "setup.py should have built graspalign._ccollision (pip install -e .)"
-    assert collision._use_c()
+        pytest.skip("no C compiler on this machine: the numpy fallbacks are the only paths")
+    if _native.disabled():
+        pytest.skip("GRASPALIGN_NO_C is set: the numpy paths run by request")
+    assert _native.status() == {"_ccollision": True, "_cfront": True}, "setup.py builds both (pip install -e .)"
 
 
-def test_env_switch_forces_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("GRASPALIGN_NO_C", "1")
-    assert not collision._use_c()
+def test_env_switch_selects_the_numpy_paths() -> None:
+    code = "from graspalign import _native; print(_native.status())"
+    for value, on in (("1", False), ("yes", False), ("0", True), ("", True)):
+        env = dict(os.environ, GRASPALIGN_NO_C=value)
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        want = {"_ccollision": on and _HAS_CC is not None, "_cfront": on and _HAS_CC is not None}
+        assert out.stdout.strip() == str(want), (value, out.stdout)
 
 
 def _scene_depth(rng: np.random.Generator, cam: Camera) -> np.ndarray:
@@ -110,7 +118,7 @@ def test_kernel_levels_equal_the_numpy_path_bit_for_bit(seed: int) -> None:
         levels=int(rng.integers(1, 7)), occupancy_tol=float(rng.uniform(0.0, 0.008)),
         slope_window=float(rng.uniform(0.002, 0.008)), min_gap=float(rng.uniform(0.0, 0.008)))
     geo = _batch(rng, cam, z, gripper, config)
-    got = _levels_c(geo, gripper, config)
+    got = _levels_c(geo, gripper, config, _native.ccollision)
     want = _levels_numpy(geo, gripper, config)
     _assert_same(got, want)
 
@@ -137,14 +145,15 @@ def test_every_batch_detect_evaluates_is_equal(monkeypatch: pytest.MonkeyPatch) 
     """The candidates detect really evaluates (T-beam placements on objects) on random cluttered scenes:
     both paths on every batch, and most batches accept grasps."""
     batches, accepted = [], 0
+    kernel = _native.ccollision
 
     def both(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> collision._Levels:
         want = _levels_numpy(geo, gripper, config)
-        _assert_same(_levels_c(geo, gripper, config), want)
+        _assert_same(_levels_c(geo, gripper, config, kernel), want)
         batches.append(len(geo.g0))
         return want
 
-    monkeypatch.setattr(collision, "_use_c", lambda: False)
+    monkeypatch.setattr(_native, "ccollision", None)
     monkeypatch.setattr(collision, "_levels_numpy", both)
     cam = Camera(640, 480, 525.0, 525.0, 319.5, 239.5)
     for seed in range(8):
@@ -165,7 +174,7 @@ def test_detect_is_identical_with_and_without_the_kernel(name: str, monkeypatch:
 
     fr = next(f for f in _common.synthetic_frames() if f.name == name)
     got = detect(fr.depth, fr.camera, config=DetectConfig())
-    monkeypatch.setenv("GRASPALIGN_NO_C", "1")
+    monkeypatch.setattr(_native, "ccollision", None)
     want = detect(fr.depth, fr.camera, config=DetectConfig())
     assert len(got.grasps) == len(want.grasps) > 0
     for g, h in zip(got.grasps, want.grasps, strict=True):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -334,16 +335,19 @@ def test_help_shows_examples_and_version_prints_it(capsys):
     assert main(["detect", "--help"]) == 0
     assert "graspalign detect scene.npy --intrinsics" in capsys.readouterr().out
     assert main(["--version"]) == 0
-    from graspalign import collision
+    from graspalign import _native
 
-    kernel = "numpy" if collision._ccollision is None else "compiled"  # built: tests/test_ccollision.py
-    assert capsys.readouterr().out.strip() == f"graspalign {__version__} (collision kernel: {kernel})"
+    built = [k.lstrip("_") for k, on in _native.status().items() if on]  # built: tests/test_ccollision.py
+    kernels = ", ".join(built) if built else "none, numpy paths"
+    assert capsys.readouterr().out.strip() == f"graspalign {__version__} (compiled kernels: {kernels})"
 
 
-def test_version_says_when_the_numpy_collision_path_runs(capsys, monkeypatch):
-    monkeypatch.setenv("GRASPALIGN_NO_C", "1")
-    assert main(["--version"]) == 0
-    assert capsys.readouterr().out.strip() == f"graspalign {__version__} (collision kernel: numpy)"
+def test_version_says_when_the_numpy_paths_run() -> None:
+    """GRASPALIGN_NO_C=1 at import selects every numpy path, and --version says so."""
+    env = dict(os.environ, GRASPALIGN_NO_C="1")
+    out = subprocess.run([sys.executable, "-m", "graspalign.cli", "--version"], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == f"graspalign {__version__} (compiled kernels: none, numpy paths)"
 
 
 # ------------------------------------------------------------------------------------------------- demo

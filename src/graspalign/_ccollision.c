@@ -138,7 +138,7 @@ PyDoc_STRVAR(levels_doc,
 "       par, code, first, sp, sm, width, mid, gap, contact)\n\n"
 "collision._sample + collision._levels for C candidates at L grasp depths (see collision.py).");
 
-static PyObject *levels(PyObject *self, PyObject *args) {
+static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
     PyObject *o[29];
     if (!PyArg_UnpackTuple(args, "levels", 29, 29, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
                            &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &o[16], &o[17], &o[18], &o[19],
@@ -355,7 +355,8 @@ fail:
 }
 
 static PyMethodDef methods[] = {{"levels", levels, METH_VARARGS, levels_doc}, {NULL, NULL, 0, NULL}};
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ccollision",
-                                    "Compiled kernel of graspalign.collision (bit-identical to its numpy path).", -1,
-                                    methods};
+static struct PyModuleDef module = {
+    .m_base = PyModuleDef_HEAD_INIT, .m_name = "_ccollision",
+    .m_doc = "Compiled kernel of graspalign.collision (bit-identical to its numpy path).", .m_size = -1,
+    .m_methods = methods};
 PyMODINIT_FUNC PyInit__ccollision(void) { return PyModule_Create(&module); }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _native
+
 
 def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``np.cross(u, v)`` for 3-vectors along the last axis (broadcasting), bit for bit.
@@ -25,13 +27,30 @@ def centroid(points: np.ndarray) -> np.ndarray:
     return np.cumsum(points, axis=0)[-1] / len(points)
 
 
+def centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(centroid(points), points - centroid(points))`` of ``(N >= 1, K)`` points, bit for bit (the
+    centred copy in the layout of ``points``).
+
+    The C kernel sums each column down the rows in the same order as cumsum and subtracts in one pass.
+    """
+    c_mod = _native.cfront
+    if (c_mod is not None and points.ndim == 2 and points.dtype == np.float64 and points.flags.c_contiguous
+            and points.shape[0] >= 1 and 1 <= points.shape[1] <= 16):
+        c = np.empty(points.shape[1])
+        d = np.empty_like(points)
+        c_mod.center(points, points.shape[0], points.shape[1], d, c)
+        return c, d
+    c = centroid(points)
+    d = np.empty_like(points)
+    for k in range(points.shape[1]):  # points - c, one column at a time (long inner loops, same values)
+        np.subtract(points[:, k], c[k], out=d[:, k])
+    return c, d
+
+
 def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares plane of ``(N, 3)`` points: the unit normal (unoriented: callers orient it) and the
     centroid. The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (the
     SVD's answer for the centred points, far cheaper for thousands of points)."""
-    c = centroid(points)
-    d = np.empty_like(points)
-    for k in range(3):  # points - c, one column at a time (long inner loops, same values)
-        np.subtract(points[:, k], c[k], out=d[:, k])
+    c, d = centred(points)
     _, vecs = np.linalg.eigh(d.T @ d)
     return vecs[:, 0], c

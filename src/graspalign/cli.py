@@ -110,10 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="graspalign", formatter_class=fmt, epilog=_EPILOG,
                 description="Model-free parallel-jaw grasp detection from depth images, with RANSAC "
                             "plane-based camera realignment (Vogt et al., CIRP ICME 2022).")
-    from .collision import _use_c  # the one compiled kernel (optional): say whether it runs
+    from . import _native  # the optional compiled kernels: say which run
 
-    kernel = "compiled" if _use_c() else "numpy"
-    p.add_argument("--version", action="version", version=f"graspalign {__version__} (collision kernel: {kernel})")
+    built = [k.lstrip("_") for k, on in _native.status().items() if on]
+    kernels = "compiled kernels: " + (", ".join(built) if built else "none, numpy paths")
+    p.add_argument("--version", action="version", version=f"graspalign {__version__} ({kernels})")
     sub = p.add_subparsers(dest="command", required=True,
                            metavar="{detect,realign,demo,evaluate,evaluate-report}", parser_class=_Parser)
 

@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
+from . import _native
 from ._linalg import cross3
 from .camera import Camera, cached_rays
 from .gripper import Gripper
@@ -388,18 +389,9 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
     return _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, geo.live, gripper, config)
 
 
-try:  # the compiled kernel (setup.py builds it where a C compiler exists); the numpy path is the fallback
-    from . import _ccollision
-except ImportError:  # pragma: no cover - depends on the build
-    _ccollision = None
 
 
-def _use_c() -> bool:
-    """Whether the compiled kernel runs: built, and not switched off with ``GRASPALIGN_NO_C=1``."""
-    return _ccollision is not None and os.environ.get("GRASPALIGN_NO_C", "") in ("", "0")
-
-
-def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
+def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel: ModuleType) -> _Levels:
     """:func:`_levels_numpy` in the compiled kernel: the same operations in the same order, bit-identical
     (tests/test_fast_paths.py), per candidate, sampling only what the checks read."""
     f32, f64 = np.float32, np.float64
@@ -422,10 +414,10 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Lev
     first = np.empty(len(g0), np.int64)
     sp, sm, width, mid, gap = (np.empty(shape) for _ in range(5))
     contact = np.empty(len(g0))
-    _ccollision.levels(z, tx, ty, np.ascontiguousarray(xs, f64), np.ascontiguousarray(ys, f64), camv, g0, cl, jaw,
-                       gcl, np.ascontiguousarray(geo.a, f64), lay.s, lay.pad, lay.ext, lay.palm_in.view(np.uint8),
-                       lay.sp3, lay.pl, depths, depths - gripper.finger_length,
-                       geo.live.astype(np.uint8), par, code, first, sp, sm, width, mid, gap, contact)
+    kernel.levels(z, tx, ty, np.ascontiguousarray(xs, f64), np.ascontiguousarray(ys, f64), camv, g0, cl, jaw, gcl,
+                  np.ascontiguousarray(geo.a, f64), lay.s, lay.pad, lay.ext, lay.palm_in.view(np.uint8), lay.sp3,
+                  lay.pl, depths, depths - gripper.finger_length, geo.live.astype(np.uint8), par, code, first, sp,
+                  sm, width, mid, gap, contact)
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
 
@@ -470,7 +462,8 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
     geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
-    lv = _levels_c(geo, gripper, config) if _use_c() else _levels_numpy(geo, gripper, config)
+    kernel = _native.ccollision  # the compiled kernel when built (same bits), else numpy
+    lv = _levels_c(geo, gripper, config, kernel) if kernel is not None else _levels_numpy(geo, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:

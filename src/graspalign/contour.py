@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._linalg import centroid
+from ._linalg import centred
 
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
@@ -67,10 +67,10 @@ def _next(a: np.ndarray) -> np.ndarray:
 
 def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total least-squares line through ``(K, 2)`` points: centroid and unit direction."""
-    c = centroid(pts)
+    c, d = centred(pts)  # d == pts - c
     if len(pts) < 2:
         return c, np.array([1.0, 0.0])
-    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    _, _, vt = np.linalg.svd(d, full_matrices=False)
     return c, vt[0]
 
 
@@ -89,17 +89,45 @@ def _intersect(c1: np.ndarray, d1: np.ndarray, c2: np.ndarray, d2: np.ndarray) -
     return c1 + t * d1
 
 
-def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -> Contour | None:
+def _first_indices(boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
+    """Per ``approx`` point, the first index of its L1-nearest ``boundary`` point (``(M, 2)``, ``(K, 2)`` int).
+
+    Douglas-Peucker keeps a subset of the boundary points, whose nearest point is then the first exact
+    match (distance 0): found through the first occurrences of the sorted point codes instead of the
+    (K, M) distance table, which remains the fallback.
+    """
+    b = boundary.astype(np.int64)
+    a = approx.astype(np.int64)
+    lo = min(int(b.min()), int(a.min()))
+    span = max(int(b.max()), int(a.max())) - lo + 1
+    codes = (b[:, 0] - lo) * span + (b[:, 1] - lo)
+    uniq, first = np.unique(codes, return_index=True)  # first occurrences (a stable sort)
+    want = (a[:, 0] - lo) * span + (a[:, 1] - lo)
+    pos = np.minimum(np.searchsorted(uniq, want), len(uniq) - 1)
+    if np.array_equal(uniq[pos], want):
+        return first[pos]
+    return np.argmin(np.abs(boundary[None, :, :] - approx[:, None, :]).sum(axis=2), axis=1)
+
+
+def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *,
+                    bbox: tuple[int, int, int, int] | None = None) -> Contour | None:
     """The outer polygon of the largest blob in a bool ``(H, W)`` mask, or ``None`` if it is too small.
 
     Vertices lie on the boundary between surface and background pixels (half a pixel outside the outermost
-    surface pixel centres), so edge-to-edge distances equal the object's extent in pixels.
+    surface pixel centres), so edge-to-edge distances equal the object's extent in pixels. ``bbox =
+    (x0, y0, x1, y1)`` (pixels, inclusive-exclusive), when given, must contain every nonzero pixel: the
+    mask's bounding box is then searched there only (same result).
     """
     m = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)
     # Smooth and trace only the mask's bounding box plus a margin: the opening and closing reach 2 r pixels
     # and findContours needs a zero frame, so the margin keeps every result (and the contour's absolute
     # coordinates, via the offset) identical to working on the whole image, at a fraction of the cost.
-    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m))
+    if bbox is not None:
+        bx0, by0 = max(0, int(bbox[0])), max(0, int(bbox[1]))
+        x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m[by0:max(by0, int(bbox[3])), bx0:max(bx0, int(bbox[2]))]))
+        x, y = x + bx0, y + by0
+    else:
+        x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m))
     if w == 0 or h == 0:
         return None
     r = max(0, config.smooth_px)
@@ -121,8 +149,7 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig()) -
     eps = max(config.epsilon_px, config.epsilon_rel * perim)
     approx = cv2.approxPolyDP(cnt, eps, True)[:, 0, :]
     # Indices of the corners along the boundary (the first L1-nearest boundary point), in order.
-    idx = np.argmin(np.abs(boundary[None, :, :] - approx[:, None, :]).sum(axis=2), axis=1)
-    idx = np.sort(idx).tolist()
+    idx = np.sort(_first_indices(boundary, approx)).tolist()
     n = len(idx)
     lines = []
     bpts = boundary.astype(np.float64)

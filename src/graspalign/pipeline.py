@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from . import _native
 from .camera import Camera
 from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
@@ -83,6 +84,11 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
     Raises:
         InputError: wrong shape, non-numeric dtype, size mismatch with ``camera``, no valid pixel.
     """
+    return _prepare(_check_depth(depth, camera))[0]
+
+
+def _check_depth(depth: np.ndarray, camera: Camera | None) -> np.ndarray:
+    """The 2-D real array of a depth input, or :class:`InputError` (see :func:`prepare_depth`)."""
     try:
         d = np.asarray(depth)
     except (ValueError, TypeError) as exc:
@@ -97,9 +103,27 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
         raise InputError(f"depth must be a real numeric array, got dtype {d.dtype}")
     if camera is not None and d.shape != (camera.height, camera.width):
         raise InputError(f"depth image is {d.shape[1]}x{d.shape[0]} but the camera is {camera.width}x{camera.height}")
+    return d
+
+
+def _prepare(d: np.ndarray, fill_radius: int = 0) -> tuple[np.ndarray, bool]:
+    """:func:`prepare_depth` of a checked 2-D real array, with its holes already filled by the C kernel as
+    :func:`_fill_holes` would when the flag is true (else unfilled, and ``fill_radius`` not applied)."""
     with np.errstate(invalid="ignore", over="ignore"):
         # Validity is judged on the float32 value (a float64 just below MAX_DEPTH may round up to it).
         z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
+    c_mod = _native.cfront
+    if c_mod is not None:
+        # One pass instead of three: keep 0 < z < MAX_DEPTH (float32 comparisons, false for NaN), else +0.0;
+        # then fill the holes in the same call while they are few (see _C_FILL_MAX_VISITS).
+        out = np.empty(z.shape, np.float32) if z is d else z
+        h, w = z.shape
+        r = max(0, fill_radius)
+        max_holes = int(_C_FILL_MAX_VISITS * z.size) // (2 * r + 1) ** 2 if r else 0
+        valid, holes, filled = c_mod.clean(z, out, h, w, r, max_holes)
+        if not valid:
+            raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
+        return out, bool(filled or not holes)
     # Zero every pixel that is not in (0, MAX_DEPTH) with three in-place OpenCV passes instead of numpy's
     # masks and boolean assignment. The first pass also makes the copy when the input is already float32.
     z = cv2.threshold(z, _BELOW_MAX_DEPTH, 0.0, cv2.THRESH_TOZERO_INV, dst=None if z is d else z)[1]  # >= MAX, +inf
@@ -107,7 +131,12 @@ def prepare_depth(depth: np.ndarray, camera: Camera | None = None) -> np.ndarray
     cv2.threshold(z, 0.0, 0.0, cv2.THRESH_TOZERO, dst=z)  # negative, -inf, -0.0 -> +0.0
     if not z.max() > 0:  # z >= 0 and NaN-free here, so the max is the cheapest test
         raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
-    return z
+    return z, False
+
+
+# The C hole filler visits (2 r + 1)^2 pixels per hole; OpenCV's dilation is cheaper beyond this many
+# window visits per image pixel (it is separable and vectorised).
+_C_FILL_MAX_VISITS = 2.0
 
 
 def _fill_holes(z: np.ndarray, radius: int) -> np.ndarray:
@@ -156,7 +185,10 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     timed per stage."""
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    z = prepare_depth(depth, camera)
+    r = cfg.fill_holes_px
+    # At full resolution the C kernel fills the holes while it validates (else _fill_holes after resizing).
+    full = type(downsample) in (int, float) and downsample == 1.0 and type(r) is int
+    z, filled = _prepare(_check_depth(depth, camera), r if full else 0)
     allowed = workspace_mask(z.shape, roi, mask)
     f = float(downsample)
     if not (0.0 < f <= 1.0):
@@ -169,7 +201,8 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
                              interpolation=cv2.INTER_NEAREST).astype(bool)
         if seed_px is not None:
             seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
-    z = _fill_holes(z, cfg.fill_holes_px)
+    if not filled:
+        z = _fill_holes(z, r)
     t1 = time.perf_counter()
     timing["prepare"] = (t1 - t0) * 1e3
     plane = fit_support_plane(z, cam, allowed, cfg.target)
@@ -342,7 +375,7 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
     def contour_of() -> Contour | None:
         s = surf if with_surface else segment_surface(z, camera, sel.seed_px, sel.component, cfg.surface,
                                                         bbox=sel.bbox)
-        return None if s is None else extract_contour(s.mask)
+        return None if s is None else extract_contour(s.mask, bbox=sel.bbox)  # the mask is 0 outside the box
 
     realignment = _realign_target(z, camera, (u, v), sel.component, contour_of, cfg.planes)
     timing["realign"] = (time.perf_counter() - t3) * 1e3

@@ -52,6 +52,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from . import _native
 from .camera import Camera, cached_rays
 from .errors import InputError
 from .results import Plane
@@ -354,29 +355,43 @@ def _window(
     unit = math.ldexp(1.0, max(-1000, min(1000, math.frexp(za)[1])))  # za / unit in [0.5, 1): exact
     inv = 1.0 / unit
     grid = camera.pixel_size(za) * scale
-    if cfg.depth_window_grid is not None:
-        usable = np.abs(z - za) < cfg.depth_window_grid * grid
-        usable &= valid
-    else:
-        usable = valid
-    flat = usable.ravel().nonzero()[0]  # row-major
-    row_of, col_of = _grid_index(h, w)
-    rows, cols = row_of.take(flat), col_of.take(flat)
-    mom = np.empty((10, flat.shape[0]))
-    zu = z.take(flat)
-    np.multiply(zu, xs.take(cols), out=mom[0])
-    mom[0] -= ax
-    np.multiply(zu, ys.take(rows), out=mom[1])
-    mom[1] -= ay
-    np.subtract(zu, za, out=mom[2])
-    mom[:3] *= inv
-    mom[3] = 1.0
-    np.multiply(mom[0], mom[0:3], out=mom[4:7])  # broadcast row products: no (6, N) temporaries
-    np.multiply(mom[1], mom[1:3], out=mom[7:9])
-    np.multiply(mom[2], mom[2], out=mom[9])
     step = max(1, round(scale))
-    on_lattice = np.zeros(h * w, dtype=bool)
-    on_lattice.reshape(h, w)[ai % step :: step, aj % step :: step] = True
+    lim = cfg.depth_window_grid * grid if cfg.depth_window_grid is not None else None
+    c_mod = _native.cfront
+    if c_mod is not None and (lim is None or type(lim) is float):
+        # The same float64 operations per usable pixel in one pass (two calls: count, then fill).
+        usable = np.empty((h, w), np.uint8)
+        n = c_mod.window_usable(z, valid, h, w, za, math.inf if lim is None else lim, usable)
+        rows, cols = np.empty(n, np.int64), np.empty(n, np.int64)
+        mom = np.empty((10, n))
+        lattice = np.empty(n, bool)
+        a_pos = c_mod.window_moments(z, usable, h, w, xs, ys, ax, ay, za, inv, ai, aj, step, rows, cols, mom,
+                                     lattice)
+    else:
+        if lim is not None:
+            usable = np.abs(z - za) < lim
+            usable &= valid
+        else:
+            usable = valid
+        flat = usable.ravel().nonzero()[0]  # row-major
+        row_of, col_of = _grid_index(h, w)
+        rows, cols = row_of.take(flat), col_of.take(flat)
+        mom = np.empty((10, flat.shape[0]))
+        zu = z.take(flat)
+        np.multiply(zu, xs.take(cols), out=mom[0])
+        mom[0] -= ax
+        np.multiply(zu, ys.take(rows), out=mom[1])
+        mom[1] -= ay
+        np.subtract(zu, za, out=mom[2])
+        mom[:3] *= inv
+        mom[3] = 1.0
+        np.multiply(mom[0], mom[0:3], out=mom[4:7])  # broadcast row products: no (6, N) temporaries
+        np.multiply(mom[1], mom[1:3], out=mom[7:9])
+        np.multiply(mom[2], mom[2], out=mom[9])
+        on_lattice = np.zeros(h * w, dtype=bool)
+        on_lattice.reshape(h, w)[ai % step :: step, aj % step :: step] = True
+        lattice = on_lattice.take(flat)
+        a_pos = int(np.count_nonzero(usable.ravel()[: ai * w + aj]))
     return _Window(
         z,
         valid,
@@ -385,8 +400,8 @@ def _window(
         mom,
         rows,
         cols,
-        on_lattice.take(flat),
-        int(np.count_nonzero(usable.ravel()[: ai * w + aj])),
+        lattice,
+        a_pos,
         (u0, v0),
         (ai, aj),
         np.array([ax, ay, za]),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import _native
 from ._linalg import cross3, plane_lsq
 from ._validate import finite_real
 from .camera import Camera, cached_rays
@@ -179,6 +180,31 @@ def _seeded_rng(seed: object) -> np.random.Generator:
     return gen
 
 
+def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray, s: int) -> np.ndarray:
+    """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order."""
+    h, w = depth.shape
+    hs, ws = -(-h // s), -(-w // s)
+    # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
+    # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
+    gx = (np.arange(ws) * s - camera.cx) / camera.fx
+    gy = (np.arange(hs) * s - camera.cy) / camera.fy
+    c_mod = _native.cfront
+    if (c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous and allowed.dtype == bool
+            and allowed.shape == depth.shape and allowed.flags.c_contiguous):
+        buf = np.empty((hs * ws, 3))
+        return buf[:c_mod.support_points(depth, allowed, h, w, s, gx, gy, buf)]  # one pass, no index arrays
+    sub = np.ascontiguousarray(depth[::s, ::s])
+    ok = (sub > 0) & allowed[::s, ::s]
+    flat = np.flatnonzero(ok)
+    vs, us = np.divmod(flat, ok.shape[1])
+    zz = sub.ravel()[flat].astype(np.float64)
+    pts = np.empty((len(flat), 3))
+    np.multiply(gx[us], zz, out=pts[:, 0])
+    np.multiply(gy[vs], zz, out=pts[:, 1])
+    pts[:, 2] = zz
+    return pts
+
+
 def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
                       config: TargetConfig = TargetConfig()) -> SupportPlane | None:
     """RANSAC plane with the most inliers among subsampled allowed pixels, refined by least squares.
@@ -187,21 +213,9 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     sees only an object). Deterministic for a given ``config.seed``.
     """
     s = max(1, config.support_stride)
-    sub = np.ascontiguousarray(depth[::s, ::s])
-    ok = (sub > 0) & allowed[::s, ::s]
-    flat = np.flatnonzero(ok)
-    if len(flat) < 30:
+    pts = _support_points(depth, camera, allowed, s)
+    if len(pts) < 30:
         return None
-    # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
-    # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
-    vs, us = np.divmod(flat, ok.shape[1])
-    zz = sub.ravel()[flat].astype(np.float64)
-    gx = (np.arange(ok.shape[1]) * s - camera.cx) / camera.fx
-    gy = (np.arange(ok.shape[0]) * s - camera.cy) / camera.fy
-    pts = np.empty((len(flat), 3))
-    np.multiply(gx[us], zz, out=pts[:, 0])
-    np.multiply(gy[vs], zz, out=pts[:, 1])
-    pts[:, 2] = zz
     rng = _seeded_rng(config.seed)
     n_hyp = config.support_iterations
     idx = rng.integers(0, len(pts), size=(n_hyp, 3))
@@ -219,10 +233,16 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
     probe = pts[rng.choice(len(pts), size=min(len(pts), 768), replace=False)]
     dist = probe @ normals.T  # (probe, hypotheses); in place below: no more (768, 128) temporaries
-    dist += offsets
-    np.abs(dist, out=dist)
-    # Count inliers as uint8 rows summed into int32 (numpy's bool sum converts every element to int64).
-    counts = np.add.reduce((dist < thr).view(np.uint8), axis=0, dtype=np.int32)
+    c_mod = _native.cfront
+    if c_mod is not None and dist.flags.c_contiguous and offsets.flags.c_contiguous and type(thr) is float:
+        # One pass: the same float64 add, abs and compare per element, counted per column.
+        counts = np.empty(dist.shape[1], np.int32)
+        c_mod.count_inliers(dist, dist.shape[0], dist.shape[1], offsets, thr, counts)
+    else:
+        dist += offsets
+        np.abs(dist, out=dist)
+        # Count inliers as uint8 rows summed into int32 (numpy's bool sum converts every element to int64).
+        counts = np.add.reduce((dist < thr).view(np.uint8), axis=0, dtype=np.int32)
     best = int(np.argmax(counts))
     inl = np.abs(pts @ normals[best] + offsets[best]) < thr
     for _ in range(2):  # refine: LSQ on inliers, then re-select inliers
@@ -265,6 +285,33 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
     return h
 
 
+def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
+                  min_height: float, stride: int = 1, box: tuple[int, int, int, int] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(heights, above)`` on ``[y0:y1:stride, x0:x1:stride]`` of ``box`` (default: the image): the float32
+    :func:`height_map` (m) and the uint8 0/1 mask of allowed pixels higher than ``min_height`` (m)."""
+    x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
+    c_mod = _native.cfront
+    # numpy compares float32 heights with a Python number in float32 (NEP 50): the kernel does the same.
+    mh = np.float32(min_height) if type(min_height) in (int, float) and abs(min_height) < 3e38 else None
+    if (c_mod is not None and plane is not None and mh is not None and depth.dtype == np.float32
+            and depth.flags.c_contiguous and allowed.dtype == bool and allowed.shape == depth.shape
+            and allowed.flags.c_contiguous and x1 > x0 and y1 > y0):
+        xs, ys = cached_rays(camera)
+        n = plane.normal
+        # One pass for height_map's multiply-adds (the same float32 operations) and the comparison.
+        ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
+        ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
+        h = np.empty((len(ay), len(ax)), np.float32)
+        above = np.empty(h.shape, np.uint8)
+        c_mod.height_above(depth, allowed, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
+                           float(np.float32(plane.offset)), float(mh), h, above)
+        return h, above
+    h = height_map(depth, camera, plane, stride=stride, box=box)
+    with np.errstate(invalid="ignore"):
+        return h, ((h > min_height) & allowed[y0:y1:stride, x0:x1:stride]).view(np.uint8)
+
+
 def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
                   config: TargetConfig = TargetConfig(),
                   prefer_px: tuple[int, int] | None = None) -> TargetSelection | None:
@@ -278,9 +325,7 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed.
     """
     s = max(1, int(config.selection_stride))
-    hs, al = height_map(depth, camera, plane, stride=s), allowed[::s, ::s]
-    with np.errstate(invalid="ignore"):
-        above = ((hs > config.min_height) & al).view(np.uint8)
+    hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
     above = cv2.morphologyEx(above, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
@@ -345,8 +390,7 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
     up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
-    with np.errstate(invalid="ignore"):
-        up &= (height_map(depth, camera, plane, box=(x0, y0, x1, y1)) > config.min_height) & allowed[y0:y1, x0:x1]
+    up &= _height_above(depth, camera, plane, allowed, config.min_height, 1, (x0, y0, x1, y1))[1].view(bool)
     comp = np.zeros((H, W), dtype=bool)
     comp[y0:y1, x0:x1] = up
     return TargetSelection(seed_px=(u, v), height=best_h, component=comp, bbox=(x0, y0, x1, y1))

@@ -1,0 +1,200 @@
+"""The optional C kernels (graspalign._cfront) give the same bits as the numpy reference paths.
+
+Each test runs a public or internal entry point twice, with the kernels and with ``_native.cfront = None``
+(what ``GRASPALIGN_NO_C=1`` or a missing build gives), on awkward random inputs: NaN, +-inf, -0.0, values
+at the depth limit, ties, odd sizes, image borders, all-hole and hole-free images.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from graspalign import _linalg, _native, contour, pipeline, planes, target
+from graspalign.camera import Camera
+from graspalign.synthetic import DepthNoise, demo_scenes, render
+
+pytestmark = pytest.mark.skipif(_native.cfront is None, reason="graspalign._cfront is not built")
+
+
+def _both(monkeypatch: pytest.MonkeyPatch, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, Any]:
+    """``(C result, numpy result)`` of ``fn(*args, **kwargs)`` (each given fresh copies of array args)."""
+    c_mod = _native.cfront
+    copy = lambda: ([a.copy() if isinstance(a, np.ndarray) else a for a in args],  # noqa: E731
+                    {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kwargs.items()})
+    a, k = copy()
+    got = fn(*a, **k)
+    monkeypatch.setattr(_native, "cfront", None)
+    a, k = copy()
+    want = fn(*a, **k)
+    monkeypatch.setattr(_native, "cfront", c_mod)
+    return got, want
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    x = np.ascontiguousarray(x)
+    return x.view(np.uint8) if x.dtype == bool else x.view(f"u{x.dtype.itemsize}")
+
+
+def _awkward(rng: np.random.Generator, shape: tuple[int, int], hole_frac: float) -> np.ndarray:
+    d = rng.uniform(0.2, 3.0, shape)
+    specials = np.array([0.0, -0.0, -1.0, np.nan, np.inf, -np.inf, 100.0, np.nextafter(100.0, 0.0),
+                         np.float32(100.0) - 1e-6, 1e-30, 1e-45, 1e30, 99.99999999999])
+    pick = rng.random(shape) < hole_frac
+    d[pick] = rng.choice(specials, size=int(pick.sum()))
+    return d
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("kind", ["f4", "f8", ">f4", "f4-fortran", "u2"])
+def test_prepare_and_fill_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int, kind: str) -> None:
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(2, 70)), int(rng.integers(2, 70)))
+    d = _awkward(rng, shape, float(rng.choice([0.0, 0.01, 0.2, 0.6, 0.97])))
+    if kind == "u2":
+        d = np.nan_to_num(d * 1000, nan=0, posinf=0, neginf=0).clip(0, 60000).astype(np.uint16)
+    else:
+        with np.errstate(over="ignore"):
+            d = d.astype(kind.split("-")[0])
+        if kind.endswith("fortran"):
+            d = np.asfortranarray(d)
+    d.flat[int(rng.integers(0, d.size))] = 1  # at least one valid pixel
+    got, want = _both(monkeypatch, pipeline.prepare_depth, d)
+    np.testing.assert_array_equal(_bits(got), _bits(want))
+    for r in (1, 2, 3):
+        def prepared_filled(x: np.ndarray, r: int = r) -> np.ndarray:
+            z, filled = pipeline._prepare(pipeline._check_depth(x, None), r)
+            return z if filled else pipeline._fill_holes(z, r)
+        got, want = _both(monkeypatch, prepared_filled, d)
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+
+
+def test_prepare_rejects_all_invalid_with_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
+    d = np.array([[0.0, np.nan], [-1.0, np.inf]], np.float32)
+    for c_mod in (_native.cfront, None):
+        monkeypatch.setattr(_native, "cfront", c_mod)
+        with pytest.raises(pipeline.InputError, match="no valid pixel"):
+            pipeline.prepare_depth(d)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_centred_and_plane_lsq_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.choice([1, 2, 3, 7, 500, 4001]))
+    k = int(rng.choice([2, 3]))
+    p = rng.normal(size=(n, k)) * 10.0 ** rng.uniform(-3, 3) + rng.uniform(-5, 5)
+    if seed % 3 == 0 and n > 3:
+        p[rng.integers(0, n)] = [np.nan, np.inf, -0.0][: k] if k == 3 else [np.inf, -0.0]
+    with np.errstate(invalid="ignore"):
+        got, want = _both(monkeypatch, _linalg.centred, p)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(_bits(g), _bits(w))
+    if k == 3 and n >= 3 and np.isfinite(p).all():
+        got, want = _both(monkeypatch, _linalg.plane_lsq, p)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(_bits(g), _bits(w))
+
+
+def _scene_depth(seed: int) -> tuple[np.ndarray, Camera]:
+    rng = np.random.default_rng(seed)
+    cam = Camera.from_fov(int(rng.choice([320, 640, 333])), int(rng.choice([240, 480, 251])), 57.0)
+    names = list(demo_scenes(cam))
+    scene, pose = demo_scenes(cam)[names[seed % len(names)]]
+    d = render(scene, cam, pose, noise=DepthNoise(), rng=seed).depth.astype(np.float32)
+    return pipeline.prepare_depth(d), cam
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    z, cam = _scene_depth(seed)
+    rng = np.random.default_rng(seed)
+    allowed = rng.random(z.shape) < 0.97
+    for s in (1, 3, 8):
+        got, want = _both(monkeypatch, target._support_points, z, cam, allowed, s)
+        np.testing.assert_array_equal(_bits(got), _bits(want))
+    got, want = _both(monkeypatch, target.fit_support_plane, z, cam, allowed)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert (_bits(got.normal) == _bits(want.normal)).all() and got.offset == want.offset
+        assert got.inlier_fraction == want.inlier_fraction
+    plane = want or target.SupportPlane(np.array([0.0, 0.1, -1.0]) / np.sqrt(1.01), 0.6, 1.0)
+    h, w = z.shape
+    for stride, box in ((1, None), (2, None), (3, (1, 2, w - 3, h - 1)), (1, (w // 3, h // 4, w // 3 + 5, h - 7))):
+        for mh in (0.006, 0.0, -1.0, 7):
+            got, want = _both(monkeypatch, target._height_above, z, cam, plane, allowed, mh, stride, box)
+            np.testing.assert_array_equal(_bits(got[0]), _bits(want[0]))
+            np.testing.assert_array_equal(got[1], want[1])
+    got, want = _both(monkeypatch, target.select_target, z, cam, plane, allowed)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert got.seed_px == want.seed_px and got.height == want.height and got.bbox == want.bbox
+        np.testing.assert_array_equal(got.component, want.component)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_plane_window_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    z, cam = _scene_depth(seed)
+    rng = np.random.default_rng(100 + seed)
+    z = z.astype(np.float64)
+    z[rng.random(z.shape) < 0.05] = rng.choice([0.0, np.nan, np.inf, -0.0])
+    mask = rng.random(z.shape) < 0.9
+    for _ in range(4):
+        u, v = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
+        for cfg in (planes.PlaneConfig(), planes.PlaneConfig(depth_window_grid=None), planes.PlaneConfig(window_px=4)):
+            for m in (None, mask):
+                got, want = _both(monkeypatch, planes._window, z, cam, u, v, cfg, m)
+                assert (got is None) == (want is None)
+                if got is None:
+                    continue
+                for a, b in zip(got, want, strict=True):
+                    if isinstance(a, np.ndarray):
+                        assert a.dtype == b.dtype and a.shape == b.shape and a.flags.c_contiguous
+                        np.testing.assert_array_equal(_bits(a), _bits(b))
+                    else:
+                        assert a == b
+                got, want = _both(monkeypatch, planes.find_planes, z, cam, (u, v), cfg, mask=m)
+                assert repr(got) == repr(want)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_contour_bbox_and_corner_indices(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((int(rng.integers(20, 90)), int(rng.integers(20, 90))), np.uint8)
+    for _ in range(int(rng.integers(1, 4))):
+        c = (int(rng.integers(0, mask.shape[1])), int(rng.integers(0, mask.shape[0])))
+        axes = (int(rng.integers(2, 30)), int(rng.integers(2, 30)))
+        cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    if seed % 4 == 0:
+        mask[:, int(rng.integers(0, mask.shape[1]))] = 1  # thin parts: boundary points repeat
+    mask = mask.view(bool)
+    ys, xs = np.nonzero(mask)
+    want = contour.extract_contour(mask)
+    if xs.size:
+        box = (int(xs.min()) - int(rng.integers(0, 3)), int(ys.min()) - int(rng.integers(0, 3)),
+               int(xs.max()) + 1 + int(rng.integers(0, 3)), int(ys.max()) + 1 + int(rng.integers(0, 3)))
+        got = contour.extract_contour(mask, bbox=box)
+        assert repr(got) == repr(want)
+    if want is not None:
+        b = want.boundary
+        approx = b[rng.integers(0, len(b), 6)]
+        ref = np.argmin(np.abs(b[None, :, :] - approx[:, None, :]).sum(axis=2), axis=1)
+        np.testing.assert_array_equal(contour._first_indices(b, approx), ref)
+        off = approx + np.array([[1, 0]])  # not all on the boundary: the distance-table fallback
+        ref = np.argmin(np.abs(b[None, :, :] - off[:, None, :]).sum(axis=2), axis=1)
+        np.testing.assert_array_equal(contour._first_indices(b, off), ref)
+
+
+@pytest.mark.parametrize("name", ["box", "cylinder", "wide_box", "tilted_box", "clutter"])
+def test_end_to_end_identical_with_and_without_c(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    cam = Camera.from_fov(640, 480, 57.0)
+    scene, pose = demo_scenes(cam)[name]
+    d = render(scene, cam, pose, noise=DepthNoise(), rng=3).depth
+    got, want = _both(monkeypatch, pipeline.realign_detection, d, cam)
+    assert repr(got.realignment) == repr(want.realignment) and repr(got.target) == repr(want.target)
+    got, want = _both(monkeypatch, pipeline.detect, d, cam)
+    assert repr(got.grasps) == repr(want.grasps) and repr(got.rejections) == repr(want.rejections)
+    assert repr(got.realignment) == repr(want.realignment)
