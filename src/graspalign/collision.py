@@ -393,10 +393,10 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
 
 def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel: ModuleType) -> _Levels:
     """:func:`_levels_numpy` in the compiled kernel: the same operations in the same order, bit-identical
-    (tests/test_fast_paths.py), per candidate, sampling only what the checks read."""
+    (tests/test_ccollision.py), per candidate, sampling only what the checks read."""
     f32, f64 = np.float32, np.float64
     cam, n = geo.camera, geo.n
-    z = geo.depth if geo.depth.dtype == f32 and geo.depth.flags.c_contiguous else np.ascontiguousarray(geo.depth, f32)
+    z = np.ascontiguousarray(geo.depth)  # float32 (the caller's check)
     xs, ys = cached_rays(cam)
     tx = (n[0] * xs).astype(f32)
     ty = (n[1] * ys + n[2]).astype(f32)
@@ -462,8 +462,11 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
     ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
     geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
-    kernel = _native.ccollision  # the compiled kernel when built (same bits), else numpy
-    lv = _levels_c(geo, gripper, config, kernel) if kernel is not None else _levels_numpy(geo, gripper, config)
+    kernel = _native.ccollision  # the compiled kernel when built (same bits: it works on float32 depth), else numpy
+    if kernel is not None and depth.dtype == np.float32:
+        lv = _levels_c(geo, gripper, config, kernel)
+    else:
+        lv = _levels_numpy(geo, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:
