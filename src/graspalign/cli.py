@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Literal, NoReturn, TextIO
 
 import numpy as np
 
-from . import __version__
+from . import __version__, _native
 from .camera import Camera, load_camera
 from .errors import InputError
 from .gripper import PRESETS, Gripper, load_gripper
@@ -110,8 +110,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="graspalign", formatter_class=fmt, epilog=_EPILOG,
                 description="Model-free parallel-jaw grasp detection from depth images, with RANSAC "
                             "plane-based camera realignment (Vogt et al., CIRP ICME 2022).")
-    from . import _native  # the optional compiled kernels: say which run
-
     built = [k.lstrip("_") for k, on in _native.status().items() if on]
     kernels = "compiled kernels: " + (", ".join(built) if built else "none, numpy paths")
     p.add_argument("--version", action="version", version=f"graspalign {__version__} ({kernels})")

@@ -347,6 +347,7 @@ class _Layout:
 
 @functools.lru_cache(maxsize=32)
 def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
+    """The :class:`_Layout` of a gripper and configuration (both frozen, so the cache key is their values)."""
     palm_c, palm_j = gripper.palm_size
     half = max(gripper.max_opening / 2.0 + gripper.finger_thickness + 0.006, palm_c / 2.0 + config.palm_margin)
     s = np.arange(-half, half + 1e-9, config.step)
@@ -387,8 +388,6 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
     palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
     return _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, geo.live, gripper, config)
-
-
 
 
 def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel: ModuleType) -> _Levels:
