@@ -21,7 +21,7 @@ import pytest
 from graspalign import _native, collision
 from graspalign import synthetic as S
 from graspalign.camera import Camera
-from graspalign.collision import CollisionConfig, _Geometry, _levels_c, _levels_numpy, _lift
+from graspalign.collision import CollisionConfig, _Geometry, _levels_c, _levels_numpy
 from graspalign.gripper import Gripper
 from graspalign.pipeline import DetectConfig, detect
 
@@ -75,17 +75,12 @@ def _batch(rng: np.random.Generator, cam: Camera, z: np.ndarray, gripper: Grippe
     cen = np.stack([rng.uniform(-40, cam.width + 40, c), rng.uniform(-40, cam.height + 40, c)], axis=1)
     ang = rng.uniform(0, np.pi, c)
     dpx = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    g0 = _lift(cam, cen, n, p0)
-    cl = _lift(cam, cen + 5.0 * dpx, n, p0) - g0
-    cl /= np.linalg.norm(cl, axis=1, keepdims=True)
-    a = -n
-    jaw = np.cross(a, cl)
+    g0, cl, jaw = collision._frame(cam, cen, dpx, n, p0)
     lay = collision._layout(gripper, config)
     d_max = np.minimum(gripper.finger_depth, rng.uniform(-0.01, 0.08, c))
-    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
-    live = np.isfinite(d_max) & (d_max >= gripper.min_depth)
+    depths, live = collision._depths(d_max, gripper, lay)
     live |= rng.random(c) < 0.3  # also decide candidates at every depth whatever their room
-    return _Geometry(z, cam, g0, cl, jaw, a, n, p0, lay, depths, live)
+    return _Geometry(z, cam, g0, cl, jaw, -n, n, p0, lay, depths, live)
 
 
 def _assert_same(a: collision._Levels, b: collision._Levels) -> None:

@@ -362,6 +362,24 @@ def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
     return lay
 
 
+def _frame(camera: Camera, cen_px: np.ndarray, dir_px: np.ndarray, n: np.ndarray, p0: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Beam centres ``g0``, closing axes ``cl`` and jaw axes ``(C, 3)`` of T-beam placements at pixels
+    ``cen_px (C, 2)`` closing along ``dir_px (C, 2)``, on the top plane through ``p0`` with unit normal ``n``
+    (towards the camera). The columns (closing, jaw, approach = -n) are right-handed."""
+    g0 = _lift(camera, cen_px, n, p0)  # (C, 3) on the top plane
+    cl = _lift(camera, cen_px + 5.0 * dir_px, n, p0) - g0
+    cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
+    return g0, cl, cross3(-n, cl)  # closing x jaw = approach
+
+
+def _depths(d_max: np.ndarray, gripper: Gripper, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Grasp depths ``(C, L)`` tried (m, deepest first, down to ``d_max (C,)``) and whether a candidate has
+    room for a grasp at all (``d_max >= gripper.min_depth``)."""
+    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    return depths, np.isfinite(d_max) & (d_max >= gripper.min_depth)
+
+
 def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
     """Sample the footprints and run the grasp-depth checks with numpy: the reference path."""
     depth, camera, g0, cl, jaw, a, n, top_point, s = (geo.depth, geo.camera, geo.g0, geo.cl, geo.jaw, geo.a,
@@ -443,11 +461,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
         return [], [Rejection(c.center, _ang(c), "too_tilted") for c in cands]
     cen_px = np.array([c.center for c in cands], dtype=np.float64)
     dir_px = np.array([c.direction for c in cands], dtype=np.float64)
-    g0 = _lift(camera, cen_px, n, top_point)  # (C, 3) on the top plane
-    g1 = _lift(camera, cen_px + 5.0 * dir_px, n, top_point)
-    cl = g1 - g0
-    cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
-    jaw = cross3(a, cl)  # columns (closing, jaw, approach) right-handed: closing x jaw = approach
+    g0, cl, jaw = _frame(camera, cen_px, dir_px, n, top_point)
     lay = _layout(gripper, config)
     if support_height_of is not None:
         h_top = support_height_of(g0)  # (C,)
@@ -458,8 +472,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # depths. Descent levels: the top, then every grasp depth tried (each level's fingertip projection is
     # sampled at its own depth, so space occluded only deeper down does not block a shallower pinch); the
     # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
-    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
-    ok_d = np.isfinite(d_max) & (d_max >= gripper.min_depth)
+    depths, ok_d = _depths(d_max, gripper, lay)
     geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
     kernel = _native.ccollision  # the compiled kernel when built (same bits: it works on float32 depth), else numpy
     if kernel is not None and depth.dtype == np.float32:
