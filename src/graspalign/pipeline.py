@@ -178,6 +178,12 @@ class _Front:
     timing: dict[str, float]
     t0: float
 
+    def no_target(self, camera: Camera) -> Detection:
+        """The result when no object stands above the support: no target, only the support's normal."""
+        self.timing["total"] = (time.perf_counter() - self.t0) * 1e3
+        return Detection(camera.width, camera.height, None, (), None,
+                         support_normal=None if self.plane is None else self.plane.normal, timing_ms=self.timing)
+
 
 def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None, mask: np.ndarray | None,
            cfg: DetectConfig, downsample: float, seed_px: tuple[int, int] | None, surface: bool = True) -> _Front:
@@ -246,8 +252,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     t0 = fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
-        timing["total"] = (time.perf_counter() - t0) * 1e3
-        return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
+        return fr.no_target(camera)
     u, v = sel.seed_px
     seed_point = cam.backproject_pixels(u, v, z[v, u])
     grasps: list[Grasp] = []
@@ -364,8 +369,7 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
     z, plane, sel, surf, timing, t0 = fr.z, fr.plane, fr.sel, fr.surf, fr.timing, fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
-        timing["total"] = (time.perf_counter() - t0) * 1e3
-        return Detection(camera.width, camera.height, None, (), None, support_normal=support_n, timing_ms=timing)
+        return fr.no_target(camera)
     u, v = sel.seed_px
     point = camera.backproject_pixels(u, v, z[v, u])
     height = float(plane.height(point)) if plane is not None else float("nan")
