@@ -198,3 +198,106 @@ def test_end_to_end_identical_with_and_without_c(monkeypatch: pytest.MonkeyPatch
     got, want = _both(monkeypatch, pipeline.detect, d, cam)
     assert repr(got.grasps) == repr(want.grasps) and repr(got.rejections) == repr(want.rejections)
     assert repr(got.realignment) == repr(want.realignment)
+
+
+def _finite_bits_and_nans(got: np.ndarray, want: np.ndarray) -> None:
+    """Equal NaN positions and equal bits elsewhere (a NaN's sign bit carries no meaning here)."""
+    assert got.shape == want.shape and got.dtype == want.dtype
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    ok = ~np.isnan(want)
+    np.testing.assert_array_equal(_bits(got[ok]), _bits(want[ok]))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_triangle_planes_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    z, cam = _scene_depth(seed)
+    rng = np.random.default_rng(200 + seed)
+    z = z.astype(np.float64)
+    z[rng.random(z.shape) < 0.05] = rng.choice([0.0, np.nan, np.inf])
+    mask = rng.random(z.shape) < 0.9
+    cfg = planes.PlaneConfig()
+    checked = 0
+    for _ in range(6):
+        u, v = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
+        win = planes._window(z, cam, u, v, cfg, mask if seed % 2 else None)
+        if win is None:
+            continue
+        m = int(rng.integers(1, 90))
+        n_fan = int(rng.integers(0, m + 1))
+        # Offsets up to twice the window: vertices outside the slice, on invalid pixels, repeated (collinear).
+        off_i = rng.integers(-70, 71, (3, m))
+        off_j = rng.integers(-70, 71, (3, m))
+        off_i[:, :2] = [[0, 0], [0, 3], [0, 6]]  # collinear: no plane
+        off_j[:, :2] = [[0, 0], [3, 0], [6, 0]]
+        k = rng.integers(0, win.n_points, m - n_fan)
+        got, want = _both(monkeypatch, planes._centred_triangle_planes, win, off_i, off_j, k)
+        _finite_bits_and_nans(got, want)
+        checked += int(np.count_nonzero(~np.isnan(want[3])))
+        # The call sites: the paper's fan and every RANSAC hypothesis.
+        got, want = _both(monkeypatch, planes._seed_planes, win, cfg)
+        _finite_bits_and_nans(got, want)
+        got, want = _both(monkeypatch, planes._hypotheses, win, cfg)
+        _finite_bits_and_nans(got, want)
+    assert checked > 0  # some triangles were planes
+
+
+def _moments(q: np.ndarray) -> np.ndarray:
+    """The (10,) window moment sums of the window points ``q`` (N, 3), as ``_Window.moments @ sel``."""
+    x, y, z = q.T
+    rows = np.stack([x, y, z, np.ones_like(x), x * x, x * y, x * z, y * y, y * z, z * z])
+    return rows @ np.ones(q.shape[0])
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_plane_fit_matches_python(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    rng = np.random.default_rng(300 + seed)
+    win = planes._window(*_scene_depth(seed), 100, 100, planes.PlaneConfig(), None)
+    if win is None:  # a window without depth at (100, 100): any anchor will do for the arithmetic
+        win = planes._window(np.full((240, 320), 0.7), Camera.from_fov(320, 240, 57.0), 100, 100,
+                             planes.PlaneConfig(), None)
+    c_mod = _native.cfront
+    kinds = {"planar": 0, "elongated": 0, "fallback": 0}
+    for trial in range(60):
+        n = int(rng.integers(3, 400))
+        kind = ("planar", "elongated", "isotropic", "line", "point", "special")[trial % 6]
+        if kind == "planar":  # a noisy tilted patch: the smallest eigenvalue is well separated
+            q = rng.uniform(-0.03, 0.03, (n, 3)) * [1.0, 1.0, 0.0] + rng.normal(0, 1e-4, (n, 3))
+            q[:, 2] += q[:, 0] * rng.uniform(-1, 1) + q[:, 1] * rng.uniform(-1, 1)
+        elif kind == "elongated":  # a thin strip: the two small eigenvalues are close, the Jacobi branch
+            t = rng.uniform(-0.05, 0.05, n)
+            q = np.outer(t, rng.normal(size=3)) + rng.normal(0, 1e-4, (n, 3))
+        elif kind == "isotropic":  # a multiple of the identity after centring: LAPACK
+            q = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float) * 0.01
+        elif kind == "line":  # rank one: LAPACK
+            q = np.outer(np.arange(5.0) - 2.0, [0.01, 0.02, -0.005])
+        elif kind == "point":  # all points equal: zero scatter
+            q = np.full((4, 3), 0.02)
+        else:  # NaN and inf moments: whatever Python does, C does
+            q = rng.normal(0, 0.01, (n, 3))
+            q[0, int(rng.integers(0, 3))] = rng.choice([np.nan, np.inf, -np.inf])
+        s = _moments(q)
+
+        def fit_or_error(s: np.ndarray = s) -> planes._Fit | str:
+            try:
+                return planes._fit(s, win)
+            except (np.linalg.LinAlgError, ValueError, ZeroDivisionError) as exc:
+                return type(exc).__name__
+
+        with np.errstate(invalid="ignore", over="ignore"):
+            r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
+            got, want = _both(monkeypatch, fit_or_error)
+        if isinstance(want, str):  # NaN moments: LAPACK fails on both paths alike
+            assert kind == "special" and got == want and r is None
+            kinds["fallback"] += 1
+            continue
+        assert not isinstance(got, str)
+        if kind in ("planar", "elongated"):
+            assert r is not None
+            kinds[kind] += 1
+        if r is None:
+            kinds["fallback"] += 1
+        _finite_bits_and_nans(got.h, want.h)
+        _finite_bits_and_nans(got.centroid, want.centroid)
+        assert _bits(np.array([got.rms])) == _bits(np.array([want.rms])) or (np.isnan(got.rms) and np.isnan(want.rms))
+        assert got.inliers == want.inliers and type(got.inliers) is int
+    assert kinds["planar"] and kinds["elongated"] and kinds["fallback"]

@@ -459,6 +459,244 @@ done:
     return ret;
 }
 
+/* triangle_planes(z, valid, h, w, xs, ys, ax, ay, az, inv, off_i, off_j, m, n_fan, a_pos, k, rows, cols,
+ * hyp): planes._triangle_planes of the m triangles whose vertex r has slice row off_i[r, t] + rows[c]
+ * and column off_j[r, t] + cols[c] (int64 (3, m) and (N,)), c = a_pos for t < n_fan, else k[t - n_fan]
+ * (int64): the (4, m) float64 hyp columns [unit normal, offset] in window units, all NaN for a
+ * degenerate triangle. z float64 and valid uint8 are the (h, w) slice, xs (w,) and ys (h,) its rays. */
+static PyObject *triangle_planes(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, vb, xb, yb, oib, ojb, kb, rb, cb, hb;
+    Py_ssize_t h, w, m, n_fan, a_pos;
+    double ax, ay, az, inv;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*ddddy*y*nnny*y*y*w*", &zb, &vb, &h, &w, &xb, &yb, &ax, &ay, &az, &inv,
+                          &oib, &ojb, &m, &n_fan, &a_pos, &kb, &rb, &cb, &hb))
+        return NULL;
+    PyObject *ret = NULL;
+    Py_ssize_t n = rb.len / 8;
+    if (h < 1 || w < 1 || m < 0 || n_fan < 0 || n_fan > m || check_len(&zb, h * w * 8, "z") < 0
+        || check_len(&vb, h * w, "valid") < 0 || check_len(&xb, w * 8, "xs") < 0 || check_len(&yb, h * 8, "ys") < 0
+        || check_len(&oib, 3 * m * 8, "off_i") < 0 || check_len(&ojb, 3 * m * 8, "off_j") < 0
+        || check_len(&kb, (m - n_fan) * 8, "k") < 0 || check_len(&cb, n * 8, "cols") < 0
+        || check_len(&hb, 4 * m * 8, "hyp") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "triangle_planes: bad size");
+        goto done;
+    }
+    {
+        const double *z = (const double *)zb.buf, *xs = (const double *)xb.buf, *ys = (const double *)yb.buf;
+        const unsigned char *valid = (const unsigned char *)vb.buf;
+        const int64_t *oi = (const int64_t *)oib.buf, *oj = (const int64_t *)ojb.buf, *kk = (const int64_t *)kb.buf;
+        const int64_t *rows = (const int64_t *)rb.buf, *cols = (const int64_t *)cb.buf;
+        double *hyp = (double *)hb.buf;
+        for (Py_ssize_t t = 0; t < m; t++) {
+            int64_t c = t < n_fan ? (int64_t)a_pos : kk[t - n_fan];
+            if (c < 0 || c >= n) {
+                PyErr_SetString(PyExc_IndexError, "triangle_planes: centre index out of range");
+                goto done;
+            }
+            double v[3][3];  /* v[vertex][axis]: the vertices as window points */
+            for (int r = 0; r < 3; r++) {
+                int64_t ti = oi[r * m + t] + rows[c], tj = oj[r * m + t] + cols[c];
+                int inside = (uint64_t)ti < (uint64_t)h && (uint64_t)tj < (uint64_t)w;
+                double zt = NAN;
+                if (inside && valid[ti * w + tj])
+                    zt = z[ti * w + tj];
+                /* xs.take(tj, mode="clip"): the ray of a clipped index (its product with NaN is NaN). */
+                int64_t cj = tj < 0 ? 0 : (tj >= w ? w - 1 : tj), ci = ti < 0 ? 0 : (ti >= h ? h - 1 : ti);
+                double px = zt * xs[cj], py = zt * ys[ci], pz = zt - az;
+                px = px - ax;
+                py = py - ay;
+                v[r][0] = px * inv;
+                v[r][1] = py * inv;
+                v[r][2] = pz * inv;
+            }
+            double e1[3], e2[3], nv[3];
+            for (int a = 0; a < 3; a++) {
+                e1[a] = v[1][a] - v[0][a];
+                e2[a] = v[2][a] - v[0][a];
+            }
+            nv[0] = e1[1] * e2[2] - e1[2] * e2[1];
+            nv[1] = e1[2] * e2[0] - e1[0] * e2[2];
+            nv[2] = e1[0] * e2[1] - e1[1] * e2[0];
+            double nn = nv[0] * nv[0] + nv[1] * nv[1];
+            nn = nn + nv[2] * nv[2];
+            double s1 = e1[0] * e1[0] + e1[1] * e1[1];
+            s1 = s1 + e1[2] * e1[2];
+            double s2 = e2[0] * e2[0] + e2[1] * e2[1];
+            s2 = s2 + e2[2] * e2[2];
+            double lim = 1e-24 * s1;
+            lim = lim * s2;
+            double d = sqrt(nn > lim ? nn : NAN);
+            for (int a = 0; a < 3; a++)
+                hyp[a * m + t] = nv[a] / d;
+            /* np.add.reduce starts from its identity +0.0: a sum of -0.0 terms is +0.0 */
+            double off = 0.0 + hyp[t] * v[0][0];
+            off = off + hyp[m + t] * v[0][1];
+            off = off + hyp[2 * m + t] * v[0][2];
+            hyp[3 * m + t] = -off;
+        }
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&oib);
+    PyBuffer_Release(&ojb);
+    PyBuffer_Release(&kb);
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&hb);
+    return ret;
+}
+
+/* Unit vector orthogonal to the rows of the symmetric [[c00, a01, a02], [a01, c11, a12], [a02, a12, c22]]:
+ * planes._rows_null_vector (their longest cross product); 0 if all vanish. */
+static int rows_null_vector(double c00, double a01, double a02, double c11, double a12, double c22, double out[3])
+{
+    double cand[3][3] = {
+        {a01 * a12 - a02 * c11, a02 * a01 - c00 * a12, c00 * c11 - a01 * a01},
+        {a01 * c22 - a02 * a12, a02 * a02 - c00 * c22, c00 * a12 - a01 * a02},
+        {c11 * c22 - a12 * a12, a12 * a02 - a01 * c22, a01 * a12 - c11 * a02},
+    };
+    double bx = 0.0, by = 0.0, bz = 0.0, bn = 0.0;
+    for (int i = 0; i < 3; i++) {
+        double x = cand[i][0], y = cand[i][1], zz = cand[i][2];
+        double nn = x * x + y * y;
+        nn = nn + zz * zz;
+        if (nn > bn) {
+            bx = x;
+            by = y;
+            bz = zz;
+            bn = nn;
+        }
+    }
+    if (!(bn > 0.0 && isfinite(bn)))
+        return 0;
+    double norm = sqrt(bn);
+    out[0] = bx / norm;
+    out[1] = by / norm;
+    out[2] = bz / norm;
+    return 1;
+}
+
+/* planes._smallest_eigvec without its LAPACK fallback: 1 and the unit eigenvector in out, or 0 when the
+ * fallback is needed. The same double operations in the same order as the Python (Python's math
+ * functions are the C library's). */
+static const double PI = 3.141592653589793;  /* math.pi (M_PI is not C99) */
+
+static int smallest_eigvec(double a00, double a01, double a02, double a11, double a12, double a22, double out[3])
+{
+    double q = a00 + a11;
+    q = (q + a22) / 3.0;
+    double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
+    double p2 = b00 * b00 + b11 * b11;
+    p2 = p2 + b22 * b22;
+    double off2 = a01 * a01 + a02 * a02;
+    off2 = off2 + a12 * a12;
+    p2 = (p2 + 2.0 * off2) / 6.0;
+    if (!(p2 > 0.0 && isfinite(p2)))
+        return 0;
+    double pp = sqrt(p2);
+    double det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02);
+    det = det + a02 * (a01 * a12 - b11 * a02);
+    double den = 2.0 * p2 * pp;
+    if (den == 0.0)  /* underflow: Python raises ZeroDivisionError, so let it */
+        return 0;
+    double r = det / den;
+    r = r < 1.0 ? r : 1.0;  /* Python's min(1.0, r) and max(-1.0, .): NaN becomes 1.0 */
+    r = r > -1.0 ? r : -1.0;
+    double phi = acos(r) / 3.0;
+    double hi = q + 2.0 * pp * cos(phi);
+    double lo = q + 2.0 * pp * cos(phi + 2.0 * PI / 3.0);
+    double mid = 3.0 * q - hi;
+    mid = mid - lo;
+    if (mid - lo >= hi - mid)
+        return rows_null_vector(a00 - lo, a01, a02, a11 - lo, a12, a22 - lo, out);
+    double wv[3];
+    if (!rows_null_vector(a00 - hi, a01, a02, a11 - hi, a12, a22 - hi, wv))
+        return 0;
+    double wx = wv[0], wy = wv[1], wz = wv[2], ux, uy, uz;
+    if (fabs(wx) > fabs(wy)) {
+        double inv = 1.0 / sqrt(wx * wx + wz * wz);
+        ux = -wz * inv;
+        uy = 0.0;
+        uz = wx * inv;
+    } else {
+        double inv = 1.0 / sqrt(wy * wy + wz * wz);
+        ux = 0.0;
+        uy = wz * inv;
+        uz = -wy * inv;
+    }
+    double tx = wy * uz - wz * uy, ty = wz * ux - wx * uz, tz = wx * uy - wy * ux;
+    double aux = a00 * ux + a01 * uy, auy = a01 * ux + a11 * uy, auz = a02 * ux + a12 * uy;
+    aux = aux + a02 * uz;
+    auy = auy + a12 * uz;
+    auz = auz + a22 * uz;
+    double atx = a00 * tx + a01 * ty, aty = a01 * tx + a11 * ty, atz = a02 * tx + a12 * ty;
+    atx = atx + a02 * tz;
+    aty = aty + a12 * tz;
+    atz = atz + a22 * tz;
+    double buu = ux * aux + uy * auy, but = tx * aux + ty * auy, btt = tx * atx + ty * aty;
+    buu = buu + uz * auz;
+    but = but + tz * auz;
+    btt = btt + tz * atz;
+    double theta = 0.5 * atan2(2.0 * but, buu - btt);
+    double c = -sin(theta), s = cos(theta);
+    out[0] = c * ux + s * tx;
+    out[1] = c * uy + s * ty;
+    out[2] = c * uz + s * tz;
+    return 1;
+}
+
+/* fit(s, ax, ay, az, unit) -> (nx, ny, nz, offset, px, py, pz, rms, count) | None: planes._fit of the
+ * moment sums s (10 float64) of a window's point subset, anchor (ax, ay, az) and unit; None when its
+ * eigenvector needs LAPACK (then the Python code runs). */
+static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer sb;
+    double ax, ay, az, unit;
+    if (!PyArg_ParseTuple(args, "y*dddd", &sb, &ax, &ay, &az, &unit))
+        return NULL;
+    if (check_len(&sb, 10 * 8, "s") < 0) {
+        PyBuffer_Release(&sb);
+        return NULL;
+    }
+    double s[10];
+    memcpy(s, sb.buf, sizeof s);
+    PyBuffer_Release(&sb);
+    double k = s[3];
+    if (k == 0.0)  /* Python raises ZeroDivisionError: let it */
+        Py_RETURN_NONE;
+    double cx = s[0] / k, cy = s[1] / k, cz = s[2] / k;
+    double a00 = s[4] / k - cx * cx, a01 = s[5] / k - cx * cy, a02 = s[6] / k - cx * cz;
+    double a11 = s[7] / k - cy * cy, a12 = s[8] / k - cy * cz, a22 = s[9] / k - cz * cz;
+    double nv[3];
+    if (!smallest_eigvec(a00, a01, a02, a11, a12, a22, nv))
+        Py_RETURN_NONE;
+    double nx = nv[0], ny = nv[1], nz = nv[2];
+    double px = cx * unit + ax, py = cy * unit + ay, pz = cz * unit + az;
+    double side = nx * px + ny * py;
+    if (side + nz * pz > 0.0) {  /* face the camera centre */
+        nx = -nx;
+        ny = -ny;
+        nz = -nz;
+    }
+    double r0 = a00 * nx + a01 * ny, r1 = a01 * nx + a11 * ny, r2 = a02 * nx + a12 * ny;
+    r0 = r0 + a02 * nz;
+    r1 = r1 + a12 * nz;
+    r2 = r2 + a22 * nz;
+    double var = nx * r0 + ny * r1;
+    var = var + nz * r2;
+    double off = nx * cx + ny * cy;
+    off = -(off + nz * cz);
+    double rms = sqrt(0.0 > var ? 0.0 : var) * unit;  /* Python's max(var, 0.0) */
+    return Py_BuildValue("(ddddddddN)", nx, ny, nz, off, px, py, pz, rms, PyLong_FromDouble(rint(k)));
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -467,6 +705,8 @@ static PyMethodDef methods[] = {
     {"height_above", height_above, METH_VARARGS, "height_above(...): heights and above-support mask."},
     {"window_usable", window_usable, METH_VARARGS, "window_usable(...) -> count: planes._window's usable mask."},
     {"window_moments", window_moments, METH_VARARGS, "window_moments(...) -> a_pos: planes._window's moments."},
+    {"triangle_planes", triangle_planes, METH_VARARGS, "triangle_planes(...): planes._triangle_planes."},
+    {"fit", fit, METH_VARARGS, "fit(s, ax, ay, az, unit) -> fit tuple | None: planes._fit."},
     {NULL, NULL, 0, NULL},
 };
 

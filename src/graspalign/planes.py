@@ -177,7 +177,8 @@ class PlaneSet:
 
     Attributes:
         planes: accepted planes, best first (most inliers, then lowest RMS).
-        pixels: per accepted plane, its inlier pixels ``(K, 2)`` int ``(u, v)``.
+        pixels: per accepted plane, its inlier pixels ``(K, 2)`` int ``(u, v)``; empty when the search was
+            asked for planes only (``pixels=False``).
         rejected: ``(plane, reason)`` with reason ``"faces_away"`` or ``"too_tilted"``.
         anchor_px: ``(u, v)`` of ``A``: the seed, or on invalid depth a valid pixel near it (see
             ``PlaneConfig.recentre_px``); ``None`` if the window has no valid depth.
@@ -474,7 +475,7 @@ def _seed_planes(win: _Window, cfg: PlaneConfig) -> np.ndarray:
     """The paper's fan of ``n_triangles`` triangle planes around A (Fig. 4): ``(4, K)`` columns
     ``[unit normal towards the camera, offset]`` (see :func:`_triangle_planes`), degenerate ones dropped."""
     off_i, off_j = _fan(cfg.n_triangles, cfg.triangle_px * win.scale)
-    hyp = _triangle_planes(win, off_i + win.a_idx[0], off_j + win.a_idx[1])
+    hyp = _centred_triangle_planes(win, off_i, off_j, _NO_DRAWS)
     hyp = hyp[:, ~np.isnan(hyp[3])]
     # Orient towards the camera centre: flip where normal @ A > 0 (the triangles' centre vertex is A).
     hyp[:, hyp[:3].T @ win.anchor > 0] *= -1.0
@@ -598,7 +599,26 @@ def _hypotheses(win: _Window, cfg: PlaneConfig) -> np.ndarray:
     else:  # numpy draws 64-bit integers: not for a window of a few thousand points
         k, u = _draws(cfg.seed, n, t, 4 * t)
         off_i, off_j = _offsets_from(u, n_fan, cfg.triangle_px, win.scale)
-    centre = np.empty(n_fan + t, dtype=np.int64)
+    return _centred_triangle_planes(win, off_i, off_j, k)
+
+
+_NO_DRAWS = np.empty(0, dtype=np.int64)
+_NO_DRAWS.flags.writeable = False
+
+
+def _centred_triangle_planes(win: _Window, off_i: np.ndarray, off_j: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """:func:`_triangle_planes` of the triangles with vertex offsets ``(3, M)`` from their centres: window
+    point ``a_pos`` (A) for the first ``M - len(k)``, then the window points ``k`` (int64)."""
+    m, n_fan = off_i.shape[1], off_i.shape[1] - k.shape[0]
+    c_mod = _native.cfront
+    if c_mod is not None:  # the same float64 operations per triangle, without ~40 small numpy calls
+        hyp = np.empty((4, m))
+        ax, ay, az = win.anchor.tolist()
+        h, w = win.z.shape
+        c_mod.triangle_planes(win.z, win.valid, h, w, win.xs, win.ys, ax, ay, az, 1.0 / win.unit, off_i, off_j, m,
+                              n_fan, win.a_pos, k, win.rows, win.cols, hyp)
+        return hyp
+    centre = np.empty(m, dtype=np.int64)
     centre[:n_fan] = win.a_pos
     centre[n_fan:] = k
     return _triangle_planes(win, off_i + win.rows.take(centre), off_j + win.cols.take(centre))
@@ -703,6 +723,12 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     The scatter about the centroid is ``E[q q^T] - c c^T``; with ``q`` relative to A (a few cm) that
     cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
     """
+    c_mod = _native.cfront
+    if c_mod is not None:  # the same double operations (~3x faster than these Python floats)
+        r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
+        if r is not None:  # else the eigenvector needs LAPACK: the Python code below
+            nx, ny, nz, off, px, py, pz, rms, count = r
+            return _Fit(np.array([nx, ny, nz, off]), np.array([px, py, pz]), rms, count)
     x, y, z, k, xx, xy, xz, yy, yz, zz = s.tolist()
     cx, cy, cz = x / k, y / k, z / k
     a00, a01, a02 = xx / k - cx * cx, xy / k - cx * cy, xz / k - cx * cz
@@ -736,10 +762,10 @@ def _tilt_deg(normal: np.ndarray) -> float:
 
 
 def _finish(
-    found: list[tuple[Plane, np.ndarray]], win: _Window, cfg: PlaneConfig, threshold: float
+    found: list[tuple[Plane, np.ndarray]], win: _Window, cfg: PlaneConfig, threshold: float, pixels: bool = True
 ) -> PlaneSet:
-    """Reject by orientation, rank by (inliers desc, rms asc) and package with pixels; each plane comes
-    with its ``(N,)`` bool inlier mask over the window points."""
+    """Reject by orientation, rank by (inliers desc, rms asc) and package with pixels (unless ``pixels`` is
+    off: none); each plane comes with its ``(N,)`` bool inlier mask over the window points."""
     accepted: list[tuple[Plane, np.ndarray]] = []
     rejected: list[tuple[Plane, str]] = []
     for plane, sel in found:
@@ -754,7 +780,7 @@ def _finish(
     u0, v0 = win.origin
     return PlaneSet(
         tuple(p for p, _ in accepted),
-        tuple(win.pixels(sel) for _, sel in accepted),
+        tuple(win.pixels(sel) for _, sel in accepted) if pixels else (),
         tuple(rejected),
         (aj + u0, ai + v0),
         win.anchor,
@@ -925,6 +951,7 @@ def paper_planes(
     config: PlaneConfig = PlaneConfig(),
     *,
     mask: np.ndarray | None = None,
+    pixels: bool = True,
 ) -> PlaneSet:
     """The paper's planes: eight triangle planes around ``A`` and their eq. (3) consensus clusters.
 
@@ -934,6 +961,7 @@ def paper_planes(
         seed_px: ``(u, v)`` of ``A`` (the z_min point); on invalid depth see ``PlaneConfig.recentre_px``.
         config: parameters; ``distance_grid``, ``window_px``, ``depth_window_grid`` as in eq. (3).
         mask: optional ``(H, W)`` bool, pixels allowed to support planes.
+        pixels: also gather each plane's inlier pixels (``PlaneSet.pixels``); off leaves them empty.
 
     Returns:
         A :class:`PlaneSet`. Each plane has the triangle's normal (towards the camera), its cluster's
@@ -948,7 +976,7 @@ def paper_planes(
     thr = config.distance_grid * win.grid
     hyp = _seed_planes(win, config)
     if hyp.shape[1] == 0 or win.n_points == 0:
-        return _finish([], win, config, thr)
+        return _finish([], win, config, thr, pixels)
     q = win.moments[:4]
     dist = np.abs(hyp.T @ q)  # (M, N), window units
     member = dist < thr / win.unit
@@ -965,7 +993,7 @@ def paper_planes(
         rms = float(np.sqrt(np.mean(dist[k, idx] ** 2))) * win.unit
         centroid = q[:3, idx].mean(axis=1) * win.unit + win.anchor
         found.append((Plane(normal, centroid, int(idx.size), rms), member[k]))
-    return _finish(found, win, config, thr)
+    return _finish(found, win, config, thr, pixels)
 
 
 def ransac_planes(
@@ -975,6 +1003,7 @@ def ransac_planes(
     config: PlaneConfig = PlaneConfig(),
     *,
     mask: np.ndarray | None = None,
+    pixels: bool = True,
 ) -> PlaneSet:
     """Planes around ``A`` by RANSAC seeded with the paper's triangles, refined by least squares.
 
@@ -985,6 +1014,7 @@ def ransac_planes(
         config: parameters (see :class:`PlaneConfig`); ``config.seed`` fixes the random hypotheses.
         mask: optional ``(H, W)`` bool, pixels allowed to support planes (e.g. the target object's
             above-support region, which keeps the floor and neighbours out, paper Fig. 5).
+        pixels: also gather each plane's inlier pixels (``PlaneSet.pixels``); off leaves them empty.
 
     Returns:
         A :class:`PlaneSet` of at most ``max_planes`` planes with disjoint inlier sets: normal towards
@@ -998,14 +1028,14 @@ def ransac_planes(
     n_pts = win.n_points
     min_count = _min_count(win, config)
     if n_pts < min_count:
-        return _finish([], win, config, thr)
+        return _finish([], win, config, thr, pixels)
     thr_u = thr / win.unit
     greedy = _extract(win, config, thr_u, min_count)
     found = [
         (Plane(f.h[:3].copy(), f.centroid, f.inliers, f.rms), sel)
         for sel, f in (_reassign(win, config, thr_u, min_count, greedy) if greedy else ())
     ]
-    return _finish(found, win, config, thr)
+    return _finish(found, win, config, thr, pixels)
 
 
 def find_planes(
@@ -1015,8 +1045,9 @@ def find_planes(
     config: PlaneConfig = PlaneConfig(),
     *,
     mask: np.ndarray | None = None,
+    pixels: bool = True,
 ) -> PlaneSet:
     """Planes around ``seed_px`` by ``config.method``: :func:`ransac_planes` or :func:`paper_planes`."""
     if config.method == "paper":
-        return paper_planes(depth, camera, seed_px, config, mask=mask)
-    return ransac_planes(depth, camera, seed_px, config, mask=mask)
+        return paper_planes(depth, camera, seed_px, config, mask=mask, pixels=pixels)
+    return ransac_planes(depth, camera, seed_px, config, mask=mask, pixels=pixels)

@@ -129,7 +129,7 @@ def realign(
         isinstance(standoff, bool) or not (math.isfinite(float(standoff)) and float(standoff) > 0)
     ):
         raise InputError(f"standoff must be a positive distance in metres or None, got {standoff!r}")
-    found = find_planes(depth, camera, seed_px, config, mask=surface_mask)
+    found = find_planes(depth, camera, seed_px, config, mask=surface_mask, pixels=False)  # planes only
     # Tilt between the old optical axis (0, 0, 1) and the new one, -normal.
     cos_min = math.cos(math.radians(float(min_tilt_deg)))
     candidates = tuple(p for p in found.planes if -float(p.normal[2]) <= cos_min + 1e-12)
