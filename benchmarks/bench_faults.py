@@ -1,5 +1,5 @@
 """Sensor-fault study (issue 5): grasp success in the MuJoCo simulation against depth noise, pixel dropout,
-focal-length error and hand-eye (camera pose) error.
+clustered dropout (holes), focal-length error and hand-eye (camera pose) error.
 
 For each condition it runs the paper's protocol through :func:`graspalign.evaluation.evaluate` with the
 same master seed, so every condition sees the same scenes and object poses (paired comparison); only the
@@ -11,6 +11,9 @@ Conditions (``--conditions``, default all):
 * ``noise_x0``, ``noise_x2``, ``noise_x4``: axial noise times 0, 2, 4;
 * ``dropout_0``, ``dropout_5``, ``dropout_10``, ``dropout_20``: invalid-pixel probability 0-20 % (and
   ``dropout_40``, beyond the issue's range);
+* ``holes_2``, ``holes_5``, ``holes_10``: 2, 5 and 10 % of the image lost in blob-shaped holes of 6 px mean
+  radius (clustered dropout, which the hole filling cannot bridge), ``holes_5_r12``: 5 % in 12 px blobs,
+  ``holes_30_r12``, ``holes_30_r24``: 30 % in 12 and 24 px blobs, where success falls;
 * ``focal_-5``, ``focal_+5``: the detector is told focal lengths 5 % too small / too large;
 * ``pose_2deg``, ``pose_5mm``, ``pose_both``: the camera sits 2 deg (random axis) and/or 5 mm (random
   direction) away from where the robot believes, per run; ``pose_0.5deg``, ``pose_1deg`` and ``pose_10mm``
@@ -55,8 +58,8 @@ class Condition:
         key: short name (directory and ``--conditions`` name).
         label: what the table shows.
         group: the fault family, for the plot's separators.
-        faults: :class:`EvalConfig` keyword arguments (noise_scale, dropout, focal_error, pose_error_deg,
-            pose_error_mm, and for the mitigation rows a ``gripper``).
+        faults: :class:`EvalConfig` keyword arguments (noise_scale, dropout, holes, hole_radius_px, focal_error,
+            pose_error_deg, pose_error_mm, and for the mitigation rows a ``gripper``).
     """
 
     key: str
@@ -75,6 +78,12 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("dropout_10", "dropout 10 %", "dropout", {"dropout": 0.10}),
     Condition("dropout_20", "dropout 20 %", "dropout", {"dropout": 0.20}),
     Condition("dropout_40", "dropout 40 %", "dropout", {"dropout": 0.40}),
+    Condition("holes_2", "holes 2 %, 6 px blobs", "holes", {"holes": 0.02}),
+    Condition("holes_5", "holes 5 %, 6 px blobs", "holes", {"holes": 0.05}),
+    Condition("holes_10", "holes 10 %, 6 px blobs", "holes", {"holes": 0.10}),
+    Condition("holes_5_r12", "holes 5 %, 12 px blobs", "holes", {"holes": 0.05, "hole_radius_px": 12.0}),
+    Condition("holes_30_r12", "holes 30 %, 12 px blobs", "holes", {"holes": 0.30, "hole_radius_px": 12.0}),
+    Condition("holes_30_r24", "holes 30 %, 24 px blobs", "holes", {"holes": 0.30, "hole_radius_px": 24.0}),
     Condition("focal_-5", "focal length -5 %", "focal", {"focal_error": -0.05}),
     Condition("focal_+5", "focal length +5 %", "focal", {"focal_error": 0.05}),
     Condition("pose_0.5deg", "camera pose 0.5 deg", "pose", {"pose_error_deg": 0.5}),
@@ -233,7 +242,9 @@ def markdown(
             "`trials.jsonl` (`no_target`: nothing selected, `no_grasp`: no grasp after the allowed "
             "reorientation, the others from the physics: `collision_on_approach`, `empty_grasp`, `slipped`, "
             "`not_lifted`). The dropout model drops pixels independently (the detector's 2-pixel hole filling "
-            "bridges such holes); the pose error is drawn once per run: a rotation about a random axis through "
+            "bridges such holes); the holes model invalidates filled ellipses (mean radius 6, 12 or 24 px, "
+            "lognormal, centres uniform over the image) until they cover the given fraction of the image; "
+            "the pose error is drawn once per run: a rotation about a random axis through "
             "the camera, so at the 0.5 m standoff 1 deg moves the perceived object by about 9 mm, against the "
             "8 mm per side the default 16 mm clearance leaves the fingers.",
             "",
@@ -270,7 +281,7 @@ def plot(results: dict[tuple[int, str], dict[str, Any]], setups: list[int], path
     import matplotlib.pyplot as plt
 
     conds = [c for c in CONDITIONS if any((s, c.key) in results for s in setups)]
-    fig, ax = plt.subplots(figsize=(11, 4.8), dpi=120)
+    fig, ax = plt.subplots(figsize=(12.5, 4.8), dpi=120)
     width = 0.24  # horizontal offset between the setups' markers
     for i, s in enumerate(setups):
         xs, ys, lo, hi = [], [], [], []

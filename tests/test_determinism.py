@@ -116,6 +116,8 @@ def test_fault_free_configuration_writes_the_fields_it_wrote_before_the_fault_fl
         trials=3,
         noise_scale=1.0,
         dropout=None,
+        holes=0.0,
+        hole_radius_px=6.0,
         focal_error=0.0,
         pose_error_deg=0.0,
         pose_error_mm=0.0,

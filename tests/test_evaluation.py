@@ -161,6 +161,58 @@ def test_bad_configurations_raise_input_error() -> None:
             EvalConfig(**args)
 
 
+@pytest.mark.parametrize(
+    ("kw", "problem"),
+    [
+        ({"holes": 1.0}, r"holes is the fraction of the image lost in holes, in \[0, 1\), got 1.0"),
+        ({"holes": -0.01}, "holes is the fraction"),
+        ({"holes": float("nan")}, "holes must be a finite number"),
+        ({"holes": True}, "holes must be a finite number"),
+        ({"holes": 0.05, "hole_radius_px": 0.0}, "hole_radius_px is a blob radius in pixels and must be > 0"),
+        ({"holes": 0.05, "hole_radius_px": -2.0}, "hole_radius_px is a blob radius"),
+        ({"hole_radius_px": 12.0}, "it needs holes > 0"),
+        ({"holes": 0.05, "noise": False}, "need noise on"),
+    ],
+)
+def test_bad_hole_faults_raise_input_error_naming_the_field(kw: dict, problem: str) -> None:
+    with pytest.raises(InputError, match=problem):
+        EvalConfig(setup=1, objects="a", trials=1, **kw)
+
+
+def test_holes_are_recorded_only_when_set_so_older_evaluations_resume(tmp_path: Path) -> None:
+    # config.json keys of evaluations made before the holes fault (here with the dropout fault of that time).
+    old_keys = ["setup", "objects", "trials", "max_reorientations", "seed", "gripper", "noise", "render_backend",
+                "keep_images", "dropout"]
+    old = EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1)
+    assert list(old.to_dict()) == old_keys and old.faults() == {"dropout": 0.1}
+    assert old == EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1, holes=0.0, hole_radius_px=6.0)
+    evaluate(old, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False)
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert not [k for k in cfg if "hole" in k]
+    same = EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1, holes=0.0)
+    evaluate(same, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False, resume=True)
+    holes = EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1, holes=0.05)
+    with pytest.raises(InputError, match=r"\(holes differ\)"):
+        evaluate(holes, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False, resume=True)
+    # Set, they are recorded (the radius only when not the default) and read back.
+    assert holes.faults() == {"dropout": 0.1, "holes": 0.05} and "hole_radius_px" not in holes.to_dict()
+    big = EvalConfig(setup=1, objects="a", trials=1, holes=0.05, hole_radius_px=12)
+    assert big.faults() == {"holes": 0.05, "hole_radius_px": 12.0}
+    assert EvalConfig.from_dict(json.loads(json.dumps(big.to_dict()))) == big
+
+
+def test_hole_faults_reach_the_simulated_kinect() -> None:
+    pytest.importorskip("mujoco", reason="the simulation needs the [sim] extra")
+    from graspalign.evaluation.protocol import run_config
+    from graspalign.sim.kinect import KinectNoise
+
+    cfg = EvalConfig(setup=1, objects="a", trials=1, holes=0.05, hole_radius_px=12.0, dropout=0.02)
+    rc = run_config(cfg, make_tasks(cfg)[0])
+    assert rc.noise == KinectNoise(holes=0.05, hole_radius=12.0, dropout=0.02)
+    plain = EvalConfig(setup=1, objects="a", trials=1)
+    assert run_config(plain, make_tasks(plain)[0]).noise == KinectNoise()  # holes off: the model as before
+
+
 # ------------------------------------------------------------------------------------------------ summary
 def test_summary_counts_match_records_and_ignore_their_order() -> None:
     recs = [r for t in make_tasks(CFG1) for r in fake_task(CFG1, t).records]
@@ -314,6 +366,44 @@ def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
     with pytest.raises(SystemExit) as exc:
         cli_main(["evaluate", "--setup", "5", "--objects", "a", "--trials", "1", "--out", str(tmp_path)])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize(
+    ("flags", "problem"),
+    [
+        (["--holes", "1.5"], "--holes"),
+        (["--holes", "1"], "holes"),
+        (["--holes", "abc"], "--holes"),
+        (["--holes", "0.1", "--hole-radius", "-1"], "--hole-radius"),
+        (["--holes", "0.1", "--hole-radius", "0"], "hole_radius_px"),
+        (["--hole-radius", "12"], "hole_radius_px"),
+        (["--noise", "off", "--holes", "0.1"], "holes"),
+    ],
+)
+def test_invalid_hole_flags_exit_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], problem: str
+) -> None:
+    from graspalign.cli import main
+
+    rc = main(["evaluate", "--setup", "1", "--objects", "a", "--trials", "1", "--out", str(tmp_path), *flags])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and problem in err[0], err
+    assert not (tmp_path / "trials.jsonl").exists()
+
+
+def test_hole_flags_reach_config_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from graspalign.evaluation import runner
+
+    real = runner.evaluate
+    monkeypatch.setattr(runner, "evaluate", lambda cfg, out, **kw: real(cfg, out, **kw, task_fn=fake_task))
+    argv = ["evaluate", "--setup", "1", "--objects", "a,b", "--trials", "2", "--backend", "inline", "-q"]
+    rc = cli_main([*argv, "--holes", "0.05", "--hole-radius", "12", "--keep-images", "0", "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert (cfg["holes"], cfg["hole_radius_px"]) == (0.05, 12.0)
+    assert json.loads((tmp_path / "summary.json").read_text())["faults"] == {"holes": 0.05, "hole_radius_px": 12.0}
 
 
 def once_dying_task(cfg: EvalConfig, task: Task) -> TaskResult:

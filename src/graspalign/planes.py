@@ -724,7 +724,8 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
     """
     c_mod = _native.cfront
-    if c_mod is not None:  # the same double operations (~3x faster than these Python floats)
+    if c_mod is not None and s.dtype == np.float64 and s.flags.c_contiguous:
+        # The same double operations (~3x faster than these Python floats).
         r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
         if r is not None:  # else the eigenvector needs LAPACK: the Python code below
             nx, ny, nz, off, px, py, pz, rms, count = r

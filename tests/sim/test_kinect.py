@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -10,6 +11,7 @@ import sys
 import textwrap
 import warnings
 
+import cv2
 import mujoco
 import numpy as np
 import pytest
@@ -265,6 +267,76 @@ def test_dropout_invalidates_the_requested_fraction_of_pixels() -> None:
     assert np.mean(noisy == 0) == pytest.approx(0.02, rel=0.1)
 
 
+def step_scene_depth() -> np.ndarray:
+    """A slanted wall (0.6-2.98 m) with a plate at 0.75 m (projector shadow), invalid rows and NaNs."""
+    v, u = np.mgrid[0:480, 0:640]
+    depth = 0.6 + u * 0.003 + v * 0.001
+    depth[150:300, 200:420] = 0.75
+    depth[:5] = 0.0
+    depth[5:8, :100] = np.nan
+    return depth.astype(np.float32)
+
+
+# sha256 of apply_noise(step_scene_depth(), KinectNoise(**kw), rng=seed) at commit 8dc6066, before the holes
+# fault existed: the evaluation results pin these images, so new noise options must leave them unchanged.
+PINNED_NOISE = [
+    ({}, 0, "12ab0b8e4a2990a201405277d7adffff95e277352cdcabc20504089687c5120d"),
+    ({"lateral": 0.8}, 2, "d87fd3743a441edb9a2abe18d9fb5013d4982981c7251ed27514b1ff4df0a407"),
+    ({"dropout": 0.1, "scale": 2.0}, 3, "d0f3cf609b34516642ceac21f927c8313d1e9b6c164788210126083df469e7f3"),
+]
+
+
+@pytest.mark.parametrize(("kw", "seed", "digest"), PINNED_NOISE, ids=["kinect", "lateral", "faults"])
+def test_noise_images_are_the_pinned_ones_and_holes_off_changes_nothing(kw: dict, seed: int, digest: str) -> None:
+    depth = step_scene_depth()
+    img = apply_noise(depth, KinectNoise(**kw), rng=seed)
+    assert hashlib.sha256(img.tobytes()).hexdigest() == digest
+    g1, g2 = np.random.default_rng(seed), np.random.default_rng(seed)
+    off = apply_noise(depth, KinectNoise(**kw, holes=0.0, hole_radius=9.0), rng=g2)
+    assert np.array_equal(apply_noise(depth, KinectNoise(**kw), rng=g1), off)
+    assert g1.random() == g2.random()  # no extra draws: a sensor's later frames are unchanged too
+
+
+@pytest.mark.parametrize(("holes", "radius"), [(0.05, 6.0), (0.1, 6.0), (0.05, 12.0)])
+def test_holes_cover_the_requested_fraction_in_blobs_of_the_requested_size(holes: float, radius: float) -> None:
+    flat = np.full((480, 640), 1.0, dtype=np.float32)  # in range everywhere: every pixel valid without faults
+    base = apply_noise(flat, KinectNoise(dropout=0.0, shadow=False), rng=21)
+    assert np.all(base > 0)
+    img = apply_noise(flat, KinectNoise(dropout=0.0, shadow=False, holes=holes, hole_radius=radius), rng=21)
+    blobs = img == 0
+    n, _, stats, _ = cv2.connectedComponentsWithStats(blobs.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    # Blobs are added until they cover the fraction: at most the last one's area more.
+    assert holes <= blobs.mean() <= holes + areas.max() / blobs.size
+    assert 0.3 * math.pi * radius**2 <= np.median(areas) <= 3.0 * math.pi * radius**2
+    assert 0.3 <= (n - 1) / (blobs.sum() / (math.pi * radius**2)) <= 1.5  # separate patches, not pixels
+    assert np.array_equal(img[~blobs], base[~blobs])  # outside the blobs: the fault-free image, same seed
+
+
+def test_holes_only_add_invalid_pixels_to_the_kinect_image() -> None:
+    depth = step_scene_depth()
+    for seed, kw in ((4, {}), (5, {"lateral": 0.8})):
+        base = apply_noise(depth, KinectNoise(**kw), rng=seed)
+        img = apply_noise(depth, KinectNoise(**kw, holes=0.1, hole_radius=6.0), rng=seed)
+        assert img.dtype == np.float32 and np.all(np.isfinite(img))
+        new = (img == 0) & (base > 0)
+        assert np.array_equal(np.where(new, 0.0, base), img)  # blob pixels exactly 0, the rest unchanged
+        # 10 % of the image, less the part of it that was invalid anyway (about 4 % of the image).
+        assert 0.1 * np.mean(base > 0) * 0.8 <= new.mean() <= 0.1 * 1.05
+
+
+def test_holes_are_deterministic_per_seed() -> None:
+    flat = np.full((480, 640), 1.0, dtype=np.float32)
+    noise = KinectNoise(shadow=False, holes=0.05, hole_radius=6.0)
+    a = apply_noise(flat, noise, rng=3)
+    assert np.array_equal(a, apply_noise(flat, noise, rng=np.random.default_rng(3)))
+    b = apply_noise(flat, noise, rng=4)
+    base_a = apply_noise(flat, KinectNoise(shadow=False), rng=3)
+    base_b = apply_noise(flat, KinectNoise(shadow=False), rng=4)
+    holes_a, holes_b = (a == 0) & (base_a > 0), (b == 0) & (base_b > 0)
+    assert np.mean(holes_a & holes_b) < 0.2 * np.mean(holes_a)  # other places, not only other noise
+
+
 def test_projector_shadow_band_matches_occlusion_geometry() -> None:
     """A plate at 0.9 m in front of a wall at 1.0 m: shadow where the projector's ray hits the plate."""
     cam, b, z_far, z_near = KINECT_V1, kinect.KINECT_BASELINE, 1.0, 0.9
@@ -384,6 +456,16 @@ def test_bad_arguments_raise_input_error() -> None:
         apply_noise(np.ones((10, 10)), KinectNoise())  # not the camera's size
     for bad in [{"sigma0": -1.0}, {"dropout": 1.5}, {"min_range": 5.0}, {"scale": float("nan")}]:
         with pytest.raises(InputError):
+            KinectNoise(**bad)
+    for bad, msg in [
+        ({"holes": 1.0}, r"holes is a fraction of the image in \[0, 1\)"),
+        ({"holes": -0.1}, "holes must be >= 0"),
+        ({"holes": float("inf")}, "holes must be finite"),
+        ({"holes": "0.1"}, "holes must be a number"),
+        ({"hole_radius": 0.0}, "hole_radius must be > 0 pixels"),
+        ({"hole_radius": -3.0}, "hole_radius must be >= 0"),
+    ]:
+        with pytest.raises(InputError, match=msg):
             KinectNoise(**bad)
     with pytest.raises(InputError, match="fovy"):
         kinect.camera_fovy_deg(Camera(64, 48, 50.0, 60.0, 31.5, 23.5))

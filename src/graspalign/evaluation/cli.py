@@ -26,6 +26,7 @@ _EVAL_EPILOG = """examples:
   graspalign evaluate --setup 2 --objects a-f --trials 10 --backend ray --ray-address auto --out results/s2-af
   graspalign evaluate-report results/s1-af results/s2-af results/s3-af results/s1-gl
   graspalign evaluate --setup 1 --objects a-f --trials 10 --noise-scale 4 --dropout 0.1 --out results/faults
+  graspalign evaluate --setup 1 --objects a-f --trials 10 --holes 0.05 --hole-radius 12 --out results/holes
   graspalign evaluate --setup 2 --objects a-f --trials 10 --pose-error-deg 2 --pose-error-mm 5 --out results/pose
 
 writes DIR/trials.jsonl (one record per object attempt), summary.json (deterministic for a seed),
@@ -81,6 +82,11 @@ def _add_fault_arguments(p: argparse.ArgumentParser) -> None:
                    help="multiply the Kinect v1 axial depth noise by X (0 = none); default 1")
     g.add_argument("--dropout", type=_probability, default=None, metavar="P",
                    help="probability of an invalid (dropped) pixel, e.g. 0.05; default: the Kinect model's 0.005")
+    g.add_argument("--holes", type=_probability, default=0.0, metavar="F",
+                   help="fraction of the image lost in blob-shaped holes (clustered dropout), e.g. 0.05, below 1; "
+                   "default 0")
+    g.add_argument("--hole-radius", type=_nonneg_float, default=6.0, metavar="PX",
+                   help="mean radius of the --holes blobs in pixels (> 0); default 6")
     g.add_argument("--focal-error", type=_float, default=0.0, metavar="E",
                    help="relative error of the focal length the detector is told, e.g. 0.05 or -0.05; default 0")
     g.add_argument("--pose-error-deg", type=_nonneg_float, default=0.0, metavar="A",
@@ -208,6 +214,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             keep_images=args.keep_images,
             noise_scale=args.noise_scale,
             dropout=args.dropout,
+            holes=args.holes,
+            hole_radius_px=args.hole_radius,
             focal_error=args.focal_error,
             pose_error_deg=args.pose_error_deg,
             pose_error_mm=args.pose_error_mm,

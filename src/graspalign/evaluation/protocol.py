@@ -10,9 +10,9 @@ a task's result does not depend on which other tasks run, how many workers run t
 A task executes one :func:`graspalign.sim.trial.run_scene` and returns one JSON record per object
 attempt; an exception becomes one ``"reason": "error"`` record per object carrying the traceback.
 
-Sensor faults (``noise_scale``, ``dropout``, ``focal_error``, ``pose_error_deg``, ``pose_error_mm``) degrade the
-simulated sensor or the calibration the detector is given; they never change a task's seed, so a fault study
-run with one master seed compares conditions on the same scenes.
+Sensor faults (``noise_scale``, ``dropout``, ``holes``, ``hole_radius_px``, ``focal_error``, ``pose_error_deg``,
+``pose_error_mm``) degrade the simulated sensor or the calibration the detector is given; they never change a
+task's seed, so a fault study run with one master seed compares conditions on the same scenes.
 """
 
 from __future__ import annotations
@@ -53,6 +53,8 @@ RENDER_BACKENDS = (
 FAULT_DEFAULTS: dict[str, float | None] = {
     "noise_scale": 1.0,
     "dropout": None,
+    "holes": 0.0,
+    "hole_radius_px": 6.0,
     "focal_error": 0.0,
     "pose_error_deg": 0.0,
     "pose_error_mm": 0.0,
@@ -79,6 +81,10 @@ class EvalConfig:
             times); needs ``noise``.
         dropout: sensor fault: probability that a pixel reads invalid, in [0, 1]; ``None`` keeps the Kinect
             model's 0.005. Needs ``noise``.
+        holes: sensor fault: fraction of the image, in [0, 1), lost in blob-shaped invalid regions (clustered
+            dropout that the 2-pixel hole filling cannot bridge; see :class:`graspalign.sim.kinect.KinectNoise`);
+            0 = none. Needs ``noise``.
+        hole_radius_px: mean radius of the ``holes`` blobs in pixels (> 0; default 6); needs ``holes`` > 0.
         focal_error: sensor fault: relative error of the focal lengths the detector is told (0.05: it believes
             fx, fy 5 % larger than the sensor's), in (-1, 1].
         pose_error_deg, pose_error_mm: hand-eye calibration fault: the camera really sits rotated by this angle
@@ -97,6 +103,8 @@ class EvalConfig:
     keep_images: int = 6
     noise_scale: float = 1.0
     dropout: float | None = None
+    holes: float = 0.0
+    hole_radius_px: float = 6.0
     focal_error: float = 0.0
     pose_error_deg: float = 0.0
     pose_error_mm: float = 0.0
@@ -146,13 +154,19 @@ class EvalConfig:
             raise InputError(f"noise_scale must be >= 0 (a multiple of the Kinect noise), got {self.noise_scale}")
         if self.dropout is not None and not 0.0 <= self.dropout <= 1.0:
             raise InputError(f"dropout is a probability in [0, 1], got {self.dropout}")
+        if not 0.0 <= self.holes < 1.0:
+            raise InputError(f"holes is the fraction of the image lost in holes, in [0, 1), got {self.holes}")
+        if self.hole_radius_px <= 0:
+            raise InputError(f"hole_radius_px is a blob radius in pixels and must be > 0, got {self.hole_radius_px}")
+        if self.holes == 0 and self.hole_radius_px != FAULT_DEFAULTS["hole_radius_px"]:
+            raise InputError(f"hole_radius_px ({self.hole_radius_px}) sizes the holes: it needs holes > 0")
         if not -1.0 < self.focal_error <= 1.0:
             raise InputError(f"focal_error is relative and must be in (-1, 1], got {self.focal_error}")
         if not 0.0 <= self.pose_error_deg <= 180.0 or self.pose_error_mm < 0:
             raise InputError(f"pose errors must be in [0, 180] degrees and >= 0 mm, got {self.pose_error_deg} deg, "
                              f"{self.pose_error_mm} mm")
-        if not self.noise and (self.noise_scale != 1.0 or self.dropout is not None):
-            raise InputError("noise_scale and dropout modify the Kinect noise model: they need noise on")
+        if not self.noise and (self.noise_scale != 1.0 or self.dropout is not None or self.holes != 0):
+            raise InputError("noise_scale, dropout and holes modify the Kinect noise model: they need noise on")
 
     def faults(self) -> dict[str, float]:
         """The sensor-fault fields that differ from :data:`FAULT_DEFAULTS` (empty: a fault-free evaluation)."""
@@ -257,7 +271,12 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
     from ..sim.trial import RunConfig
 
     if cfg.noise:
-        noise = KinectNoise(scale=cfg.noise_scale, **({} if cfg.dropout is None else {"dropout": cfg.dropout}))
+        noise = KinectNoise(
+            scale=cfg.noise_scale,
+            holes=cfg.holes,
+            hole_radius=cfg.hole_radius_px,
+            **({} if cfg.dropout is None else {"dropout": cfg.dropout}),
+        )
     else:
         noise = KinectNoise.off()
     return RunConfig(

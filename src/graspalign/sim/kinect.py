@@ -10,8 +10,9 @@ x right, y down, z forward; world z up, metres) sees in a MuJoCo scene, with the
 * ``"raycast"``: one ``mujoco.mj_multiRay`` call through all pixel centres; needs no OpenGL.
 
 :func:`apply_noise` then models the sensor (pure function, seeded): axial Gaussian noise growing with
-depth (Nguyen, Izadi & Lovell 2012), depth quantization, the working range, random dropouts and the IR
-projector's shadow (pixels the camera sees but the projector, 7.5 cm to the camera's right, cannot light).
+depth (Nguyen, Izadi & Lovell 2012), depth quantization, the working range, random dropouts, optional
+blob-shaped holes (clustered dropout) and the IR projector's shadow (pixels the camera sees but the
+projector, 7.5 cm to the camera's right, cannot light).
 
 ``KINECT_V1`` has square pixels from the 57 deg horizontal field of view, so its vertical field of view is
 44.3 deg rather than the 43 deg of the data sheet (the real sensor's pixels are not exactly square).
@@ -27,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -56,6 +58,11 @@ BACKENDS = ("egl", "osmesa", "raycast")
 _VISIBLE_GROUPS = np.array([0 if g == GROUP_HAND else 1 for g in range(mujoco.mjNGROUP)], dtype=np.uint8)
 # MuJoCo cameras look along their -z with +y up; the optical frame is that rotated 180 deg about x.
 _CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
+# Holes: candidate blobs are drawn from the generator in batches of this size (the image then depends on the
+# seed alone), with this log-standard deviation of their radius.
+_HOLE_BATCH = 64
+_HOLE_LOG_SIGMA = 0.4
+_HOLE_SHIFT = 4  # fractional bits of cv2.ellipse's sub-pixel centre and axes
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,15 @@ class KinectNoise:
             right of the IR camera) puts the shadows left of nearer objects.
         lateral: standard deviation in pixels of a random shift of each pixel's sampling position
             (lateral noise, Nguyen et al. report about 0.8 px); 0 = off.
+        holes: clustered dropout: the fraction of the whole image, in [0, 1), covered by blob-shaped invalid
+            regions (0 = off). Blobs are filled ellipses with centres uniform over the image (also near its
+            border, where they are clipped) and random orientation; each has an equivalent radius
+            ``sqrt(a * b)`` (semi-axes ``a >= b``, pixels) drawn lognormally with mean ``hole_radius`` and
+            log-standard deviation 0.4, and an axis ratio ``b / a`` uniform in [0.5, 1]. Blobs are added
+            until their union covers ``holes`` of the image (they may overlap and merge; the last one
+            overshoots by at most its own area). A real sensor loses such patches on specular, dark or
+            IR-absorbing surfaces; placing them uniformly, independent of the surface, is a simplification.
+        hole_radius: mean equivalent radius of the holes' blobs in pixels (> 0).
     """
 
     enabled: bool = True
@@ -92,6 +108,8 @@ class KinectNoise:
     shadow: bool = True
     baseline: float = KINECT_BASELINE
     lateral: float = 0.0
+    holes: float = 0.0
+    hole_radius: float = 6.0
 
     def __post_init__(self) -> None:
         for name in (f.name for f in fields(self) if f.type == "float"):
@@ -107,6 +125,10 @@ class KinectNoise:
             raise InputError(f"KinectNoise needs min_range < max_range, got {self.min_range}, {self.max_range}")
         if self.dropout > 1:
             raise InputError(f"KinectNoise.dropout is a probability, got {self.dropout}")
+        if self.holes >= 1:
+            raise InputError(f"KinectNoise.holes is a fraction of the image in [0, 1), got {self.holes}")
+        if self.hole_radius <= 0:
+            raise InputError(f"KinectNoise.hole_radius must be > 0 pixels, got {self.hole_radius}")
 
     @classmethod
     def off(cls) -> KinectNoise:
@@ -166,7 +188,9 @@ def apply_noise(
     """A Kinect-like measurement of the clean depth image (pure function; same seed, same image).
 
     Order: projector shadow (from the clean geometry), lateral jitter, axial noise, quantization,
-    working range, dropouts.
+    working range, dropouts, holes. Random draws: the axial noise and the dropouts always, then the lateral
+    jitter and the holes only when switched on, in that order, so switching either on leaves the earlier
+    draws (and ``holes=0`` the whole image) as they were.
 
     Parameters
     ----------
@@ -205,11 +229,47 @@ def apply_noise(
         rows = np.clip(np.arange(h)[:, None] + dv, 0, h - 1)
         cols = np.clip(np.arange(w)[None, :] + du, 0, w - 1)
         z, valid = z[rows, cols], valid[rows, cols]
+    if noise.holes > 0:  # after every other draw, likewise: holes=0 gives the image as before the field existed
+        valid &= ~_hole_mask(h, w, noise.holes, noise.hole_radius, gen)
     z += noise.axial_sigma(z) * axial
     if noise.quantization > 0:
         z = np.rint(z / noise.quantization) * noise.quantization
     valid &= (z >= noise.min_range) & (z <= noise.max_range) & ~drop
     return np.where(valid, z, 0.0).astype(np.float32)
+
+
+def _hole_mask(height: int, width: int, fraction: float, radius: float, gen: np.random.Generator) -> np.ndarray:
+    """Blob-shaped holes covering ``fraction`` of a ``height`` x ``width`` image (see :class:`KinectNoise`).
+
+    Candidate ellipses are drawn from ``gen`` in batches of a fixed size and painted one by one until the
+    painted area reaches ``fraction * height * width`` pixels; the unused rest of the last batch is discarded,
+    so the mask and the generator's state afterwards depend only on the generator's state before.
+
+    Returns:
+        (height, width) bool array, True inside a hole.
+    """
+    mask = np.zeros((height, width), dtype=np.uint8)
+    target = fraction * height * width
+    covered = 0
+    one = 1 << _HOLE_SHIFT
+    mu = math.log(radius) - _HOLE_LOG_SIGMA**2 / 2  # lognormal with mean `radius`
+    while covered < target:
+        u = gen.random((4, _HOLE_BATCH))  # centre x, centre y, axis ratio, angle
+        rho = np.exp(mu + _HOLE_LOG_SIGMA * gen.standard_normal(_HOLE_BATCH))
+        ratio = 0.5 + 0.5 * u[2]
+        # Pixel centres are integers, so the image spans [-0.5, W - 0.5) x [-0.5, H - 0.5).
+        cx = np.rint((u[0] * width - 0.5) * one).astype(np.int64)
+        cy = np.rint((u[1] * height - 0.5) * one).astype(np.int64)
+        a = np.rint(rho / np.sqrt(ratio) * one).astype(np.int64)
+        b = np.rint(rho * np.sqrt(ratio) * one).astype(np.int64)
+        angle = 180.0 * u[3]
+        for i in range(_HOLE_BATCH):
+            cv2.ellipse(mask, (int(cx[i]), int(cy[i])), (int(a[i]), int(b[i])), float(angle[i]), 0.0, 360.0, 1,
+                        thickness=-1, lineType=cv2.LINE_8, shift=_HOLE_SHIFT)
+            covered = cv2.countNonZero(mask)
+            if covered >= target:
+                break
+    return mask.astype(bool)
 
 
 def camera_fovy_deg(camera: Camera) -> float:
