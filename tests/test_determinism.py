@@ -161,6 +161,13 @@ def test_fault_flags_reach_the_simulated_sensor_and_the_detector() -> None:
         (["--pose-error-mm", "nan"], "--pose-error-mm"),
         (["--focal-error", "-1"], "focal_error"),
         (["--noise", "off", "--noise-scale", "2"], "noise"),
+        (["--holes", "1.5"], "--holes"),
+        (["--holes", "1"], "holes"),
+        (["--holes", "abc"], "--holes"),
+        (["--holes", "0.1", "--hole-radius", "-1"], "--hole-radius"),
+        (["--holes", "0.1", "--hole-radius", "0"], "hole_radius_px"),
+        (["--hole-radius", "12"], "hole_radius_px"),
+        (["--noise", "off", "--holes", "0.1"], "holes"),
     ],
 )
 def test_invalid_fault_flags_exit_2_with_one_line(

@@ -368,29 +368,6 @@ def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert exc.value.code == 2
 
 
-@pytest.mark.parametrize(
-    ("flags", "problem"),
-    [
-        (["--holes", "1.5"], "--holes"),
-        (["--holes", "1"], "holes"),
-        (["--holes", "abc"], "--holes"),
-        (["--holes", "0.1", "--hole-radius", "-1"], "--hole-radius"),
-        (["--holes", "0.1", "--hole-radius", "0"], "hole_radius_px"),
-        (["--hole-radius", "12"], "hole_radius_px"),
-        (["--noise", "off", "--holes", "0.1"], "holes"),
-    ],
-)
-def test_invalid_hole_flags_exit_2_with_one_line(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], flags: list[str], problem: str
-) -> None:
-    from graspalign.cli import main
-
-    rc = main(["evaluate", "--setup", "1", "--objects", "a", "--trials", "1", "--out", str(tmp_path), *flags])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and problem in err[0], err
-    assert not (tmp_path / "trials.jsonl").exists()
-
-
 def test_hole_flags_reach_config_json(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
