@@ -150,6 +150,19 @@ def test_ransac_inlier_sets_are_disjoint_and_ranked_by_size() -> None:
     assert [p.inliers for p in found.planes] == sorted((p.inliers for p in found.planes), reverse=True)
 
 
+@pytest.mark.parametrize("method", ["ransac", "paper"])
+def test_planes_only_search_gives_the_same_planes_without_pixels(method: str) -> None:
+    depth, _, _ = _roof(KINECT, SEED, Z_A, 10.0, (20.0, 55.0))
+    noisy = DepthNoise().apply(depth, np.random.default_rng(2))
+    cfg = PlaneConfig(method=method)
+    full = find_planes(noisy, KINECT, SEED, cfg)
+    lean = find_planes(noisy, KINECT, SEED, cfg, pixels=False)
+    assert len(full.planes) >= 2 and len(full.pixels) == len(full.planes) and lean.pixels == ()
+    assert repr(lean.planes) == repr(full.planes) and repr(lean.rejected) == repr(full.rejected)
+    for p, q in zip(full.planes, lean.planes, strict=True):
+        assert np.array_equal(p.normal, q.normal) and np.array_equal(p.point, q.point) and p.rms == q.rms
+
+
 def test_ransac_same_seed_same_planes_other_seed_same_faces() -> None:
     depth, normals, _ = _roof(KINECT, SEED, Z_A, 20.0, (30.0, 45.0))
     noisy = DepthNoise().apply(depth, np.random.default_rng(5))
