@@ -302,6 +302,61 @@ def test_box_grasp_survives_dropouts_nan_and_inf(seed, render_scene, kinect, gri
     assert_box_grasp(box_grasp_errors(det, box, r.T_world_cam, world_grasp, angle))
 
 
+@pytest.mark.parametrize("yaw", [0.0, 30.0, 60.0])
+def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(yaw, render_scene, kinect, gripper,
+                                                                      world_grasp, pad_collides):
+    """A 70 x 45 x 60 mm box whose depth is lost in a 30 px disc on the middle of a long top edge (a specular
+    or dark patch: 2.2 cm into the top, wider than a finger's 2 cm side gap). The visible top then has a
+    bite out of it. Taking the invalid pixels inside the top's convex hull as the top, no grasp puts a pad
+    into the box; with every invalid pixel as free space (the ablation), fingers go into the bite."""
+    box = Box.on_table((0.07, 0.045, 0.06), yaw_deg=yaw)
+    r = render_scene([box], seed=0)
+    edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
+    u, v = kinect.project(to_camera(edge_mid[None], r.T_world_cam))[0]
+    yy, xx = np.mgrid[0:kinect.height, 0:kinect.width]
+    depth = r.depth.copy()
+    depth[(xx - u) ** 2 + (yy - v) ** 2 <= 30.0**2] = 0.0
+    corners = box_top_corners(box)
+    det = detect(depth, kinect, gripper)
+    assert det.grasps
+    _assert_pads_clear(det, r.T_world_cam, gripper, box, [], world_grasp, pad_collides)
+    for g in det.grasps:  # and at least 3 mm clear (the detector plans min_gap = 4 mm per side), not just 0
+        assert not pad_collides(world_grasp(g, r.T_world_cam), gripper, corners, box.size[2], tol=-0.003)
+    ablation = detect(depth, kinect, gripper, config=DetectConfig(unknown_inside_top=False))
+    assert any(pad_collides(world_grasp(g, r.T_world_cam), gripper, corners, box.size[2])
+               for g in ablation.grasps), "the bite must be a trap without the policy, or this test shows nothing"
+
+
+def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_changes(render_scene, kinect):
+    """The depth the collision check reads: invalid pixels inside the top's convex hull get the top plane's
+    depth (exact render: the top is 0.65 - 0.06 = 0.59 m away); invalid pixels elsewhere stay invalid; an
+    image without lost depth inside the top is passed through as the same array."""
+    from graspalign.pipeline import _front, _unknown_as_top
+
+    box = Box.on_table((0.07, 0.045, 0.06), yaw_deg=30.0)
+    r = render_scene([box], noise=False)
+    fr = _front(r.depth, kinect, None, None, DetectConfig(), 1.0, None)
+    assert _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox) is fr.z
+    edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
+    u, v = kinect.project(to_camera(edge_mid[None], r.T_world_cam))[0]
+    yy, xx = np.mgrid[0:kinect.height, 0:kinect.width]
+    depth = r.depth.copy()
+    depth[(xx - u) ** 2 + (yy - v) ** 2 <= 30.0**2] = 0.0
+    depth[:5, :] = 0.0  # lost depth far from the object
+    fr = _front(depth, kinect, None, None, DetectConfig(fill_holes_px=0), 1.0, None)
+    out = _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox)
+    changed = out != fr.z
+    assert changed.sum() > 500 and np.all(fr.z[changed] == 0)
+    np.testing.assert_allclose(out[changed], 0.59, atol=1e-4)
+    # Only pixels of the true top, which the lost disc hid: its footprint in the image, within a pixel.
+    true_top = np.abs(r.depth - 0.59) < 1e-4
+    near_top = np.zeros_like(true_top)
+    near_top[1:-1, 1:-1] = true_top[1:-1, 1:-1] | true_top[:-2, 1:-1] | true_top[2:, 1:-1] | true_top[1:-1, :-2] \
+        | true_top[1:-1, 2:]
+    assert np.all(near_top[changed])
+    assert np.all(out[:5] == 0)
+
+
 def _distance_to_outline(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Distance ``(N,)`` of pixel points ``(N, 2)`` to the boundary of a closed polygon ``(M, 2)``."""
     a, b = polygon, np.roll(polygon, -1, axis=0)

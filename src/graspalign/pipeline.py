@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from . import _native
-from .camera import Camera
+from .camera import Camera, cached_rays
 from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
@@ -54,6 +54,11 @@ class DetectConfig:
         realign_on_failure: compute a realignment when no grasp is found.
         silhouette_fallback: when the top surface offers no grasp, try the object's whole silhouette
             (beyond the paper; off = the paper's top-surface-only detection, for ablations).
+        unknown_inside_top: the collision check takes invalid pixels inside the convex hull of the top
+            surface as that surface (beyond the paper). Invalid depth is otherwise free space, as it must be
+            for the projector shadows that border every object; but a patch of lost depth that bites into
+            an object (specular, dark or IR-absorbing material) would then look like room for a finger
+            beside a narrower object. Off = every invalid pixel is free space, for ablations.
     """
 
     top_k: int = 5
@@ -62,6 +67,7 @@ class DetectConfig:
     downsample: float = 1.0
     realign_on_failure: bool = True
     silhouette_fallback: bool = True
+    unknown_inside_top: bool = True
     target: TargetConfig = field(default_factory=TargetConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     contour: ContourConfig = field(default_factory=ContourConfig)
@@ -159,6 +165,32 @@ def _component_at(mask: np.ndarray, px: tuple[int, int]) -> np.ndarray:
     if k == 0:
         k = int(np.bincount(lab[lab > 0]).argmax()) if (lab > 0).any() else 0
     return lab == k
+
+
+def _unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, int, int, int]) -> np.ndarray:
+    """``z`` with every invalid (0) pixel inside the convex hull of the top surface set to the depth of
+    the surface's plane along that pixel's ray (m): the depth image the collision check reads. ``box`` =
+    ``(x0, y0, x1, y1)`` holds the surface (its mask is 0 elsewhere). Returns ``z`` itself when there is
+    no such pixel (the usual case: the hole filling closes small gaps)."""
+    x0, y0, x1, y1 = box
+    if np.count_nonzero(z[y0:y1, x0:x1]) == (y1 - y0) * (x1 - x0):  # no invalid pixel in the box
+        return z
+    cnts, _ = cv2.findContours(surf.mask[y0:y1, x0:x1].view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not cnts:
+        return z
+    hull = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(np.concatenate(cnts)), 1)
+    vv, uu = np.nonzero(hull.view(bool) & (z[y0:y1, x0:x1] <= 0))
+    if vv.size == 0:
+        return z
+    uu, vv = uu + x0, vv + y0
+    rx, ry = cached_rays(cam)
+    n, c = surf.normal, surf.point
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = float(n @ c) / (n[0] * rx[uu] + n[1] * ry[vv] + n[2])  # the ray p = t (x, y, 1) meets the plane
+    out = z.copy()
+    out[vv, uu] = np.where((t > 0) & (t < MAX_DEPTH), t, 0.0)
+    return out
 
 
 def _scale_grasp_pixels(grasps: tuple[Grasp, ...], f: float) -> tuple[Grasp, ...]:
@@ -263,6 +295,8 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     support_fn = plane.height if plane is not None else None
     top_contour: list[Contour | None] = []  # the top surface's contour, reused by the realignment
     x0, y0, x1, y1 = sel.bbox if sel.bbox is not None else (0, 0, cam.width, cam.height)
+    # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
+    z_free = _unknown_as_top(z, cam, surf, (x0, y0, x1, y1)) if surf is not None and cfg.unknown_inside_top else z
 
     def search(region: np.ndarray, normal: np.ndarray, point: np.ndarray, top: bool = False
                ) -> tuple[list[Grasp], np.ndarray | None]:
@@ -301,7 +335,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         found: list[Grasp] = []
         batch = max(8, cfg.candidate_batch)
         for b0 in range(0, len(cands), batch):
-            got, rej = evaluate_candidates(z, cam, cands[b0:b0 + batch], normal, point, centroid, grip, support_fn,
+            got, rej = evaluate_candidates(z_free, cam, cands[b0:b0 + batch], normal, point, centroid, grip, support_fn,
                                            cfg.collision)
             found += got
             rejections.extend(rej)
