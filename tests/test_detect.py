@@ -302,6 +302,17 @@ def test_box_grasp_survives_dropouts_nan_and_inf(seed, render_scene, kinect, gri
     assert_box_grasp(box_grasp_errors(det, box, r.T_world_cam, world_grasp, angle))
 
 
+def _bitten_top(box: Box, r, camera, radius_px: float = 30.0) -> np.ndarray:
+    """``r.depth`` with its depth lost (0) in a disc of ``radius_px`` pixels centred on the middle of the
+    box's +y top edge: a specular or dark patch biting into the top."""
+    edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
+    u, v = camera.project(to_camera(edge_mid[None], r.T_world_cam))[0]
+    yy, xx = np.mgrid[0:camera.height, 0:camera.width]
+    depth = r.depth.copy()
+    depth[(xx - u) ** 2 + (yy - v) ** 2 <= radius_px**2] = 0.0
+    return depth
+
+
 @pytest.mark.parametrize("yaw", [0.0, 30.0, 60.0])
 def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(yaw, render_scene, kinect, gripper,
                                                                       world_grasp, pad_collides):
@@ -311,11 +322,7 @@ def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(yaw, render
     into the box; with every invalid pixel as free space (the ablation), fingers go into the bite."""
     box = Box.on_table((0.07, 0.045, 0.06), yaw_deg=yaw)
     r = render_scene([box], seed=0)
-    edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
-    u, v = kinect.project(to_camera(edge_mid[None], r.T_world_cam))[0]
-    yy, xx = np.mgrid[0:kinect.height, 0:kinect.width]
-    depth = r.depth.copy()
-    depth[(xx - u) ** 2 + (yy - v) ** 2 <= 30.0**2] = 0.0
+    depth = _bitten_top(box, r, kinect)
     corners = box_top_corners(box)
     det = detect(depth, kinect, gripper)
     assert det.grasps
@@ -337,11 +344,7 @@ def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_change
     r = render_scene([box], noise=False)
     fr = _front(r.depth, kinect, None, None, DetectConfig(), 1.0, None)
     assert _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox) is fr.z
-    edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
-    u, v = kinect.project(to_camera(edge_mid[None], r.T_world_cam))[0]
-    yy, xx = np.mgrid[0:kinect.height, 0:kinect.width]
-    depth = r.depth.copy()
-    depth[(xx - u) ** 2 + (yy - v) ** 2 <= 30.0**2] = 0.0
+    depth = _bitten_top(box, r, kinect)
     depth[:5, :] = 0.0  # lost depth far from the object
     fr = _front(depth, kinect, None, None, DetectConfig(fill_holes_px=0), 1.0, None)
     out = _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox)
