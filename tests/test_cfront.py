@@ -99,6 +99,63 @@ def test_centred_and_plane_lsq_match_numpy(monkeypatch: pytest.MonkeyPatch, seed
             np.testing.assert_array_equal(_bits(g), _bits(w))
 
 
+@pytest.mark.parametrize("kind", ["patch", "strip", "one point", "repeated point", "two points"])
+def test_plane_lsq_is_lapacks_plane_on_every_path(monkeypatch: pytest.MonkeyPatch, kind: str) -> None:
+    """The closed form agrees with LAPACK's eigenvector of the same scatter, and the case it leaves to
+    LAPACK (one point: a zero scatter) gives the same bits with and without the kernel."""
+    rng = np.random.default_rng(len(kind))
+    n_true = np.array([0.2, -0.3, -0.93])
+    n_true /= np.linalg.norm(n_true)
+    e1 = np.cross(n_true, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n_true, e1)
+    if kind in ("patch", "strip"):
+        spread = (0.05, 0.05) if kind == "patch" else (0.08, 0.002)  # the strip takes the Jacobi branch
+        ab = rng.normal(size=(3000, 2)) * spread
+        p = 0.7 * -n_true + ab[:, :1] * e1 + ab[:, 1:] * e2 + rng.normal(size=(3000, 1)) * 1e-4 * n_true
+    elif kind == "two points":
+        p = np.array([[0.1, 0.2, 0.7], [0.12, 0.2, 0.71]])
+    else:
+        p = np.tile([[0.1, 0.2, 0.7]], (1 if kind == "one point" else 50, 1))
+    # The kernel declines (None) exactly when the eigenvector needs LAPACK.
+    assert (_native.cfront.lsq_plane(p, len(p)) is None) == (kind == "one point")
+    got, want = _both(monkeypatch, _linalg.plane_lsq, p)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(_bits(g), _bits(w))
+    n, c = got
+    assert abs(np.linalg.norm(n) - 1.0) < 1e-12
+    np.testing.assert_allclose(c, p.mean(axis=0), rtol=0, atol=1e-15)
+    if kind in ("patch", "strip"):
+        d = p - c
+        lapack = np.linalg.eigh(d.T @ d)[1][:, 0]
+        assert abs(abs(float(n @ lapack)) - 1.0) < 1e-12
+        assert abs(abs(float(n @ n_true)) - 1.0) < 1e-6
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_contour_line_fit_is_the_svds_line(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """contour._fit_line: the same bits with and without the kernel, and the direction of the SVD's first
+    right singular vector (up to sign) on rasterised edges, vertical, horizontal and diagonal ones."""
+    rng = np.random.default_rng(seed)
+    k = int(rng.choice([2, 3, 5, 40, 400]))
+    ang = float(rng.choice([0.0, np.pi / 2, np.pi / 4, rng.uniform(0, np.pi)]))
+    t = np.arange(k, dtype=np.float64)
+    p = np.round(np.stack([300 + t * np.cos(ang), 200 + t * np.sin(ang)], axis=1) + rng.normal(size=(k, 2)) * 0.3)
+    got, want = _both(monkeypatch, contour._fit_line, p)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(_bits(g), _bits(w))
+    c, d = got
+    np.testing.assert_allclose(c, p.mean(axis=0), rtol=0, atol=1e-12)
+    s = np.linalg.svd(p - c, compute_uv=False)
+    if s[0] > 1.01 * s[-1]:  # a defined major axis
+        vt = np.linalg.svd(p - c, full_matrices=False)[2][0]
+        assert abs(abs(float(d @ vt)) - 1.0) < 1e-12
+    same = np.tile([[5.0, 7.0]], (4, 1))  # no spread: the direction is (1, 0) on both paths
+    got, want = _both(monkeypatch, contour._fit_line, same)
+    np.testing.assert_array_equal(got[1], [1.0, 0.0])
+    np.testing.assert_array_equal(want[1], [1.0, 0.0])
+
+
 def _scene_depth(seed: int) -> tuple[np.ndarray, Camera]:
     rng = np.random.default_rng(seed)
     cam = Camera.from_fov(int(rng.choice([320, 640, 333])), int(rng.choice([240, 480, 251])), 57.0)

@@ -697,6 +697,100 @@ static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
     return Py_BuildValue("(ddddddddN)", nx, ny, nz, off, px, py, pz, rms, PyLong_FromDouble(rint(k)));
 }
 
+/* lsq_plane(points, n) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the C-ordered float64
+ * (n, 3) points (n >= 1): the centroid as center(), the centred scatter sums in row order, and the smallest
+ * eigenvector in closed form; None when that needs LAPACK (then the Python code runs). */
+static PyObject *lsq_plane(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer pb;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*n", &pb, &n))
+        return NULL;
+    if (n < 1 || check_len(&pb, n * 3 * 8, "points") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "lsq_plane: need n >= 1");
+        PyBuffer_Release(&pb);
+        return NULL;
+    }
+    const double *p = (const double *)pb.buf;
+    double cx, cy, cz, s00, s01, s02, s11, s12, s22, nv[3];
+    int ok;
+    Py_BEGIN_ALLOW_THREADS
+    double ax = p[0], ay = p[1], az = p[2];
+    for (Py_ssize_t i = 1; i < n; i++) {
+        ax = ax + p[3 * i];
+        ay = ay + p[3 * i + 1];
+        az = az + p[3 * i + 2];
+    }
+    cx = ax / (double)n;
+    cy = ay / (double)n;
+    cz = az / (double)n;
+    double dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
+    s00 = dx * dx;
+    s01 = dx * dy;
+    s02 = dx * dz;
+    s11 = dy * dy;
+    s12 = dy * dz;
+    s22 = dz * dz;
+    for (Py_ssize_t i = 1; i < n; i++) {
+        dx = p[3 * i] - cx;
+        dy = p[3 * i + 1] - cy;
+        dz = p[3 * i + 2] - cz;
+        s00 = s00 + dx * dx;
+        s01 = s01 + dx * dy;
+        s02 = s02 + dx * dz;
+        s11 = s11 + dy * dy;
+        s12 = s12 + dy * dz;
+        s22 = s22 + dz * dz;
+    }
+    ok = smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&pb);
+    if (!ok)
+        Py_RETURN_NONE;
+    return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], cx, cy, cz);
+}
+
+/* lsq_line(points, n) -> (cx, cy, dx, dy): contour._fit_line of the C-ordered float64 (n >= 2, 2) points:
+ * the centroid as center(), the centred scatter sums in row order, and the major axis at
+ * theta = atan2(2 sxy, sxx - syy) / 2. */
+static PyObject *lsq_line(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer pb;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*n", &pb, &n))
+        return NULL;
+    if (n < 2 || check_len(&pb, n * 2 * 8, "points") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "lsq_line: need n >= 2");
+        PyBuffer_Release(&pb);
+        return NULL;
+    }
+    const double *p = (const double *)pb.buf;
+    double cx, cy, theta;
+    Py_BEGIN_ALLOW_THREADS
+    double ax = p[0], ay = p[1];
+    for (Py_ssize_t i = 1; i < n; i++) {
+        ax = ax + p[2 * i];
+        ay = ay + p[2 * i + 1];
+    }
+    cx = ax / (double)n;
+    cy = ay / (double)n;
+    double dx = p[0] - cx, dy = p[1] - cy;
+    double sxx = dx * dx, sxy = dx * dy, syy = dy * dy;
+    for (Py_ssize_t i = 1; i < n; i++) {
+        dx = p[2 * i] - cx;
+        dy = p[2 * i + 1] - cy;
+        sxx = sxx + dx * dx;
+        sxy = sxy + dx * dy;
+        syy = syy + dy * dy;
+    }
+    theta = 0.5 * atan2(2.0 * sxy, sxx - syy);
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&pb);
+    return Py_BuildValue("(dddd)", cx, cy, cos(theta), sin(theta));
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -707,6 +801,8 @@ static PyMethodDef methods[] = {
     {"window_moments", window_moments, METH_VARARGS, "window_moments(...) -> a_pos: planes._window's moments."},
     {"triangle_planes", triangle_planes, METH_VARARGS, "triangle_planes(...): planes._triangle_planes."},
     {"fit", fit, METH_VARARGS, "fit(s, ax, ay, az, unit) -> fit tuple | None: planes._fit."},
+    {"lsq_plane", lsq_plane, METH_VARARGS, "lsq_plane(points, n) -> (normal, centroid) | None: _linalg.plane_lsq."},
+    {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };
 

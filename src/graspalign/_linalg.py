@@ -1,6 +1,13 @@
-"""Small linear-algebra helpers for the hot paths: the same arithmetic as numpy's, less call overhead."""
+"""Small linear-algebra helpers for the hot paths.
+
+``cross3``, ``centroid`` and ``centred`` repeat numpy's arithmetic with less call overhead. The least-squares
+plane sums its scatter matrix in a fixed order and solves it in closed form, so its bits do not depend on the
+CPU's BLAS/LAPACK kernels; the C kernels (graspalign._cfront) compute the same doubles.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -47,10 +54,109 @@ def centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, d
 
 
+def _running_sum(x: np.ndarray) -> float:
+    """The sum of a 1-D array in index order from its first element (``np.cumsum(x)[-1]``): a fixed order,
+    unlike ``x.sum()`` (pairwise) or BLAS (blocked by the CPU's kernel)."""
+    return float(np.cumsum(x)[-1])
+
+
+def _rows_null_vector(
+    c00: float, a01: float, a02: float, c11: float, a12: float, c22: float
+) -> tuple[float, float, float] | None:
+    """Unit vector orthogonal to the rows of the symmetric ``[[c00, a01, a02], [a01, c11, a12], [a02, a12,
+    c22]]`` (rank 2): their longest cross product; ``None`` if all vanish (rank < 2)."""
+    best = (0.0, 0.0, 0.0, 0.0)
+    for x, y, z in (
+        (a01 * a12 - a02 * c11, a02 * a01 - c00 * a12, c00 * c11 - a01 * a01),
+        (a01 * c22 - a02 * a12, a02 * a02 - c00 * c22, c00 * a12 - a01 * a02),
+        (c11 * c22 - a12 * a12, a12 * a02 - a01 * c22, a01 * a12 - c11 * a02),
+    ):
+        nn = x * x + y * y + z * z
+        if nn > best[3]:
+            best = (x, y, z, nn)
+    x, y, z, nn = best
+    if not (nn > 0.0 and math.isfinite(nn)):
+        return None
+    norm = math.sqrt(nn)
+    return x / norm, y / norm, z / norm
+
+
+def _smallest_eigvec(
+    a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
+) -> tuple[float, float, float]:
+    """Unit eigenvector of the smallest eigenvalue of the symmetric 3 x 3 matrix ``[[a00, a01, a02],
+    [a01, a11, a12], [a02, a12, a22]]``, in closed form (Python floats: ~5x faster than
+    ``np.linalg.eigh`` on one 3 x 3 matrix, and the refinement fits again and again).
+
+    The eigenvalues come from Smith's trigonometric formula (Comm. ACM 4(4), 1961). The eigenvector of
+    the better separated end of the spectrum is the longest cross product of two rows of ``A - lambda I``
+    (they span the plane orthogonal to it): the smallest one's directly (a planar patch: noise^2 far
+    below both in-plane spreads), else the largest one's first and then the smaller of the 2 x 2
+    problem orthogonal to it by a Jacobi rotation (an elongated patch, where the two small eigenvalues
+    are close compared with the large one and the formula's smallest eigenvalue is only accurate to
+    ~1e-8 of the largest), as in Eberly's robust 3 x 3 eigensolver. The error is then ~1e-16
+    ``|A| / (lambda_1 - lambda_0)`` rad. LAPACK is the fallback when ``A`` is a multiple of the identity
+    or of rank one (every direction in the smallest eigenspace is an answer).
+    """
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    if p2 > 0.0 and math.isfinite(p2):
+        pp = math.sqrt(p2)
+        det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+        phi = math.acos(max(-1.0, min(1.0, det / (2.0 * p2 * pp)))) / 3.0
+        hi = q + 2.0 * pp * math.cos(phi)  # largest
+        lo = q + 2.0 * pp * math.cos(phi + 2.0 * math.pi / 3.0)  # smallest
+        mid = 3.0 * q - hi - lo
+        if mid - lo >= hi - mid:
+            v = _rows_null_vector(a00 - lo, a01, a02, a11 - lo, a12, a22 - lo)
+            if v is not None:
+                return v
+        else:
+            w = _rows_null_vector(a00 - hi, a01, a02, a11 - hi, a12, a22 - hi)
+            if w is not None:
+                wx, wy, wz = w
+                # An orthonormal basis (u, t) of the plane orthogonal to w.
+                if abs(wx) > abs(wy):
+                    inv = 1.0 / math.sqrt(wx * wx + wz * wz)
+                    ux, uy, uz = -wz * inv, 0.0, wx * inv
+                else:
+                    inv = 1.0 / math.sqrt(wy * wy + wz * wz)
+                    ux, uy, uz = 0.0, wz * inv, -wy * inv
+                tx, ty, tz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+                aux = a00 * ux + a01 * uy + a02 * uz
+                auy = a01 * ux + a11 * uy + a12 * uz
+                auz = a02 * ux + a12 * uy + a22 * uz
+                atx = a00 * tx + a01 * ty + a02 * tz
+                aty = a01 * tx + a11 * ty + a12 * tz
+                atz = a02 * tx + a12 * ty + a22 * tz
+                buu = ux * aux + uy * auy + uz * auz
+                but = tx * aux + ty * auy + tz * auz
+                btt = tx * atx + ty * aty + tz * atz
+                # The smaller eigenvector of [[buu, but], [but, btt]] is at angle theta + 90 deg.
+                theta = 0.5 * math.atan2(2.0 * but, buu - btt)
+                c, s = -math.sin(theta), math.cos(theta)
+                return c * ux + s * tx, c * uy + s * ty, c * uz + s * tz
+    m = np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
+    nx, ny, nz = np.linalg.eigh(m)[1][:, 0].tolist()
+    return nx, ny, nz
+
+
 def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares plane of ``(N, 3)`` points: the unit normal (unoriented: callers orient it) and the
-    centroid. The normal is the eigenvector of the 3x3 scatter matrix with the smallest eigenvalue (the
-    SVD's answer for the centred points, far cheaper for thousands of points)."""
+    """Least-squares plane of ``(N >= 1, 3)`` points: the unit normal (unoriented: callers orient it) and the
+    centroid.
+
+    The normal is the smallest eigenvector of the centred scatter matrix, whose six sums run over the points
+    in order, in :func:`_smallest_eigvec`'s closed form (LAPACK only for a multiple of the identity or of
+    rank one). Fixed-order sums make the plane independent of the BLAS kernel that ``d.T @ d`` would pick
+    for the CPU, and the C kernel computes the same doubles in one pass.
+    """
+    c_mod = _native.cfront
+    if (c_mod is not None and points.ndim == 2 and points.shape[1] == 3 and points.shape[0] >= 1
+            and points.dtype == np.float64 and points.flags.c_contiguous):
+        r = c_mod.lsq_plane(points, points.shape[0])
+        if r is not None:  # else the eigenvector needs LAPACK: the code below
+            return np.array(r[:3]), np.array(r[3:])
     c, d = centred(points)
-    _, vecs = np.linalg.eigh(d.T @ d)
-    return vecs[:, 0], c
+    s = [_running_sum(d[:, i] * d[:, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+    return np.array(_smallest_eigvec(*s)), c

@@ -9,12 +9,14 @@ averages the staircase of a rotated raster edge instead of following it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from ._linalg import centred
+from . import _native
+from ._linalg import _running_sum, centred
 
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
@@ -66,12 +68,22 @@ def _next(a: np.ndarray) -> np.ndarray:
 
 
 def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total least-squares line through ``(K, 2)`` points: centroid and unit direction."""
+    """Total least-squares line through ``(K, 2)`` points: centroid and unit direction.
+
+    The direction is the scatter matrix's major axis, at ``atan2(2 sxy, sxx - syy) / 2`` with the sums run
+    over the points in order (a fixed order, and ~20x cheaper than an SVD of the points; the C kernel
+    computes the same doubles).
+    """
+    c_mod = _native.cfront
+    if c_mod is not None and len(pts) >= 2 and pts.dtype == np.float64 and pts.flags.c_contiguous:
+        cx, cy, dx, dy = c_mod.lsq_line(pts, len(pts))
+        return np.array([cx, cy]), np.array([dx, dy])
     c, d = centred(pts)  # d == pts - c
     if len(pts) < 2:
         return c, np.array([1.0, 0.0])
-    _, _, vt = np.linalg.svd(d, full_matrices=False)
-    return c, vt[0]
+    sxx, sxy, syy = (_running_sum(d[:, i] * d[:, j]) for i, j in ((0, 0), (0, 1), (1, 1)))
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return c, np.array([math.cos(theta), math.sin(theta)])
 
 
 def _edge_normals(v: np.ndarray) -> np.ndarray:
