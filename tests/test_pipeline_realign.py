@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from graspalign.camera import Camera
+from graspalign.contour import Contour, _edge_normals
 from graspalign.pipeline import detect, realign, realign_detection
 from graspalign.realign import realign as realign_at_seed
 from graspalign.synthetic import (
@@ -116,3 +117,91 @@ def test_realign_if_realigns_on_the_seeded_target_not_the_highest_object() -> No
     assert min(_angle(-det.realignment.plane.normal, n) for n in plate_normals) < 3.0
     highest = realign_detection(r.depth, KINECT)
     assert r.labels[highest.target.pixel[1], highest.target.pixel[0]] == 0  # unseeded: the tall box
+
+
+# ------------------------------------------------------------------------- which edge windows are searched
+def test_a_flat_top_with_nothing_beside_it_is_answered_without_tracing_its_contour(monkeypatch) -> None:
+    """A box seen from straight above shows no side face: no target pixel off the top plane could hold a
+    plane, so the realignment is None without segmenting the top surface or searching its edges."""
+    import graspalign.pipeline as P
+
+    scene, pose = SCENES["flat_box"]
+    depth = render(scene, KINECT, pose, noise=DepthNoise(), rng=5).depth
+    monkeypatch.setattr(P, "segment_surface", lambda *a, **k: pytest.fail("the top surface was segmented"))
+    monkeypatch.setattr(P, "_realign_plane", lambda *a, **k: pytest.fail("an edge window was searched"))
+    assert realign(depth, KINECT) is None
+
+
+def _flat_with_a_slope(seed: tuple[int, int], start_px: int, tilt_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free depth: the plane z = 0.6 m facing the camera, and right of column ``seed_u + start_px`` a
+    face sloping away about the y axis by ``tilt_deg`` (continuous at the crease). Component: all of it."""
+    xr = (np.arange(KINECT.width) - KINECT.cx) / KINECT.fx
+    x0 = 0.6 * xr[seed[0] + start_px]
+    k = math.tan(math.radians(tilt_deg))
+    z = np.full((KINECT.height, KINECT.width), 0.6)
+    cols = np.arange(KINECT.width) >= seed[0] + start_px
+    z[:, cols] = (0.6 - k * x0) / (1.0 - k * xr[cols])
+    comp = np.zeros(z.shape, bool)
+    comp[seed[1] - 60:seed[1] + 61, seed[0] - 60:seed[0] + 121] = True
+    return z.astype(np.float32), comp
+
+
+def _square(centre: tuple[int, int], half: float) -> Contour:
+    cu, cv = centre
+    v = np.array([[cu - half, cv - half], [cu + half, cv - half], [cu + half, cv + half], [cu - half, cv + half]])
+    assert 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) > 0
+    return Contour(v, v.astype(np.int32), _edge_normals(v), np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1))
+
+
+@pytest.mark.parametrize("half", [16.0, 45.0])
+def test_edge_windows_are_searched_only_where_they_see_new_surface(monkeypatch, half: float) -> None:
+    """A faced plane with a 30 degree face starting 40 px right of the seed (outside the seed's 59 px
+    window). A small top's edge points fall within a pixel of the seed: re-drawing the seed window finds
+    nothing new and is not done. A large top's right edge point sits 30 px right of the seed, its window
+    reaches the sloped face: it alone is searched (the other three see only the faced plane) and it finds
+    that face."""
+    import graspalign.pipeline as P
+
+    seed = (300, 240)
+    z, comp = _flat_with_a_slope(seed, 40)
+    searched = []
+    real = P._realign_plane
+
+    def spy(z_: np.ndarray, cam: Camera, px: tuple[int, int], *a: object, **k: object) -> object:
+        searched.append(px)
+        return real(z_, cam, px, *a, **k)
+
+    monkeypatch.setattr(P, "_realign_plane", spy)
+    cfg = P.DetectConfig()
+    r = P._realign_target(z, KINECT, seed, comp, lambda: _square(seed, half), cfg.planes)
+    if half == 16.0:
+        assert searched == [] and r is None
+    else:
+        assert searched == [(seed[0] + 30, seed[1])]
+        assert r is not None and r.tilt_deg == pytest.approx(30.0, abs=0.5)
+
+
+def test_new_side_counts_are_window_sums_of_the_off_plane_pixels() -> None:
+    """Brute force: per pixel, the count of component pixels off the found plane, outside the seen window,
+    in the (2r + 1)^2 window around it."""
+    import graspalign.pipeline as P
+    from graspalign.planes import find_planes
+
+    seed = (300, 240)
+    z, comp = _flat_with_a_slope(seed, 40)
+    comp[250:255, 330:338] = False  # a notch in the component
+    z[245, 350] = 0.0  # a dropout
+    cfg = P.DetectConfig().planes
+    found = find_planes(z, KINECT, seed, cfg, mask=comp, pixels=False)
+    assert len(found.planes) == 1  # the faced plane
+    box, r, seen = (200, 150, 440, 330), 6, (280, 230, 320, 250)
+    got = P._new_side_counts(z, KINECT, comp, found, box, seen, r)
+    x0, y0 = box[:2]
+    us, vs = np.meshgrid(np.arange(KINECT.width), np.arange(KINECT.height))
+    pts = np.stack([(us - KINECT.cx) / KINECT.fx * z, (vs - KINECT.cy) / KINECT.fy * z, z], axis=-1)
+    side = comp & (z > 0) & (np.abs(found.planes[0].distance(pts.reshape(-1, 3)).reshape(z.shape)) >= found.threshold)
+    side[seen[1]:seen[3], seen[0]:seen[2]] = False
+    assert side.sum() > 1000
+    for v, u in [(240, 300), (240, 345), (151, 201), (329, 439), (200, 360), (300, 420)]:
+        want = int(side[max(0, v - r):v + r + 1, max(0, u - r):u + r + 1].sum())
+        assert got[v - y0, u - x0] == want, (u, v)

@@ -7,6 +7,7 @@ caller-supplied ``view(pose) -> depth`` that can move the camera.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -20,7 +21,8 @@ from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
-from .planes import PlaneConfig
+from .planes import PlaneConfig, PlaneSet, find_planes
+from .realign import choose_plane
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
 from .surface import Surface, SurfaceConfig, segment_surface
@@ -369,7 +371,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
                 return top_contour[0]
             return None if surf is None else extract_contour(surf.mask)
 
-        realignment = _realign_target(z, cam, (u, v), sel.component, contour_of, cfg.planes)
+        realignment = _realign_target(z, cam, (u, v), sel.component, contour_of, cfg.planes, sel.bbox)
         timing["realign"] = (time.perf_counter() - t7) * 1e3
     if f < 1.0:
         top = _scale_grasp_pixels(top, f)
@@ -415,7 +417,7 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
                                                         bbox=sel.bbox)
         return None if s is None else extract_contour(s.mask, bbox=sel.bbox)  # the mask is 0 outside the box
 
-    realignment = _realign_target(z, camera, (u, v), sel.component, contour_of, cfg.planes)
+    realignment = _realign_target(z, camera, (u, v), sel.component, contour_of, cfg.planes, sel.bbox)
     timing["realign"] = (time.perf_counter() - t3) * 1e3
     timing["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(camera.width, camera.height, target, (), realignment,
@@ -434,32 +436,79 @@ def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     return _realign_detection(depth, camera, roi, mask, config, with_surface=False).realignment
 
 
+def _new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
+                     box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
+    """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
+    ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
+    plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
+    Float32 ``(y1 - y0, x1 - x0)`` of exact integers (the component lies inside ``box``)."""
+    x0, y0, x1, y1 = box
+    zb = z[y0:y1, x0:x1]
+    side = (zb > 0) & component[y0:y1, x0:x1]
+    xs, ys = cached_rays(cam)
+    for p in found.planes:
+        n = p.normal
+        # n . (p - point) with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
+        ray = (n[0] * xs[x0:x1])[None, :] + (n[1] * ys[y0:y1] + n[2])[:, None]
+        side &= np.abs(zb * ray - float(n @ p.point)) >= found.threshold
+    u0, v0, u1, v1 = seen
+    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
+    return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+
 def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
-                    contour_of: Callable[[], Contour | None], planes: PlaneConfig) -> Realignment | None:
+                    contour_of: Callable[[], Contour | None], planes: PlaneConfig,
+                    bbox: tuple[int, int, int, int] | None = None) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
-    Beyond the paper: when the seed lies inside a large flat top whose window sees no neighbouring face,
-    the planes are searched again around points just inside the top's boundary (the middles of its
-    longest edges), where the neighbouring faces meet it; the realignment with most inliers wins.
-    ``contour_of()`` gives the top surface's contour (default :class:`ContourConfig`) or ``None``, called
-    only then.
+    Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the
+    planes are searched again around points just inside the top's boundary (the middles of its longest
+    edges, moved half a window inwards), where the neighbouring faces meet it; the realignment with most
+    inliers wins. An edge window is searched only where it can see something the seed window did not: its
+    centre at least a quarter window from the seed's (a smaller shift re-draws the seed window's RANSAC on
+    the same pixels, which in the evaluation only found planes bridging a gear's hub and body), and a
+    plane's minimum support of new "side" pixels in it: target pixels off every plane the seed window
+    found, outside the seed window. When no target pixel meets both, the top's contour is not traced at
+    all. (A seed window without any plane leaves every edge window to be searched.) ``contour_of()`` gives
+    the top surface's contour (default :class:`ContourConfig`) or ``None``; ``bbox`` (x0, y0, x1, y1)
+    contains ``component`` (default: the image).
     """
-    best = _realign_plane(z, cam, seed, planes, surface_mask=component)
+    found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
+    best = choose_plane(found)
     if best is not None:
         return best
+    h, w = z.shape
+    box = bbox if bbox is not None else (0, 0, w, h)
+    x0, y0, x1, y1 = box
+    r = max(1, math.ceil(planes.window_px * cam.width / planes.reference_width) - 1)  # planes' window
+    need = max(3, math.ceil(planes.min_support * (2 * r + 1) ** 2))  # a plane's minimum support
+    inset = 0.5 * planes.window_px * cam.width / planes.reference_width
+    near = 0.5 * inset  # an edge window this close to the seed's shares >= 87 % of its rows and columns
+    au, av = found.anchor_px if found.anchor_px is not None else seed
+    counts = None
+    if found.planes:
+        counts = _new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
+        # The most any edge window could see: around a target pixel not too close to the seed.
+        far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
+        far &= component[y0:y1, x0:x1]
+        if not far.any() or float(counts[far].max()) < need:
+            return None
     contour = contour_of()
     if contour is None:
         return None
-    inset = 0.5 * planes.window_px * cam.width / planes.reference_width
-    found = []
+    found_r = []
     for i in np.argsort(-contour.lengths)[:4]:
         p = contour.midpoints[i] - inset * contour.normals[i]
         pu, pv = round(float(p[0])), round(float(p[1]))
-        if 0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]:
-            r = _realign_plane(z, cam, (pu, pv), planes, surface_mask=component)
-            if r is not None:
-                found.append(r)
-    return max(found, key=lambda r: r.plane.inliers) if found else None
+        if not (0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]):
+            continue
+        if counts is not None and (max(abs(pu - au), abs(pv - av)) < near or counts[pv - y0, pu - x0] < need):
+            continue
+        got = _realign_plane(z, cam, (pu, pv), planes, surface_mask=component)
+        if got is not None:
+            found_r.append(got)
+    return max(found_r, key=lambda q: q.plane.inliers) if found_r else None
 
 
 View = Callable[[np.ndarray], np.ndarray]

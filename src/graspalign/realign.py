@@ -25,10 +25,10 @@ import numpy as np
 
 from .camera import Camera
 from .errors import InputError
-from .planes import PlaneConfig, find_planes
+from .planes import PlaneConfig, PlaneSet, find_planes
 from .results import Realignment
 
-__all__ = ["look_along", "realign"]
+__all__ = ["choose_plane", "look_along", "realign"]
 
 
 def _vec3(a: object, name: str) -> tuple[float, float, float]:
@@ -130,6 +130,11 @@ def realign(
     ):
         raise InputError(f"standoff must be a positive distance in metres or None, got {standoff!r}")
     found = find_planes(depth, camera, seed_px, config, mask=surface_mask, pixels=False)  # planes only
+    return choose_plane(found, standoff=standoff, min_tilt_deg=min_tilt_deg)
+
+
+def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg: float = 5.0) -> Realignment | None:
+    """:func:`realign`'s choice among the planes ``found`` around a seed (arguments as there, unchecked)."""
     # Tilt between the old optical axis (0, 0, 1) and the new one, -normal.
     cos_min = math.cos(math.radians(float(min_tilt_deg)))
     candidates = tuple(p for p in found.planes if -float(p.normal[2]) <= cos_min + 1e-12)
