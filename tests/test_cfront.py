@@ -192,6 +192,55 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
         np.testing.assert_array_equal(got.component, want.component)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_median_kernels_are_numpys_median(seed: int) -> None:
+    """The zref medians select the same order statistics from strided views: odd and even counts, ties,
+    float32 halving, no valid value."""
+    rng = np.random.default_rng(seed)
+    c_mod = _native.cfront
+    for trial in range(200):
+        (h, w), s = (int(x) for x in rng.integers(1, 50, 2)), int(rng.integers(1, 10))
+        if trial % 3 == 0:  # ties and exact halves
+            z = rng.choice([0.0, 0.5, 0.7, 1.0, 1.25], size=(h, w)).astype(np.float32)
+        else:
+            z = rng.uniform(-0.5, 2.0, (h, w)).astype(np.float32)
+        if trial % 11 == 0:
+            z[:] = 0.0
+        sub = z[::s, ::s]
+        valid = sub[sub > 0]
+        want = (float(np.median(valid)), target._median(valid)) if valid.size else (None, None)
+        assert c_mod.valid_median(z, h, w, s) == want[0] == want[1]
+        n = int(rng.integers(1, 400))
+        x = rng.normal(size=(n, 3)) if trial % 2 else rng.choice([0.1, 0.2, 0.3], size=(n, 3))
+        assert c_mod.strided_median(x, -(-n // 16), 2, 48) == float(np.median(x[::16, 2])) == target._median(x[::16, 2])
+
+
+@pytest.mark.parametrize("case", ["collinear", "isotropic"])
+def test_support_fit_leaves_the_degenerate_cases_to_the_same_answers(monkeypatch: pytest.MonkeyPatch,
+                                                                       case: str) -> None:
+    """The support-plane kernel on points without any plane hypothesis (collinear: both paths give None)
+    and on inliers whose scatter is a multiple of the identity (the kernel declines, LAPACK answers)."""
+    cam = Camera.from_fov(64, 48, 57.0)
+    z, allowed = np.ones((48, 64), np.float32), np.ones((48, 64), bool)
+    if case == "collinear":
+        pts = np.outer(np.arange(40.0), [0.01, 0.02, 0.0]) + np.array([0.0, 0.0, 1.0])
+        cfg = target.TargetConfig()
+    else:  # octahedron vertices (exact binary fractions), all inliers under a huge threshold
+        pts = np.tile(np.vstack([np.eye(3), -np.eye(3)]) * 0.25 + np.array([0.0, 0.0, 1.0]), (6, 1))
+        cfg = target.TargetConfig(support_threshold=10.0)
+    monkeypatch.setattr(target, "_support_points", lambda *a: pts)
+    idx = np.random.default_rng(0).integers(0, len(pts), size=(cfg.support_iterations, 3))
+    r = _native.cfront.support_fit(pts, len(pts), idx, len(idx), np.arange(len(pts)), len(pts), 1.0)
+    assert (r[0] == 0) if case == "collinear" else (r is None)
+    got, want = _both(monkeypatch, target.fit_support_plane, z, cam, allowed, cfg)
+    if case == "collinear":
+        assert got is None and want is None
+    else:
+        assert got is not None and want is not None
+        assert (_bits(got.normal) == _bits(want.normal)).all() and got.offset == want.offset
+        assert got.inlier_fraction == want.inlier_fraction == 1.0
+
+
 @pytest.mark.parametrize("seed", range(10))
 def test_plane_window_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
     z, cam = _scene_depth(seed)

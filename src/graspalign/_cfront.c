@@ -235,44 +235,6 @@ done:
     return ret;
 }
 
-/* count_inliers(dist, m, k, off, thr, counts): counts[j] = #{i : |dist[i, j] + off[j]| < thr} of the
- * C-ordered float64 (m, k) dist, into int32 counts (k,). */
-static PyObject *count_inliers(PyObject *Py_UNUSED(self), PyObject *args)
-{
-    Py_buffer db, ob, cb;
-    Py_ssize_t m, k;
-    double thr;
-    if (!PyArg_ParseTuple(args, "y*nny*dw*", &db, &m, &k, &ob, &thr, &cb))
-        return NULL;
-    PyObject *ret = NULL;
-    if (m < 0 || k < 0) {
-        PyErr_SetString(PyExc_ValueError, "count_inliers: bad size");
-        goto done;
-    }
-    if (check_len(&db, m * k * 8, "dist") < 0 || check_len(&ob, k * 8, "off") < 0 || check_len(&cb, k * 4, "counts") < 0)
-        goto done;
-    {
-        const double *d = (const double *)db.buf, *off = (const double *)ob.buf;
-        int32_t *c = (int32_t *)cb.buf;
-        Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t j = 0; j < k; j++)
-            c[j] = 0;
-        for (Py_ssize_t i = 0; i < m; i++) {
-            const double *row = d + i * k;
-            for (Py_ssize_t j = 0; j < k; j++)
-                c[j] += fabs(row[j] + off[j]) < thr;
-        }
-        Py_END_ALLOW_THREADS
-    }
-    ret = Py_None;
-    Py_INCREF(ret);
-done:
-    PyBuffer_Release(&db);
-    PyBuffer_Release(&ob);
-    PyBuffer_Release(&cb);
-    return ret;
-}
-
 /* height_above(z, allowed, w, x0, y0, hs, ws, s, ax, ay, off, min_h, heights, above): for the (hs, ws)
  * pixels (y0 + i s, x0 + j s) of the float32 image z (row length w) and its uint8 allowed mask:
  * heights = ((ax[j] + ay[i]) * z + off) in float32 (NaN where z <= 0), above = heights > min_h and
@@ -791,17 +753,329 @@ static PyObject *lsq_line(PyObject *Py_UNUSED(self), PyObject *args)
     return Py_BuildValue("(dddd)", cx, cy, cos(theta), sin(theta));
 }
 
+/* |((p0 nx + p1 ny) + p2 nz) + off|: target._plane_distance's order. */
+static double plane_dist(const double *p, double nx, double ny, double nz, double off)
+{
+    double d = p[0] * nx + p[1] * ny;
+    d = d + p[2] * nz;
+    return fabs(d + off);
+}
+
+/* Least-squares plane of the points p[i] with sel[i] != 0 (k of them, k >= 1), as lsq_plane on those rows:
+ * 1 and normal + centroid, or 0 when the eigenvector needs LAPACK. */
+static int lsq_plane_sel(const double *p, const unsigned char *sel, Py_ssize_t n, Py_ssize_t k, double nv[3], double c[3])
+{
+    double ax = 0.0, ay = 0.0, az = 0.0;
+    int first = 1;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!sel[i])
+            continue;
+        if (first) {
+            ax = p[3 * i];
+            ay = p[3 * i + 1];
+            az = p[3 * i + 2];
+            first = 0;
+        } else {
+            ax = ax + p[3 * i];
+            ay = ay + p[3 * i + 1];
+            az = az + p[3 * i + 2];
+        }
+    }
+    double cx = ax / (double)k, cy = ay / (double)k, cz = az / (double)k;
+    double s00 = 0.0, s01 = 0.0, s02 = 0.0, s11 = 0.0, s12 = 0.0, s22 = 0.0;
+    first = 1;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!sel[i])
+            continue;
+        double dx = p[3 * i] - cx, dy = p[3 * i + 1] - cy, dz = p[3 * i + 2] - cz;
+        if (first) {
+            s00 = dx * dx;
+            s01 = dx * dy;
+            s02 = dx * dz;
+            s11 = dy * dy;
+            s12 = dy * dz;
+            s22 = dz * dz;
+            first = 0;
+        } else {
+            s00 = s00 + dx * dx;
+            s01 = s01 + dx * dy;
+            s02 = s02 + dx * dz;
+            s11 = s11 + dy * dy;
+            s12 = s12 + dy * dz;
+            s22 = s22 + dz * dz;
+        }
+    }
+    c[0] = cx;
+    c[1] = cy;
+    c[2] = cz;
+    return smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+}
+
+/* support_fit(pts, n, idx, nh, probe, nprobe, thr) -> (found, nx, ny, nz, off, inliers) | None:
+ * target.fit_support_plane after its random draws: the nh hypotheses through the C-ordered float64 (n, 3)
+ * points idx[3 h .. 3 h + 2] (int64), scored on the nprobe points probe[] (int64 indices), the best one
+ * (first maximum of the inlier count) refined by least squares twice at most. found = 0 when no hypothesis
+ * has a normal (the Python returns None); None when a fit needs LAPACK or has no inlier (the Python runs). */
+static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer pb, ib, qb;
+    Py_ssize_t n, nh, nq;
+    double thr;
+    if (!PyArg_ParseTuple(args, "y*ny*ny*nd", &pb, &n, &ib, &nh, &qb, &nq, &thr))
+        return NULL;
+    PyObject *ret = NULL;
+    double *hyp = NULL;
+    unsigned char *inl = NULL, *nw = NULL;
+    if (n < 1 || nh < 1 || nq < 1 || check_len(&pb, n * 24, "pts") < 0 || check_len(&ib, nh * 24, "idx") < 0
+        || check_len(&qb, nq * 8, "probe") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "support_fit: bad size");
+        goto done;
+    }
+    hyp = (double *)PyMem_RawMalloc((size_t)nh * 4 * sizeof(double));
+    inl = (unsigned char *)PyMem_RawMalloc((size_t)n);
+    nw = (unsigned char *)PyMem_RawMalloc((size_t)n);
+    if (!hyp || !inl || !nw) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        const double *p = (const double *)pb.buf;
+        const int64_t *idx = (const int64_t *)ib.buf, *q = (const int64_t *)qb.buf;
+        for (Py_ssize_t t = 0; t < 3 * nh; t++)
+            if (idx[t] < 0 || idx[t] >= n) {
+                PyErr_SetString(PyExc_ValueError, "support_fit: index out of range");
+                goto done;
+            }
+        for (Py_ssize_t t = 0; t < nq; t++)
+            if (q[t] < 0 || q[t] >= n) {
+                PyErr_SetString(PyExc_ValueError, "support_fit: index out of range");
+                goto done;
+            }
+        int status = 1; /* 1 plane, 0 no hypothesis, -1 Python fallback */
+        double nv[3] = {0.0, 0.0, 0.0}, off = 0.0;
+        Py_ssize_t count = 0;
+        Py_BEGIN_ALLOW_THREADS
+        Py_ssize_t ng = 0;
+        for (Py_ssize_t h = 0; h < nh; h++) {
+            const double *a = p + 3 * idx[3 * h], *b = p + 3 * idx[3 * h + 1], *c = p + 3 * idx[3 * h + 2];
+            double u0 = b[0] - a[0], u1 = b[1] - a[1], u2 = b[2] - a[2];
+            double v0 = c[0] - a[0], v1 = c[1] - a[1], v2 = c[2] - a[2];
+            double x = u1 * v2 - u2 * v1, y = u2 * v0 - u0 * v2, z = u0 * v1 - u1 * v0;
+            double nn = x * x + y * y;
+            nn = sqrt(nn + z * z);
+            if (nn > 1e-9) {
+                double nx = x / nn, ny = y / nn, nz = z / nn;
+                double o = nx * a[0] + ny * a[1];
+                o = -(o + nz * a[2]);
+                hyp[4 * ng] = nx;
+                hyp[4 * ng + 1] = ny;
+                hyp[4 * ng + 2] = nz;
+                hyp[4 * ng + 3] = o;
+                ng++;
+            }
+        }
+        if (ng == 0) {
+            status = 0;
+        } else {
+            Py_ssize_t best = 0, best_c = -1;
+            for (Py_ssize_t h = 0; h < ng; h++) {
+                const double *hh = hyp + 4 * h;
+                Py_ssize_t cnt = 0;
+                for (Py_ssize_t t = 0; t < nq; t++)
+                    cnt += plane_dist(p + 3 * q[t], hh[0], hh[1], hh[2], hh[3]) < thr;
+                if (cnt > best_c) {
+                    best_c = cnt;
+                    best = h;
+                }
+            }
+            const double *hb = hyp + 4 * best;
+            Py_ssize_t k = 0;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                inl[i] = plane_dist(p + 3 * i, hb[0], hb[1], hb[2], hb[3]) < thr;
+                k += inl[i];
+            }
+            for (int it = 0; it < 2; it++) {
+                double cc[3];
+                if (k == 0 || !lsq_plane_sel(p, inl, n, k, nv, cc)) {
+                    status = -1;
+                    break;
+                }
+                if (nv[2] > 0.0) {
+                    nv[0] = -nv[0];
+                    nv[1] = -nv[1];
+                    nv[2] = -nv[2];
+                }
+                off = nv[0] * cc[0] + nv[1] * cc[1];
+                off = -(off + nv[2] * cc[2]);
+                Py_ssize_t k2 = 0;
+                int same = 1;
+                for (Py_ssize_t i = 0; i < n; i++) {
+                    nw[i] = plane_dist(p + 3 * i, nv[0], nv[1], nv[2], off) < thr;
+                    k2 += nw[i];
+                    same &= nw[i] == inl[i];
+                }
+                unsigned char *tmp = inl;
+                inl = nw;
+                nw = tmp;
+                k = k2;
+                if (same)
+                    break;
+            }
+            count = k;
+        }
+        Py_END_ALLOW_THREADS
+        if (status < 0) {
+            ret = Py_None;
+            Py_INCREF(ret);
+        } else {
+            ret = Py_BuildValue("(iddddn)", status, nv[0], nv[1], nv[2], off, count);
+        }
+    }
+done:
+    PyMem_RawFree(hyp);
+    PyMem_RawFree(inl);
+    PyMem_RawFree(nw);
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&ib);
+    PyBuffer_Release(&qb);
+    return ret;
+}
+
+/* The k-th smallest of v[0..n) (0 <= k < n), partially reordering v: Hoare quickselect with a
+ * median-of-three pivot. NaN-free input. */
+static double select_kth(double *v, Py_ssize_t n, Py_ssize_t k)
+{
+    Py_ssize_t lo = 0, hi = n - 1;
+    while (hi > lo) {
+        Py_ssize_t mid = lo + (hi - lo) / 2;
+        double a = v[lo], b = v[mid], c = v[hi];
+        double piv = a < b ? (b < c ? b : (a < c ? c : a)) : (a < c ? a : (b < c ? c : b));
+        Py_ssize_t i = lo, j = hi;
+        while (i <= j) {
+            while (v[i] < piv)
+                i++;
+            while (v[j] > piv)
+                j--;
+            if (i <= j) {
+                double t = v[i];
+                v[i] = v[j];
+                v[j] = t;
+                i++;
+                j--;
+            }
+        }
+        if (k <= j)
+            hi = j;
+        else if (k >= i)
+            lo = i;
+        else
+            return v[k];
+    }
+    return v[k];
+}
+
+/* The median of v[0..n) (n >= 1) as target._median computes it in the given precision: the middle order
+ * statistic, or the mean of the two middle ones (their sum and the halving rounded to float32 when f32). */
+static double median_of(double *v, Py_ssize_t n, int f32)
+{
+    Py_ssize_t h = n / 2;
+    double hi = select_kth(v, n, h);
+    if (n % 2)
+        return hi;
+    double lo = v[0];  /* the largest of the h values left of position h */
+    for (Py_ssize_t i = 1; i < h; i++)
+        lo = v[i] > lo ? v[i] : lo;
+    if (f32) {
+        float sum = (float)lo + (float)hi;
+        return (double)(sum / 2.0f);
+    }
+    return (lo + hi) / 2.0;
+}
+
+/* valid_median(z, h, w, s) -> float | None: target._median of the positive values of the float32 (h, w)
+ * z[::s, ::s] (float32 arithmetic), None when there is none. */
+static PyObject *valid_median(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb;
+    Py_ssize_t h, w, s;
+    if (!PyArg_ParseTuple(args, "y*nnn", &zb, &h, &w, &s))
+        return NULL;
+    if (h < 1 || w < 1 || s < 1 || check_len(&zb, h * w * 4, "z") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "valid_median: bad size");
+        PyBuffer_Release(&zb);
+        return NULL;
+    }
+    const float *z = (const float *)zb.buf;
+    Py_ssize_t hs = (h + s - 1) / s, ws = (w + s - 1) / s, n = 0;
+    double *v = (double *)PyMem_RawMalloc((size_t)(hs * ws) * sizeof(double));
+    if (!v) {
+        PyBuffer_Release(&zb);
+        return PyErr_NoMemory();
+    }
+    double m = 0.0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < h; i += s)
+        for (Py_ssize_t j = 0; j < w; j += s) {
+            float x = z[i * w + j];
+            if (x > 0.0f)
+                v[n++] = (double)x;
+        }
+    if (n > 0)
+        m = median_of(v, n, 1);
+    Py_END_ALLOW_THREADS
+    PyMem_RawFree(v);
+    PyBuffer_Release(&zb);
+    if (n == 0)
+        Py_RETURN_NONE;
+    return PyFloat_FromDouble(m);
+}
+
+/* strided_median(x, n, start, step) -> float: target._median of the float64 x[start::step] (n values,
+ * NaN-free, n >= 1). */
+static PyObject *strided_median(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer xb;
+    Py_ssize_t n, start, step;
+    if (!PyArg_ParseTuple(args, "y*nnn", &xb, &n, &start, &step))
+        return NULL;
+    if (n < 1 || start < 0 || step < 1 || check_len(&xb, (start + (n - 1) * step + 1) * 8, "x") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "strided_median: bad size");
+        PyBuffer_Release(&xb);
+        return NULL;
+    }
+    const double *x = (const double *)xb.buf;
+    double *v = (double *)PyMem_RawMalloc((size_t)n * sizeof(double));
+    if (!v) {
+        PyBuffer_Release(&xb);
+        return PyErr_NoMemory();
+    }
+    double m;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++)
+        v[i] = x[start + i * step];
+    m = median_of(v, n, 0);
+    Py_END_ALLOW_THREADS
+    PyMem_RawFree(v);
+    PyBuffer_Release(&xb);
+    return PyFloat_FromDouble(m);
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
     {"support_points", support_points, METH_VARARGS, "support_points(...) -> count: subsampled points."},
-    {"count_inliers", count_inliers, METH_VARARGS, "count_inliers(dist, m, k, off, thr, counts)."},
     {"height_above", height_above, METH_VARARGS, "height_above(...): heights and above-support mask."},
     {"window_usable", window_usable, METH_VARARGS, "window_usable(...) -> count: planes._window's usable mask."},
     {"window_moments", window_moments, METH_VARARGS, "window_moments(...) -> a_pos: planes._window's moments."},
     {"triangle_planes", triangle_planes, METH_VARARGS, "triangle_planes(...): planes._triangle_planes."},
     {"fit", fit, METH_VARARGS, "fit(s, ax, ay, az, unit) -> fit tuple | None: planes._fit."},
     {"lsq_plane", lsq_plane, METH_VARARGS, "lsq_plane(points, n) -> (normal, centroid) | None: _linalg.plane_lsq."},
+    {"support_fit", support_fit, METH_VARARGS, "support_fit(...) -> (found, normal, offset, inliers) | None."},
+    {"valid_median", valid_median, METH_VARARGS, "valid_median(z, h, w, s) -> float | None: target's zref."},
+    {"strided_median", strided_median, METH_VARARGS, "strided_median(x, n, start, step) -> float: _median."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

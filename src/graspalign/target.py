@@ -122,11 +122,20 @@ def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     n, c = plane_lsq(points)
     if n[2] > 0:
         n = -n
-    return n, float(-n @ c)
+    return n, -float(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
+
+
+def _plane_distance(pts: np.ndarray, n: np.ndarray, off: float) -> np.ndarray:
+    """``|pts @ n + off|`` of ``(N, 3)`` points, summed in a fixed order (BLAS's depends on the CPU)."""
+    return np.abs(pts[:, 0] * n[0] + pts[:, 1] * n[1] + pts[:, 2] * n[2] + off)
 
 
 def _median(x: np.ndarray) -> float:
-    """``np.median`` of a NaN-free 1-D array without its overhead: the same partition and middle values."""
+    """``np.median`` of a NaN-free 1-D array without its overhead: the same partition and middle values.
+
+    The order statistics do not depend on how they are found, so the C kernels (``valid_median``,
+    ``strided_median``) that select them from a strided view, without numpy's gather, give the same value.
+    """
     h = x.size // 2
     if x.size % 2:
         return float(np.partition(x, h)[h])
@@ -217,37 +226,45 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     if len(pts) < 30:
         return None
     rng = _seeded_rng(config.seed)
-    n_hyp = config.support_iterations
-    idx = rng.integers(0, len(pts), size=(n_hyp, 3))
+    idx = rng.integers(0, len(pts), size=(config.support_iterations, 3))
+    # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
+    c_mod = _native.cfront
+    if c_mod is not None and pts.flags.c_contiguous:
+        zref = c_mod.strided_median(pts, -(-len(pts) // 16), 2, 48)  # pts[::16, 2]
+    else:
+        zref = _median(pts[::16, 2])
+    thr = config.support_threshold * max(1.0, zref) ** 2
+    # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
+    probe = rng.choice(len(pts), size=min(len(pts), 768), replace=False)
+    if (c_mod is not None and pts.flags.c_contiguous and type(thr) is float and idx.dtype == np.int64
+            and probe.dtype == np.int64):
+        r = c_mod.support_fit(pts, len(pts), idx, len(idx), probe, len(probe), thr)  # the same doubles
+        if r is not None:  # else a fit needs LAPACK: the code below
+            found, nx, ny, nz, off, count = r
+            if not found:
+                return None
+            frac = count / len(pts)
+            if frac < config.min_support_fraction:
+                return None
+            return SupportPlane(normal=np.array([nx, ny, nz]), offset=off, inlier_fraction=frac)
     a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
     normals = cross3(b - a, c - a)
-    norm = np.linalg.norm(normals, axis=1)
+    nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
     good = norm > 1e-9
     if not good.any():
         return None
     normals = normals[good] / norm[good, None]
-    offsets = -np.einsum("ij,ij->i", normals, a[good])
-    # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
-    zref = _median(pts[::16, 2])
-    thr = config.support_threshold * max(1.0, zref) ** 2
-    # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
-    probe = pts[rng.choice(len(pts), size=min(len(pts), 768), replace=False)]
-    dist = probe @ normals.T  # (probe, hypotheses); in place below: no more (768, 128) temporaries
-    c_mod = _native.cfront
-    if c_mod is not None and dist.flags.c_contiguous and offsets.flags.c_contiguous and type(thr) is float:
-        # One pass: the same float64 add, abs and compare per element, counted per column.
-        counts = np.empty(dist.shape[1], np.int32)
-        c_mod.count_inliers(dist, dist.shape[0], dist.shape[1], offsets, thr, counts)
-    else:
-        dist += offsets
-        np.abs(dist, out=dist)
-        # Count inliers as uint8 rows summed into int32 (numpy's bool sum converts every element to int64).
-        counts = np.add.reduce((dist < thr).view(np.uint8), axis=0, dtype=np.int32)
+    a = a[good]
+    offsets = -(normals[:, 0] * a[:, 0] + normals[:, 1] * a[:, 1] + normals[:, 2] * a[:, 2])
+    q = pts[probe]
+    dist = q[:, 0:1] * normals[:, 0] + q[:, 1:2] * normals[:, 1] + q[:, 2:3] * normals[:, 2] + offsets
+    counts = np.count_nonzero(np.abs(dist) < thr, axis=0)  # (hypotheses,)
     best = int(np.argmax(counts))
-    inl = np.abs(pts @ normals[best] + offsets[best]) < thr
+    inl = _plane_distance(pts, normals[best], float(offsets[best])) < thr
     for _ in range(2):  # refine: LSQ on inliers, then re-select inliers
         n, off = _fit_plane_lsq(pts.compress(inl, axis=0))  # compress: pts[inl] without fancy indexing
-        new = np.abs(pts @ n + off) < thr
+        new = _plane_distance(pts, n, off) < thr
         if np.array_equal(new, inl):
             break  # a fixed point: refitting the same inliers would reproduce this plane exactly
         inl = new
@@ -331,9 +348,14 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n_lab <= 1:
         return None
-    sub = depth[::8, ::8]
-    valid_z = sub[sub > 0]
-    zref = _median(valid_z) if valid_z.size else 1.0
+    c_mod = _native.cfront
+    if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous:
+        zref = c_mod.valid_median(depth, depth.shape[0], depth.shape[1], 8)  # the same order statistics
+        zref = 1.0 if zref is None else zref
+    else:
+        sub = depth[::8, ::8]
+        valid_z = sub[sub > 0]
+        zref = _median(valid_z) if valid_z.size else 1.0
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
     best_label, best_h = -1, -np.inf
