@@ -185,11 +185,38 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
             got, want = _both(monkeypatch, target._height_above, z, cam, plane, allowed, mh, stride, box)
             np.testing.assert_array_equal(_bits(got[0]), _bits(want[0]))
             np.testing.assert_array_equal(got[1], want[1])
-    got, want = _both(monkeypatch, target.select_target, z, cam, plane, allowed)
-    assert (got is None) == (want is None)
-    if got is not None:
-        assert got.seed_px == want.seed_px and got.height == want.height and got.bbox == want.bbox
-        np.testing.assert_array_equal(got.component, want.component)
+    for q in (95.0, 50.0, 100.0, 0.0):  # the percentile kernel's lerp branches and its max shortcut
+        cfg = target.TargetConfig(top_percentile=q)
+        for pref in (None, (w // 2, h // 2)):
+            got, want = _both(monkeypatch, target.select_target, z, cam, plane, allowed, cfg, prefer_px=pref)
+            assert (got is None) == (want is None)
+            if got is not None:
+                assert got.seed_px == want.seed_px and got.height == want.height and got.bbox == want.bbox
+                np.testing.assert_array_equal(got.component, want.component)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """segment_surface with the membership and masked-fit kernels: the same mask, plane and pixel count as
+    the numpy code, from seeds on and beside the target (dropouts and image borders included)."""
+    z, cam = _scene_depth(seed)
+    rng = np.random.default_rng(seed)
+    allowed = np.ones(z.shape, bool)
+    plane = target.fit_support_plane(z, cam, allowed)
+    sel = target.select_target(z, cam, plane, allowed)
+    assert sel is not None  # every demo scene has a target
+    z = z.copy()
+    z[rng.random(z.shape) < 0.02] = 0.0  # dropouts the surface must bridge
+    for du, dv in ((0, 0), (3, -2), (-6, 5)):
+        px = (min(max(sel.seed_px[0] + du, 0), cam.width - 1), min(max(sel.seed_px[1] + dv, 0), cam.height - 1))
+        for box in (sel.bbox, None):
+            got, want = _both(monkeypatch, pipeline.segment_surface, z, cam, px, sel.component, bbox=box)
+            assert (got is None) == (want is None)
+            if got is not None:
+                np.testing.assert_array_equal(got.mask, want.mask)
+                np.testing.assert_array_equal(_bits(got.normal), _bits(want.normal))
+                np.testing.assert_array_equal(_bits(got.point), _bits(want.point))
+                assert got.pixels == want.pixels > 0
 
 
 @pytest.mark.parametrize("seed", range(6))

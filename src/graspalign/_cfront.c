@@ -1063,6 +1063,201 @@ static PyObject *strided_median(PyObject *Py_UNUSED(self), PyObject *args)
     return PyFloat_FromDouble(m);
 }
 
+/* surface_below(z, valid, h, w, ax, ay, nc, tol, out): surface.segment_surface's membership test
+ * out = valid & (|(ax[j] + ay[i]) z - nc| < tol) in float32 operations, z float32 (h, w), valid and out
+ * uint8 (h, w), ax float32 (w,), ay float32 (h,). */
+static PyObject *surface_below(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, vb, axb, ayb, ob;
+    Py_ssize_t h, w;
+    float nc, tol;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*ffw*", &zb, &vb, &h, &w, &axb, &ayb, &nc, &tol, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (h < 1 || w < 1 || check_len(&zb, h * w * 4, "z") < 0 || check_len(&vb, h * w, "valid") < 0
+        || check_len(&axb, w * 4, "ax") < 0 || check_len(&ayb, h * 4, "ay") < 0 || check_len(&ob, h * w, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "surface_below: bad size");
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf, *ax = (const float *)axb.buf, *ay = (const float *)ayb.buf;
+        const unsigned char *v = (const unsigned char *)vb.buf;
+        unsigned char *o = (unsigned char *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < h; i++) {
+            float ayi = ay[i];
+            const float *zr = z + i * w;
+            const unsigned char *vr = v + i * w;
+            unsigned char *orow = o + i * w;
+            for (Py_ssize_t j = 0; j < w; j++) {
+                float a = ax[j] + ayi;
+                a = a * zr[j];
+                a = a - nc;
+                orow[j] = (unsigned char)((vr[j] != 0) & (fabsf(a) < tol));
+            }
+        }
+        Py_END_ALLOW_THREADS
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&axb);
+    PyBuffer_Release(&ayb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
+/* grid_plane(z, mask, h, w, gx, gy) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the points
+ * (z gx[j], z gy[i], z) of the float64 (h, w) z where the uint8 mask is set, in raster order (as
+ * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. */
+static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, mb, gxb, gyb;
+    Py_ssize_t h, w;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*", &zb, &mb, &h, &w, &gxb, &gyb))
+        return NULL;
+    if (h < 1 || w < 1 || check_len(&zb, h * w * 8, "z") < 0 || check_len(&mb, h * w, "mask") < 0
+        || check_len(&gxb, w * 8, "gx") < 0 || check_len(&gyb, h * 8, "gy") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "grid_plane: bad size");
+        PyBuffer_Release(&zb);
+        PyBuffer_Release(&mb);
+        PyBuffer_Release(&gxb);
+        PyBuffer_Release(&gyb);
+        return NULL;
+    }
+    const double *z = (const double *)zb.buf, *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
+    const unsigned char *m = (const unsigned char *)mb.buf;
+    double nv[3], cx = 0.0, cy = 0.0, cz = 0.0;
+    Py_ssize_t k = 0;
+    int ok = 0;
+    Py_BEGIN_ALLOW_THREADS
+    double ax = 0.0, ay = 0.0, az = 0.0;
+    for (Py_ssize_t i = 0; i < h; i++)
+        for (Py_ssize_t j = 0; j < w; j++) {
+            if (!m[i * w + j])
+                continue;
+            double zz = z[i * w + j], x = zz * gx[j], y = zz * gy[i];
+            if (k == 0) {
+                ax = x;
+                ay = y;
+                az = zz;
+            } else {
+                ax = ax + x;
+                ay = ay + y;
+                az = az + zz;
+            }
+            k++;
+        }
+    if (k > 0) {
+        cx = ax / (double)k;
+        cy = ay / (double)k;
+        cz = az / (double)k;
+        double s00 = 0.0, s01 = 0.0, s02 = 0.0, s11 = 0.0, s12 = 0.0, s22 = 0.0;
+        int first = 1;
+        for (Py_ssize_t i = 0; i < h; i++)
+            for (Py_ssize_t j = 0; j < w; j++) {
+                if (!m[i * w + j])
+                    continue;
+                double zz = z[i * w + j];
+                double dx = zz * gx[j] - cx, dy = zz * gy[i] - cy, dz = zz - cz;
+                if (first) {
+                    s00 = dx * dx;
+                    s01 = dx * dy;
+                    s02 = dx * dz;
+                    s11 = dy * dy;
+                    s12 = dy * dz;
+                    s22 = dz * dz;
+                    first = 0;
+                } else {
+                    s00 = s00 + dx * dx;
+                    s01 = s01 + dx * dy;
+                    s02 = s02 + dx * dz;
+                    s11 = s11 + dy * dy;
+                    s12 = s12 + dy * dz;
+                    s22 = s22 + dz * dz;
+                }
+            }
+        ok = smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+    }
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&gxb);
+    PyBuffer_Release(&gyb);
+    if (!ok)
+        Py_RETURN_NONE;
+    return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], cx, cy, cz);
+}
+
+/* label_percentile(hs, labels, w, x, y, bw, bh, lab, q) -> (count, value): target._percentile(q) of the
+ * finite float32 heights hs[i, j] with labels[i, j] == lab in the box [y, y + bh) x [x, x + bw) of the
+ * (., w) arrays (labels int32), and how many there are; value is NaN when there is none. The same order
+ * statistics and float32 lerp as the Python. */
+static PyObject *label_percentile(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer hb, lb;
+    Py_ssize_t w, x, y, bw, bh;
+    int lab;
+    double q;
+    if (!PyArg_ParseTuple(args, "y*y*nnnnnid", &hb, &lb, &w, &x, &y, &bw, &bh, &lab, &q))
+        return NULL;
+    PyObject *ret = NULL;
+    double *v = NULL;
+    if (w < 1 || x < 0 || y < 0 || bw < 0 || bh < 0 || x + bw > w) {
+        PyErr_SetString(PyExc_ValueError, "label_percentile: bad box");
+        goto done;
+    }
+    if (check_len(&hb, (y + bh) * w * 4, "hs") < 0 || check_len(&lb, (y + bh) * w * 4, "labels") < 0)
+        goto done;
+    v = (double *)PyMem_RawMalloc((size_t)(bw * bh > 0 ? bw * bh : 1) * sizeof(double));
+    if (!v) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        const float *hs = (const float *)hb.buf;
+        const int32_t *lb_ = (const int32_t *)lb.buf;
+        Py_ssize_t n = 0;
+        double res = NAN;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = y; i < y + bh; i++)
+            for (Py_ssize_t j = x; j < x + bw; j++) {
+                float hv = hs[i * w + j];
+                if (lb_[i * w + j] == lab && isfinite(hv))
+                    v[n++] = (double)hv;
+            }
+        if (n > 0) {
+            double virt = (double)(n - 1) * (q / 100.0);
+            if (virt >= (double)(n - 1)) {
+                double m = v[0];
+                for (Py_ssize_t t = 1; t < n; t++)
+                    m = v[t] > m ? v[t] : m;
+                res = m;
+            } else {
+                Py_ssize_t lo = (Py_ssize_t)floor(virt);
+                double t = virt - (double)lo;
+                float a = (float)select_kth(v, n, lo);
+                double bmin = v[lo + 1];
+                for (Py_ssize_t u = lo + 2; u < n; u++)
+                    bmin = v[u] < bmin ? v[u] : bmin;
+                float b = (float)bmin, d = b - a;
+                res = t >= 0.5 ? (double)(b - d * (float)(1.0 - t)) : (double)(a + d * (float)t);
+            }
+        }
+        Py_END_ALLOW_THREADS
+        ret = Py_BuildValue("(nd)", n, res);
+    }
+done:
+    PyMem_RawFree(v);
+    PyBuffer_Release(&hb);
+    PyBuffer_Release(&lb);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1076,6 +1271,9 @@ static PyMethodDef methods[] = {
     {"support_fit", support_fit, METH_VARARGS, "support_fit(...) -> (found, normal, offset, inliers) | None."},
     {"valid_median", valid_median, METH_VARARGS, "valid_median(z, h, w, s) -> float | None: target's zref."},
     {"strided_median", strided_median, METH_VARARGS, "strided_median(x, n, start, step) -> float: _median."},
+    {"surface_below", surface_below, METH_VARARGS, "surface_below(...): segment_surface's membership test."},
+    {"grid_plane", grid_plane, METH_VARARGS, "grid_plane(z, mask, h, w, gx, gy) -> plane | None: a masked fit."},
+    {"label_percentile", label_percentile, METH_VARARGS, "label_percentile(...) -> (count, value): a label's top."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

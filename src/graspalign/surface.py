@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from . import _native
 from ._linalg import plane_lsq
 from .camera import Camera
 
@@ -55,10 +56,13 @@ class Surface:
     pixels: int
 
 
+def _towards_camera(n: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (-n if n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0 else n), c
+
+
 def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares plane (normal towards the camera, centroid)."""
-    n, c = plane_lsq(p)
-    return (-n if n @ c > 0 else n), c
+    return _towards_camera(*plane_lsq(p))
 
 
 def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int], region: np.ndarray,
@@ -90,22 +94,37 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     gx = (np.arange(x0, x1) - camera.cx) / camera.fx
     gy = (np.arange(y0, y1) - camera.cy) / camera.fy
     z32 = z.astype(np.float32)
-    # The camera-frame point (z gx, z gy, z) of every box pixel, computed once: points() only gathers rows.
-    xyz = np.empty((*z.shape, 3))
-    np.multiply(z, gx, out=xyz[..., 0])
-    np.multiply(z, gy[:, None], out=xyz[..., 1])
-    xyz[..., 2] = z
-    xyz = xyz.reshape(-1, 3)
+    hb, wb = z.shape
+    c_mod = _native.cfront
 
     def points(m: np.ndarray) -> np.ndarray:
-        return xyz.compress(m.ravel(), axis=0)  # (K, 3) in raster order, like the rows of m[m]
+        """``(K, 3)`` camera-frame points ``(z gx, z gy, z)`` of the pixels of ``m``, in raster order."""
+        rr, cc = np.nonzero(m)
+        zz = z[rr, cc]
+        return np.stack([zz * gx[cc], zz * gy[rr], zz], axis=1)
 
-    def distance(n: np.ndarray, c: np.ndarray) -> np.ndarray:
-        # |n . (p - c)| with p = z (gx, gy, 1): one multiply-add per pixel from row/column tables, in place.
-        a = (n[0] * gx).astype(np.float32)[None, :] + (n[1] * gy + n[2]).astype(np.float32)[:, None]
+    def fit(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`_plane_lsq` of ``points(m)``; the C kernel reads them straight from the depth."""
+        if c_mod is not None:
+            r = c_mod.grid_plane(z, m.view(np.uint8), hb, wb, gx, gy)
+            if r is not None:  # else no pixel or LAPACK: the Python code
+                return _towards_camera(np.array(r[:3]), np.array(r[3:]))
+        return _plane_lsq(points(m))
+
+    def below(n: np.ndarray, c: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+        """``allowed & (|n . (p - c)| < tol)`` per box pixel, with p = z (gx, gy, 1): one float32 multiply-add
+        per pixel from row/column tables."""
+        ax = (n[0] * gx).astype(np.float32)
+        ay = (n[1] * gy + n[2]).astype(np.float32)
+        nc = np.float32(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
+        if c_mod is not None:
+            out = np.empty((hb, wb), np.uint8)
+            c_mod.surface_below(z32, allowed.view(np.uint8), hb, wb, ax, ay, float(nc), float(np.float32(tol)), out)
+            return out.view(bool)
+        a = ax[None, :] + ay[:, None]
         a *= z32
-        a -= np.float32(n @ c)
-        return np.abs(a, out=a)
+        a -= nc
+        return allowed & (np.abs(a, out=a) < tol)  # float32 comparison (NEP 50), as the kernel's
 
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
     # Depth edges (a 3x3 max-min step above edge_step) separate touching objects of similar height,
@@ -119,7 +138,8 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     n, c = _plane_lsq(wp)
     fitted = None  # the window pixels of the last fit (None: all of them)
     for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
-        keep = np.abs((wp - c) @ n) < tol
+        d = wp - c
+        keep = np.abs(d[:, 0] * n[0] + d[:, 1] * n[1] + d[:, 2] * n[2]) < tol
         if np.count_nonzero(keep) < 6:
             break
         if keep.all() if fitted is None else np.array_equal(keep, fitted):
@@ -129,8 +149,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     lab = None
     fitted = None  # the surface pixels of the last fit
     for _ in range(config.iterations + 1):
-        dist = distance(n, c)
-        cand = valid & (dist < tol)
+        cand = below(n, c, valid)
         # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
         cand8 = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, k3)
         cand8 &= reg
@@ -150,11 +169,10 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
             # A fixed point: refitting the same pixels gives the same plane, so every further iteration
             # would repeat this one exactly.
             break
-        n, c = _plane_lsq(points(sp))
+        n, c = fit(sp)
         fitted = sp
     # The edge cut also removed the surface's own rim pixels (they neighbour the drop): give them back.
-    dist = distance(n, c)
-    surf = cv2.dilate(surf.view(np.uint8), k3).view(bool) & valid_all & (dist < tol) | surf
+    surf = cv2.dilate(surf.view(np.uint8), k3).view(bool) & below(n, c, valid_all) | surf
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = surf.view(np.uint8)  # a fresh array: drawing into it in place is fine
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

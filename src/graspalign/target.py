@@ -97,15 +97,16 @@ def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None
                    mask: np.ndarray | None = None) -> np.ndarray:
     """Bool ``(H, W)`` of allowed pixels from an ROI ``(x0, y0, x1, y1)`` (inclusive-exclusive) and a mask."""
     h, w = shape
-    allowed = np.ones(shape, dtype=bool)
-    if roi is not None:
+    if roi is None:
+        allowed = np.ones(shape, dtype=bool)
+    else:
         vals = list(roi) if isinstance(roi, (tuple, list, np.ndarray)) else []
         if len(vals) != 4 or any(finite_real(r) is None or float(r) != int(float(r)) for r in vals):
             raise InputError(f"ROI must be 4 integers x0,y0,x1,y1, got {roi!r}")
         x0, y0, x1, y1 = (int(float(r)) for r in vals)
         if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
             raise InputError(f"ROI {roi} is empty or outside the {w}x{h} image (x0,y0,x1,y1 with x0<x1, y0<y1)")
-        allowed[:] = False
+        allowed = np.zeros(shape, dtype=bool)
         allowed[y0:y1, x0:x1] = True
     if mask is not None:
         m = np.asarray(mask)
@@ -329,6 +330,20 @@ def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         return h, ((h > min_height) & allowed[y0:y1:stride, x0:x1:stride]).view(np.uint8)
 
 
+def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float) -> tuple[int, float]:
+    """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
+    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none); in C, without the gathers."""
+    x, y, w, h = (int(v) for v in stats_row[:4])
+    c_mod = _native.cfront
+    if (c_mod is not None and hs.dtype == np.float32 and hs.flags.c_contiguous and labels.dtype == np.int32
+            and labels.flags.c_contiguous and hs.shape == labels.shape and type(q) in (int, float)):
+        count, top = c_mod.label_percentile(hs, labels, hs.shape[1], x, y, w, h, lab, float(q))
+        return count, top
+    hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+    hv = hv[np.isfinite(hv)]
+    return hv.size, (_percentile(hv, q) if hv.size else math.nan)
+
+
 def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
                   config: TargetConfig = TargetConfig(),
                   prefer_px: tuple[int, int] | None = None) -> TargetSelection | None:
@@ -362,12 +377,9 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     for lab in np.nonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
         if lab == 0:
             continue
-        x, y, w, h = stats[lab, :4]
-        hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
-        hv = hv[np.isfinite(hv)]
-        if hv.size < min_px:
+        count, top = _label_top(hs, labels, stats[lab], int(lab), config.top_percentile)
+        if count < min_px:
             continue
-        top = _percentile(hv, config.top_percentile)
         if top > best_h:
             best_label, best_h = int(lab), top
     pref = None
@@ -376,11 +388,9 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         if 0 <= pv < depth.shape[0] and 0 <= pu < depth.shape[1]:
             lab = int(labels[min(pv // s, labels.shape[0] - 1), min(pu // s, labels.shape[1] - 1)])
             if lab > 0 and stats[lab, cv2.CC_STAT_AREA] >= min_px:
-                x, y, w, h = stats[lab, :4]
-                hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
-                hv = hv[np.isfinite(hv)]
-                if hv.size:
-                    best_label, best_h, pref = lab, _percentile(hv, config.top_percentile), (pu, pv)
+                count, top = _label_top(hs, labels, stats[lab], lab, config.top_percentile)
+                if count:
+                    best_label, best_h, pref = lab, top, (pu, pv)
     if best_label < 0:
         return None
     x, y, w, h = stats[best_label, :4]
