@@ -277,7 +277,8 @@ def test_plane_window_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) 
     mask = rng.random(z.shape) < 0.9
     for _ in range(4):
         u, v = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
-        for cfg in (planes.PlaneConfig(), planes.PlaneConfig(depth_window_grid=None), planes.PlaneConfig(window_px=4)):
+        for cfg in (planes.PlaneConfig(), planes.PlaneConfig(depth_window_grid=None), planes.PlaneConfig(window_px=4),
+                    planes.PlaneConfig(max_planes=6, merge_angle_deg=40.0)):  # the merge of split faces
             for m in (None, mask):
                 got, want = _both(monkeypatch, planes._window, z, cam, u, v, cfg, m)
                 assert (got is None) == (want is None)

@@ -614,31 +614,19 @@ static int smallest_eigvec(double a00, double a01, double a02, double a11, doubl
     return 1;
 }
 
-/* fit(s, ax, ay, az, unit) -> (nx, ny, nz, offset, px, py, pz, rms, count) | None: planes._fit of the
- * moment sums s (10 float64) of a window's point subset, anchor (ax, ay, az) and unit; None when its
- * eigenvector needs LAPACK (then the Python code runs). */
-static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
+/* planes._fit of the moment sums s[10] (anchor ax, ay, az, unit): 1 and out = (nx, ny, nz, offset, px, py, pz,
+ * rms, count), or 0 when k == 0 or the eigenvector needs LAPACK. */
+static int fit_core(const double *s, double ax, double ay, double az, double unit, double out[9])
 {
-    Py_buffer sb;
-    double ax, ay, az, unit;
-    if (!PyArg_ParseTuple(args, "y*dddd", &sb, &ax, &ay, &az, &unit))
-        return NULL;
-    if (check_len(&sb, 10 * 8, "s") < 0) {
-        PyBuffer_Release(&sb);
-        return NULL;
-    }
-    double s[10];
-    memcpy(s, sb.buf, sizeof s);
-    PyBuffer_Release(&sb);
     double k = s[3];
-    if (k == 0.0)  /* Python raises ZeroDivisionError: let it */
-        Py_RETURN_NONE;
+    if (k == 0.0)
+        return 0;
     double cx = s[0] / k, cy = s[1] / k, cz = s[2] / k;
     double a00 = s[4] / k - cx * cx, a01 = s[5] / k - cx * cy, a02 = s[6] / k - cx * cz;
     double a11 = s[7] / k - cy * cy, a12 = s[8] / k - cy * cz, a22 = s[9] / k - cz * cz;
     double nv[3];
     if (!smallest_eigvec(a00, a01, a02, a11, a12, a22, nv))
-        Py_RETURN_NONE;
+        return 0;
     double nx = nv[0], ny = nv[1], nz = nv[2];
     double px = cx * unit + ax, py = cy * unit + ay, pz = cz * unit + az;
     double side = nx * px + ny * py;
@@ -655,8 +643,37 @@ static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
     var = var + nz * r2;
     double off = nx * cx + ny * cy;
     off = -(off + nz * cz);
-    double rms = sqrt(0.0 > var ? 0.0 : var) * unit;  /* Python's max(var, 0.0) */
-    return Py_BuildValue("(ddddddddN)", nx, ny, nz, off, px, py, pz, rms, PyLong_FromDouble(rint(k)));
+    out[0] = nx;
+    out[1] = ny;
+    out[2] = nz;
+    out[3] = off;
+    out[4] = px;
+    out[5] = py;
+    out[6] = pz;
+    out[7] = sqrt(0.0 > var ? 0.0 : var) * unit;  /* Python's max(var, 0.0) */
+    out[8] = rint(k);
+    return 1;
+}
+
+/* fit(s, ax, ay, az, unit) -> (nx, ny, nz, offset, px, py, pz, rms, count) | None: planes._fit of the
+ * moment sums s (10 float64) of a window's point subset, anchor (ax, ay, az) and unit; None when its
+ * eigenvector needs LAPACK (then the Python code runs). */
+static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer sb;
+    double ax, ay, az, unit;
+    if (!PyArg_ParseTuple(args, "y*dddd", &sb, &ax, &ay, &az, &unit))
+        return NULL;
+    if (check_len(&sb, 10 * 8, "s") < 0) {
+        PyBuffer_Release(&sb);
+        return NULL;
+    }
+    double sv[10], o[9];
+    memcpy(sv, sb.buf, sizeof sv);
+    PyBuffer_Release(&sb);
+    if (!fit_core(sv, ax, ay, az, unit, o))  /* k == 0: Python raises ZeroDivisionError; LAPACK: Python */
+        Py_RETURN_NONE;
+    return Py_BuildValue("(ddddddddN)", o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], PyLong_FromDouble(o[8]));
 }
 
 /* lsq_plane(points, n) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the C-ordered float64
@@ -1258,6 +1275,426 @@ done:
     return ret;
 }
 
+/* The moment sums of the selected columns of the C-ordered (rows, n) mom (rows <= 16), each row's in column
+ * order from the first selected (planes._sel_sums); at least one column selected. */
+static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const unsigned char *sel, double *out)
+{
+    Py_ssize_t i = 0;
+    while (i < n && !sel[i])
+        i++;
+    double acc[16];
+    for (Py_ssize_t r = 0; r < rows; r++)
+        acc[r] = i < n ? mom[r * n + i] : 0.0;
+    for (i = i + 1; i < n; i++) {
+        if (!sel[i])
+            continue;
+        for (Py_ssize_t r = 0; r < rows; r++)
+            acc[r] = acc[r] + mom[r * n + i];
+    }
+    for (Py_ssize_t r = 0; r < rows; r++)
+        out[r] = acc[r];
+}
+
+/* column_sums(mom, rows, n, sel, out): planes._sel_sums of the C-ordered float64 (rows <= 16, n) mom and the
+ * uint8 (n,) sel (at least one set) into the float64 (rows,) out. */
+static PyObject *column_sums(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer mb, sb, ob;
+    Py_ssize_t rows, n;
+    if (!PyArg_ParseTuple(args, "y*nny*w*", &mb, &rows, &n, &sb, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (rows < 1 || rows > 16 || n < 1 || check_len(&mb, rows * n * 8, "mom") < 0 || check_len(&sb, n, "sel") < 0
+        || check_len(&ob, rows * 8, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "column_sums: bad size");
+        goto done;
+    }
+    sel_sums((const double *)mb.buf, rows, n, (const unsigned char *)sb.buf, (double *)ob.buf);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
+static const double RAD_TO_DEG = 180.0 / 3.141592653589793;  /* CPython's math.degrees factor */
+
+/* extract(mom, n, lattice, hyp, m, thr, thr32, sub_min, min_count, max_planes, refine, merge_deg, ax, ay, az,
+ * unit) -> [(mask bytes, fit 9-tuple, exact)] | None: planes._extract on the window moments (10, n), the
+ * lattice flags (n,) uint8 and the hypotheses (4, m); None when a fit needs LAPACK (the Python runs). */
+static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer mb, lb, hb;
+    Py_ssize_t n, m, sub_min, min_count, max_planes, refine;
+    double thr, merge_deg, ax, ay, az, unit;
+    float thr32;
+    if (!PyArg_ParseTuple(args, "y*ny*y*ndfnnnnddddd", &mb, &n, &lb, &hb, &m, &thr, &thr32, &sub_min, &min_count,
+                          &max_planes, &refine, &merge_deg, &ax, &ay, &az, &unit))
+        return NULL;
+    PyObject *ret = NULL;
+    unsigned char *hits = NULL, *fre = NULL, *sel = NULL, *prev = NULL, *masks = NULL;
+    Py_ssize_t *lat = NULL, *counts = NULL;
+    double *qw = NULL, *fits = NULL;
+    int *exact = NULL;
+    if (n < 1 || m < 0 || max_planes < 0 || refine < 0 || check_len(&mb, 10 * n * 8, "mom") < 0
+        || check_len(&lb, n, "lattice") < 0 || check_len(&hb, 4 * m * 8, "hyp") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "extract: bad size");
+        goto done;
+    }
+    const double *mom = (const double *)mb.buf, *hyp = (const double *)hb.buf;
+    const unsigned char *lattice = (const unsigned char *)lb.buf;
+    Py_ssize_t ns = 0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        ns += lattice[i] != 0;
+    size_t mp = (size_t)(max_planes > 0 ? max_planes : 1);
+    hits = (unsigned char *)PyMem_RawMalloc((size_t)(m * ns > 0 ? m * ns : 1));
+    fre = (unsigned char *)PyMem_RawMalloc((size_t)(ns > 0 ? ns : 1));
+    sel = (unsigned char *)PyMem_RawMalloc((size_t)n);
+    prev = (unsigned char *)PyMem_RawMalloc((size_t)n);
+    masks = (unsigned char *)PyMem_RawMalloc(mp * (size_t)n);
+    lat = (Py_ssize_t *)PyMem_RawMalloc((size_t)(ns > 0 ? ns : 1) * sizeof(Py_ssize_t));
+    qw = (double *)PyMem_RawMalloc((size_t)n * sizeof(double));
+    fits = (double *)PyMem_RawMalloc(mp * 9 * sizeof(double));
+    exact = (int *)PyMem_RawMalloc(mp * sizeof(int));
+    counts = (Py_ssize_t *)PyMem_RawMalloc((size_t)(m > 0 ? m : 1) * sizeof(Py_ssize_t));
+    if (!hits || !fre || !sel || !prev || !masks || !lat || !qw || !fits || !exact || !counts) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int fallback = 0;
+    Py_ssize_t np_ = 0;
+    Py_BEGIN_ALLOW_THREADS
+    const double *q0 = mom, *q1 = mom + n, *q2 = mom + 2 * n, *q3 = mom + 3 * n;
+    for (Py_ssize_t i = 0, t = 0; i < n; i++)
+        if (lattice[i])
+            lat[t++] = i;
+    /* float32 scores of every hypothesis on the lattice points */
+    for (Py_ssize_t k = 0; k < m; k++) {
+        float h0 = (float)hyp[k], h1 = (float)hyp[m + k], h2 = (float)hyp[2 * m + k], h3 = (float)hyp[3 * m + k];
+        unsigned char *hr = hits + k * ns;
+        for (Py_ssize_t t = 0; t < ns; t++) {
+            Py_ssize_t i = lat[t];
+            float d = h0 * (float)q0[i] + h1 * (float)q1[i];
+            d = d + h2 * (float)q2[i];
+            d = d + h3 * (float)q3[i];
+            hr[t] = fabsf(d) < thr32;
+        }
+    }
+    for (Py_ssize_t t = 0; t < ns; t++)
+        fre[t] = 1;
+    for (Py_ssize_t i = 0; i < n; i++)
+        qw[i] = q3[i];
+    /* Inlier counts on the free lattice points, kept up to date as points are taken (the same integers
+     * as counting again every round). */
+    for (Py_ssize_t k = 0; k < m; k++) {
+        const unsigned char *hr = hits + k * ns;
+        Py_ssize_t c = 0;
+        for (Py_ssize_t t = 0; t < ns; t++)
+            c += hr[t];
+        counts[k] = c;
+    }
+    for (Py_ssize_t round_ = 0; round_ < 2 * max_planes && !fallback; round_++) {
+        if (np_ >= max_planes)
+            break;
+        Py_ssize_t best = 0, best_c = -1;
+        for (Py_ssize_t k = 0; k < m; k++)
+            if (counts[k] > best_c) {
+                best_c = counts[k];
+                best = k;
+            }
+        if (m == 0 || best_c < sub_min)
+            break;
+        double h[4] = {hyp[best], hyp[m + best], hyp[2 * m + best], hyp[3 * m + best]}, fv[9], sums[10];
+        int have_fit = 0, have_prev = 0, ex = 0, broke = 0;
+        Py_ssize_t cnt = 0;
+        for (Py_ssize_t it = 0; it < refine; it++) {
+            cnt = 0;
+            int same = have_prev;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double d = h[0] * q0[i] + h[1] * q1[i];
+                d = d + h[2] * q2[i];
+                d = d + h[3] * qw[i];
+                sel[i] = fabs(d) < thr;
+                cnt += sel[i];
+                if (same && sel[i] != prev[i])
+                    same = 0;
+            }
+            if (same) {
+                ex = 1;
+                broke = 1;
+                break;
+            }
+            if (cnt < 3) {
+                broke = 1;
+                break;
+            }
+            memcpy(prev, sel, (size_t)n);
+            have_prev = 1;
+            sel_sums(mom, 10, n, sel, sums);
+            if (!fit_core(sums, ax, ay, az, unit, fv)) {
+                fallback = 1;
+                break;
+            }
+            have_fit = 1;
+            h[0] = fv[0];
+            h[1] = fv[1];
+            h[2] = fv[2];
+            h[3] = fv[3];
+        }
+        if (fallback)
+            break;
+        if (!broke) {  /* what the last fit selects */
+            cnt = 0;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double d = h[0] * q0[i] + h[1] * q1[i];
+                d = d + h[2] * q2[i];
+                d = d + h[3] * qw[i];
+                sel[i] = fabs(d) < thr;
+                cnt += sel[i];
+            }
+        }
+        if (!have_fit || cnt < min_count) {
+            memset(hits + best * ns, 0, (size_t)ns);
+            counts[best] = 0;
+            continue;
+        }
+        int merged = 0;
+        for (Py_ssize_t j = 0; j < np_; j++) {
+            const double *fj = fits + 9 * j;
+            double dot = h[0] * fj[0] + h[1] * fj[1];
+            dot = fabs(dot + h[2] * fj[2]);
+            double ang = acos(dot < 1.0 ? dot : 1.0) * RAD_TO_DEG;
+            if (ang < merge_deg) {
+                unsigned char *mj = masks + j * n;
+                double sj[10];
+                sel_sums(mom, 4, n, mj, sj);
+                double t = sj[0] * h[0] + sj[1] * h[1];
+                t = t + sj[2] * h[2];
+                if (fabs(t / sj[3] + h[3]) < thr) {
+                    for (Py_ssize_t i = 0; i < n; i++)
+                        mj[i] = (unsigned char)(sel[i] | mj[i]);
+                    memcpy(sel, mj, (size_t)n);
+                    sel_sums(mom, 10, n, sel, sums);
+                    if (!fit_core(sums, ax, ay, az, unit, fits + 9 * j)) {
+                        fallback = 1;
+                        break;
+                    }
+                    exact[j] = 1;
+                    merged = 1;
+                    break;
+                }
+            }
+        }
+        if (fallback)
+            break;
+        if (!merged) {
+            memcpy(masks + np_ * n, sel, (size_t)n);
+            memcpy(fits + 9 * np_, fv, 9 * sizeof(double));
+            exact[np_] = ex;
+            np_++;
+        }
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (sel[i])
+                qw[i] = NAN;
+        for (Py_ssize_t t = 0; t < ns; t++)
+            if (fre[t] && sel[lat[t]]) {
+                fre[t] = 0;
+                for (Py_ssize_t k = 0; k < m; k++)
+                    counts[k] -= hits[k * ns + t];
+            }
+    }
+    Py_END_ALLOW_THREADS
+    if (fallback) {
+        ret = Py_None;
+        Py_INCREF(ret);
+        goto done;
+    }
+    ret = PyList_New(np_);
+    if (!ret)
+        goto done;
+    for (Py_ssize_t j = 0; j < np_; j++) {
+        const double *f = fits + 9 * j;
+        PyObject *item = Py_BuildValue("(y#(ddddddddd)i)", (const char *)(masks + j * n), n, f[0], f[1], f[2], f[3],
+                                       f[4], f[5], f[6], f[7], f[8], exact[j]);
+        if (!item) {
+            Py_DECREF(ret);
+            ret = NULL;
+            goto done;
+        }
+        PyList_SET_ITEM(ret, j, item);
+    }
+done:
+    PyMem_RawFree(hits);
+    PyMem_RawFree(fre);
+    PyMem_RawFree(sel);
+    PyMem_RawFree(prev);
+    PyMem_RawFree(masks);
+    PyMem_RawFree(lat);
+    PyMem_RawFree(qw);
+    PyMem_RawFree(fits);
+    PyMem_RawFree(exact);
+    PyMem_RawFree(counts);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&lb);
+    PyBuffer_Release(&hb);
+    return ret;
+}
+
+/* reassign(mom, n, sets, k, fits, exact, thr, min_count, refine, ax, ay, az, unit) -> [(mask bytes, fit 9-tuple)]
+ * | None: planes._reassign of k >= 2 greedy planes: their (k, n) uint8 inlier sets, (k, 9) float64 fits
+ * (h, centroid, rms, count) and int32 exact flags; None when a fit needs LAPACK (the Python runs). */
+static PyObject *reassign(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer mb, sb, fb, eb;
+    Py_ssize_t n, k, min_count, refine;
+    double thr, ax, ay, az, unit;
+    if (!PyArg_ParseTuple(args, "y*ny*ny*y*dnndddd", &mb, &n, &sb, &k, &fb, &eb, &thr, &min_count, &refine, &ax, &ay,
+                          &az, &unit))
+        return NULL;
+    PyObject *ret = NULL;
+    unsigned char *sets = NULL, *nw = NULL;
+    double *sums = NULL, *ph = NULL, *fv = NULL, *best = NULL;
+    int *valid = NULL;
+    Py_ssize_t *near = NULL, *cnt = NULL;
+    if (n < 1 || k < 2 || refine < 0 || check_len(&mb, 10 * n * 8, "mom") < 0 || check_len(&sb, k * n, "sets") < 0
+        || check_len(&fb, k * 9 * 8, "fits") < 0 || check_len(&eb, k * 4, "exact") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "reassign: bad size");
+        goto done;
+    }
+    sets = (unsigned char *)PyMem_RawMalloc((size_t)(k * n));
+    nw = (unsigned char *)PyMem_RawMalloc((size_t)(k * n));
+    sums = (double *)PyMem_RawMalloc((size_t)k * 10 * sizeof(double));
+    ph = (double *)PyMem_RawMalloc((size_t)k * 4 * sizeof(double));
+    fv = (double *)PyMem_RawMalloc((size_t)k * 9 * sizeof(double));
+    best = (double *)PyMem_RawMalloc((size_t)n * sizeof(double));
+    valid = (int *)PyMem_RawMalloc((size_t)k * sizeof(int));
+    near = (Py_ssize_t *)PyMem_RawMalloc((size_t)n * sizeof(Py_ssize_t));
+    cnt = (Py_ssize_t *)PyMem_RawMalloc((size_t)k * sizeof(Py_ssize_t));
+    if (!sets || !nw || !sums || !ph || !fv || !best || !valid || !near || !cnt) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *mom = (const double *)mb.buf, *fin = (const double *)fb.buf;
+    const int32_t *ex = (const int32_t *)eb.buf;
+    memcpy(sets, sb.buf, (size_t)(k * n));
+    memcpy(fv, fin, (size_t)k * 9 * sizeof(double));
+    int fallback = 0;
+    Py_BEGIN_ALLOW_THREADS
+    const double *q0 = mom, *q1 = mom + n, *q2 = mom + 2 * n, *q3 = mom + 3 * n;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        sel_sums(mom, 10, n, sets + j * n, sums + 10 * j);
+        valid[j] = ex[j] != 0;
+        for (int c = 0; c < 4; c++)
+            ph[4 * j + c] = fin[9 * j + c];
+        if (!valid[j]) {  /* through the set's centroid */
+            const double *sj = sums + 10 * j;
+            double c0 = sj[0] / sj[3], c1 = sj[1] / sj[3], c2 = sj[2] / sj[3];
+            double d = ph[4 * j] * c0 + ph[4 * j + 1] * c1;
+            ph[4 * j + 3] = -(d + ph[4 * j + 2] * c2);
+        }
+    }
+    for (Py_ssize_t it = 0; it < refine; it++) {
+        if (k < 2)
+            break;
+        for (Py_ssize_t j = 0; j < k; j++) {
+            const double *h = ph + 4 * j;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double d = h[0] * q0[i] + h[1] * q1[i];
+                d = d + h[2] * q2[i];
+                d = fabs(d + h[3] * q3[i]);
+                if (j == 0) {
+                    best[i] = d;
+                    near[i] = 0;
+                } else {
+                    if (d < best[i])
+                        near[i] = j;
+                    best[i] = best[i] < d ? best[i] : d;  /* np.minimum (no NaN here) */
+                }
+            }
+        }
+        int same = 1;
+        for (Py_ssize_t j = 0; j < k; j++) {
+            Py_ssize_t c = 0;
+            unsigned char *row = nw + j * n;
+            const unsigned char *old = sets + j * n;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                row[i] = (unsigned char)((near[i] == j) & (best[i] < thr));
+                c += row[i];
+                if (row[i] != (old[i] != 0))
+                    same = 0;
+            }
+            cnt[j] = c;
+        }
+        if (same)
+            break;
+        Py_ssize_t kk = 0;
+        for (Py_ssize_t j = 0; j < k; j++)
+            if (cnt[j] >= min_count) {
+                memcpy(sets + kk * n, nw + j * n, (size_t)n);
+                kk++;
+            }
+        k = kk;
+        for (Py_ssize_t j = 0; j < k; j++) {
+            sel_sums(mom, 10, n, sets + j * n, sums + 10 * j);
+            if (!fit_core(sums + 10 * j, ax, ay, az, unit, fv + 9 * j)) {
+                fallback = 1;
+                break;
+            }
+            valid[j] = 1;
+            for (int c = 0; c < 4; c++)
+                ph[4 * j + c] = fv[9 * j + c];
+        }
+        if (fallback)
+            break;
+    }
+    if (!fallback)
+        for (Py_ssize_t j = 0; j < k; j++)
+            if (!valid[j] && !fit_core(sums + 10 * j, ax, ay, az, unit, fv + 9 * j)) {
+                fallback = 1;
+                break;
+            }
+    Py_END_ALLOW_THREADS
+    if (fallback) {
+        ret = Py_None;
+        Py_INCREF(ret);
+        goto done;
+    }
+    ret = PyList_New(k);
+    if (!ret)
+        goto done;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        const double *f = fv + 9 * j;
+        PyObject *item = Py_BuildValue("(y#(ddddddddd))", (const char *)(sets + j * n), n, f[0], f[1], f[2], f[3], f[4],
+                                       f[5], f[6], f[7], f[8]);
+        if (!item) {
+            Py_DECREF(ret);
+            ret = NULL;
+            goto done;
+        }
+        PyList_SET_ITEM(ret, j, item);
+    }
+done:
+    PyMem_RawFree(sets);
+    PyMem_RawFree(nw);
+    PyMem_RawFree(sums);
+    PyMem_RawFree(ph);
+    PyMem_RawFree(fv);
+    PyMem_RawFree(best);
+    PyMem_RawFree(valid);
+    PyMem_RawFree(near);
+    PyMem_RawFree(cnt);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&fb);
+    PyBuffer_Release(&eb);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1274,6 +1711,9 @@ static PyMethodDef methods[] = {
     {"surface_below", surface_below, METH_VARARGS, "surface_below(...): segment_surface's membership test."},
     {"grid_plane", grid_plane, METH_VARARGS, "grid_plane(z, mask, h, w, gx, gy) -> plane | None: a masked fit."},
     {"label_percentile", label_percentile, METH_VARARGS, "label_percentile(...) -> (count, value): a label's top."},
+    {"column_sums", column_sums, METH_VARARGS, "column_sums(mom, rows, n, sel, out): planes._sel_sums."},
+    {"reassign", reassign, METH_VARARGS, "reassign(...) -> [(mask, fit)] | None: planes._reassign."},
+    {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

@@ -672,8 +672,25 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     )
 
 
+def _dot3(a: np.ndarray, b: np.ndarray) -> float:
+    """``a @ b`` of 3-vectors summed in a fixed order (numpy's dot is the BLAS kernel's)."""
+    return float(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+
+
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
-    return math.degrees(math.acos(min(1.0, abs(float(n1 @ n2)))))
+    return math.degrees(math.acos(min(1.0, abs(_dot3(n1, n2)))))
+
+
+def _sel_sums(mom: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """Row sums ``mom @ sel`` of the selected columns of ``mom`` (K, N), each in column order from the first
+    selected (a fixed order; BLAS's depends on the CPU). ``sel`` selects at least one column."""
+    c_mod = _native.cfront
+    if (c_mod is not None and mom.dtype == np.float64 and mom.flags.c_contiguous and sel.dtype == bool
+            and sel.flags.c_contiguous and 1 <= mom.shape[0] <= 16 and mom.shape[1] == sel.shape[0]):
+        out = np.empty(mom.shape[0])
+        c_mod.column_sums(mom, mom.shape[0], mom.shape[1], sel.view(np.uint8), out)  # the same sums, no copy
+        return out
+    return np.cumsum(mom.compress(sel, axis=1), axis=1)[:, -1]
 
 
 def _tilt_deg(normal: np.ndarray) -> float:
@@ -730,21 +747,40 @@ def _extract(
     """
     mom = win.moments
     hyp = _hypotheses(win, cfg)  # (4, M)
+    lattice = win.lattice
+    n_sub = int(np.count_nonzero(lattice))
+    sub_min = max(3, math.ceil(min_count * n_sub / win.n_points))
+    thr32 = np.float32(min(thr, 1e30))  # the threshold of the float32 scores (clamped to float32)
+    c_mod = _native.cfront
+    if c_mod is not None and mom.flags.c_contiguous and hyp.flags.c_contiguous and type(thr) is float:
+        # The same float32 scores and float64 refinement in one call.
+        ax, ay, az = win.anchor.tolist()
+        r = c_mod.extract(mom, win.n_points, lattice.view(np.uint8), hyp, hyp.shape[1], thr, float(thr32),
+                          sub_min, min_count, cfg.max_planes, cfg.refine_iterations, float(cfg.merge_angle_deg),
+                          ax, ay, az, win.unit)
+        if r is not None:  # else a fit needs LAPACK: the code below
+            return [(np.frombuffer(m, dtype=bool).copy(), _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8])),
+                     bool(e)) for m, f, e in r]
     # Score every hypothesis once on the window subsampled to the reference resolution. float32: the
     # (M, S) matrix is half the size, and its relative rounding (6e-8 of distances of at most a few
     # units) cannot matter against the threshold. Degenerate (NaN) hypotheses have no inliers.
-    lattice = win.lattice
-    hits = hyp.T.astype(np.float32) @ mom[:4].compress(lattice, axis=1).astype(np.float32)  # (M, S)
-    np.abs(hits, out=hits)
-    np.less(hits, min(thr, 1e30), out=hits)  # 1.0 for an inlier, else 0.0 (thr clamped to float32)
-    sub_min = max(3, math.ceil(min_count * hits.shape[1] / win.n_points))
-    free_sub = np.ones(hits.shape[1], dtype=np.float32)  # 1.0 while a lattice point is not taken
+    h32 = hyp.astype(np.float32)
+    q32 = mom[:4].compress(lattice, axis=1).astype(np.float32)
+    score = h32[0][:, None] * q32[0] + h32[1][:, None] * q32[1]  # (M, S), summed in a fixed order
+    score += h32[2][:, None] * q32[2]
+    score += h32[3][:, None] * q32[3]
+    hits = np.abs(score, out=score) < thr32
+    free_sub = np.ones(n_sub, dtype=bool)  # while a lattice point is not taken
     q_free = mom[:4].copy()  # homogeneous points; w = NaN once taken by a plane: no distance < thr
     planes: list[tuple[np.ndarray, _Fit, bool]] = []
+
+    def dist(h: np.ndarray) -> np.ndarray:
+        return np.abs(h[0] * q_free[0] + h[1] * q_free[1] + h[2] * q_free[2] + h[3] * q_free[3])
+
     for _ in range(2 * cfg.max_planes):  # bounded: hypotheses that fail to refine are dropped
         if len(planes) >= cfg.max_planes:
             break
-        counts = hits @ free_sub  # exact: integers below 2^24
+        counts = np.count_nonzero(hits & free_sub, axis=1)
         k = int(np.argmax(counts))
         if counts[k] < sub_min:
             break
@@ -754,35 +790,33 @@ def _extract(
         fit = prev = None
         exact = False  # whether `fit` is of exactly `sel`
         for _ in range(cfg.refine_iterations):
-            d = h @ q_free
-            sel = np.abs(d, out=d) < thr
-            if prev is not None and not np.count_nonzero(sel != prev):
+            sel = dist(h) < thr
+            if prev is not None and np.array_equal(sel, prev):
                 exact = True
                 break
             if np.count_nonzero(sel) < 3:
                 break
             prev = sel
-            fit = _fit(mom @ sel, win)
+            fit = _fit(_sel_sums(mom, sel), win)
             h = fit.h
         else:
-            d = h @ q_free
-            sel = np.abs(d, out=d) < thr  # what the last fit selects
+            sel = dist(h) < thr  # what the last fit selects
         if fit is None or np.count_nonzero(sel) < min_count:
-            hits[k] = 0.0
+            hits[k] = False
             continue
         n, off = h[:3], float(h[3])
         # The same face split by a poor first fit: merge with the earlier plane and refit.
         for j, (mj, fj, _) in enumerate(planes):
             if _angle_deg(n, fj.h[:3]) < cfg.merge_angle_deg:
-                sj = mom[:4] @ mj  # the earlier plane's centroid must lie on this one
-                if abs(float(sj[:3] @ n) / float(sj[3]) + off) < thr:
+                sj = _sel_sums(mom[:4], mj)  # the earlier plane's centroid must lie on this one
+                if abs(_dot3(sj, n) / float(sj[3]) + off) < thr:
                     sel = sel | mj
-                    planes[j] = (sel, _fit(mom @ sel, win), True)
+                    planes[j] = (sel, _fit(_sel_sums(mom, sel), win), True)
                     break
         else:
             planes.append((sel, fit, exact))
         np.putmask(q_free[3], sel, np.nan)  # (boolean-mask assignment is ~10x slower)
-        np.putmask(free_sub, sel.compress(lattice), 0.0)
+        free_sub &= ~sel.compress(lattice)
     return planes
 
 
@@ -802,20 +836,33 @@ def _reassign(
     mom = win.moments
     if len(planes) == 1:
         sel, fit, exact = planes[0]
-        return [(sel, fit if exact else _fit(mom @ sel, win))]
+        return [(sel, fit if exact else _fit(_sel_sums(mom, sel), win))]
+    c_mod = _native.cfront
+    if c_mod is not None and mom.flags.c_contiguous and type(thr) is float:
+        # The same float64 operations in one call.
+        fin = np.array([[*f.h.tolist(), *f.centroid.tolist(), f.rms, f.inliers] for _, f, _ in planes])
+        ax, ay, az = win.anchor.tolist()
+        r = c_mod.reassign(mom, win.n_points, np.array([s for s, _, _ in planes]).view(np.uint8), len(planes), fin,
+                           np.array([e for _, _, e in planes], np.int32), thr, min_count, cfg.refine_iterations,
+                           ax, ay, az, win.unit)
+        if r is not None:  # else a fit needs LAPACK: the code below
+            return [(np.frombuffer(m, dtype=bool).copy(), _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8])))
+                    for m, f in r]
     sets = np.array([sel for sel, _, _ in planes])  # (K, N)
-    sums = sets.astype(np.float64) @ mom.T  # (K, 10) moments of each set
+    sums = np.array([_sel_sums(mom, s) for s in sets])  # (K, 10) moments of each set
     fits: list[_Fit | None] = [f if exact else None for _, f, exact in planes]
     # Each plane with its last normal, through its set's centroid (a fit's own offset when exact).
     ph = np.array([f.h for _, f, _ in planes])
     for i, (_, _, exact) in enumerate(planes):
         if not exact:
-            ph[i, 3] = -float(ph[i, :3] @ (sums[i, :3] / sums[i, 3]))
+            ph[i, 3] = -_dot3(ph[i, :3], sums[i, :3] / sums[i, 3])
     for _ in range(cfg.refine_iterations):
         k = sets.shape[0]
         if k < 2:
             break
-        dist = ph @ mom[:4]  # (K, N)
+        dist = ph[:, 0:1] * mom[0] + ph[:, 1:2] * mom[1]  # (K, N), summed in a fixed order
+        dist += ph[:, 2:3] * mom[2]
+        dist += ph[:, 3:4] * mom[3]
         np.abs(dist, out=dist)
         # argmin over the K rows (np.argmin along axis 0 is ~20x slower); ties go to the first plane.
         near = np.zeros(dist.shape[1], dtype=np.int64)
@@ -829,7 +876,7 @@ def _reassign(
             break
         counts = np.add.reduce(new, axis=1)
         sets = new if counts.min() >= min_count else new.compress(counts >= min_count, axis=0)
-        sums = sets.astype(np.float64) @ mom.T
+        sums = np.array([_sel_sums(mom, s) for s in sets])
         refit = [_fit(s, win) for s in sums]
         fits = list(refit)
         if refit:
