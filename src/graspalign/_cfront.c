@@ -1695,6 +1695,43 @@ done:
     return ret;
 }
 
+/* first_matches(boundary, m, approx, k, out) -> bool: per approx point (int32 (k, 2)), the first index of the
+ * equal point of the int32 (m, 2) boundary into the int64 (k,) out; False when some point has none. */
+static PyObject *first_matches(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer bb, ab, ob;
+    Py_ssize_t m, k;
+    if (!PyArg_ParseTuple(args, "y*ny*nw*", &bb, &m, &ab, &k, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (m < 0 || k < 0 || check_len(&bb, m * 8, "boundary") < 0 || check_len(&ab, k * 8, "approx") < 0
+        || check_len(&ob, k * 8, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "first_matches: bad size");
+        goto done;
+    }
+    {
+        const int32_t *b = (const int32_t *)bb.buf, *a = (const int32_t *)ab.buf;
+        int64_t *o = (int64_t *)ob.buf;
+        int all = 1;
+        for (Py_ssize_t i = 0; i < k && all; i++) {
+            Py_ssize_t j = 0;
+            while (j < m && !(b[2 * j] == a[2 * i] && b[2 * j + 1] == a[2 * i + 1]))
+                j++;
+            if (j == m)
+                all = 0;
+            else
+                o[i] = j;
+        }
+        ret = PyBool_FromLong(all);
+    }
+done:
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&ab);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1714,6 +1751,7 @@ static PyMethodDef methods[] = {
     {"column_sums", column_sums, METH_VARARGS, "column_sums(mom, rows, n, sel, out): planes._sel_sums."},
     {"reassign", reassign, METH_VARARGS, "reassign(...) -> [(mask, fit)] | None: planes._reassign."},
     {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
+    {"first_matches", first_matches, METH_VARARGS, "first_matches(...) -> bool: contour._first_indices."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

@@ -108,6 +108,13 @@ def _first_indices(boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
     match (distance 0): found through the first occurrences of the sorted point codes instead of the
     (K, M) distance table, which remains the fallback.
     """
+    c_mod = _native.cfront
+    if (c_mod is not None and boundary.dtype == approx.dtype == np.int32 and boundary.flags.c_contiguous
+            and approx.flags.c_contiguous and boundary.ndim == approx.ndim == 2
+            and boundary.shape[1] == approx.shape[1] == 2):
+        out = np.empty(len(approx), np.int64)
+        if c_mod.first_matches(boundary, len(boundary), approx, len(approx), out):  # a scan for the first match
+            return out
     b = boundary.astype(np.int64)
     a = approx.astype(np.int64)
     lo = min(int(b.min()), int(a.min()))
