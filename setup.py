@@ -7,7 +7,7 @@ compiler is present the install still succeeds and graspalign runs the numpy cod
 from setuptools import Extension, setup
 
 # -ffp-contract=off: no fused multiply-adds, so every float operation rounds exactly like numpy's.
-_FLAGS = ["-O2", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-strict-aliasing"]
+_FLAGS = ["-O3", "-std=c99", "-ffp-contract=off", "-fno-fast-math", "-fno-strict-aliasing"]
 
 setup(
     ext_modules=[

@@ -220,6 +220,26 @@ def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int)
 
 
 @pytest.mark.parametrize("seed", range(6))
+def test_side_mask_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """The flat-top fallback's new side pixels (pipeline._new_side_counts): the same window sums with and
+    without the kernel, for the seed window's planes, a box at the image border and a seen window partly
+    outside the box."""
+    z, cam = _scene_depth(seed)
+    allowed = np.ones(z.shape, bool)
+    plane = target.fit_support_plane(z, cam, allowed)
+    sel = target.select_target(z, cam, plane, allowed)
+    assert sel is not None  # every demo scene has a target
+    found = planes.find_planes(z, cam, sel.seed_px, planes.PlaneConfig(), mask=sel.component, pixels=False)
+    assert found.planes
+    u, v = found.anchor_px
+    h, w = z.shape
+    for box, seen in ((sel.bbox, (u - 29, v - 29, u + 30, v + 30)), ((0, 0, w, h // 2), (-5, -5, 20, 20))):
+        got, want = _both(monkeypatch, pipeline._new_side_counts, z, cam, sel.component, found, box, seen, 7)
+        np.testing.assert_array_equal(got, want)
+        assert got.dtype == np.float32
+
+
+@pytest.mark.parametrize("seed", range(6))
 def test_median_kernels_are_numpys_median(seed: int) -> None:
     """The zref medians select the same order statistics from strided views: odd and even counts, ties,
     float32 halving, no valid value."""

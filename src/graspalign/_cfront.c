@@ -1732,6 +1732,67 @@ done:
     return ret;
 }
 
+/* side_mask(z, comp, w, x0, y0, bw, bh, xs, ys, planes, k, thr, u0, v0, u1, v1, out): pipeline._new_side_counts'
+ * mask over the box [y0, y0 + bh) x [x0, x0 + bw) of the float32 (., w) z and uint8 comp: z > 0, comp, and
+ * |z (n0 xs[j] + (n1 ys[i] + n2)) - nc| >= thr for each of the k planes (float64 (k, 4): n0, n1, n2, nc),
+ * zero inside the image window [v0, v1) x [u0, u1); into the uint8 (bh, bw) out. xs, ys: the box's ray
+ * slopes (float64). */
+static PyObject *side_mask(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, cb, xb, yb, pb, ob;
+    Py_ssize_t w, x0, y0, bw, bh, k, u0, v0, u1, v1;
+    double thr;
+    if (!PyArg_ParseTuple(args, "y*y*nnnnny*y*y*ndnnnnw*", &zb, &cb, &w, &x0, &y0, &bw, &bh, &xb, &yb, &pb, &k, &thr,
+                          &u0, &v0, &u1, &v1, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (w < 1 || x0 < 0 || y0 < 0 || bw < 1 || bh < 1 || k < 0 || x0 + bw > w
+        || check_len(&zb, (y0 + bh) * w * 4, "z") < 0 || check_len(&cb, (y0 + bh) * w, "comp") < 0
+        || check_len(&xb, bw * 8, "xs") < 0 || check_len(&yb, bh * 8, "ys") < 0 || check_len(&pb, k * 32, "planes") < 0
+        || check_len(&ob, bw * bh, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "side_mask: bad size");
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf;
+        const unsigned char *c = (const unsigned char *)cb.buf;
+        const double *xs = (const double *)xb.buf, *ys = (const double *)yb.buf, *pl = (const double *)pb.buf;
+        unsigned char *o = (unsigned char *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < bh; i++) {
+            Py_ssize_t v = y0 + i;
+            const float *zr = z + v * w + x0;
+            const unsigned char *cr = c + v * w + x0;
+            unsigned char *orow = o + i * bw;
+            for (Py_ssize_t j = 0; j < bw; j++) {
+                Py_ssize_t u = x0 + j;
+                int on = zr[j] > 0.0f && cr[j] != 0;
+                if (on && v >= v0 && v < v1 && u >= u0 && u < u1)
+                    on = 0;
+                double zz = (double)zr[j];
+                for (Py_ssize_t q = 0; q < k && on; q++) {
+                    const double *pq = pl + 4 * q;
+                    double ray = pq[0] * xs[j] + (pq[1] * ys[i] + pq[2]);
+                    on = fabs(zz * ray - pq[3]) >= thr;
+                }
+                orow[j] = (unsigned char)on;
+            }
+        }
+        Py_END_ALLOW_THREADS
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&cb);
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&pb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1752,6 +1813,7 @@ static PyMethodDef methods[] = {
     {"reassign", reassign, METH_VARARGS, "reassign(...) -> [(mask, fit)] | None: planes._reassign."},
     {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
     {"first_matches", first_matches, METH_VARARGS, "first_matches(...) -> bool: contour._first_indices."},
+    {"side_mask", side_mask, METH_VARARGS, "side_mask(...): pipeline._new_side_counts' mask."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

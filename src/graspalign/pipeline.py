@@ -21,7 +21,7 @@ from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
-from .planes import PlaneConfig, PlaneSet, find_planes
+from .planes import PlaneConfig, PlaneSet, _dot3, find_planes
 from .realign import choose_plane
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
@@ -443,16 +443,24 @@ def _new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: P
     plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
     Float32 ``(y1 - y0, x1 - x0)`` of exact integers (the component lies inside ``box``)."""
     x0, y0, x1, y1 = box
-    zb = z[y0:y1, x0:x1]
-    side = (zb > 0) & component[y0:y1, x0:x1]
     xs, ys = cached_rays(cam)
-    for p in found.planes:
-        n = p.normal
-        # n . (p - point) with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
-        ray = (n[0] * xs[x0:x1])[None, :] + (n[1] * ys[y0:y1] + n[2])[:, None]
-        side &= np.abs(zb * ray - float(n @ p.point)) >= found.threshold
     u0, v0, u1, v1 = seen
-    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    # Per plane n . p - n . c with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
+    pl = np.array([[*p.normal.tolist(), _dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
+    c_mod = _native.cfront
+    if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
+            and component.flags.c_contiguous and x1 > x0 and y1 > y0):
+        side = np.empty((y1 - y0, x1 - x0), bool)
+        c_mod.side_mask(z, component.view(np.uint8), z.shape[1], x0, y0, x1 - x0, y1 - y0,
+                        np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
+                        float(found.threshold), u0, v0, u1, v1, side.view(np.uint8))  # the same doubles, one pass
+    else:
+        zb = z[y0:y1, x0:x1]
+        side = (zb > 0) & component[y0:y1, x0:x1]
+        for n0, n1, n2, nc in pl.tolist():
+            ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
+            side &= np.abs(zb * ray - nc) >= found.threshold
+        side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
     k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
     return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
