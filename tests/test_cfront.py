@@ -219,6 +219,22 @@ def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int)
                 assert got.pixels == want.pixels > 0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_flood_fill_is_the_seeds_connected_component(seed: int) -> None:
+    """flood4 gives exactly the pixels cv2.connectedComponents (4-connectivity) labels like the seed."""
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        h, w = (int(x) for x in rng.integers(1, 60, 2))
+        m = (rng.random((h, w)) < rng.uniform(0.3, 0.8)).astype(np.uint8)
+        r, c = int(rng.integers(0, h)), int(rng.integers(0, w))
+        out = np.zeros((h, w), np.uint8)
+        count = _native.cfront.flood4(m, h, w, r, c, out)
+        lab = cv2.connectedComponents(m, connectivity=4)[1]
+        want = (lab == lab[r, c]) if m[r, c] else np.zeros((h, w), bool)
+        np.testing.assert_array_equal(out.view(bool), want)
+        assert count == int(want.sum())
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_side_mask_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
     """The flat-top fallback's new side pixels (pipeline._new_side_counts): the same window sums with and

@@ -1793,6 +1793,68 @@ done:
     return ret;
 }
 
+/* flood4(mask, h, w, r0, c0, out) -> count: the 4-connected component of the nonzero uint8 (h, w) mask
+ * that contains (r0, c0) (set there) into the zeroed uint8 (h, w) out, as cv2.connectedComponents
+ * (connectivity 4) labels it; its pixel count (0 when (r0, c0) is not set). */
+static PyObject *flood4(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer mb, ob;
+    Py_ssize_t h, w, r0, c0;
+    if (!PyArg_ParseTuple(args, "y*nnnnw*", &mb, &h, &w, &r0, &c0, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    Py_ssize_t *queue = NULL;
+    if (h < 1 || w < 1 || r0 < 0 || r0 >= h || c0 < 0 || c0 >= w || check_len(&mb, h * w, "mask") < 0
+        || check_len(&ob, h * w, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "flood4: bad size");
+        goto done;
+    }
+    {
+        const unsigned char *m = (const unsigned char *)mb.buf;
+        unsigned char *o = (unsigned char *)ob.buf;
+        Py_ssize_t count = 0;
+        if (m[r0 * w + c0]) {
+            queue = (Py_ssize_t *)PyMem_RawMalloc((size_t)(h * w) * sizeof(Py_ssize_t));
+            if (!queue) {
+                PyErr_NoMemory();
+                goto done;
+            }
+            Py_BEGIN_ALLOW_THREADS
+            Py_ssize_t head = 0, tail = 0;
+            queue[tail++] = r0 * w + c0;
+            o[r0 * w + c0] = 1;
+            while (head < tail) {
+                Py_ssize_t p = queue[head++], r = p / w, c = p - r * w;
+                if (r > 0 && m[p - w] && !o[p - w]) {
+                    o[p - w] = 1;
+                    queue[tail++] = p - w;
+                }
+                if (r + 1 < h && m[p + w] && !o[p + w]) {
+                    o[p + w] = 1;
+                    queue[tail++] = p + w;
+                }
+                if (c > 0 && m[p - 1] && !o[p - 1]) {
+                    o[p - 1] = 1;
+                    queue[tail++] = p - 1;
+                }
+                if (c + 1 < w && m[p + 1] && !o[p + 1]) {
+                    o[p + 1] = 1;
+                    queue[tail++] = p + 1;
+                }
+            }
+            count = tail;
+            Py_END_ALLOW_THREADS
+        }
+        ret = PyLong_FromSsize_t(count);
+    }
+done:
+    PyMem_RawFree(queue);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1814,6 +1876,7 @@ static PyMethodDef methods[] = {
     {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
     {"first_matches", first_matches, METH_VARARGS, "first_matches(...) -> bool: contour._first_indices."},
     {"side_mask", side_mask, METH_VARARGS, "side_mask(...): pipeline._new_side_counts' mask."},
+    {"flood4", flood4, METH_VARARGS, "flood4(mask, h, w, r, c, out) -> count: the seed's 4-connected component."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

@@ -146,22 +146,26 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
             break  # a fixed point: the refit would reproduce the current plane exactly
         n, c = _plane_lsq(wp.compress(keep, axis=0))
         fitted = keep
-    lab = None
     fitted = None  # the surface pixels of the last fit
     for _ in range(config.iterations + 1):
         cand = below(n, c, valid)
         # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
         cand8 = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, k3)
         cand8 &= reg
-        _, lab = cv2.connectedComponents(cand8, connectivity=4)
-        sl = lab[v0 - y0, u0 - x0]
-        if sl == 0:  # seed fell off (noise): take the component under the seed window with most pixels
-            under = lab[win]
-            under = under[under > 0]
-            if under.size == 0:
-                return None
-            sl = int(np.bincount(under).argmax())
-        surf = lab == sl
+        if c_mod is not None and cand8[v0 - y0, u0 - x0]:
+            # The seed's 4-connected component (the pixels connectedComponents gives the seed's label).
+            surf = np.zeros((hb, wb), bool)
+            c_mod.flood4(cand8, hb, wb, v0 - y0, u0 - x0, surf.view(np.uint8))
+        else:
+            _, lab = cv2.connectedComponents(cand8, connectivity=4)
+            sl = lab[v0 - y0, u0 - x0]
+            if sl == 0:  # seed fell off (noise): take the component under the seed window with most pixels
+                under = lab[win]
+                under = under[under > 0]
+                if under.size == 0:
+                    return None
+                sl = int(np.bincount(under).argmax())
+            surf = lab == sl
         sp = surf & valid
         if np.count_nonzero(sp) < 6:
             return None
