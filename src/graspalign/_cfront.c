@@ -1855,6 +1855,67 @@ done:
     return ret;
 }
 
+/* step_free(z, valid, h, w, edge, out): surface.segment_surface's depth-edge cut: out = valid & (max - min <
+ * edge) per pixel of the float32 (h, w) z, with max over its 3x3 neighbourhood (clipped to the box) of z
+ * where valid else 0, and min of z where valid else 10 (cv2.dilate / cv2.erode with their default border,
+ * which ignores outside pixels); float32 arithmetic. valid, out uint8 (h, w). */
+static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, vb, ob;
+    Py_ssize_t h, w;
+    float edge;
+    if (!PyArg_ParseTuple(args, "y*y*nnfw*", &zb, &vb, &h, &w, &edge, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (h < 1 || w < 1 || check_len(&zb, h * w * 4, "z") < 0 || check_len(&vb, h * w, "valid") < 0
+        || check_len(&ob, h * w, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "step_free: bad size");
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf;
+        const unsigned char *v = (const unsigned char *)vb.buf;
+        unsigned char *o = (unsigned char *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < h; i++) {
+            Py_ssize_t ia = i > 0 ? i - 1 : 0, ib = i + 1 < h ? i + 1 : h - 1;
+            for (Py_ssize_t j = 0; j < w; j++) {
+                if (!v[i * w + j]) {
+                    o[i * w + j] = 0;
+                    continue;
+                }
+                Py_ssize_t ja = j > 0 ? j - 1 : 0, jb = j + 1 < w ? j + 1 : w - 1;
+                float mx = 0.0f, mn = 10.0f;
+                int first = 1;
+                for (Py_ssize_t a = ia; a <= ib; a++)
+                    for (Py_ssize_t b = ja; b <= jb; b++) {
+                        int ok = v[a * w + b] != 0;
+                        float hi = ok ? z[a * w + b] : 0.0f, lo = ok ? z[a * w + b] : 10.0f;
+                        if (first) {
+                            mx = hi;
+                            mn = lo;
+                            first = 0;
+                        } else {
+                            mx = hi > mx ? hi : mx;
+                            mn = lo < mn ? lo : mn;
+                        }
+                    }
+                float step = mx - mn;
+                o[i * w + j] = step < edge;
+            }
+        }
+        Py_END_ALLOW_THREADS
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1877,6 +1938,7 @@ static PyMethodDef methods[] = {
     {"first_matches", first_matches, METH_VARARGS, "first_matches(...) -> bool: contour._first_indices."},
     {"side_mask", side_mask, METH_VARARGS, "side_mask(...): pipeline._new_side_counts' mask."},
     {"flood4", flood4, METH_VARARGS, "flood4(mask, h, w, r, c, out) -> count: the seed's 4-connected component."},
+    {"step_free", step_free, METH_VARARGS, "step_free(z, valid, h, w, edge, out): the depth-edge cut."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

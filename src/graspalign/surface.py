@@ -129,11 +129,16 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
     # Depth edges (a 3x3 max-min step above edge_step) separate touching objects of similar height,
     # where the plane distance alone would leak through the shallow groove between them.
-    zf = np.where(valid, z32, np.float32(0.0))
     k3 = np.ones((3, 3), np.uint8)
-    step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
     valid_all = valid
-    valid = valid & (step < config.edge_step)
+    edge = config.edge_step
+    if c_mod is not None and type(edge) in (int, float) and abs(edge) < 3e38:
+        valid = np.empty((hb, wb), bool)
+        c_mod.step_free(z32, valid_all.view(np.uint8), hb, wb, float(np.float32(edge)), valid.view(np.uint8))
+    else:
+        zf = np.where(valid, z32, np.float32(0.0))
+        step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
+        valid = valid & (step < edge)  # float32 comparison (NEP 50)
     wp = points(wv)
     n, c = _plane_lsq(wp)
     fitted = None  # the window pixels of the last fit (None: all of them)
