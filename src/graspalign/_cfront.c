@@ -1867,10 +1867,17 @@ static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
     if (!PyArg_ParseTuple(args, "y*y*nnfw*", &zb, &vb, &h, &w, &edge, &ob))
         return NULL;
     PyObject *ret = NULL;
+    float *hx = NULL, *lx = NULL;
     if (h < 1 || w < 1 || check_len(&zb, h * w * 4, "z") < 0 || check_len(&vb, h * w, "valid") < 0
         || check_len(&ob, h * w, "out") < 0) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "step_free: bad size");
+        goto done;
+    }
+    hx = (float *)PyMem_RawMalloc((size_t)(h * w) * sizeof(float));
+    lx = (float *)PyMem_RawMalloc((size_t)(h * w) * sizeof(float));
+    if (!hx || !lx) {
+        PyErr_NoMemory();
         goto done;
     }
     {
@@ -1878,31 +1885,39 @@ static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
         const unsigned char *v = (const unsigned char *)vb.buf;
         unsigned char *o = (unsigned char *)ob.buf;
         Py_BEGIN_ALLOW_THREADS
+        /* Separable: the max and min over each row's 3 neighbours, then over 3 rows (exact in any order). */
         for (Py_ssize_t i = 0; i < h; i++) {
-            Py_ssize_t ia = i > 0 ? i - 1 : 0, ib = i + 1 < h ? i + 1 : h - 1;
+            const float *zr = z + i * w;
+            const unsigned char *vr = v + i * w;
+            float *hr = hx + i * w, *lr = lx + i * w;
             for (Py_ssize_t j = 0; j < w; j++) {
-                if (!v[i * w + j]) {
-                    o[i * w + j] = 0;
-                    continue;
+                float hi = vr[j] ? zr[j] : 0.0f, lo = vr[j] ? zr[j] : 10.0f;
+                if (j > 0) {
+                    float h2 = vr[j - 1] ? zr[j - 1] : 0.0f, l2 = vr[j - 1] ? zr[j - 1] : 10.0f;
+                    hi = h2 > hi ? h2 : hi;
+                    lo = l2 < lo ? l2 : lo;
                 }
-                Py_ssize_t ja = j > 0 ? j - 1 : 0, jb = j + 1 < w ? j + 1 : w - 1;
-                float mx = 0.0f, mn = 10.0f;
-                int first = 1;
-                for (Py_ssize_t a = ia; a <= ib; a++)
-                    for (Py_ssize_t b = ja; b <= jb; b++) {
-                        int ok = v[a * w + b] != 0;
-                        float hi = ok ? z[a * w + b] : 0.0f, lo = ok ? z[a * w + b] : 10.0f;
-                        if (first) {
-                            mx = hi;
-                            mn = lo;
-                            first = 0;
-                        } else {
-                            mx = hi > mx ? hi : mx;
-                            mn = lo < mn ? lo : mn;
-                        }
-                    }
+                if (j + 1 < w) {
+                    float h2 = vr[j + 1] ? zr[j + 1] : 0.0f, l2 = vr[j + 1] ? zr[j + 1] : 10.0f;
+                    hi = h2 > hi ? h2 : hi;
+                    lo = l2 < lo ? l2 : lo;
+                }
+                hr[j] = hi;
+                lr[j] = lo;
+            }
+        }
+        for (Py_ssize_t i = 0; i < h; i++) {
+            const float *h0 = hx + (i > 0 ? i - 1 : i) * w, *h1 = hx + i * w, *h2 = hx + (i + 1 < h ? i + 1 : i) * w;
+            const float *l0 = lx + (i > 0 ? i - 1 : i) * w, *l1 = lx + i * w, *l2 = lx + (i + 1 < h ? i + 1 : i) * w;
+            const unsigned char *vr = v + i * w;
+            unsigned char *orow = o + i * w;
+            for (Py_ssize_t j = 0; j < w; j++) {
+                float mx = h0[j] > h1[j] ? h0[j] : h1[j];
+                mx = h2[j] > mx ? h2[j] : mx;
+                float mn = l0[j] < l1[j] ? l0[j] : l1[j];
+                mn = l2[j] < mn ? l2[j] : mn;
                 float step = mx - mn;
-                o[i * w + j] = step < edge;
+                orow[j] = (unsigned char)(vr[j] != 0 && step < edge);
             }
         }
         Py_END_ALLOW_THREADS
@@ -1910,6 +1925,8 @@ static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
     ret = Py_None;
     Py_INCREF(ret);
 done:
+    PyMem_RawFree(hx);
+    PyMem_RawFree(lx);
     PyBuffer_Release(&zb);
     PyBuffer_Release(&vb);
     PyBuffer_Release(&ob);

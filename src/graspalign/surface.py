@@ -87,7 +87,8 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     zs = float(depth[v0, u0]) if depth[v0, u0] > 0 else float(np.median(z[valid]))
     r = max(2, round(config.seed_radius * camera.fx / zs))
     win = np.zeros_like(valid)
-    win[max(0, v0 - y0 - r):v0 - y0 + r + 1, max(0, u0 - x0 - r):u0 - x0 + r + 1] = True
+    wr0, wc0 = max(0, v0 - y0 - r), max(0, u0 - x0 - r)  # the seed window, rows wr0.. and columns wc0..
+    win[wr0:v0 - y0 + r + 1, wc0:u0 - x0 + r + 1] = True
     wv = win & valid
     if np.count_nonzero(wv) < 6:
         return None
@@ -97,9 +98,12 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     hb, wb = z.shape
     c_mod = _native.cfront
 
-    def points(m: np.ndarray) -> np.ndarray:
-        """``(K, 3)`` camera-frame points ``(z gx, z gy, z)`` of the pixels of ``m``, in raster order."""
+    def points(m: np.ndarray, r0: int = 0, c0: int = 0) -> np.ndarray:
+        """``(K, 3)`` camera-frame points ``(z gx, z gy, z)`` of the pixels of ``m``, in raster order; ``m``
+        may be the sub-box of rows ``r0..`` and columns ``c0..``."""
         rr, cc = np.nonzero(m)
+        rr += r0
+        cc += c0
         zz = z[rr, cc]
         return np.stack([zz * gx[cc], zz * gy[rr], zz], axis=1)
 
@@ -139,7 +143,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         zf = np.where(valid, z32, np.float32(0.0))
         step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
         valid = valid & (step < edge)  # float32 comparison (NEP 50)
-    wp = points(wv)
+    wp = points(wv[wr0:v0 - y0 + r + 1, wc0:u0 - x0 + r + 1], wr0, wc0)  # the window's points only
     n, c = _plane_lsq(wp)
     fitted = None  # the window pixels of the last fit (None: all of them)
     for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
