@@ -676,6 +676,45 @@ static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
     return Py_BuildValue("(ddddddddN)", o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7], PyLong_FromDouble(o[8]));
 }
 
+/* Running sums in index order from the first term (np.cumsum(x)[-1], as the Python references sum): of a
+ * point set's coordinates (v[0..2]) or of its centred scatter (v[0..5]: xx, xy, xz, yy, yz, zz). */
+typedef struct {
+    double v[6];
+    Py_ssize_t n;
+} Sums;
+
+static void sum3_add(Sums *s, double x, double y, double z)
+{
+    if (s->n++ == 0) {
+        s->v[0] = x;
+        s->v[1] = y;
+        s->v[2] = z;
+    } else {
+        s->v[0] = s->v[0] + x;
+        s->v[1] = s->v[1] + y;
+        s->v[2] = s->v[2] + z;
+    }
+}
+
+static void scatter_add(Sums *s, double dx, double dy, double dz)
+{
+    if (s->n++ == 0) {
+        s->v[0] = dx * dx;
+        s->v[1] = dx * dy;
+        s->v[2] = dx * dz;
+        s->v[3] = dy * dy;
+        s->v[4] = dy * dz;
+        s->v[5] = dz * dz;
+    } else {
+        s->v[0] = s->v[0] + dx * dx;
+        s->v[1] = s->v[1] + dx * dy;
+        s->v[2] = s->v[2] + dx * dz;
+        s->v[3] = s->v[3] + dy * dy;
+        s->v[4] = s->v[4] + dy * dz;
+        s->v[5] = s->v[5] + dz * dz;
+    }
+}
+
 /* lsq_plane(points, n) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the C-ordered float64
  * (n, 3) points (n >= 1): the centroid as center(), the centred scatter sums in row order, and the smallest
  * eigenvector in closed form; None when that needs LAPACK (then the Python code runs). */
@@ -692,37 +731,18 @@ static PyObject *lsq_plane(PyObject *Py_UNUSED(self), PyObject *args)
         return NULL;
     }
     const double *p = (const double *)pb.buf;
-    double cx, cy, cz, s00, s01, s02, s11, s12, s22, nv[3];
+    double cx, cy, cz, nv[3];
     int ok;
     Py_BEGIN_ALLOW_THREADS
-    double ax = p[0], ay = p[1], az = p[2];
-    for (Py_ssize_t i = 1; i < n; i++) {
-        ax = ax + p[3 * i];
-        ay = ay + p[3 * i + 1];
-        az = az + p[3 * i + 2];
-    }
-    cx = ax / (double)n;
-    cy = ay / (double)n;
-    cz = az / (double)n;
-    double dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
-    s00 = dx * dx;
-    s01 = dx * dy;
-    s02 = dx * dz;
-    s11 = dy * dy;
-    s12 = dy * dz;
-    s22 = dz * dz;
-    for (Py_ssize_t i = 1; i < n; i++) {
-        dx = p[3 * i] - cx;
-        dy = p[3 * i + 1] - cy;
-        dz = p[3 * i + 2] - cz;
-        s00 = s00 + dx * dx;
-        s01 = s01 + dx * dy;
-        s02 = s02 + dx * dz;
-        s11 = s11 + dy * dy;
-        s12 = s12 + dy * dz;
-        s22 = s22 + dz * dz;
-    }
-    ok = smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+    Sums c = {{0.0}, 0}, q = {{0.0}, 0};
+    for (Py_ssize_t i = 0; i < n; i++)
+        sum3_add(&c, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    cx = c.v[0] / (double)n;
+    cy = c.v[1] / (double)n;
+    cz = c.v[2] / (double)n;
+    for (Py_ssize_t i = 0; i < n; i++)
+        scatter_add(&q, p[3 * i] - cx, p[3 * i + 1] - cy, p[3 * i + 2] - cz);
+    ok = smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&pb);
     if (!ok)
@@ -782,50 +802,18 @@ static double plane_dist(const double *p, double nx, double ny, double nz, doubl
  * 1 and normal + centroid, or 0 when the eigenvector needs LAPACK. */
 static int lsq_plane_sel(const double *p, const unsigned char *sel, Py_ssize_t n, Py_ssize_t k, double nv[3], double c[3])
 {
-    double ax = 0.0, ay = 0.0, az = 0.0;
-    int first = 1;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        if (!sel[i])
-            continue;
-        if (first) {
-            ax = p[3 * i];
-            ay = p[3 * i + 1];
-            az = p[3 * i + 2];
-            first = 0;
-        } else {
-            ax = ax + p[3 * i];
-            ay = ay + p[3 * i + 1];
-            az = az + p[3 * i + 2];
-        }
-    }
-    double cx = ax / (double)k, cy = ay / (double)k, cz = az / (double)k;
-    double s00 = 0.0, s01 = 0.0, s02 = 0.0, s11 = 0.0, s12 = 0.0, s22 = 0.0;
-    first = 1;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        if (!sel[i])
-            continue;
-        double dx = p[3 * i] - cx, dy = p[3 * i + 1] - cy, dz = p[3 * i + 2] - cz;
-        if (first) {
-            s00 = dx * dx;
-            s01 = dx * dy;
-            s02 = dx * dz;
-            s11 = dy * dy;
-            s12 = dy * dz;
-            s22 = dz * dz;
-            first = 0;
-        } else {
-            s00 = s00 + dx * dx;
-            s01 = s01 + dx * dy;
-            s02 = s02 + dx * dz;
-            s11 = s11 + dy * dy;
-            s12 = s12 + dy * dz;
-            s22 = s22 + dz * dz;
-        }
-    }
+    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sel[i])
+            sum3_add(&t, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    double cx = t.v[0] / (double)k, cy = t.v[1] / (double)k, cz = t.v[2] / (double)k;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sel[i])
+            scatter_add(&q, p[3 * i] - cx, p[3 * i + 1] - cy, p[3 * i + 2] - cz);
     c[0] = cx;
     c[1] = cy;
     c[2] = cz;
-    return smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+    return smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
 }
 
 /* support_fit(pts, n, idx, nh, probe, nprobe, thr) -> (found, nx, ny, nz, off, inliers) | None:
@@ -1149,56 +1137,26 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     const double *z = (const double *)zb.buf, *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
     const unsigned char *m = (const unsigned char *)mb.buf;
     double nv[3], cx = 0.0, cy = 0.0, cz = 0.0;
-    Py_ssize_t k = 0;
     int ok = 0;
     Py_BEGIN_ALLOW_THREADS
-    double ax = 0.0, ay = 0.0, az = 0.0;
+    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
     for (Py_ssize_t i = 0; i < h; i++)
-        for (Py_ssize_t j = 0; j < w; j++) {
-            if (!m[i * w + j])
-                continue;
-            double zz = z[i * w + j], x = zz * gx[j], y = zz * gy[i];
-            if (k == 0) {
-                ax = x;
-                ay = y;
-                az = zz;
-            } else {
-                ax = ax + x;
-                ay = ay + y;
-                az = az + zz;
-            }
-            k++;
-        }
-    if (k > 0) {
-        cx = ax / (double)k;
-        cy = ay / (double)k;
-        cz = az / (double)k;
-        double s00 = 0.0, s01 = 0.0, s02 = 0.0, s11 = 0.0, s12 = 0.0, s22 = 0.0;
-        int first = 1;
-        for (Py_ssize_t i = 0; i < h; i++)
-            for (Py_ssize_t j = 0; j < w; j++) {
-                if (!m[i * w + j])
-                    continue;
+        for (Py_ssize_t j = 0; j < w; j++)
+            if (m[i * w + j]) {
                 double zz = z[i * w + j];
-                double dx = zz * gx[j] - cx, dy = zz * gy[i] - cy, dz = zz - cz;
-                if (first) {
-                    s00 = dx * dx;
-                    s01 = dx * dy;
-                    s02 = dx * dz;
-                    s11 = dy * dy;
-                    s12 = dy * dz;
-                    s22 = dz * dz;
-                    first = 0;
-                } else {
-                    s00 = s00 + dx * dx;
-                    s01 = s01 + dx * dy;
-                    s02 = s02 + dx * dz;
-                    s11 = s11 + dy * dy;
-                    s12 = s12 + dy * dz;
-                    s22 = s22 + dz * dz;
-                }
+                sum3_add(&t, zz * gx[j], zz * gy[i], zz);
             }
-        ok = smallest_eigvec(s00, s01, s02, s11, s12, s22, nv);
+    if (t.n > 0) {
+        cx = t.v[0] / (double)t.n;
+        cy = t.v[1] / (double)t.n;
+        cz = t.v[2] / (double)t.n;
+        for (Py_ssize_t i = 0; i < h; i++)
+            for (Py_ssize_t j = 0; j < w; j++)
+                if (m[i * w + j]) {
+                    double zz = z[i * w + j];
+                    scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
+                }
+        ok = smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
     }
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&zb);
