@@ -470,17 +470,17 @@ def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component
                     bbox: tuple[int, int, int, int] | None = None) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
-    Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the
-    planes are searched again around points just inside the top's boundary (the middles of its longest
-    edges, moved half a window inwards), where the neighbouring faces meet it; the realignment with most
-    inliers wins. An edge window is searched only where it can see something the seed window did not: its
-    centre at least a quarter window from the seed's (a smaller shift re-draws the seed window's RANSAC on
-    the same pixels, which in the evaluation only found planes bridging a gear's hub and body), and a
-    plane's minimum support of new "side" pixels in it: target pixels off every plane the seed window
-    found, outside the seed window. When no target pixel meets both, the top's contour is not traced at
-    all. (A seed window without any plane leaves every edge window to be searched.) ``contour_of()`` gives
-    the top surface's contour (default :class:`ContourConfig`) or ``None``; ``bbox`` (x0, y0, x1, y1)
-    contains ``component`` (default: the image).
+    Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
+    are searched again around points just inside the top's boundary (the middles of its longest edges, moved
+    inwards by half the window's half-width), where the neighbouring faces meet it; the realignment with most
+    inliers wins. An edge window is searched only where it can see something the seed window did not: its centre
+    at least a quarter of the window's half-width from the seed's (7.5 px at 640x480; a smaller shift re-draws
+    the seed window's RANSAC on nearly the same pixels, which in the evaluation only found planes bridging a
+    gear's hub and body), and a plane's minimum support of new "side" pixels in it: target pixels off every
+    plane the seed window found, outside the seed window. When no target pixel meets both, the top's contour is
+    not traced at all. (A seed window without any plane leaves every edge window to be searched.)
+    ``contour_of()`` gives the top surface's contour (default :class:`ContourConfig`) or ``None``; ``bbox`` (x0,
+    y0, x1, y1) contains ``component`` (default: the image).
     """
     found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
     best = choose_plane(found)
