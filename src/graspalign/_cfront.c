@@ -768,23 +768,15 @@ static PyObject *lsq_line(PyObject *Py_UNUSED(self), PyObject *args)
     const double *p = (const double *)pb.buf;
     double cx, cy, theta;
     Py_BEGIN_ALLOW_THREADS
-    double ax = p[0], ay = p[1];
-    for (Py_ssize_t i = 1; i < n; i++) {
-        ax = ax + p[2 * i];
-        ay = ay + p[2 * i + 1];
-    }
-    cx = ax / (double)n;
-    cy = ay / (double)n;
-    double dx = p[0] - cx, dy = p[1] - cy;
-    double sxx = dx * dx, sxy = dx * dy, syy = dy * dy;
-    for (Py_ssize_t i = 1; i < n; i++) {
-        dx = p[2 * i] - cx;
-        dy = p[2 * i + 1] - cy;
-        sxx = sxx + dx * dx;
-        sxy = sxy + dx * dy;
-        syy = syy + dy * dy;
-    }
-    theta = 0.5 * atan2(2.0 * sxy, sxx - syy);
+    /* The 3-D accumulators with z = 0: the x and y sums are the same additions. */
+    Sums c = {{0.0}, 0}, q = {{0.0}, 0};
+    for (Py_ssize_t i = 0; i < n; i++)
+        sum3_add(&c, p[2 * i], p[2 * i + 1], 0.0);
+    cx = c.v[0] / (double)n;
+    cy = c.v[1] / (double)n;
+    for (Py_ssize_t i = 0; i < n; i++)
+        scatter_add(&q, p[2 * i] - cx, p[2 * i + 1] - cy, 0.0);
+    theta = 0.5 * atan2(2.0 * q.v[1], q.v[0] - q.v[3]);  /* sxy, sxx - syy */
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&pb);
     return Py_BuildValue("(dddd)", cx, cy, cos(theta), sin(theta));
@@ -1233,6 +1225,35 @@ done:
     return ret;
 }
 
+/* |((h0 q0 + h1 q1) + h2 q2) + h3 w| of window point i (the plane search's homogeneous distance, as the
+ * Python references sum it). */
+static double hom_dist(const double h[4], const double *q0, const double *q1, const double *q2, const double *w,
+                       Py_ssize_t i)
+{
+    double d = h[0] * q0[i] + h[1] * q1[i];
+    d = d + h[2] * q2[i];
+    return fabs(d + h[3] * w[i]);
+}
+
+/* sel[i] = hom_dist(h, ., i) < thr for the n window points; the count, and (when prev is given) whether sel
+ * equals prev in *same. */
+static Py_ssize_t select_within(const double h[4], const double *q0, const double *q1, const double *q2,
+                                const double *w, Py_ssize_t n, double thr, unsigned char *sel,
+                                const unsigned char *prev, int *same)
+{
+    Py_ssize_t cnt = 0;
+    int eq = prev != NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        sel[i] = hom_dist(h, q0, q1, q2, w, i) < thr;
+        cnt += sel[i];
+        if (eq && sel[i] != prev[i])
+            eq = 0;
+    }
+    if (same)
+        *same = eq;
+    return cnt;
+}
+
 /* The moment sums of the selected columns of the C-ordered (rows, n) mom (rows <= 16), each row's in column
  * order from the first selected (planes._sel_sums); at least one column selected. */
 static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const unsigned char *sel, double *out)
@@ -1370,17 +1391,8 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
         int have_fit = 0, have_prev = 0, ex = 0, broke = 0;
         Py_ssize_t cnt = 0;
         for (Py_ssize_t it = 0; it < refine; it++) {
-            cnt = 0;
-            int same = have_prev;
-            for (Py_ssize_t i = 0; i < n; i++) {
-                double d = h[0] * q0[i] + h[1] * q1[i];
-                d = d + h[2] * q2[i];
-                d = d + h[3] * qw[i];
-                sel[i] = fabs(d) < thr;
-                cnt += sel[i];
-                if (same && sel[i] != prev[i])
-                    same = 0;
-            }
+            int same;
+            cnt = select_within(h, q0, q1, q2, qw, n, thr, sel, have_prev ? prev : NULL, &same);
             if (same) {
                 ex = 1;
                 broke = 1;
@@ -1405,16 +1417,8 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
         }
         if (fallback)
             break;
-        if (!broke) {  /* what the last fit selects */
-            cnt = 0;
-            for (Py_ssize_t i = 0; i < n; i++) {
-                double d = h[0] * q0[i] + h[1] * q1[i];
-                d = d + h[2] * q2[i];
-                d = d + h[3] * qw[i];
-                sel[i] = fabs(d) < thr;
-                cnt += sel[i];
-            }
-        }
+        if (!broke)  /* what the last fit selects */
+            cnt = select_within(h, q0, q1, q2, qw, n, thr, sel, NULL, NULL);
         if (!have_fit || cnt < min_count) {
             memset(hits + best * ns, 0, (size_t)ns);
             counts[best] = 0;
@@ -1562,9 +1566,7 @@ static PyObject *reassign(PyObject *Py_UNUSED(self), PyObject *args)
         for (Py_ssize_t j = 0; j < k; j++) {
             const double *h = ph + 4 * j;
             for (Py_ssize_t i = 0; i < n; i++) {
-                double d = h[0] * q0[i] + h[1] * q1[i];
-                d = d + h[2] * q2[i];
-                d = fabs(d + h[3] * q3[i]);
+                double d = hom_dist(h, q0, q1, q2, q3, i);
                 if (j == 0) {
                     best[i] = d;
                     near[i] = 0;

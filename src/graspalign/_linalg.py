@@ -54,10 +54,22 @@ def centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, d
 
 
-def _running_sum(x: np.ndarray) -> float:
-    """The sum of a 1-D array in index order from its first element (``np.cumsum(x)[-1]``): a fixed order,
-    unlike ``x.sum()`` (pairwise) or BLAS (blocked by the CPU's kernel)."""
-    return float(np.cumsum(x)[-1])
+def dot3(a: np.ndarray, b: np.ndarray) -> float:
+    """``a @ b`` of 3-vectors summed in a fixed order (numpy's dot is the BLAS kernel's)."""
+    return float(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+
+
+def plane_distance(pts: np.ndarray, n: np.ndarray, off: float) -> np.ndarray:
+    """``|pts @ n + off|`` of ``(N, 3)`` points, summed in a fixed order (BLAS's depends on the CPU)."""
+    return np.abs(pts[:, 0] * n[0] + pts[:, 1] * n[1] + pts[:, 2] * n[2] + off)
+
+
+def scatter_sums(d: np.ndarray) -> list[float]:
+    """The scatter sums ``d[:, i] @ d[:, j]`` (i <= j, row-major: xx, xy, ..., yy, ...) of centred ``(N, K)``
+    points, each in index order from its first term (``np.cumsum``): a fixed order, unlike ``x.sum()``
+    (pairwise) or BLAS (blocked by the CPU's kernel)."""
+    k = d.shape[1]
+    return [float(np.cumsum(d[:, i] * d[:, j])[-1]) for i in range(k) for j in range(i, k)]
 
 
 def _rows_null_vector(
@@ -158,5 +170,4 @@ def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if r is not None:  # else the eigenvector needs LAPACK: the code below
             return np.array(r[:3]), np.array(r[3:])
     c, d = centred(points)
-    s = [_running_sum(d[:, i] * d[:, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
-    return np.array(_smallest_eigvec(*s)), c
+    return np.array(_smallest_eigvec(*scatter_sums(d))), c

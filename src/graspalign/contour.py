@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from . import _native
-from ._linalg import _running_sum, centred
+from ._linalg import centred, scatter_sums
 
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
@@ -81,7 +81,7 @@ def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c, d = centred(pts)  # d == pts - c
     if len(pts) < 2:
         return c, np.array([1.0, 0.0])
-    sxx, sxy, syy = (_running_sum(d[:, i] * d[:, j]) for i, j in ((0, 0), (0, 1), (1, 1)))
+    sxx, sxy, syy = scatter_sums(d)
     theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     return c, np.array([math.cos(theta), math.sin(theta)])
 

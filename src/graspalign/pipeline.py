@@ -16,12 +16,13 @@ import cv2
 import numpy as np
 
 from . import _native
+from ._linalg import dot3
 from .camera import Camera, cached_rays
 from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
-from .planes import PlaneConfig, PlaneSet, _dot3, find_planes
+from .planes import PlaneConfig, PlaneSet, find_planes
 from .realign import choose_plane
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
@@ -446,7 +447,7 @@ def _new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: P
     xs, ys = cached_rays(cam)
     u0, v0, u1, v1 = seen
     # Per plane n . p - n . c with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
-    pl = np.array([[*p.normal.tolist(), _dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
+    pl = np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
     c_mod = _native.cfront
     if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
             and component.flags.c_contiguous and x1 > x0 and y1 > y0):

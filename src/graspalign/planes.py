@@ -53,7 +53,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from . import _native
-from ._linalg import _smallest_eigvec
+from ._linalg import _smallest_eigvec, dot3
 from .camera import Camera, cached_rays
 from .errors import InputError
 from .results import Plane
@@ -635,6 +635,11 @@ class _Fit(NamedTuple):
     inliers: int  # number of points
 
 
+def _fit_of(f: tuple[float, ...]) -> _Fit:
+    """The :class:`_Fit` of a C kernel's 9 values ``(nx, ny, nz, offset, px, py, pz, rms, count)``."""
+    return _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8]))
+
+
 def _fit(s: np.ndarray, win: _Window) -> _Fit:
     """Least-squares plane of a subset of the window points from its moments ``s`` (10,) (a sum of
     ``win.moments`` columns, count >= 3).
@@ -647,8 +652,7 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
         # The same double operations (~3x faster than these Python floats).
         r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
         if r is not None:  # else the eigenvector needs LAPACK: the Python code below
-            nx, ny, nz, off, px, py, pz, rms, count = r
-            return _Fit(np.array([nx, ny, nz, off]), np.array([px, py, pz]), rms, count)
+            return _fit_of(r)
     x, y, z, k, xx, xy, xz, yy, yz, zz = s.tolist()
     cx, cy, cz = x / k, y / k, z / k
     a00, a01, a02 = xx / k - cx * cx, xy / k - cx * cy, xz / k - cx * cz
@@ -672,13 +676,8 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     )
 
 
-def _dot3(a: np.ndarray, b: np.ndarray) -> float:
-    """``a @ b`` of 3-vectors summed in a fixed order (numpy's dot is the BLAS kernel's)."""
-    return float(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
-
-
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
-    return math.degrees(math.acos(min(1.0, abs(_dot3(n1, n2)))))
+    return math.degrees(math.acos(min(1.0, abs(dot3(n1, n2)))))
 
 
 def _sel_sums(mom: np.ndarray, sel: np.ndarray) -> np.ndarray:
@@ -759,8 +758,7 @@ def _extract(
                           sub_min, min_count, cfg.max_planes, cfg.refine_iterations, float(cfg.merge_angle_deg),
                           ax, ay, az, win.unit)
         if r is not None:  # else a fit needs LAPACK: the code below
-            return [(np.frombuffer(m, dtype=bool).copy(), _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8])),
-                     bool(e)) for m, f, e in r]
+            return [(np.frombuffer(m, dtype=bool).copy(), _fit_of(f), bool(e)) for m, f, e in r]
     # Score every hypothesis once on the window subsampled to the reference resolution. float32: the
     # (M, S) matrix is half the size, and its relative rounding (6e-8 of distances of at most a few
     # units) cannot matter against the threshold. Degenerate (NaN) hypotheses have no inliers.
@@ -809,7 +807,7 @@ def _extract(
         for j, (mj, fj, _) in enumerate(planes):
             if _angle_deg(n, fj.h[:3]) < cfg.merge_angle_deg:
                 sj = _sel_sums(mom[:4], mj)  # the earlier plane's centroid must lie on this one
-                if abs(_dot3(sj, n) / float(sj[3]) + off) < thr:
+                if abs(dot3(sj, n) / float(sj[3]) + off) < thr:
                     sel = sel | mj
                     planes[j] = (sel, _fit(_sel_sums(mom, sel), win), True)
                     break
@@ -846,8 +844,7 @@ def _reassign(
                            np.array([e for _, _, e in planes], np.int32), thr, min_count, cfg.refine_iterations,
                            ax, ay, az, win.unit)
         if r is not None:  # else a fit needs LAPACK: the code below
-            return [(np.frombuffer(m, dtype=bool).copy(), _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8])))
-                    for m, f in r]
+            return [(np.frombuffer(m, dtype=bool).copy(), _fit_of(f)) for m, f in r]
     sets = np.array([sel for sel, _, _ in planes])  # (K, N)
     sums = np.array([_sel_sums(mom, s) for s in sets])  # (K, 10) moments of each set
     fits: list[_Fit | None] = [f if exact else None for _, f, exact in planes]
@@ -855,7 +852,7 @@ def _reassign(
     ph = np.array([f.h for _, f, _ in planes])
     for i, (_, _, exact) in enumerate(planes):
         if not exact:
-            ph[i, 3] = -_dot3(ph[i, :3], sums[i, :3] / sums[i, 3])
+            ph[i, 3] = -dot3(ph[i, :3], sums[i, :3] / sums[i, 3])
     for _ in range(cfg.refine_iterations):
         k = sets.shape[0]
         if k < 2:

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from . import _native
-from ._linalg import plane_lsq
+from ._linalg import dot3, plane_distance, plane_lsq
 from .camera import Camera
 
 __all__ = ["Surface", "SurfaceConfig", "segment_surface"]
@@ -57,7 +57,7 @@ class Surface:
 
 
 def _towards_camera(n: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return (-n if n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0 else n), c
+    return (-n if dot3(n, c) > 0 else n), c
 
 
 def _plane_lsq(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +120,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         per pixel from row/column tables."""
         ax = (n[0] * gx).astype(np.float32)
         ay = (n[1] * gy + n[2]).astype(np.float32)
-        nc = np.float32(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
+        nc = np.float32(dot3(n, c))
         if c_mod is not None:
             out = np.empty((hb, wb), np.uint8)
             c_mod.surface_below(z32, allowed.view(np.uint8), hb, wb, ax, ay, float(nc), float(np.float32(tol)), out)
@@ -147,8 +147,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     n, c = _plane_lsq(wp)
     fitted = None  # the window pixels of the last fit (None: all of them)
     for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
-        d = wp - c
-        keep = np.abs(d[:, 0] * n[0] + d[:, 1] * n[1] + d[:, 2] * n[2]) < tol
+        keep = plane_distance(wp - c, n, 0.0) < tol  # |n . (p - c)|
         if np.count_nonzero(keep) < 6:
             break
         if keep.all() if fitted is None else np.array_equal(keep, fitted):

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from . import _native
-from ._linalg import cross3, plane_lsq
+from ._linalg import cross3, dot3, plane_distance, plane_lsq
 from ._validate import finite_real
 from .camera import Camera, cached_rays
 from .errors import InputError
@@ -123,12 +123,7 @@ def _fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     n, c = plane_lsq(points)
     if n[2] > 0:
         n = -n
-    return n, -float(n[0] * c[0] + n[1] * c[1] + n[2] * c[2])
-
-
-def _plane_distance(pts: np.ndarray, n: np.ndarray, off: float) -> np.ndarray:
-    """``|pts @ n + off|`` of ``(N, 3)`` points, summed in a fixed order (BLAS's depends on the CPU)."""
-    return np.abs(pts[:, 0] * n[0] + pts[:, 1] * n[1] + pts[:, 2] * n[2] + off)
+    return n, -dot3(n, c)
 
 
 def _median(x: np.ndarray) -> float:
@@ -262,10 +257,10 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
     dist = q[:, 0:1] * normals[:, 0] + q[:, 1:2] * normals[:, 1] + q[:, 2:3] * normals[:, 2] + offsets
     counts = np.count_nonzero(np.abs(dist) < thr, axis=0)  # (hypotheses,)
     best = int(np.argmax(counts))
-    inl = _plane_distance(pts, normals[best], float(offsets[best])) < thr
+    inl = plane_distance(pts, normals[best], float(offsets[best])) < thr
     for _ in range(2):  # refine: LSQ on inliers, then re-select inliers
         n, off = _fit_plane_lsq(pts.compress(inl, axis=0))  # compress: pts[inl] without fancy indexing
-        new = _plane_distance(pts, n, off) < thr
+        new = plane_distance(pts, n, off) < thr
         if np.array_equal(new, inl):
             break  # a fixed point: refitting the same inliers would reproduce this plane exactly
         inl = new
