@@ -219,20 +219,58 @@ def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int)
                 assert got.pixels == want.pixels > 0
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_flood_fill_is_the_seeds_connected_component(seed: int) -> None:
-    """flood4 gives exactly the pixels cv2.connectedComponents (4-connectivity) labels like the seed."""
+@pytest.mark.parametrize("seed", range(6))
+def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int) -> None:
+    """grow_surface (evaluated lazily from the seed) gives exactly the numpy/OpenCV composition it replaces:
+    the edge cut, the plane band, a 3x3 closing, the region, and the seed's 4-connected component
+    (cv2.connectedComponents); sp is that component inside the cut, and the rows/columns bound it."""
     rng = np.random.default_rng(seed)
-    for _ in range(40):
-        h, w = (int(x) for x in rng.integers(1, 60, 2))
-        m = (rng.random((h, w)) < rng.uniform(0.3, 0.8)).astype(np.uint8)
-        r, c = int(rng.integers(0, h)), int(rng.integers(0, w))
-        out = np.zeros((h, w), np.uint8)
-        count = _native.cfront.flood4(m, h, w, r, c, out)
-        lab = cv2.connectedComponents(m, connectivity=4)[1]
-        want = (lab == lab[r, c]) if m[r, c] else np.zeros((h, w), bool)
-        np.testing.assert_array_equal(out.view(bool), want)
-        assert count == int(want.sum())
+    k3 = np.ones((3, 3), np.uint8)
+    for _ in range(60):
+        h, w = (int(x) for x in rng.integers(1, 48, 2))
+        z = rng.uniform(0.49, 0.51, (h, w)).astype(np.float32)
+        z[rng.random((h, w)) < 0.05] = np.float32(rng.choice([0.0, 0.2, 30.0, 50.0]))  # holes, steps, far depth
+        valid = ((z > 0) & (rng.random((h, w)) < 0.97)).astype(np.uint8)
+        reg = (rng.random((h, w)) < rng.uniform(0.8, 1.0)).astype(np.uint8)
+        ax = rng.normal(0.0, 0.01, w).astype(np.float32)
+        ay = (1.0 + rng.normal(0.0, 0.01, h)).astype(np.float32)
+        nc, tol, edge = (float(np.float32(x)) for x in (0.5, rng.uniform(0.002, 0.01), rng.uniform(0.004, 0.03)))
+        r0, c0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        surf, sp = np.full((h, w), 7, np.uint8), np.full((h, w), 7, np.uint8)
+        got = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, surf, sp)
+        v = valid.view(bool)
+        zf = np.where(v, z, np.float32(0.0))
+        stepped = v & (cv2.dilate(zf, k3) - cv2.erode(np.where(v, zf, np.float32(10.0)), k3) < np.float32(edge))
+        a = (ax[None, :] + ay[:, None]) * z - np.float32(nc)
+        cand = stepped & (np.abs(a) < np.float32(tol))
+        closed = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, k3) & reg
+        if not closed[r0, c0]:
+            assert got is None
+            continue
+        lab = cv2.connectedComponents(closed, connectivity=4)[1]
+        want = lab == lab[r0, c0]
+        np.testing.assert_array_equal(surf.view(bool), want)
+        np.testing.assert_array_equal(sp.view(bool), want & stepped)
+        rows, cols = np.nonzero(want.any(axis=1))[0], np.nonzero(want.any(axis=0))[0]
+        assert got == (int(want.sum()), int((want & stepped).sum()), rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+
+
+def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:
+    """grid_plane on a sub-range holding every mask pixel gives the same bits as on the whole array, and
+    pixels outside the range are ignored."""
+    rng = np.random.default_rng(5)
+    z = rng.uniform(0.4, 0.6, (30, 40))
+    gx, gy = np.linspace(-0.3, 0.3, 40), np.linspace(-0.2, 0.2, 30)
+    m = np.zeros((30, 40), np.uint8)
+    m[8:20, 5:33] = rng.random((12, 28)) < 0.7
+    whole = _native.cfront.grid_plane(z, m, 30, 40, gx, gy)
+    assert whole is not None
+    assert _native.cfront.grid_plane(z, m, 30, 40, gx, gy, 8, 20, 5, 33) == whole
+    m2 = m.copy()
+    m2[0, 0] = m2[29, 39] = 1
+    assert _native.cfront.grid_plane(z, m2, 30, 40, gx, gy, 8, 20, 5, 33) == whole
+    with pytest.raises(ValueError, match="bad size"):
+        _native.cfront.grid_plane(z, m, 30, 40, gx, gy, 8, 31, 5, 33)
 
 
 @pytest.mark.parametrize("seed", range(6))

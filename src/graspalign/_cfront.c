@@ -829,7 +829,7 @@ static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
             PyErr_SetString(PyExc_ValueError, "support_fit: bad size");
         goto done;
     }
-    hyp = (double *)PyMem_RawMalloc((size_t)nh * 4 * sizeof(double));
+    hyp = (double *)PyMem_RawMalloc((size_t)(nh * 4 + nq * 3) * sizeof(double));
     inl = (unsigned char *)PyMem_RawMalloc((size_t)n);
     nw = (unsigned char *)PyMem_RawMalloc((size_t)n);
     if (!hyp || !inl || !nw) {
@@ -875,12 +875,37 @@ static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
         if (ng == 0) {
             status = 0;
         } else {
+            /* The probe points gathered once into columns: the scoring loop then reads them in order (and
+             * the compiler vectorises it; each distance is still the same operations in the same order). */
+            double *qx = hyp + 4 * nh, *qy = qx + nq, *qz = qy + nq;
+            for (Py_ssize_t t = 0; t < nq; t++) {
+                qx[t] = p[3 * q[t]];
+                qy[t] = p[3 * q[t] + 1];
+                qz[t] = p[3 * q[t] + 2];
+            }
             Py_ssize_t best = 0, best_c = -1;
             for (Py_ssize_t h = 0; h < ng; h++) {
                 const double *hh = hyp + 4 * h;
-                Py_ssize_t cnt = 0;
-                for (Py_ssize_t t = 0; t < nq; t++)
-                    cnt += plane_dist(p + 3 * q[t], hh[0], hh[1], hh[2], hh[3]) < thr;
+                const double nx = hh[0], ny = hh[1], nz = hh[2], o = hh[3];
+                Py_ssize_t cnt = 0, t = 0;
+#if defined(__SSE2__)
+                {
+                    const __m128d vx = _mm_set1_pd(nx), vy = _mm_set1_pd(ny), vz = _mm_set1_pd(nz);
+                    const __m128d vo = _mm_set1_pd(o), vt = _mm_set1_pd(thr), sign = _mm_set1_pd(-0.0);
+                    for (; t + 2 <= nq; t += 2) {
+                        __m128d d = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(qx + t), vx), _mm_mul_pd(_mm_loadu_pd(qy + t), vy));
+                        d = _mm_add_pd(d, _mm_mul_pd(_mm_loadu_pd(qz + t), vz));
+                        d = _mm_andnot_pd(sign, _mm_add_pd(d, vo)); /* fabs */
+                        int m = _mm_movemask_pd(_mm_cmplt_pd(d, vt));
+                        cnt += (m & 1) + (m >> 1);
+                    }
+                }
+#endif
+                for (; t < nq; t++) {
+                    double d = qx[t] * nx + qy[t] * ny;
+                    d = d + qz[t] * nz;
+                    cnt += fabs(d + o) < thr;
+                }
                 if (cnt > best_c) {
                     best_c = cnt;
                     best = h;
@@ -1107,16 +1132,21 @@ done:
     return ret;
 }
 
-/* grid_plane(z, mask, h, w, gx, gy) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the points
- * (z gx[j], z gy[i], z) of the float64 (h, w) z where the uint8 mask is set, in raster order (as
- * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. */
+/* grid_plane(z, mask, h, w, gx, gy[, i0, i1, j0, j1]) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of
+ * the points (z gx[j], z gy[i], z) of the float64 (h, w) z where the uint8 mask is set, in raster order (as
+ * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. Only rows
+ * i0..i1 and columns j0..j1 (inclusive-exclusive, default all) are read: the same result when they hold
+ * every set pixel. */
 static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, mb, gxb, gyb;
-    Py_ssize_t h, w;
-    if (!PyArg_ParseTuple(args, "y*y*nny*y*", &zb, &mb, &h, &w, &gxb, &gyb))
+    Py_ssize_t h, w, i0 = 0, i1 = -1, j0 = 0, j1 = -1;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*|nnnn", &zb, &mb, &h, &w, &gxb, &gyb, &i0, &i1, &j0, &j1))
         return NULL;
-    if (h < 1 || w < 1 || check_len(&zb, h * w * 8, "z") < 0 || check_len(&mb, h * w, "mask") < 0
+    i1 = i1 < 0 ? h : i1;
+    j1 = j1 < 0 ? w : j1;
+    if (h < 1 || w < 1 || i0 < 0 || i1 > h || i0 > i1 || j0 < 0 || j1 > w || j0 > j1
+        || check_len(&zb, h * w * 8, "z") < 0 || check_len(&mb, h * w, "mask") < 0
         || check_len(&gxb, w * 8, "gx") < 0 || check_len(&gyb, h * 8, "gy") < 0) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "grid_plane: bad size");
@@ -1132,8 +1162,8 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     int ok = 0;
     Py_BEGIN_ALLOW_THREADS
     Sums t = {{0.0}, 0}, q = {{0.0}, 0};
-    for (Py_ssize_t i = 0; i < h; i++)
-        for (Py_ssize_t j = 0; j < w; j++)
+    for (Py_ssize_t i = i0; i < i1; i++)
+        for (Py_ssize_t j = j0; j < j1; j++)
             if (m[i * w + j]) {
                 double zz = z[i * w + j];
                 sum3_add(&t, zz * gx[j], zz * gy[i], zz);
@@ -1142,8 +1172,8 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
         cx = t.v[0] / (double)t.n;
         cy = t.v[1] / (double)t.n;
         cz = t.v[2] / (double)t.n;
-        for (Py_ssize_t i = 0; i < h; i++)
-            for (Py_ssize_t j = 0; j < w; j++)
+        for (Py_ssize_t i = i0; i < i1; i++)
+            for (Py_ssize_t j = j0; j < j1; j++)
                 if (m[i * w + j]) {
                     double zz = z[i * w + j];
                     scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
@@ -1753,68 +1783,6 @@ done:
     return ret;
 }
 
-/* flood4(mask, h, w, r0, c0, out) -> count: the 4-connected component of the nonzero uint8 (h, w) mask
- * that contains (r0, c0) (set there) into the zeroed uint8 (h, w) out, as cv2.connectedComponents
- * (connectivity 4) labels it; its pixel count (0 when (r0, c0) is not set). */
-static PyObject *flood4(PyObject *Py_UNUSED(self), PyObject *args)
-{
-    Py_buffer mb, ob;
-    Py_ssize_t h, w, r0, c0;
-    if (!PyArg_ParseTuple(args, "y*nnnnw*", &mb, &h, &w, &r0, &c0, &ob))
-        return NULL;
-    PyObject *ret = NULL;
-    Py_ssize_t *queue = NULL;
-    if (h < 1 || w < 1 || r0 < 0 || r0 >= h || c0 < 0 || c0 >= w || check_len(&mb, h * w, "mask") < 0
-        || check_len(&ob, h * w, "out") < 0) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "flood4: bad size");
-        goto done;
-    }
-    {
-        const unsigned char *m = (const unsigned char *)mb.buf;
-        unsigned char *o = (unsigned char *)ob.buf;
-        Py_ssize_t count = 0;
-        if (m[r0 * w + c0]) {
-            queue = (Py_ssize_t *)PyMem_RawMalloc((size_t)(h * w) * sizeof(Py_ssize_t));
-            if (!queue) {
-                PyErr_NoMemory();
-                goto done;
-            }
-            Py_BEGIN_ALLOW_THREADS
-            Py_ssize_t head = 0, tail = 0;
-            queue[tail++] = r0 * w + c0;
-            o[r0 * w + c0] = 1;
-            while (head < tail) {
-                Py_ssize_t p = queue[head++], r = p / w, c = p - r * w;
-                if (r > 0 && m[p - w] && !o[p - w]) {
-                    o[p - w] = 1;
-                    queue[tail++] = p - w;
-                }
-                if (r + 1 < h && m[p + w] && !o[p + w]) {
-                    o[p + w] = 1;
-                    queue[tail++] = p + w;
-                }
-                if (c > 0 && m[p - 1] && !o[p - 1]) {
-                    o[p - 1] = 1;
-                    queue[tail++] = p - 1;
-                }
-                if (c + 1 < w && m[p + 1] && !o[p + 1]) {
-                    o[p + 1] = 1;
-                    queue[tail++] = p + 1;
-                }
-            }
-            count = tail;
-            Py_END_ALLOW_THREADS
-        }
-        ret = PyLong_FromSsize_t(count);
-    }
-done:
-    PyMem_RawFree(queue);
-    PyBuffer_Release(&mb);
-    PyBuffer_Release(&ob);
-    return ret;
-}
-
 /* step_free(z, valid, h, w, edge, out): surface.segment_surface's depth-edge cut: out = valid & (max - min <
  * edge) per pixel of the float32 (h, w) z, with max over its 3x3 neighbourhood (clipped to the box) of z
  * where valid else 0, and min of z where valid else 10 (cv2.dilate / cv2.erode with their default border,
@@ -1893,6 +1861,187 @@ done:
     return ret;
 }
 
+/* grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, surf, sp) -> (count, sp_count, i0, i1, j0,
+ * j1) | None: one growth step of surface.segment_surface, evaluated lazily from the seed (r0, c0) outwards, so
+ * its cost follows the surface, not the box. It is the numpy code's
+ *     stepped = valid & step_free(z, valid, edge)               (the depth-edge cut, as step_free)
+ *     cand = stepped & (|(ax[j] + ay[i]) z - nc| < tol)          (as surface_below, float32)
+ *     closed = cv2.morphologyEx(cand, MORPH_CLOSE, 3x3) & reg    (dilate then erode, outside pixels ignored)
+ *     surf = the 4-connected component of closed through the seed (cv2.connectedComponents, connectivity 4)
+ * with sp = surf & stepped; each pixel's cand, dilation, closing and cut is computed once, when the fill
+ * first needs it. surf and sp are uint8 (h, w) outputs (zeroed here); i0..i1, j0..j1 the rows and columns
+ * (inclusive-exclusive) holding surf. None when the seed pixel is not in closed (the caller's full-box code
+ * then picks a component). z float32, valid, reg uint8, all (h, w); ax float32 (w,), ay float32 (h,). */
+enum { G_SK = 1, G_SV = 2, G_CK = 4, G_CV = 8, G_DK = 16, G_DV = 32, G_EK = 64, G_EV = 128 };
+
+typedef struct {
+    const float *z, *ax, *ay;
+    const unsigned char *v, *reg;
+    unsigned char *st;
+    Py_ssize_t h, w;
+    float nc, tol, edge;
+} Grow;
+
+static int g_stepped(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+{
+    Py_ssize_t p = i * g->w + j;
+    unsigned char s = g->st[p];
+    if (!(s & G_SK)) {
+        s |= G_SK;
+        if (g->v[p]) {
+            float mx = 0.0f, mn = 10.0f;  /* max of z where valid else 0, min of z where valid else 10 */
+            int first = 1;
+            for (Py_ssize_t a = (i > 0 ? i - 1 : 0); a <= (i + 1 < g->h ? i + 1 : i); a++)
+                for (Py_ssize_t b = (j > 0 ? j - 1 : 0); b <= (j + 1 < g->w ? j + 1 : j); b++) {
+                    Py_ssize_t q = a * g->w + b;
+                    float hi = g->v[q] ? g->z[q] : 0.0f, lo = g->v[q] ? g->z[q] : 10.0f;
+                    if (first) {
+                        mx = hi;
+                        mn = lo;
+                        first = 0;
+                    } else {
+                        mx = hi > mx ? hi : mx;
+                        mn = lo < mn ? lo : mn;
+                    }
+                }
+            float step = mx - mn;
+            if (step < g->edge)
+                s |= G_SV;
+        }
+        g->st[p] = s;
+    }
+    return (s & G_SV) != 0;
+}
+
+static int g_cand(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+{
+    Py_ssize_t p = i * g->w + j;
+    if (!(g->st[p] & G_CK)) {
+        int c = 0;
+        if (g_stepped(g, i, j)) {
+            float a = g->ax[j] + g->ay[i];
+            a = a * g->z[p];
+            a = a - g->nc;
+            c = fabsf(a) < g->tol;
+        }
+        g->st[p] |= (unsigned char)(G_CK | (c ? G_CV : 0));
+    }
+    return (g->st[p] & G_CV) != 0;
+}
+
+static int g_dilated(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+{
+    Py_ssize_t p = i * g->w + j;
+    if (!(g->st[p] & G_DK)) {
+        int d = 0;
+        for (Py_ssize_t a = (i > 0 ? i - 1 : 0); a <= (i + 1 < g->h ? i + 1 : i) && !d; a++)
+            for (Py_ssize_t b = (j > 0 ? j - 1 : 0); b <= (j + 1 < g->w ? j + 1 : j) && !d; b++)
+                d = g_cand(g, a, b);
+        g->st[p] |= (unsigned char)(G_DK | (d ? G_DV : 0));
+    }
+    return (g->st[p] & G_DV) != 0;
+}
+
+static int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+{
+    Py_ssize_t p = i * g->w + j;
+    if (!(g->st[p] & G_EK)) {
+        int e = g->reg[p] != 0;
+        for (Py_ssize_t a = (i > 0 ? i - 1 : 0); a <= (i + 1 < g->h ? i + 1 : i) && e; a++)
+            for (Py_ssize_t b = (j > 0 ? j - 1 : 0); b <= (j + 1 < g->w ? j + 1 : j) && e; b++)
+                e = g_dilated(g, a, b);
+        g->st[p] |= (unsigned char)(G_EK | (e ? G_EV : 0));
+    }
+    return (g->st[p] & G_EV) != 0;
+}
+
+static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, vb, rb, axb, ayb, sb, pb;
+    Py_ssize_t h, w, r0, c0;
+    float nc, tol, edge;
+    if (!PyArg_ParseTuple(args, "y*y*y*nny*y*fffnnw*w*", &zb, &vb, &rb, &h, &w, &axb, &ayb, &nc, &tol, &edge,
+                          &r0, &c0, &sb, &pb))
+        return NULL;
+    PyObject *ret = NULL;
+    Py_ssize_t *queue = NULL;
+    unsigned char *st = NULL;
+    if (h < 1 || w < 1 || r0 < 0 || r0 >= h || c0 < 0 || c0 >= w || check_len(&zb, h * w * 4, "z") < 0
+        || check_len(&vb, h * w, "valid") < 0 || check_len(&rb, h * w, "reg") < 0 || check_len(&axb, w * 4, "ax") < 0
+        || check_len(&ayb, h * 4, "ay") < 0 || check_len(&sb, h * w, "surf") < 0 || check_len(&pb, h * w, "sp") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "grow_surface: bad size");
+        goto done;
+    }
+    st = (unsigned char *)PyMem_RawCalloc((size_t)(h * w), 1);
+    queue = (Py_ssize_t *)PyMem_RawMalloc((size_t)(h * w) * sizeof(Py_ssize_t));
+    if (!st || !queue) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        Grow g = {(const float *)zb.buf, (const float *)axb.buf, (const float *)ayb.buf,
+                  (const unsigned char *)vb.buf, (const unsigned char *)rb.buf, st, h, w, nc, tol, edge};
+        unsigned char *o = (unsigned char *)sb.buf, *op = (unsigned char *)pb.buf;
+        Py_ssize_t tail = 0, nsp = 0, i0 = r0, i1 = r0, j0 = c0, j1 = c0;
+        int seeded;
+        Py_BEGIN_ALLOW_THREADS
+        memset(o, 0, (size_t)(h * w));
+        memset(op, 0, (size_t)(h * w));
+        seeded = g_closed(&g, r0, c0);
+        if (seeded) {
+            Py_ssize_t head = 0;
+            queue[tail++] = r0 * w + c0;
+            o[r0 * w + c0] = 1;
+            while (head < tail) {
+                Py_ssize_t p = queue[head++], r = p / w, c = p - r * w;
+                i0 = r < i0 ? r : i0;
+                i1 = r > i1 ? r : i1;
+                j0 = c < j0 ? c : j0;
+                j1 = c > j1 ? c : j1;
+                if (g_stepped(&g, r, c)) {
+                    op[p] = 1;
+                    nsp++;
+                }
+                if (r > 0 && !o[p - w] && g_closed(&g, r - 1, c)) {
+                    o[p - w] = 1;
+                    queue[tail++] = p - w;
+                }
+                if (r + 1 < h && !o[p + w] && g_closed(&g, r + 1, c)) {
+                    o[p + w] = 1;
+                    queue[tail++] = p + w;
+                }
+                if (c > 0 && !o[p - 1] && g_closed(&g, r, c - 1)) {
+                    o[p - 1] = 1;
+                    queue[tail++] = p - 1;
+                }
+                if (c + 1 < w && !o[p + 1] && g_closed(&g, r, c + 1)) {
+                    o[p + 1] = 1;
+                    queue[tail++] = p + 1;
+                }
+            }
+        }
+        Py_END_ALLOW_THREADS
+        if (seeded)
+            ret = Py_BuildValue("(nnnnnn)", tail, nsp, i0, i1 + 1, j0, j1 + 1);
+        else {
+            ret = Py_None;
+            Py_INCREF(ret);
+        }
+    }
+done:
+    PyMem_RawFree(queue);
+    PyMem_RawFree(st);
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&axb);
+    PyBuffer_Release(&ayb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&pb);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -1907,15 +2056,15 @@ static PyMethodDef methods[] = {
     {"valid_median", valid_median, METH_VARARGS, "valid_median(z, h, w, s) -> float | None: target's zref."},
     {"strided_median", strided_median, METH_VARARGS, "strided_median(x, n, start, step) -> float: _median."},
     {"surface_below", surface_below, METH_VARARGS, "surface_below(...): segment_surface's membership test."},
-    {"grid_plane", grid_plane, METH_VARARGS, "grid_plane(z, mask, h, w, gx, gy) -> plane | None: a masked fit."},
+    {"grid_plane", grid_plane, METH_VARARGS, "grid_plane(z, mask, h, w, gx, gy[, i0, i1, j0, j1]) -> plane | None."},
     {"label_percentile", label_percentile, METH_VARARGS, "label_percentile(...) -> (count, value): a label's top."},
     {"column_sums", column_sums, METH_VARARGS, "column_sums(mom, rows, n, sel, out): planes._sel_sums."},
     {"reassign", reassign, METH_VARARGS, "reassign(...) -> [(mask, fit)] | None: planes._reassign."},
     {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
     {"first_matches", first_matches, METH_VARARGS, "first_matches(...) -> bool: contour._first_indices."},
     {"side_mask", side_mask, METH_VARARGS, "side_mask(...): pipeline._new_side_counts' mask."},
-    {"flood4", flood4, METH_VARARGS, "flood4(mask, h, w, r, c, out) -> count: the seed's 4-connected component."},
     {"step_free", step_free, METH_VARARGS, "step_free(z, valid, h, w, edge, out): the depth-edge cut."},
+    {"grow_surface", grow_surface, METH_VARARGS, "grow_surface(...) -> (count, sp_count, i0, i1, j0, j1) | None."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

@@ -107,23 +107,26 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         zz = z[rr, cc]
         return np.stack([zz * gx[cc], zz * gy[rr], zz], axis=1)
 
-    def fit(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`_plane_lsq` of ``points(m)``; the C kernel reads them straight from the depth."""
+    def fit(m: np.ndarray, i0: int, i1: int, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`_plane_lsq` of ``points(m)``, whose pixels lie in rows i0..i1 and columns j0..j1 (inclusive-
+        exclusive); the C kernel reads them straight from the depth there."""
         if c_mod is not None:
-            r = c_mod.grid_plane(z, m.view(np.uint8), hb, wb, gx, gy)
+            r = c_mod.grid_plane(z, m.view(np.uint8), hb, wb, gx, gy, i0, i1, j0, j1)
             if r is not None:  # else no pixel or LAPACK: the Python code
                 return _towards_camera(np.array(r[:3]), np.array(r[3:]))
         return _plane_lsq(points(m))
 
+    def tables(n: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.float32]:
+        """The plane distance n . (p - c) as (ax[j] + ay[i]) z - nc, with p = z (gx, gy, 1), in float32."""
+        return (n[0] * gx).astype(np.float32), (n[1] * gy + n[2]).astype(np.float32), np.float32(dot3(n, c))
+
     def below(n: np.ndarray, c: np.ndarray, allowed: np.ndarray) -> np.ndarray:
-        """``allowed & (|n . (p - c)| < tol)`` per box pixel, with p = z (gx, gy, 1): one float32 multiply-add
-        per pixel from row/column tables."""
-        ax = (n[0] * gx).astype(np.float32)
-        ay = (n[1] * gy + n[2]).astype(np.float32)
-        nc = np.float32(dot3(n, c))
+        """``allowed & (|n . (p - c)| < tol)`` per box pixel: one float32 multiply-add per pixel from row/column
+        tables."""
+        ax, ay, nc = tables(n, c)
         if c_mod is not None:
             out = np.empty((hb, wb), np.uint8)
-            c_mod.surface_below(z32, allowed.view(np.uint8), hb, wb, ax, ay, float(nc), float(np.float32(tol)), out)
+            c_mod.surface_below(z32, allowed.view(np.uint8), hb, wb, ax, ay, float(nc), float(tol32), out)
             return out.view(bool)
         a = ax[None, :] + ay[:, None]
         a *= z32
@@ -131,18 +134,24 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         return allowed & (np.abs(a, out=a) < tol)  # float32 comparison (NEP 50), as the kernel's
 
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
+    tol32 = np.float32(tol)
     # Depth edges (a 3x3 max-min step above edge_step) separate touching objects of similar height,
     # where the plane distance alone would leak through the shallow groove between them.
     k3 = np.ones((3, 3), np.uint8)
     valid_all = valid
     edge = config.edge_step
-    if c_mod is not None and type(edge) in (int, float) and abs(edge) < 3e38:
-        valid = np.empty((hb, wb), bool)
-        c_mod.step_free(z32, valid_all.view(np.uint8), hb, wb, float(np.float32(edge)), valid.view(np.uint8))
-    else:
-        zf = np.where(valid, z32, np.float32(0.0))
-        step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid, zf, np.float32(10.0)), k3)
-        valid = valid & (step < edge)  # float32 comparison (NEP 50)
+    fast = c_mod is not None and type(edge) in (int, float) and abs(edge) < 3e38
+    stepped: np.ndarray | None = None  # valid after the edge cut (the C growth computes it only where it looks)
+
+    def step_cut() -> np.ndarray:
+        if fast:
+            out = np.empty((hb, wb), bool)
+            c_mod.step_free(z32, valid_all.view(np.uint8), hb, wb, float(np.float32(edge)), out.view(np.uint8))
+            return out
+        zf = np.where(valid_all, z32, np.float32(0.0))
+        step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid_all, zf, np.float32(10.0)), k3)
+        return valid_all & (step < edge)  # float32 comparison (NEP 50)
+
     wp = points(wv[wr0:v0 - y0 + r + 1, wc0:u0 - x0 + r + 1], wr0, wc0)  # the window's points only
     n, c = _plane_lsq(wp)
     fitted = None  # the window pixels of the last fit (None: all of them)
@@ -155,16 +164,27 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         n, c = _plane_lsq(wp.compress(keep, axis=0))
         fitted = keep
     fitted = None  # the surface pixels of the last fit
+    rows, cols = (0, hb), (0, wb)  # rows and columns (inclusive-exclusive) holding the surface
+    reg8 = np.ascontiguousarray(reg).view(np.uint8)
     for _ in range(config.iterations + 1):
-        cand = below(n, c, valid)
-        # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
-        cand8 = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, k3)
-        cand8 &= reg
-        if c_mod is not None and cand8[v0 - y0, u0 - x0]:
-            # The seed's 4-connected component (the pixels connectedComponents gives the seed's label).
-            surf = np.zeros((hb, wb), bool)
-            c_mod.flood4(cand8, hb, wb, v0 - y0, u0 - x0, surf.view(np.uint8))
+        grown = None
+        if fast:
+            # The numpy code below, evaluated only where the fill from the seed reaches (None: the seed is
+            # off the closed candidates, and the numpy code picks the component).
+            ax, ay, nc = tables(n, c)
+            surf, sp = np.empty((hb, wb), bool), np.empty((hb, wb), bool)
+            grown = c_mod.grow_surface(z32, valid_all.view(np.uint8), reg8, hb, wb, ax, ay, float(nc),
+                                       float(tol32), float(np.float32(edge)), v0 - y0, u0 - x0,
+                                       surf.view(np.uint8), sp.view(np.uint8))
+        if grown is not None:
+            n_sp = grown[1]
+            rows, cols = grown[2:4], grown[4:6]
         else:
+            stepped = step_cut() if stepped is None else stepped
+            cand = below(n, c, stepped)
+            # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
+            cand8 = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, k3)
+            cand8 &= reg8
             _, lab = cv2.connectedComponents(cand8, connectivity=4)
             sl = lab[v0 - y0, u0 - x0]
             if sl == 0:  # seed fell off (noise): take the component under the seed window with most pixels
@@ -174,21 +194,32 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
                     return None
                 sl = int(np.bincount(under).argmax())
             surf = lab == sl
-        sp = surf & valid
-        if np.count_nonzero(sp) < 6:
+            sp = surf & stepped
+            n_sp = int(np.count_nonzero(sp))
+            rows, cols = (0, hb), (0, wb)
+        if n_sp < 6:
             return None
         if fitted is not None and np.array_equal(sp, fitted):
             # A fixed point: refitting the same pixels gives the same plane, so every further iteration
             # would repeat this one exactly.
             break
-        n, c = fit(sp)
+        n, c = fit(sp, *rows, *cols)
         fitted = sp
     # The edge cut also removed the surface's own rim pixels (they neighbour the drop): give them back.
-    surf = cv2.dilate(surf.view(np.uint8), k3).view(bool) & below(n, c, valid_all) | surf
+    # Rim and hole filling change nothing two pixels beyond the surface's rows and columns, so they work there.
+    b0, b1 = max(0, rows[0] - 2), min(hb, rows[1] + 2)
+    a0, a1 = max(0, cols[0] - 2), min(wb, cols[1] + 2)
+    sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
+    ax, ay, nc = tables(n, c)
+    d = ax[None, a0:a1] + ay[b0:b1, None]
+    d *= z32[b0:b1, a0:a1]
+    d -= nc
+    rim = valid_all[b0:b1, a0:a1] & (np.abs(d, out=d) < tol32)  # below(n, c, valid_all) there
+    sub = cv2.dilate(sub.view(np.uint8), k3).view(bool) & rim | sub
     # Fill interior holes (dropouts) so the contour is the outer boundary.
-    filled = surf.view(np.uint8)  # a fresh array: drawing into it in place is fine
+    filled = sub.view(np.uint8)  # a fresh array: drawing into it in place is fine
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     cv2.drawContours(filled, cnts, -1, 1, thickness=cv2.FILLED)
     mask = np.zeros(depth.shape, dtype=bool)
-    mask[y0:y1, x0:x1] = filled.view(bool)
+    mask[y0 + b0:y0 + b1, x0 + a0:x0 + a1] = filled.view(bool)
     return Surface(mask=mask, normal=n, point=c, pixels=int(np.count_nonzero(filled)))  # mask is 0 elsewhere
