@@ -396,6 +396,55 @@ def test_contour_bbox_and_corner_indices(monkeypatch: pytest.MonkeyPatch, seed: 
         np.testing.assert_array_equal(contour._first_indices(b, off), ref)
 
 
+@pytest.mark.parametrize("seed", range(16))
+def test_contour_polygon_kernel_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """extract_contour's polygon (edge lines, corners, orientation, normals, half-pixel move, lengths) gives
+    the same bits with and without the kernel, on rotated boxes, ellipses, thin strips, notched and noisy
+    shapes, and on polygons with many corners (numpy's pairwise sum above 8 and 128 terms)."""
+    rng = np.random.default_rng(seed)
+    checked = 0
+    for trial in range(12):
+        h, w = int(rng.integers(24, 200)), int(rng.integers(24, 200))
+        mask = np.zeros((h, w), np.uint8)
+        kind = (seed + trial) % 4
+        c = (float(rng.uniform(0.3, 0.7) * w), float(rng.uniform(0.3, 0.7) * h))
+        if kind == 0:
+            size = (float(rng.uniform(3, 0.8 * w)), float(rng.uniform(2, 0.8 * h)))
+            pts = cv2.boxPoints((c, size, float(rng.uniform(0, 180)))).astype(np.int32)
+            cv2.fillPoly(mask, [pts], 1)
+        elif kind == 1:
+            cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(rng.integers(2, w // 2)), int(rng.integers(2, h // 2))),
+                        float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        elif kind == 2:  # a star: many corners
+            k = int(rng.integers(5, 80))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+            rad = rng.uniform(0.15, 0.45, k) * min(h, w)
+            pts = np.stack([c[0] + rad * np.cos(ang), c[1] + rad * np.sin(ang)], axis=1).astype(np.int32)
+            cv2.fillPoly(mask, [pts], 1)
+        else:  # noisy blob with a notch and holes
+            mask[h // 4:3 * h // 4, w // 4:3 * w // 4] = 1
+            mask[h // 2:, w // 2 - 1:w // 2 + 1] = 0
+            mask[rng.random((h, w)) < 0.05] ^= 1
+        for eps_px in (1.5, 0.5):
+            cfg = contour.ContourConfig(epsilon_px=eps_px, epsilon_rel=float(rng.choice([0.02, 0.0])))
+            got, want = _both(monkeypatch, contour.extract_contour, mask.view(bool), cfg)
+            assert (got is None) == (want is None)
+            if got is not None:
+                checked += 1
+                for a, b in ((got.vertices, want.vertices), (got.normals, want.normals),
+                             (got.lengths, want.lengths), (got.boundary, want.boundary)):
+                    np.testing.assert_array_equal(_bits(a), _bits(b))
+    assert checked >= 12
+
+
+def test_polygon_kernel_rejects_bad_corner_indices() -> None:
+    b = np.array([[0, 0], [4, 0], [4, 4], [0, 4]], np.float64)
+    out = (np.empty((3, 2)), np.empty((3, 2)), np.empty(3))
+    for idx in ([0, 2, 1], [0, 1, 4], [-1, 1, 2]):
+        with pytest.raises(ValueError, match="corner indices"):
+            _native.cfront.polygon(b, 4, np.array(idx, np.int64), 3, 1.5, *out)
+
+
 @pytest.mark.parametrize("name", ["box", "cylinder", "wide_box", "tilted_box", "clutter"])
 def test_end_to_end_identical_with_and_without_c(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
     cam = Camera.from_fov(640, 480, 57.0)

@@ -2042,6 +2042,179 @@ done:
     return ret;
 }
 
+/* numpy's pairwise summation of a contiguous float64 array (np.add.reduce, as np.sum gives it): sequential
+ * below 8 terms, eight interleaved partial sums up to 128, halves (a multiple of 8) above. */
+static double np_pairwise_sum(const double *a, Py_ssize_t n)
+{
+    if (n < 8) {
+        double res = 0.0;
+        for (Py_ssize_t i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8];
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        Py_ssize_t i;
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    Py_ssize_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return np_pairwise_sum(a, n2) + np_pairwise_sum(a + n2, n - n2);
+}
+
+/* The 2-D line fit of lsq_line over the k points p[(a + t) % m], t = 0..k-1, of the (m, 2) boundary (a
+ * wrapped segment, as contour.extract_contour stacks it); one point: itself and the direction (1, 0). */
+static void seg_line(const double *p, Py_ssize_t m, Py_ssize_t a, Py_ssize_t k, double out[4])
+{
+    Sums c = {{0.0}, 0}, q = {{0.0}, 0};
+    for (Py_ssize_t t = 0; t < k; t++) {
+        Py_ssize_t i = (a + t) % m;
+        sum3_add(&c, p[2 * i], p[2 * i + 1], 0.0);
+    }
+    double cx = c.v[0] / (double)k, cy = c.v[1] / (double)k;
+    out[0] = cx;
+    out[1] = cy;
+    if (k < 2) {
+        out[2] = 1.0;
+        out[3] = 0.0;
+        return;
+    }
+    for (Py_ssize_t t = 0; t < k; t++) {
+        Py_ssize_t i = (a + t) % m;
+        scatter_add(&q, p[2 * i] - cx, p[2 * i + 1] - cy, 0.0);
+    }
+    double theta = 0.5 * atan2(2.0 * q.v[1], q.v[0] - q.v[3]);
+    out[2] = cos(theta);
+    out[3] = sin(theta);
+}
+
+static double max_1e12(double x) { return x < 1e-12 ? 1e-12 : x; } /* np.maximum(x, 1e-12), NaN kept */
+
+/* polygon(bpts, m, idx, n, eps, verts, normals, lengths): contour.extract_contour after its corner search,
+ * for n >= 3 sorted corner indices idx (int64) into the C-ordered float64 (m, 2) boundary: each edge's
+ * line fitted to its boundary points (corner neighbourhoods trimmed), neighbouring lines intersected (the
+ * corner itself when they are nearly parallel or the intersection lies far from it), the polygon turned to
+ * positive shoelace area, the outward normals, the vertices moved half a pixel outwards, and the edge
+ * lengths: the same float64 operations in the same order as the Python, into verts (n, 2), normals (n, 2)
+ * and lengths (n,). */
+static PyObject *polygon(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer bb, ib, vb, nb, lb;
+    Py_ssize_t m, n;
+    double eps;
+    if (!PyArg_ParseTuple(args, "y*ny*ndw*w*w*", &bb, &m, &ib, &n, &eps, &vb, &nb, &lb))
+        return NULL;
+    PyObject *ret = NULL;
+    double *work = NULL;
+    if (m < 1 || n < 3 || check_len(&bb, m * 16, "bpts") < 0 || check_len(&ib, n * 8, "idx") < 0
+        || check_len(&vb, n * 16, "verts") < 0 || check_len(&nb, n * 16, "normals") < 0 || check_len(&lb, n * 8, "lengths") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "polygon: bad size");
+        goto done;
+    }
+    {
+        const int64_t *idx = (const int64_t *)ib.buf;
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (idx[i] < 0 || idx[i] >= m || (i > 0 && idx[i] < idx[i - 1])) {
+                PyErr_SetString(PyExc_ValueError, "polygon: corner indices must be sorted and in range");
+                goto done;
+            }
+    }
+    work = (double *)PyMem_RawMalloc((size_t)n * 7 * sizeof(double));
+    if (!work) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        const double *b = (const double *)bb.buf;
+        const int64_t *idx = (const int64_t *)ib.buf;
+        double *v = (double *)vb.buf, *nrm = (double *)nb.buf, *len = (double *)lb.buf;
+        double *lines = work, *terms = work + 4 * n, *tmp = work + 5 * n;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < n; i++) {
+            Py_ssize_t a = idx[i], e = idx[(i + 1) % n];
+            Py_ssize_t k = e > a ? e - a + 1 : (m - a) + e + 1;  /* bpts[a:e + 1] or its wrap */
+            Py_ssize_t trim = k / 5 < 3 ? k / 5 : 3;
+            if (k - 2 * trim >= 2)
+                seg_line(b, m, a + trim, k - 2 * trim, lines + 4 * i);
+            else
+                seg_line(b, m, a, k, lines + 4 * i);
+        }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double *l1 = lines + 4 * (i == 0 ? n - 1 : i - 1), *l2 = lines + 4 * i;
+            const double *bp = b + 2 * idx[i];
+            double den = l1[2] * l2[3] - l1[3] * l2[2];
+            int use = 0;
+            double px = 0.0, py = 0.0;
+            if (!(fabs(den) < 0.17)) {
+                double t = ((l2[0] - l1[0]) * l2[3] - (l2[1] - l1[1]) * l2[2]) / den;
+                px = l1[0] + t * l1[2];
+                py = l1[1] + t * l1[3];
+                double dx = px - bp[0], dy = py - bp[1];
+                use = !(sqrt(dx * dx + dy * dy) > 3.0 * eps + 2.0);
+            }
+            v[2 * i] = use ? px : bp[0];
+            v[2 * i + 1] = use ? py : bp[1];
+        }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            Py_ssize_t j = (i + 1) % n;
+            terms[i] = v[2 * i] * v[2 * j + 1] - v[2 * j] * v[2 * i + 1];
+        }
+        if (0.5 * np_pairwise_sum(terms, n) < 0.0)
+            for (Py_ssize_t i = 0; i < n / 2; i++)
+                for (int c = 0; c < 2; c++) {
+                    double t = v[2 * i + c];
+                    v[2 * i + c] = v[2 * (n - 1 - i) + c];
+                    v[2 * (n - 1 - i) + c] = t;
+                }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            Py_ssize_t j = (i + 1) % n;
+            double dx = v[2 * j] - v[2 * i], dy = v[2 * j + 1] - v[2 * i + 1];
+            double d = max_1e12(sqrt(dx * dx + dy * dy));
+            dx = dx / d;
+            dy = dy / d;
+            nrm[2 * i] = dy;
+            nrm[2 * i + 1] = -dx;
+        }
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double *pn = nrm + 2 * (i == 0 ? n - 1 : i - 1), *tn = nrm + 2 * i;
+            double sx = pn[0] + tn[0], sy = pn[1] + tn[1];
+            double ns = sqrt(sx * sx + sy * sy);
+            double ch = ns / 2.0;
+            ch = ch < 0.3 ? 0.3 : ch;  /* np.maximum(., 0.3) */
+            double dm = max_1e12(ns);
+            tmp[2 * i] = v[2 * i] + 0.5 * sx / dm / ch;
+            tmp[2 * i + 1] = v[2 * i + 1] + 0.5 * sy / dm / ch;
+        }
+        for (Py_ssize_t i = 0; i < 2 * n; i++)
+            v[i] = tmp[i];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            Py_ssize_t j = (i + 1) % n;
+            double dx = v[2 * j] - v[2 * i], dy = v[2 * j + 1] - v[2 * i + 1];
+            len[i] = sqrt(dx * dx + dy * dy);
+        }
+        Py_END_ALLOW_THREADS
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyMem_RawFree(work);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&ib);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&nb);
+    PyBuffer_Release(&lb);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -2065,6 +2238,7 @@ static PyMethodDef methods[] = {
     {"side_mask", side_mask, METH_VARARGS, "side_mask(...): pipeline._new_side_counts' mask."},
     {"step_free", step_free, METH_VARARGS, "step_free(z, valid, h, w, edge, out): the depth-edge cut."},
     {"grow_surface", grow_surface, METH_VARARGS, "grow_surface(...) -> (count, sp_count, i0, i1, j0, j1) | None."},
+    {"polygon", polygon, METH_VARARGS, "polygon(bpts, m, idx, n, eps, verts, normals, lengths): the contour's polygon."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

@@ -168,10 +168,19 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *
     eps = max(config.epsilon_px, config.epsilon_rel * perim)
     approx = cv2.approxPolyDP(cnt, eps, True)[:, 0, :]
     # Indices of the corners along the boundary (the first L1-nearest boundary point), in order.
-    idx = np.sort(_first_indices(boundary, approx)).tolist()
-    n = len(idx)
-    lines = []
+    order = np.sort(_first_indices(boundary, approx))
     bpts = boundary.astype(np.float64)
+    n = len(order)
+    if n < 3:
+        return None
+    c_mod = _native.cfront
+    if c_mod is not None and order.dtype == np.int64:
+        # The code below in one pass: the same float64 operations in the same order.
+        v, normals, lengths = np.empty((n, 2)), np.empty((n, 2)), np.empty(n)
+        c_mod.polygon(bpts, len(bpts), order, n, float(eps), v, normals, lengths)
+        return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)
+    idx = order.tolist()
+    lines = []
     for i in range(n):
         a, b = idx[i], idx[(i + 1) % n]
         seg = bpts[a:b + 1] if b > a else np.vstack([bpts[a:], bpts[:b + 1]])
@@ -185,10 +194,10 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *
         c1, d1 = lines[i - 1]
         c2, d2 = lines[i]
         p = _intersect(c1, d1, c2, d2)
-        verts.append(bpts[idx[i]] if p is None or np.linalg.norm(p - bpts[idx[i]]) > 3 * eps + 2 else p)
+        b = bpts[idx[i]]
+        far = p is not None and math.sqrt((p[0] - b[0]) * (p[0] - b[0]) + (p[1] - b[1]) * (p[1] - b[1])) > 3 * eps + 2
+        verts.append(b if p is None or far else p)
     v = np.asarray(verts, dtype=np.float64)
-    if len(v) < 3:
-        return None
     # Orientation: positive shoelace area in (u, v); the outward normal of edge direction (du, dv) is then
     # (dv, -du).
     area = 0.5 * np.sum(v[:, 0] * _next(v[:, 1]) - _next(v[:, 0]) * v[:, 1])
