@@ -96,15 +96,19 @@ static PyObject *clean(PyObject *Py_UNUSED(self), PyObject *args)
         __m128 m1 = _mm_and_ps(_mm_cmpgt_ps(v1, lo), _mm_cmplt_ps(v1, hi));
         _mm_storeu_ps(d + i, _mm_and_ps(v0, m0)); /* v or all-zero bits (+0.0) */
         _mm_storeu_ps(d + i + 4, _mm_and_ps(v1, m1));
-        int bits = _mm_movemask_ps(m0) | (_mm_movemask_ps(m1) << 4);
-        if (bits != 0xFF) {
-            for (int j = 0; j < 8; j++) {
-                if (!((bits >> j) & 1)) {
-                    if (holes < max_holes)
-                        idx[holes] = i + j;
-                    holes++;
-                }
-            }
+        unsigned bad = ~(unsigned)(_mm_movemask_ps(m0) | (_mm_movemask_ps(m1) << 4)) & 0xFFu;
+        while (bad) {  /* the invalid lanes, lowest first */
+#if defined(__GNUC__)
+            int j = __builtin_ctz(bad);
+#else
+            int j = 0;
+            while (!((bad >> j) & 1u))
+                j++;
+#endif
+            bad &= bad - 1u;
+            if (holes < max_holes)
+                idx[holes] = i + j;
+            holes++;
         }
     }
 #endif
