@@ -180,7 +180,8 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
         assert got.inlier_fraction == want.inlier_fraction
     plane = want or target.SupportPlane(np.array([0.0, 0.1, -1.0]) / np.sqrt(1.01), 0.6, 1.0)
     h, w = z.shape
-    for stride, box in ((1, None), (2, None), (3, (1, 2, w - 3, h - 1)), (1, (w // 3, h // 4, w // 3 + 5, h - 7))):
+    for stride, box in ((1, None), (2, None), (3, (1, 2, w - 3, h - 1)), (1, (w // 3, h // 4, w // 3 + 5, h - 7)),
+                        (2, (1, 3, w - 2, h - 1)), (2, (5, 0, w, h)), (1, (3, 1, w - 1, h))):
         for mh in (0.006, 0.0, -1.0, 7):
             got, want = _both(monkeypatch, target._height_above, z, cam, plane, allowed, mh, stride, box)
             np.testing.assert_array_equal(_bits(got[0]), _bits(want[0]))
@@ -193,6 +194,32 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
             if got is not None:
                 assert got.seed_px == want.seed_px and got.height == want.height and got.bbox == want.bbox
                 np.testing.assert_array_equal(got.component, want.component)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_component_up_matches_repeat_dilate_and_cut(seed: int) -> None:
+    """select_target's full-resolution component: the up-sampled, (2 s + 1)^2-dilated subsampled component,
+    clipped to the box and cut by the above mask, written into the box of a larger image (the rest kept)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        s = int(rng.integers(1, 5))
+        ch, cw = (int(x) for x in rng.integers(1, 25, 2))
+        cc = (rng.random((ch, cw)) < rng.uniform(0.05, 0.9)).astype(np.uint8)
+        oy, ox = int(rng.integers(0, s + 1)), int(rng.integers(0, s + 1))
+        bh, bw = oy + ch * s + int(rng.integers(-s, s + 1)), ox + cw * s + int(rng.integers(-s, s + 1))
+        bh, bw = max(bh, oy + 1), max(bw, ox + 1)
+        above = (rng.random((bh, bw)) < 0.8).astype(np.uint8)
+        up = np.zeros((bh, bw), np.uint8)
+        cu = np.repeat(cc, s, axis=1).repeat(s, axis=0)
+        hh, ww = min(cu.shape[0], bh - oy), min(cu.shape[1], bw - ox)
+        up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
+        want = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)) & above
+        y0, x0 = int(rng.integers(0, 4)), int(rng.integers(0, 4))
+        out = np.full((y0 + bh + 2, x0 + bw + 3), 5, np.uint8)
+        _native.cfront.component_up(cc, ch, cw, s, oy, ox, above, bh, bw, out, out.shape[1], x0, y0)
+        np.testing.assert_array_equal(out[y0:y0 + bh, x0:x0 + bw], want)
+        out[y0:y0 + bh, x0:x0 + bw] = 5
+        assert (out == 5).all()
 
 
 @pytest.mark.parametrize("seed", range(8))
