@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign import _linalg, _native, contour, pipeline, planes, target
+from graspalign import _linalg, _native, contour, pipeline, planes, surface, target
 from graspalign.camera import Camera
 from graspalign.synthetic import DepthNoise, demo_scenes, render
 
@@ -282,11 +282,51 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
         assert got == (int(want.sum()), int((want & stepped).sum()), rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_window_plane_is_the_trimmed_refit(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """window_plane: segment_surface's seed-window fit and its two trimmed refits, bit for bit against the
+    numpy loop (windows straddling a step, so that refits happen, and clean ones, where none does)."""
+    rng = np.random.default_rng(seed)
+    refits = 0
+    for _ in range(50):
+        h, w = int(rng.integers(8, 30)), int(rng.integers(8, 30))
+        gx, gy = rng.uniform(-0.4, 0.4) + np.arange(w) / 525.0, rng.uniform(-0.3, 0.3) + np.arange(h) / 525.0
+        z = (0.6 + 0.05 * gx[None, :] - 0.03 * gy[:, None] + rng.normal(0, 0.0008, (h, w))).astype(np.float32)
+        m = (rng.random((h, w)) < 0.9).astype(np.uint8)
+        i0, j0 = int(rng.integers(0, h // 2)), int(rng.integers(0, w // 2))
+        i1, j1 = int(rng.integers(i0 + 3, h + 1)), int(rng.integers(j0 + 3, w + 1))
+        if rng.random() < 0.7:  # a step over the window's last columns: the refits drop them
+            z[:, j1 - int(rng.integers(1, 3)):] += np.float32(rng.uniform(0.01, 0.03))
+        tol = float(rng.uniform(0.002, 0.01))
+        if np.count_nonzero(m[i0:i1, j0:j1]) < 6:
+            continue
+        got = _native.cfront.window_plane(z, m, h, w, gx, gy, i0, i1, j0, j1, tol)
+        rr, cc = np.nonzero(m[i0:i1, j0:j1])
+        zz = z[rr + i0, cc + j0].astype(np.float64)
+        wp = np.stack([zz * gx[cc + j0], zz * gy[rr + i0], zz], axis=1)
+        monkeypatch.setattr(_native, "cfront", None)
+        try:
+            n, c = surface._plane_lsq(wp)
+            fitted = None
+            for _ in range(2):
+                keep = _linalg.plane_distance(wp - c, n, 0.0) < tol
+                if np.count_nonzero(keep) < 6 or (keep.all() if fitted is None else np.array_equal(keep, fitted)):
+                    break
+                n, c = surface._plane_lsq(wp.compress(keep, axis=0))
+                fitted = keep
+                refits += 1
+        finally:
+            monkeypatch.undo()
+        assert got is not None
+        np.testing.assert_array_equal(_bits(np.array(got)), _bits(np.concatenate([n, c])))
+    assert refits >= 5
+
+
 def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:
     """grid_plane on a sub-range holding every mask pixel gives the same bits as on the whole array, and
     pixels outside the range are ignored."""
     rng = np.random.default_rng(5)
-    z = rng.uniform(0.4, 0.6, (30, 40))
+    z = rng.uniform(0.4, 0.6, (30, 40)).astype(np.float32)
     gx, gy = np.linspace(-0.3, 0.3, 40), np.linspace(-0.2, 0.2, 30)
     m = np.zeros((30, 40), np.uint8)
     m[8:20, 5:33] = rng.random((12, 28)) < 0.7

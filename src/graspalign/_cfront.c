@@ -1161,7 +1161,7 @@ done:
 }
 
 /* grid_plane(z, mask, h, w, gx, gy[, i0, i1, j0, j1]) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of
- * the points (z gx[j], z gy[i], z) of the float64 (h, w) z where the uint8 mask is set, in raster order (as
+ * the points (z gx[j], z gy[i], z) of the float32 (h, w) z (in float64) where the uint8 mask is set, in raster order (as
  * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. Only rows
  * i0..i1 and columns j0..j1 (inclusive-exclusive, default all) are read: the same result when they hold
  * every set pixel. */
@@ -1174,7 +1174,7 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     i1 = i1 < 0 ? h : i1;
     j1 = j1 < 0 ? w : j1;
     if (h < 1 || w < 1 || i0 < 0 || i1 > h || i0 > i1 || j0 < 0 || j1 > w || j0 > j1
-        || check_len(&zb, h * w * 8, "z") < 0 || check_len(&mb, h * w, "mask") < 0
+        || check_len(&zb, h * w * 4, "z") < 0 || check_len(&mb, h * w, "mask") < 0
         || check_len(&gxb, w * 8, "gx") < 0 || check_len(&gyb, h * 8, "gy") < 0) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "grid_plane: bad size");
@@ -1184,7 +1184,8 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
         PyBuffer_Release(&gyb);
         return NULL;
     }
-    const double *z = (const double *)zb.buf, *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
+    const float *z = (const float *)zb.buf;
+    const double *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
     const unsigned char *m = (const unsigned char *)mb.buf;
     double nv[3], cx = 0.0, cy = 0.0, cz = 0.0;
     int ok = 0;
@@ -1193,7 +1194,7 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     for (Py_ssize_t i = i0; i < i1; i++)
         for (Py_ssize_t j = j0; j < j1; j++)
             if (m[i * w + j]) {
-                double zz = z[i * w + j];
+                double zz = (double)z[i * w + j];
                 sum3_add(&t, zz * gx[j], zz * gy[i], zz);
             }
     if (t.n > 0) {
@@ -1203,7 +1204,7 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
         for (Py_ssize_t i = i0; i < i1; i++)
             for (Py_ssize_t j = j0; j < j1; j++)
                 if (m[i * w + j]) {
-                    double zz = z[i * w + j];
+                    double zz = (double)z[i * w + j];
                     scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
                 }
         ok = smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
@@ -1910,28 +1911,27 @@ typedef struct {
     float nc, tol, edge;
 } Grow;
 
-static int g_stepped(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+static inline int g_stepped(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 {
     Py_ssize_t p = i * g->w + j;
     unsigned char s = g->st[p];
     if (!(s & G_SK)) {
         s |= G_SK;
         if (g->v[p]) {
-            float mx = 0.0f, mn = 10.0f;  /* max of z where valid else 0, min of z where valid else 10 */
-            int first = 1;
-            for (Py_ssize_t a = (i > 0 ? i - 1 : 0); a <= (i + 1 < g->h ? i + 1 : i); a++)
-                for (Py_ssize_t b = (j > 0 ? j - 1 : 0); b <= (j + 1 < g->w ? j + 1 : j); b++) {
-                    Py_ssize_t q = a * g->w + b;
-                    float hi = g->v[q] ? g->z[q] : 0.0f, lo = g->v[q] ? g->z[q] : 10.0f;
-                    if (first) {
-                        mx = hi;
-                        mn = lo;
-                        first = 0;
-                    } else {
-                        mx = hi > mx ? hi : mx;
-                        mn = lo < mn ? lo : mn;
-                    }
+            /* max of z where valid else 0, min of z where valid else 10, over the clipped 3x3 neighbourhood
+             * (which holds this valid pixel; max and min are exact in any order) */
+            float mx = g->z[p], mn = mx;
+            Py_ssize_t ra = i > 0 ? i - 1 : 0, rb = i + 1 < g->h ? i + 1 : i;
+            Py_ssize_t ca = j > 0 ? j - 1 : 0, cb = j + 1 < g->w ? j + 1 : j;
+            for (Py_ssize_t a = ra; a <= rb; a++) {
+                const float *zr = g->z + a * g->w;
+                const unsigned char *vr = g->v + a * g->w;
+                for (Py_ssize_t b = ca; b <= cb; b++) {
+                    float hi = vr[b] ? zr[b] : 0.0f, lo = vr[b] ? zr[b] : 10.0f;
+                    mx = hi > mx ? hi : mx;
+                    mn = lo < mn ? lo : mn;
                 }
+            }
             float step = mx - mn;
             if (step < g->edge)
                 s |= G_SV;
@@ -1941,7 +1941,7 @@ static int g_stepped(const Grow *g, Py_ssize_t i, Py_ssize_t j)
     return (s & G_SV) != 0;
 }
 
-static int g_cand(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+static inline int g_cand(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 {
     Py_ssize_t p = i * g->w + j;
     if (!(g->st[p] & G_CK)) {
@@ -1957,7 +1957,7 @@ static int g_cand(const Grow *g, Py_ssize_t i, Py_ssize_t j)
     return (g->st[p] & G_CV) != 0;
 }
 
-static int g_dilated(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+static inline int g_dilated(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 {
     Py_ssize_t p = i * g->w + j;
     if (!(g->st[p] & G_DK)) {
@@ -1970,11 +1970,17 @@ static int g_dilated(const Grow *g, Py_ssize_t i, Py_ssize_t j)
     return (g->st[p] & G_DV) != 0;
 }
 
-static int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
+static inline int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 {
     Py_ssize_t p = i * g->w + j;
     if (!(g->st[p] & G_EK)) {
         int e = g->reg[p] != 0;
+        /* A candidate pixel lies in every neighbour's dilation (the neighbourhood is symmetric), so only
+         * the other pixels need the dilations checked. */
+        if (e && g_cand(g, i, j)) {
+            g->st[p] |= (unsigned char)(G_EK | G_EV);
+            return 1;
+        }
         for (Py_ssize_t a = (i > 0 ? i - 1 : 0); a <= (i + 1 < g->h ? i + 1 : i) && e; a++)
             for (Py_ssize_t b = (j > 0 ? j - 1 : 0); b <= (j + 1 < g->w ? j + 1 : j) && e; b++)
                 e = g_dilated(g, a, b);
@@ -2324,6 +2330,108 @@ done:
     return ret;
 }
 
+/* window_plane(z, mask, h, w, gx, gy, i0, i1, j0, j1, tol) -> (nx, ny, nz, cx, cy, cz) | None:
+ * surface.segment_surface's seed-window plane. The points (z gx[j], z gy[i], z) of the float32 (h, w) z
+ * (in float64) where the uint8 mask is set in rows i0..i1 and columns j0..j1 (inclusive-exclusive), in raster
+ * order, are fitted (lsq_plane, the normal turned towards the camera), then refitted at most twice to the
+ * points within tol of the plane (|((dx nx + dy ny) + dz nz) + 0|, d = p - c) while those are at least 6
+ * and change. None when a fit needs LAPACK or the window holds fewer than 6 points (the Python then runs). */
+static PyObject *window_plane(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, mb, gxb, gyb;
+    Py_ssize_t h, w, i0, i1, j0, j1;
+    double tol;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*nnnnd", &zb, &mb, &h, &w, &gxb, &gyb, &i0, &i1, &j0, &j1, &tol))
+        return NULL;
+    PyObject *ret = NULL;
+    double *pts = NULL;
+    unsigned char *keep = NULL, *prev = NULL;
+    if (h < 1 || w < 1 || i0 < 0 || i1 > h || i0 > i1 || j0 < 0 || j1 > w || j0 > j1
+        || check_len(&zb, h * w * 4, "z") < 0 || check_len(&mb, h * w, "mask") < 0
+        || check_len(&gxb, w * 8, "gx") < 0 || check_len(&gyb, h * 8, "gy") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "window_plane: bad size");
+        goto done;
+    }
+    Py_ssize_t cap = (i1 - i0) * (j1 - j0);
+    pts = (double *)PyMem_RawMalloc((size_t)(cap > 0 ? cap : 1) * 3 * sizeof(double));
+    keep = (unsigned char *)PyMem_RawMalloc((size_t)(cap > 0 ? cap : 1));
+    prev = (unsigned char *)PyMem_RawMalloc((size_t)(cap > 0 ? cap : 1));
+    if (!pts || !keep || !prev) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf;
+        const double *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
+        const unsigned char *m = (const unsigned char *)mb.buf;
+        double nv[3], c[3];
+        int ok = 1;
+        Py_ssize_t k = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = i0; i < i1; i++)
+            for (Py_ssize_t j = j0; j < j1; j++)
+                if (m[i * w + j]) {
+                    double zz = (double)z[i * w + j];
+                    pts[3 * k] = zz * gx[j];
+                    pts[3 * k + 1] = zz * gy[i];
+                    pts[3 * k + 2] = zz;
+                    keep[k++] = 1;
+                }
+        if (k < 6) {
+            ok = 0;
+        } else {
+            int fitted = 0;  /* whether prev holds the selection of the last refit */
+            Py_ssize_t nk = k;
+            for (int it = -1; it < 2 && ok; it++) {
+                if (it >= 0) {  /* the selection within tol of the current plane */
+                    Py_ssize_t cnt = 0;
+                    int same = 1;
+                    for (Py_ssize_t t = 0; t < k; t++) {
+                        double dx = pts[3 * t] - c[0], dy = pts[3 * t + 1] - c[1], dz = pts[3 * t + 2] - c[2];
+                        double d = dx * nv[0] + dy * nv[1];
+                        d = d + dz * nv[2];
+                        keep[t] = fabs(d + 0.0) < tol;
+                        cnt += keep[t];
+                        same &= keep[t] == (fitted ? prev[t] : 1);
+                    }
+                    if (cnt < 6 || same)
+                        break;
+                    memcpy(prev, keep, (size_t)k);
+                    fitted = 1;
+                    nk = cnt;
+                }
+                if (!lsq_plane_sel(pts, keep, k, nk, nv, c)) {
+                    ok = 0;
+                    break;
+                }
+                double dc = nv[0] * c[0] + nv[1] * c[1];  /* _linalg.dot3 */
+                if (dc + nv[2] * c[2] > 0.0) {
+                    nv[0] = -nv[0];
+                    nv[1] = -nv[1];
+                    nv[2] = -nv[2];
+                }
+            }
+        }
+        Py_END_ALLOW_THREADS
+        if (ok)
+            ret = Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], c[0], c[1], c[2]);
+        else {
+            ret = Py_None;
+            Py_INCREF(ret);
+        }
+    }
+done:
+    PyMem_RawFree(pts);
+    PyMem_RawFree(keep);
+    PyMem_RawFree(prev);
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&mb);
+    PyBuffer_Release(&gxb);
+    PyBuffer_Release(&gyb);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -2349,6 +2457,7 @@ static PyMethodDef methods[] = {
     {"grow_surface", grow_surface, METH_VARARGS, "grow_surface(...) -> (count, sp_count, i0, i1, j0, j1) | None."},
     {"polygon", polygon, METH_VARARGS, "polygon(bpts, m, idx, n, eps, verts, normals, lengths): the contour's polygon."},
     {"component_up", component_up, METH_VARARGS, "component_up(...): select_target's full-resolution component."},
+    {"window_plane", window_plane, METH_VARARGS, "window_plane(...) -> plane | None: segment_surface's seed plane."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

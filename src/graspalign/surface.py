@@ -81,10 +81,14 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     if x1 <= x0 or y1 <= y0 or not region[y0:y1, x0:x1].any():
         return None
     reg = region[y0:y1, x0:x1]
-    z = depth[y0:y1, x0:x1].astype(np.float64)
-    valid = (z > 0) & reg
+    # The membership tests run in float32, the fits in float64 on the depth as given: for float32 depth (as
+    # prepare_depth gives it) that is the float32 value widened, so no float64 copy is needed.
+    z32 = np.ascontiguousarray(depth[y0:y1, x0:x1], dtype=np.float32)
+    z64 = None if depth.dtype == np.float32 else depth[y0:y1, x0:x1].astype(np.float64)
+    valid = ((z32 if z64 is None else z64) > 0) & reg
     u0, v0 = seed_px
-    zs = float(depth[v0, u0]) if depth[v0, u0] > 0 else float(np.median(z[valid]))
+    zs = float(depth[v0, u0]) if depth[v0, u0] > 0 else float(np.median(
+        z32[valid].astype(np.float64) if z64 is None else z64[valid]))
     r = max(2, round(config.seed_radius * camera.fx / zs))
     win = np.zeros_like(valid)
     wr0, wc0 = max(0, v0 - y0 - r), max(0, u0 - x0 - r)  # the seed window, rows wr0.. and columns wc0..
@@ -94,8 +98,7 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         return None
     gx = (np.arange(x0, x1) - camera.cx) / camera.fx
     gy = (np.arange(y0, y1) - camera.cy) / camera.fy
-    z32 = z.astype(np.float32)
-    hb, wb = z.shape
+    hb, wb = z32.shape
     c_mod = _native.cfront
 
     def points(m: np.ndarray, r0: int = 0, c0: int = 0) -> np.ndarray:
@@ -104,14 +107,14 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         rr, cc = np.nonzero(m)
         rr += r0
         cc += c0
-        zz = z[rr, cc]
+        zz = z32[rr, cc].astype(np.float64) if z64 is None else z64[rr, cc]
         return np.stack([zz * gx[cc], zz * gy[rr], zz], axis=1)
 
     def fit(m: np.ndarray, i0: int, i1: int, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
         """:func:`_plane_lsq` of ``points(m)``, whose pixels lie in rows i0..i1 and columns j0..j1 (inclusive-
         exclusive); the C kernel reads them straight from the depth there."""
-        if c_mod is not None:
-            r = c_mod.grid_plane(z, m.view(np.uint8), hb, wb, gx, gy, i0, i1, j0, j1)
+        if c_mod is not None and z64 is None:
+            r = c_mod.grid_plane(z32, m.view(np.uint8), hb, wb, gx, gy, i0, i1, j0, j1)
             if r is not None:  # else no pixel or LAPACK: the Python code
                 return _towards_camera(np.array(r[:3]), np.array(r[3:]))
         return _plane_lsq(points(m))
@@ -152,17 +155,24 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         step = cv2.dilate(zf, k3) - cv2.erode(np.where(valid_all, zf, np.float32(10.0)), k3)
         return valid_all & (step < edge)  # float32 comparison (NEP 50)
 
-    wp = points(wv[wr0:v0 - y0 + r + 1, wc0:u0 - x0 + r + 1], wr0, wc0)  # the window's points only
-    n, c = _plane_lsq(wp)
-    fitted = None  # the window pixels of the last fit (None: all of them)
-    for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
-        keep = plane_distance(wp - c, n, 0.0) < tol  # |n . (p - c)|
-        if np.count_nonzero(keep) < 6:
-            break
-        if keep.all() if fitted is None else np.array_equal(keep, fitted):
-            break  # a fixed point: the refit would reproduce the current plane exactly
-        n, c = _plane_lsq(wp.compress(keep, axis=0))
-        fitted = keep
+    wr1, wc1 = min(hb, v0 - y0 + r + 1), min(wb, u0 - x0 + r + 1)
+    seed_plane = None
+    if c_mod is not None and z64 is None:  # the code below in one pass (None: a fit needs LAPACK)
+        seed_plane = c_mod.window_plane(z32, wv.view(np.uint8), hb, wb, gx, gy, wr0, wr1, wc0, wc1, float(tol))
+    if seed_plane is not None:
+        n, c = np.array(seed_plane[:3]), np.array(seed_plane[3:])
+    else:
+        wp = points(wv[wr0:wr1, wc0:wc1], wr0, wc0)  # the window's points only
+        n, c = _plane_lsq(wp)
+        fitted = None  # the window pixels of the last fit (None: all of them)
+        for _ in range(2):  # trimmed refit: window pixels over an edge must not tilt the seed plane
+            keep = plane_distance(wp - c, n, 0.0) < tol  # |n . (p - c)|
+            if np.count_nonzero(keep) < 6:
+                break
+            if keep.all() if fitted is None else np.array_equal(keep, fitted):
+                break  # a fixed point: the refit would reproduce the current plane exactly
+            n, c = _plane_lsq(wp.compress(keep, axis=0))
+            fitted = keep
     fitted = None  # the surface pixels of the last fit
     rows, cols = (0, hb), (0, wb)  # rows and columns (inclusive-exclusive) holding the surface
     reg8 = np.ascontiguousarray(reg).view(np.uint8)
