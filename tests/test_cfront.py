@@ -196,32 +196,6 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
                 np.testing.assert_array_equal(got.component, want.component)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_component_up_matches_repeat_dilate_and_cut(seed: int) -> None:
-    """select_target's full-resolution component: the up-sampled, (2 s + 1)^2-dilated subsampled component,
-    clipped to the box and cut by the above mask, written into the box of a larger image (the rest kept)."""
-    rng = np.random.default_rng(seed)
-    for _ in range(40):
-        s = int(rng.integers(1, 5))
-        ch, cw = (int(x) for x in rng.integers(1, 25, 2))
-        cc = (rng.random((ch, cw)) < rng.uniform(0.05, 0.9)).astype(np.uint8)
-        oy, ox = int(rng.integers(0, s + 1)), int(rng.integers(0, s + 1))
-        bh, bw = oy + ch * s + int(rng.integers(-s, s + 1)), ox + cw * s + int(rng.integers(-s, s + 1))
-        bh, bw = max(bh, oy + 1), max(bw, ox + 1)
-        above = (rng.random((bh, bw)) < 0.8).astype(np.uint8)
-        up = np.zeros((bh, bw), np.uint8)
-        cu = np.repeat(cc, s, axis=1).repeat(s, axis=0)
-        hh, ww = min(cu.shape[0], bh - oy), min(cu.shape[1], bw - ox)
-        up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
-        want = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)) & above
-        y0, x0 = int(rng.integers(0, 4)), int(rng.integers(0, 4))
-        out = np.full((y0 + bh + 2, x0 + bw + 3), 5, np.uint8)
-        _native.cfront.component_up(cc, ch, cw, s, oy, ox, above, bh, bw, out, out.shape[1], x0, y0)
-        np.testing.assert_array_equal(out[y0:y0 + bh, x0:x0 + bw], want)
-        out[y0:y0 + bh, x0:x0 + bw] = 5
-        assert (out == 5).all()
-
-
 @pytest.mark.parametrize("seed", range(8))
 def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
     """segment_surface with the membership and masked-fit kernels: the same mask, plane and pixel count as

@@ -2249,87 +2249,6 @@ done:
     return ret;
 }
 
-/* component_up(cc, ch, cw, s, oy, ox, above, bh, bw, out, ow, x0, y0): target.select_target's full-resolution
- * component. The uint8 (ch, cw) subsampled component cc is up-sampled (each pixel to s x s, placed at row oy,
- * column ox of the (bh, bw) box and clipped to it), dilated by a (2 s + 1)^2 square (cv2.dilate, outside
- * pixels ignored) and cut by the uint8 (bh, bw) above mask; the 0/1 result is written into the box at
- * column x0, row y0 of the uint8 out image of row length ow (the rest of out is left as it is). */
-static PyObject *component_up(PyObject *Py_UNUSED(self), PyObject *args)
-{
-    Py_buffer cb, ab, ob;
-    Py_ssize_t ch, cw, s, oy, ox, bh, bw, ow, x0, y0;
-    if (!PyArg_ParseTuple(args, "y*nnnnny*nnw*nnn", &cb, &ch, &cw, &s, &oy, &ox, &ab, &bh, &bw, &ob, &ow, &x0, &y0))
-        return NULL;
-    PyObject *ret = NULL;
-    unsigned char *rows = NULL;
-    Py_ssize_t *pre = NULL, *cnt = NULL;
-    if (ch < 0 || cw < 0 || s < 1 || oy < 0 || ox < 0 || bh < 1 || bw < 1 || x0 < 0 || y0 < 0 || x0 + bw > ow
-        || check_len(&cb, ch * cw, "cc") < 0 || check_len(&ab, bh * bw, "above") < 0
-        || check_len(&ob, (y0 + bh - 1) * ow + x0 + bw, "out") < 0) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "component_up: bad size");
-        goto done;
-    }
-    rows = (unsigned char *)PyMem_RawMalloc((size_t)(bh * bw));
-    pre = (Py_ssize_t *)PyMem_RawMalloc((size_t)(bw + 1) * sizeof(Py_ssize_t));
-    cnt = (Py_ssize_t *)PyMem_RawCalloc((size_t)bw, sizeof(Py_ssize_t));
-    if (!rows || !pre || !cnt) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    {
-        const unsigned char *cc = (const unsigned char *)cb.buf, *ab8 = (const unsigned char *)ab.buf;
-        unsigned char *o = (unsigned char *)ob.buf;
-        Py_ssize_t hh = ch * s < bh - oy ? ch * s : bh - oy, ww = cw * s < bw - ox ? cw * s : bw - ox;
-        Py_BEGIN_ALLOW_THREADS
-        /* Rows: the up-sampled row dilated along the row (a window sum of the row's prefix sums). */
-        for (Py_ssize_t y = 0; y < bh; y++) {
-            unsigned char *r = rows + y * bw;
-            if (y < oy || y >= oy + hh) {
-                memset(r, 0, (size_t)bw);
-                continue;
-            }
-            const unsigned char *src = cc + ((y - oy) / s) * cw;
-            pre[0] = 0;
-            for (Py_ssize_t x = 0; x < bw; x++) {
-                int on = x >= ox && x < ox + ww && src[(x - ox) / s] != 0;
-                pre[x + 1] = pre[x] + on;
-            }
-            for (Py_ssize_t x = 0; x < bw; x++) {
-                Py_ssize_t a = x - s < 0 ? 0 : x - s, b = x + s + 1 > bw ? bw : x + s + 1;
-                r[x] = pre[b] - pre[a] > 0;
-            }
-        }
-        /* Columns: a running count of the dilated rows within s rows. */
-        for (Py_ssize_t y = 0; y < s && y < bh; y++)
-            for (Py_ssize_t x = 0; x < bw; x++)
-                cnt[x] += rows[y * bw + x];
-        for (Py_ssize_t y = 0; y < bh; y++) {
-            if (y + s < bh)
-                for (Py_ssize_t x = 0; x < bw; x++)
-                    cnt[x] += rows[(y + s) * bw + x];
-            if (y - s - 1 >= 0)
-                for (Py_ssize_t x = 0; x < bw; x++)
-                    cnt[x] -= rows[(y - s - 1) * bw + x];
-            unsigned char *orow = o + (y0 + y) * ow + x0;
-            const unsigned char *arow = ab8 + y * bw;
-            for (Py_ssize_t x = 0; x < bw; x++)
-                orow[x] = (unsigned char)((cnt[x] > 0) & (arow[x] != 0));
-        }
-        Py_END_ALLOW_THREADS
-    }
-    ret = Py_None;
-    Py_INCREF(ret);
-done:
-    PyMem_RawFree(rows);
-    PyMem_RawFree(pre);
-    PyMem_RawFree(cnt);
-    PyBuffer_Release(&cb);
-    PyBuffer_Release(&ab);
-    PyBuffer_Release(&ob);
-    return ret;
-}
-
 /* window_plane(z, mask, h, w, gx, gy, i0, i1, j0, j1, tol) -> (nx, ny, nz, cx, cy, cz) | None:
  * surface.segment_surface's seed-window plane. The points (z gx[j], z gy[i], z) of the float32 (h, w) z
  * (in float64) where the uint8 mask is set in rows i0..i1 and columns j0..j1 (inclusive-exclusive), in raster
@@ -2456,7 +2375,6 @@ static PyMethodDef methods[] = {
     {"step_free", step_free, METH_VARARGS, "step_free(z, valid, h, w, edge, out): the depth-edge cut."},
     {"grow_surface", grow_surface, METH_VARARGS, "grow_surface(...) -> (count, sp_count, i0, i1, j0, j1) | None."},
     {"polygon", polygon, METH_VARARGS, "polygon(bpts, m, idx, n, eps, verts, normals, lengths): the contour's polygon."},
-    {"component_up", component_up, METH_VARARGS, "component_up(...): select_target's full-resolution component."},
     {"window_plane", window_plane, METH_VARARGS, "window_plane(...) -> plane | None: segment_surface's seed plane."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},

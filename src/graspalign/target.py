@@ -411,18 +411,13 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     H, W = depth.shape
     x0, y0 = max(0, x * s - s), max(0, y * s - s)
     x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
-    oy, ox = y * s - y0, x * s - x0
-    above_box = _height_above(depth, camera, plane, allowed, config.min_height, 1, (x0, y0, x1, y1))[1]
-    comp = np.zeros((H, W), dtype=bool)
-    if c_mod is not None:
-        c_mod.component_up(np.ascontiguousarray(cc8), h, w, s, oy, ox, above_box, y1 - y0, x1 - x0,
-                           comp.view(np.uint8), W, x0, y0)  # the code below in two passes
-        return TargetSelection(seed_px=(u, v), height=best_h, component=comp, bbox=(x0, y0, x1, y1))
     up = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cu = np.repeat(cc8, s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: the cheaper order)
+    oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
     up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
-    up &= above_box.view(bool)
+    up &= _height_above(depth, camera, plane, allowed, config.min_height, 1, (x0, y0, x1, y1))[1].view(bool)
+    comp = np.zeros((H, W), dtype=bool)
     comp[y0:y1, x0:x1] = up
     return TargetSelection(seed_px=(u, v), height=best_h, component=comp, bbox=(x0, y0, x1, y1))
