@@ -507,8 +507,9 @@ def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component
     if contour is None:
         return None
     found_r = []
+    mids = contour.midpoints
     for i in np.argsort(-contour.lengths)[:4]:
-        p = contour.midpoints[i] - inset * contour.normals[i]
+        p = mids[i] - inset * contour.normals[i]
         pu, pv = round(float(p[0])), round(float(p[1]))
         if not (0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]):
             continue
