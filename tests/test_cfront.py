@@ -315,10 +315,11 @@ def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_side_mask_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
-    """The flat-top fallback's new side pixels (pipeline._new_side_counts): the same window sums with and
-    without the kernel, for the seed window's planes, a box at the image border and a seen window partly
-    outside the box."""
+def test_edge_window_counts_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
+    """The flat-top fallback's test of its edge windows (pipeline._edge_window_counts): the C kernel's
+    summed-area table gives the numpy box filter's count in every pixel's window, and the same decision,
+    for the seed window's planes, a box at the image border, a seen window partly outside the box, and
+    thresholds on both sides of the largest count."""
     z, cam = _scene_depth(seed)
     allowed = np.ones(z.shape, bool)
     plane = target.fit_support_plane(z, cam, allowed)
@@ -328,10 +329,24 @@ def test_side_mask_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> 
     assert found.planes
     u, v = found.anchor_px
     h, w = z.shape
-    for box, seen in ((sel.bbox, (u - 29, v - 29, u + 30, v + 30)), ((0, 0, w, h // 2), (-5, -5, 20, 20))):
-        got, want = _both(monkeypatch, pipeline._new_side_counts, z, cam, sel.component, found, box, seen, 7)
-        np.testing.assert_array_equal(got, want)
-        assert got.dtype == np.float32
+    decided = set()
+    for box, anchor, r in ((sel.bbox, (u, v), 29), ((0, 0, w, h // 2), (3, 4), 7)):
+        x0, y0, x1, y1 = box
+        counts = pipeline._new_side_counts(z, cam, sel.component, found, box,
+                                           (anchor[0] - r, anchor[1] - r, anchor[0] + r + 1, anchor[1] + r + 1), r)
+        far = ((np.abs(np.arange(x0, x1) - anchor[0]) >= 7.5)[None, :]
+               | (np.abs(np.arange(y0, y1) - anchor[1]) >= 7.5)[:, None]) & sel.component[y0:y1, x0:x1]
+        top = int(counts[far].max()) if far.any() else 0
+        for need in sorted({1, max(1, top), top + 1, 175}):
+            got, want = _both(monkeypatch, pipeline._edge_window_counts, z, cam, sel.component, found, box, anchor,
+                              r, 7.5, need)
+            assert (got is None) == (want is None) == (need > top)  # the decision at its boundary
+            decided.add(got is None)
+            if got is not None:
+                ys, xs = np.mgrid[y0:y1:7, x0:x1:5]
+                for pu, pv in zip(xs.ravel().tolist(), ys.ravel().tolist()):
+                    assert got(pu, pv) == want(pu, pv) == counts[pv - y0, pu - x0]
+    assert True in decided
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -446,24 +446,56 @@ def _new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: P
     x0, y0, x1, y1 = box
     xs, ys = cached_rays(cam)
     u0, v0, u1, v1 = seen
+    zb = z[y0:y1, x0:x1]
+    side = (zb > 0) & component[y0:y1, x0:x1]
     # Per plane n . p - n . c with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
-    pl = np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
+    for n0, n1, n2, nc in _plane_rows(found).tolist():
+        ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
+        side &= np.abs(zb * ray - nc) >= found.threshold
+    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
+    return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+
+def _plane_rows(found: PlaneSet) -> np.ndarray:
+    """``(k, 4)`` float64 rows ``(n0, n1, n2, n . c)`` of the planes found."""
+    return np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
+
+
+def _edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
+                        box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float, need: int
+                        ) -> Callable[[int, int], float] | None:
+    """The new side pixels (:func:`_new_side_counts`, the seed window around ``anchor`` seen) in the window of
+    a pixel ``(u, v)`` of ``box``, as a function; ``None`` when no ``component`` pixel at least ``near`` from
+    ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. The C kernel
+    decides from a summed-area table of the side pixels without forming the count image."""
+    x0, y0, x1, y1 = box
+    au, av = anchor
     c_mod = _native.cfront
     if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
             and component.flags.c_contiguous and x1 > x0 and y1 > y0):
-        side = np.empty((y1 - y0, x1 - x0), bool)
-        c_mod.side_mask(z, component.view(np.uint8), z.shape[1], x0, y0, x1 - x0, y1 - y0,
-                        np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
-                        float(found.threshold), u0, v0, u1, v1, side.view(np.uint8))  # the same doubles, one pass
-    else:
-        zb = z[y0:y1, x0:x1]
-        side = (zb > 0) & component[y0:y1, x0:x1]
-        for n0, n1, n2, nc in pl.tolist():
-            ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
-            side &= np.abs(zb * ray - nc) >= found.threshold
-        side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
-    k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
-    return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        xs, ys = cached_rays(cam)
+        pl = _plane_rows(found)
+        bw, bh = x1 - x0, y1 - y0
+        sat = np.empty((bh + 1, bw + 1), np.int32)
+        if not c_mod.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
+                                  np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
+                                  float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
+                                  float(near), int(need), sat):
+            return None
+
+        def window_sum(u: int, v: int) -> float:
+            i, j = v - y0, u - x0
+            ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
+            return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
+        return window_sum
+    counts = _new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
+    # The most any edge window could see: around a target pixel not too close to the seed.
+    far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
+    far &= component[y0:y1, x0:x1]
+    if not far.any() or float(counts[far].max()) < need:
+        return None
+    return lambda u, v: float(counts[v - y0, u - x0])
 
 
 def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
@@ -489,7 +521,6 @@ def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component
         return best
     h, w = z.shape
     box = bbox if bbox is not None else (0, 0, w, h)
-    x0, y0, x1, y1 = box
     r = max(1, math.ceil(planes.window_px * cam.width / planes.reference_width) - 1)  # planes' window
     need = max(3, math.ceil(planes.min_support * (2 * r + 1) ** 2))  # a plane's minimum support
     inset = 0.5 * planes.window_px * cam.width / planes.reference_width
@@ -497,11 +528,8 @@ def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component
     au, av = found.anchor_px if found.anchor_px is not None else seed
     counts = None
     if found.planes:
-        counts = _new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
-        # The most any edge window could see: around a target pixel not too close to the seed.
-        far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
-        far &= component[y0:y1, x0:x1]
-        if not far.any() or float(counts[far].max()) < need:
+        counts = _edge_window_counts(z, cam, component, found, box, (au, av), r, near, need)
+        if counts is None:
             return None
     contour = contour_of()
     if contour is None:
@@ -513,7 +541,7 @@ def _realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component
         pu, pv = round(float(p[0])), round(float(p[1]))
         if not (0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]):
             continue
-        if counts is not None and (max(abs(pu - au), abs(pv - av)) < near or counts[pv - y0, pu - x0] < need):
+        if counts is not None and (max(abs(pu - au), abs(pv - av)) < near or counts(pu, pv) < need):
             continue
         got = _realign_plane(z, cam, (pu, pv), planes, surface_mask=component)
         if got is not None:
