@@ -344,7 +344,7 @@ def test_edge_window_counts_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: i
             decided.add(got is None)
             if got is not None:
                 ys, xs = np.mgrid[y0:y1:7, x0:x1:5]
-                for pu, pv in zip(xs.ravel().tolist(), ys.ravel().tolist()):
+                for pu, pv in zip(xs.ravel().tolist(), ys.ravel().tolist(), strict=True):
                     assert got(pu, pv) == want(pu, pv) == counts[pv - y0, pu - x0]
     assert True in decided
 
