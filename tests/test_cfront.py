@@ -196,6 +196,33 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
                 np.testing.assert_array_equal(got.component, want.component)
 
 
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("with_c", [True, False])
+def test_no_workspace_mask_is_the_all_true_mask(monkeypatch: pytest.MonkeyPatch, seed: int, with_c: bool) -> None:
+    """allowed=None (no ROI, no mask: nothing to write or read) gives what an all-true mask gives, bit for
+    bit, for the support points and plane, the heights and the target, with and without the kernels."""
+    if not with_c:
+        monkeypatch.setattr(_native, "cfront", None)
+    z, cam = _scene_depth(seed)
+    ones = np.ones(z.shape, bool)
+    for s in (1, 3, 8):
+        np.testing.assert_array_equal(_bits(target._support_points(z, cam, None, s)),
+                                      _bits(target._support_points(z, cam, ones, s)))
+    plane = target.fit_support_plane(z, cam, None)
+    want = target.fit_support_plane(z, cam, ones)
+    assert want is not None and plane is not None
+    assert (_bits(plane.normal) == _bits(want.normal)).all() and plane.offset == want.offset
+    h, w = z.shape
+    for stride, box in ((2, None), (1, (3, 1, w - 1, h))):
+        got, ref = (target._height_above(z, cam, plane, a, 0.006, stride, box) for a in (None, ones))
+        np.testing.assert_array_equal(_bits(got[0]), _bits(ref[0]))
+        np.testing.assert_array_equal(got[1], ref[1])
+    got, ref = (target.select_target(z, cam, plane, a) for a in (None, ones))
+    assert got is not None and ref is not None
+    assert (got.seed_px, got.height, got.bbox) == (ref.seed_px, ref.height, ref.bbox)
+    np.testing.assert_array_equal(got.component, ref.component)
+
+
 @pytest.mark.parametrize("seed", range(8))
 def test_surface_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
     """segment_surface with the membership and masked-fit kernels: the same mask, plane and pixel count as

@@ -189,7 +189,8 @@ done:
 
 /* support_points(z, allowed, h, w, s, gx, gy, out) -> count: the points (gx[j] zz, gy[i] zz, zz),
  * zz = double(z[i s, j s]), of the stride-s pixels with z > 0 and allowed, in raster order, into the
- * float64 (count, 3) out (room for every subsampled pixel). z float32 (h, w), allowed uint8 (h, w). */
+ * float64 (count, 3) out (room for every subsampled pixel). z float32 (h, w), allowed uint8 (h, w) or
+ * empty (every pixel allowed). */
 static PyObject *support_points(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, ab, gxb, gyb, ob;
@@ -203,22 +204,22 @@ static PyObject *support_points(PyObject *Py_UNUSED(self), PyObject *args)
     }
     {
         Py_ssize_t hs = (h + s - 1) / s, ws = (w + s - 1) / s;
-        if (check_len(&zb, h * w * 4, "z") < 0 || check_len(&ab, h * w, "allowed") < 0
+        if (check_len(&zb, h * w * 4, "z") < 0 || (ab.len != 0 && check_len(&ab, h * w, "allowed") < 0)
             || check_len(&gxb, ws * 8, "gx") < 0 || check_len(&gyb, hs * 8, "gy") < 0
             || check_len(&ob, hs * ws * 24, "out") < 0)
             goto done;
         const float *z = (const float *)zb.buf;
-        const unsigned char *al = (const unsigned char *)ab.buf;
+        const unsigned char *al = ab.len != 0 ? (const unsigned char *)ab.buf : NULL;  /* NULL: all allowed */
         const double *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
         double *o = (double *)ob.buf;
         Py_ssize_t cnt = 0;
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t i = 0; i < hs; i++) {
             const float *zr = z + i * s * w;
-            const unsigned char *ar = al + i * s * w;
+            const unsigned char *ar = al ? al + i * s * w : NULL;
             for (Py_ssize_t j = 0; j < ws; j++) {
                 float v = zr[j * s];
-                if (v > 0.0f && ar[j * s]) {
+                if (v > 0.0f && (!ar || ar[j * s])) {
                     double zz = (double)v;
                     o[3 * cnt] = gx[j] * zz;
                     o[3 * cnt + 1] = gy[i] * zz;
@@ -242,7 +243,7 @@ done:
 /* height_above(z, allowed, w, x0, y0, hs, ws, s, ax, ay, off, min_h, heights, above): for the (hs, ws)
  * pixels (y0 + i s, x0 + j s) of the float32 image z (row length w) and its uint8 allowed mask:
  * heights = ((ax[j] + ay[i]) * z + off) in float32 (NaN where z <= 0), above = heights > min_h and
- * allowed (0/1 uint8). */
+ * allowed (0/1 uint8); an empty allowed buffer allows every pixel. */
 static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, ab, axb, ayb, hb, ub;
@@ -258,12 +259,12 @@ static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
     }
     if (hs > 0 && ws > 0) {
         Py_ssize_t last = (y0 + (hs - 1) * s) * w + x0 + (ws - 1) * s + 1;
-        if (check_len(&zb, last * 4, "z") < 0 || check_len(&ab, last, "allowed") < 0 || check_len(&axb, ws * 4, "ax") < 0
+        if (check_len(&zb, last * 4, "z") < 0 || (ab.len != 0 && check_len(&ab, last, "allowed") < 0) || check_len(&axb, ws * 4, "ax") < 0
             || check_len(&ayb, hs * 4, "ay") < 0 || check_len(&hb, hs * ws * 4, "heights") < 0
             || check_len(&ub, hs * ws, "above") < 0)
             goto done;
         const float *z = (const float *)zb.buf, *ax = (const float *)axb.buf, *ay = (const float *)ayb.buf;
-        const unsigned char *al = (const unsigned char *)ab.buf;
+        const unsigned char *al = ab.len != 0 ? (const unsigned char *)ab.buf : NULL;  /* NULL: all allowed */
         float *ho = (float *)hb.buf;
         unsigned char *uo = (unsigned char *)ub.buf;
         uint32_t nan_bits = 0x7fc00000u; /* float32(np.nan) */
@@ -273,7 +274,7 @@ static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
         for (Py_ssize_t i = 0; i < hs; i++) {
             Py_ssize_t base = (y0 + i * s) * w + x0;
             const float *zr = z + base;
-            const unsigned char *ar = al + base;
+            const unsigned char *ar = al ? al + base : NULL;
             float ayi = ay[i];
             float *hr = ho + i * ws;
             unsigned char *ur = uo + i * ws;
@@ -297,7 +298,7 @@ static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
                     _mm_storeu_ps(hr + j, _mm_or_ps(_mm_and_ps(ok, a), _mm_andnot_ps(ok, vnan)));
                     int up = _mm_movemask_ps(_mm_and_ps(ok, _mm_cmpgt_ps(a, vmh)));
                     for (int t = 0; t < 4; t++)
-                        ur[j + t] = (unsigned char)(((up >> t) & 1) & (ar[(j + t) * s] != 0));
+                        ur[j + t] = (unsigned char)(((up >> t) & 1) & (!ar || ar[(j + t) * s] != 0));
                 }
             }
 #endif
@@ -308,7 +309,7 @@ static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
                     a = a * v;
                     a = a + off;
                     hr[j] = a;
-                    ur[j] = (a > mh) & (ar[j * s] != 0);
+                    ur[j] = (a > mh) & (!ar || ar[j * s] != 0);
                 } else {
                     hr[j] = qnan;
                     ur[j] = 0;

@@ -230,7 +230,8 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     # At full resolution the C kernel fills the holes while it validates (else _fill_holes after resizing).
     full = type(downsample) in (int, float) and downsample == 1.0 and type(r) is int
     z, filled = _prepare(_check_depth(depth, camera), r if full else 0)
-    allowed = workspace_mask(z.shape, roi, mask)
+    # No ROI and no mask: None, which the kernels read as "every pixel" (no all-true image to write and read).
+    allowed = None if roi is None and mask is None else workspace_mask(z.shape, roi, mask)
     f = float(downsample)
     if not (0.0 < f <= 1.0):
         raise InputError(f"downsample must be in (0, 1], got {f}")
@@ -238,8 +239,9 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     if f < 1.0:
         cam = camera.scaled(f)
         z = cv2.resize(z, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-        allowed = cv2.resize(allowed.astype(np.uint8), (cam.width, cam.height),
-                             interpolation=cv2.INTER_NEAREST).astype(bool)
+        if allowed is not None:
+            allowed = cv2.resize(allowed.astype(np.uint8), (cam.width, cam.height),
+                                 interpolation=cv2.INTER_NEAREST).astype(bool)
         if seed_px is not None:
             seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
     if not filled:

@@ -185,8 +185,14 @@ def _seeded_rng(seed: object) -> np.random.Generator:
     return gen
 
 
-def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray, s: int) -> np.ndarray:
-    """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order."""
+def _is_mask_of(allowed: np.ndarray | None, depth: np.ndarray) -> bool:
+    """Whether the kernels can read ``allowed`` as a C-ordered bool mask of ``depth``'s shape (or ``None``)."""
+    return allowed is None or (allowed.dtype == bool and allowed.shape == depth.shape and allowed.flags.c_contiguous)
+
+
+def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, s: int) -> np.ndarray:
+    """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order
+    (``allowed`` ``None``: every pixel)."""
     h, w = depth.shape
     hs, ws = -(-h // s), -(-w // s)
     # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
@@ -194,12 +200,14 @@ def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray, s: i
     gx = (np.arange(ws) * s - camera.cx) / camera.fx
     gy = (np.arange(hs) * s - camera.cy) / camera.fy
     c_mod = _native.cfront
-    if (c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous and allowed.dtype == bool
-            and allowed.shape == depth.shape and allowed.flags.c_contiguous):
+    if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous and _is_mask_of(allowed, depth):
         buf = np.empty((hs * ws, 3))
-        return buf[:c_mod.support_points(depth, allowed, h, w, s, gx, gy, buf)]  # one pass, no index arrays
+        al = b"" if allowed is None else allowed  # one pass, no index arrays
+        return buf[:c_mod.support_points(depth, al, h, w, s, gx, gy, buf)]
     sub = np.ascontiguousarray(depth[::s, ::s])
-    ok = (sub > 0) & allowed[::s, ::s]
+    ok = sub > 0
+    if allowed is not None:
+        ok &= allowed[::s, ::s]
     flat = np.flatnonzero(ok)
     vs, us = np.divmod(flat, ok.shape[1])
     zz = sub.ravel()[flat].astype(np.float64)
@@ -210,9 +218,10 @@ def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray, s: i
     return pts
 
 
-def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray,
+def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None,
                       config: TargetConfig = TargetConfig()) -> SupportPlane | None:
-    """RANSAC plane with the most inliers among subsampled allowed pixels, refined by least squares.
+    """RANSAC plane with the most inliers among subsampled allowed pixels (bool ``(H, W)``; ``None``: every
+    pixel), refined by least squares.
 
     Returns ``None`` when no plane holds ``min_support_fraction`` of the points (e.g. a close-up view that
     sees only an object). Deterministic for a given ``config.seed``.
@@ -298,18 +307,17 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
     return h
 
 
-def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
+def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
                   min_height: float, stride: int = 1, box: tuple[int, int, int, int] | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``(heights, above)`` on ``[y0:y1:stride, x0:x1:stride]`` of ``box`` (default: the image): the float32
-    :func:`height_map` (m) and the uint8 0/1 mask of allowed pixels higher than ``min_height`` (m)."""
+    :func:`height_map` (m) and the uint8 0/1 mask of allowed (``None``: all) pixels higher than ``min_height`` (m)."""
     x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
     c_mod = _native.cfront
     # numpy compares float32 heights with a Python number in float32 (NEP 50): the kernel does the same.
     mh = np.float32(min_height) if type(min_height) in (int, float) and abs(min_height) < 3e38 else None
     if (c_mod is not None and plane is not None and mh is not None and depth.dtype == np.float32
-            and depth.flags.c_contiguous and allowed.dtype == bool and allowed.shape == depth.shape
-            and allowed.flags.c_contiguous and x1 > x0 and y1 > y0):
+            and depth.flags.c_contiguous and _is_mask_of(allowed, depth) and x1 > x0 and y1 > y0):
         xs, ys = cached_rays(camera)
         n = plane.normal
         # One pass for height_map's multiply-adds (the same float32 operations) and the comparison.
@@ -317,12 +325,16 @@ def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
         h = np.empty((len(ay), len(ax)), np.float32)
         above = np.empty(h.shape, np.uint8)
-        c_mod.height_above(depth, allowed, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
+        al = b"" if allowed is None else allowed  # empty: every pixel allowed
+        c_mod.height_above(depth, al, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
                            float(np.float32(plane.offset)), float(mh), h, above)
         return h, above
     h = height_map(depth, camera, plane, stride=stride, box=box)
     with np.errstate(invalid="ignore"):
-        return h, ((h > min_height) & allowed[y0:y1:stride, x0:x1:stride]).view(np.uint8)
+        above = h > min_height
+    if allowed is not None:
+        above &= allowed[y0:y1:stride, x0:x1:stride]
+    return h, above.view(np.uint8)
 
 
 def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float) -> tuple[int, float]:
@@ -339,10 +351,11 @@ def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: i
     return hv.size, (_percentile(hv, q) if hv.size else math.nan)
 
 
-def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray,
+def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
                   config: TargetConfig = TargetConfig(),
                   prefer_px: tuple[int, int] | None = None) -> TargetSelection | None:
-    """The object standing highest above the support inside ``allowed``, or ``None`` when there is none.
+    """The object standing highest above the support inside ``allowed`` (bool ``(H, W)``; ``None``: the whole
+    image), or ``None`` when there is none.
 
     Objects are connected components of pixels higher than ``min_height``; speckle is removed by a
     morphological opening and by ``min_object_area``. The component's height is a high percentile of its
