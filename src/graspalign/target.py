@@ -202,8 +202,8 @@ def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | Non
     c_mod = _native.cfront
     if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous and _is_mask_of(allowed, depth):
         buf = np.empty((hs * ws, 3))
-        al = b"" if allowed is None else allowed  # one pass, no index arrays
-        return buf[:c_mod.support_points(depth, al, h, w, s, gx, gy, buf)]
+        al = b"" if allowed is None else allowed  # empty: every pixel allowed
+        return buf[:c_mod.support_points(depth, al, h, w, s, gx, gy, buf)]  # one pass, no index arrays
     sub = np.ascontiguousarray(depth[::s, ::s])
     ok = sub > 0
     if allowed is not None:
