@@ -6,6 +6,7 @@ scene's shapes, -1 = table); planes against the world z axis seen from the camer
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -115,3 +116,35 @@ def test_mask_excluding_the_higher_box_makes_the_lower_one_the_target(seed, rend
     assert target_label(det, r) == 0
     assert det.best is not None
     assert r.labels[round(det.best.pixel[1]), round(det.best.pixel[0])] == 0
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_labelling_the_box_of_the_above_pixels_is_labelling_the_image(threads: int) -> None:
+    """select_target opens and labels only the box around the pixels above the support (an even origin,
+    a 2-pixel margin): the opened mask, the labels and the component stats (offset) are those of the
+    whole image, with OpenCV's sequential and parallel labelling."""
+    k3 = np.ones((3, 3), np.uint8)
+    rng = np.random.default_rng(threads)
+    old = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        for _ in range(300):
+            h, w = int(rng.integers(8, 250)), int(rng.integers(8, 330))
+            m = np.zeros((h, w), np.uint8)
+            y0, x0 = int(rng.integers(0, h - 4)), int(rng.integers(0, w - 4))
+            y1, x1 = int(rng.integers(y0 + 3, h + 1)), int(rng.integers(x0 + 3, w + 1))
+            m[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) < rng.uniform(0.2, 0.8)
+            m[rng.random((h, w)) < rng.choice([0.0, 0.002])] = 1  # speckle anywhere
+            whole = cv2.morphologyEx(m, cv2.MORPH_OPEN, k3)
+            n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(whole, 8, cv2.CV_32S, cv2.CCL_BBDT)
+            bx, by, bw, bh = cv2.boundingRect(m)
+            ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
+            sub = cv2.morphologyEx(m[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, k3)
+            n2, labels2, stats2, _ = cv2.connectedComponentsWithStatsWithAlgorithm(sub, 8, cv2.CV_32S, cv2.CCL_BBDT)
+            assert n2 == n and int(sub.sum()) == int(whole.sum())
+            np.testing.assert_array_equal(labels[oy:oy + sub.shape[0], ox:ox + sub.shape[1]], labels2)
+            stats2[:, 0] += ox
+            stats2[:, 1] += oy
+            np.testing.assert_array_equal(stats2[1:], stats[1:])
+    finally:
+        cv2.setNumThreads(old)

@@ -1220,25 +1220,27 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], cx, cy, cz);
 }
 
-/* label_percentile(hs, labels, w, x, y, bw, bh, lab, q) -> (count, value): target._percentile(q) of the
- * finite float32 heights hs[i, j] with labels[i, j] == lab in the box [y, y + bh) x [x, x + bw) of the
- * (., w) arrays (labels int32), and how many there are; value is NaN when there is none. The same order
- * statistics and float32 lerp as the Python. */
+/* label_percentile(hs, labels, w, x, y, bw, bh, lab, q[, lw, lx, ly]) -> (count, value): target._percentile(q)
+ * of the finite float32 heights hs[i, j] with labels[i - ly, j - lx] == lab in the box [y, y + bh) x
+ * [x, x + bw) of the (., w) hs (labels int32, rows of lw, its origin at column lx, row ly of hs; default
+ * w, 0, 0), and how many there are; value is NaN when there is none. The same order statistics and float32
+ * lerp as the Python. */
 static PyObject *label_percentile(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer hb, lb;
-    Py_ssize_t w, x, y, bw, bh;
+    Py_ssize_t w, x, y, bw, bh, lw = -1, lx = 0, ly = 0;
     int lab;
     double q;
-    if (!PyArg_ParseTuple(args, "y*y*nnnnnid", &hb, &lb, &w, &x, &y, &bw, &bh, &lab, &q))
+    if (!PyArg_ParseTuple(args, "y*y*nnnnnid|nnn", &hb, &lb, &w, &x, &y, &bw, &bh, &lab, &q, &lw, &lx, &ly))
         return NULL;
+    lw = lw < 0 ? w : lw;
     PyObject *ret = NULL;
     double *v = NULL;
-    if (w < 1 || x < 0 || y < 0 || bw < 0 || bh < 0 || x + bw > w) {
+    if (w < 1 || x < 0 || y < 0 || bw < 0 || bh < 0 || x + bw > w || lw < 1 || x < lx || y < ly || x + bw - lx > lw) {
         PyErr_SetString(PyExc_ValueError, "label_percentile: bad box");
         goto done;
     }
-    if (check_len(&hb, (y + bh) * w * 4, "hs") < 0 || check_len(&lb, (y + bh) * w * 4, "labels") < 0)
+    if (check_len(&hb, (y + bh) * w * 4, "hs") < 0 || check_len(&lb, (y + bh - ly) * lw * 4, "labels") < 0)
         goto done;
     v = (double *)PyMem_RawMalloc((size_t)(bw * bh > 0 ? bw * bh : 1) * sizeof(double));
     if (!v) {
@@ -1254,7 +1256,7 @@ static PyObject *label_percentile(PyObject *Py_UNUSED(self), PyObject *args)
         for (Py_ssize_t i = y; i < y + bh; i++)
             for (Py_ssize_t j = x; j < x + bw; j++) {
                 float hv = hs[i * w + j];
-                if (lb_[i * w + j] == lab && isfinite(hv))
+                if (lb_[(i - ly) * lw + (j - lx)] == lab && isfinite(hv))
                     v[n++] = (double)hv;
             }
         if (n > 0) {

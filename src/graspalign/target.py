@@ -93,6 +93,10 @@ class TargetSelection:
     bbox: tuple[int, int, int, int] | None = None
 
 
+_K3 = np.ones((3, 3), np.uint8)  # the 3x3 structuring element (read only)
+_K3.flags.writeable = False
+
+
 def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None,
                    mask: np.ndarray | None = None) -> np.ndarray:
     """Bool ``(H, W)`` of allowed pixels from an ROI ``(x0, y0, x1, y1)`` (inclusive-exclusive) and a mask."""
@@ -337,16 +341,18 @@ def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     return h, above.view(np.uint8)
 
 
-def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float) -> tuple[int, float]:
+def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float,
+               origin: tuple[int, int] = (0, 0)) -> tuple[int, float]:
     """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
-    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none); in C, without the gathers."""
+    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none); in C, without the gathers. ``labels``
+    covers ``hs`` from column, row ``origin`` on (and the box)."""
     x, y, w, h = (int(v) for v in stats_row[:4])
+    ox, oy = origin
     c_mod = _native.cfront
     if (c_mod is not None and hs.dtype == np.float32 and hs.flags.c_contiguous and labels.dtype == np.int32
-            and labels.flags.c_contiguous and hs.shape == labels.shape and type(q) in (int, float)):
-        count, top = c_mod.label_percentile(hs, labels, hs.shape[1], x, y, w, h, lab, float(q))
-        return count, top
-    hv = hs[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab]
+            and labels.flags.c_contiguous and type(q) in (int, float)):
+        return c_mod.label_percentile(hs, labels, hs.shape[1], x, y, w, h, lab, float(q), labels.shape[1], ox, oy)
+    hv = hs[y:y + h, x:x + w][labels[y - oy:y - oy + h, x - ox:x - ox + w] == lab]
     hv = hv[np.isfinite(hv)]
     return hv.size, (_percentile(hv, q) if hv.size else math.nan)
 
@@ -366,11 +372,20 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     """
     s = max(1, int(config.selection_stride))
     hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
-    above = cv2.morphologyEx(above, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    # Open and label only the box around the pixels above the support, from an even origin and with a 2-pixel
+    # margin: the opening reaches one pixel and BBDT labels 2x2 blocks, so the components, their labels
+    # and stats (offset by the origin) are those of the whole image (tests/test_target.py checks it).
+    bx, by, bw, bh = cv2.boundingRect(above)
+    if bw == 0:
+        return None
+    ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
+    above = cv2.morphologyEx(above[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, _K3)
     # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n_lab <= 1:
         return None
+    stats[:, cv2.CC_STAT_LEFT] += ox  # the box's stats in the subsampled image's coordinates
+    stats[:, cv2.CC_STAT_TOP] += oy
     c_mod = _native.cfront
     if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous:
         zref = c_mod.valid_median(depth, depth.shape[0], depth.shape[1], 8)  # the same order statistics
@@ -385,7 +400,7 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     for lab in np.nonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
         if lab == 0:
             continue
-        count, top = _label_top(hs, labels, stats[lab], int(lab), config.top_percentile)
+        count, top = _label_top(hs, labels, stats[lab], int(lab), config.top_percentile, (ox, oy))
         if count < min_px:
             continue
         if top > best_h:
@@ -394,15 +409,16 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     if prefer_px is not None:
         pu, pv = int(prefer_px[0]), int(prefer_px[1])
         if 0 <= pv < depth.shape[0] and 0 <= pu < depth.shape[1]:
-            lab = int(labels[min(pv // s, labels.shape[0] - 1), min(pu // s, labels.shape[1] - 1)])
+            li, lj = min(pv // s, hs.shape[0] - 1) - oy, min(pu // s, hs.shape[1] - 1) - ox
+            lab = int(labels[li, lj]) if 0 <= li < labels.shape[0] and 0 <= lj < labels.shape[1] else 0
             if lab > 0 and stats[lab, cv2.CC_STAT_AREA] >= min_px:
-                count, top = _label_top(hs, labels, stats[lab], lab, config.top_percentile)
+                count, top = _label_top(hs, labels, stats[lab], lab, config.top_percentile, (ox, oy))
                 if count:
                     best_label, best_h, pref = lab, top, (pu, pv)
     if best_label < 0:
         return None
     x, y, w, h = stats[best_label, :4]
-    cc = labels[y:y + h, x:x + w] == best_label
+    cc = labels[y - oy:y - oy + h, x - ox:x - ox + w] == best_label
     cc8 = cc.view(np.uint8)
     # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
     # single highest pixel would often sit on a noisy edge, where no plane fits.
