@@ -178,3 +178,16 @@ def test_scaled_half_maps_pixel_centres_to_block_centres():
 def test_pixel_size_at_depth():
     cam = Camera(640, 480, 500.0, 500.0, 319.5, 239.5)
     assert cam.pixel_size(1.0) == pytest.approx(0.002)
+
+
+def test_backproject_pixel_is_backproject_pixels_of_scalars() -> None:
+    """The scalar fast path gives the array method's bits (pixels, float32 and float64 depths)."""
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        cam = Camera(640, 480, *rng.uniform(100, 1000, 2), rng.uniform(0, 639), rng.uniform(0, 479))
+        u, v = int(rng.integers(0, 640)), int(rng.integers(0, 480))
+        for z in (np.float32(rng.uniform(0.1, 5)), float(rng.uniform(0.1, 5))):
+            want = cam.backproject_pixels(u, v, z)
+            got = cam.backproject_pixel(u, v, z)
+            assert got.shape == want.shape == (3,)
+            np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))

@@ -115,6 +115,12 @@ class Camera:
         z = np.asarray(z, dtype=np.float64)
         return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
 
+    def backproject_pixel(self, u: float, v: float, z: float) -> np.ndarray:
+        """The point ``(3,)`` of one pixel ``(u, v)`` at depth ``z`` (m): :meth:`backproject_pixels` of scalars
+        (the same float64 operations) without its array handling."""
+        z = float(z)
+        return np.array([(float(u) - self.cx) / self.fx * z, (float(v) - self.cy) / self.fy * z, z])
+
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(..., 2)`` as ``(u, v)`` of points ``(..., 3)`` in the optical frame."""
         p = np.asarray(points, dtype=np.float64)

@@ -54,7 +54,7 @@ class Contour:
 
     @property
     def midpoints(self) -> np.ndarray:
-        return 0.5 * (self.vertices + np.roll(self.vertices, -1, axis=0))
+        return 0.5 * (self.vertices + _next(self.vertices))
 
     @property
     def directions(self) -> np.ndarray:

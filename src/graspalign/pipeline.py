@@ -79,6 +79,8 @@ class DetectConfig:
     planes: PlaneConfig = field(default_factory=PlaneConfig)
 
 
+_DEFAULT_CONFIG = DetectConfig()  # frozen all the way down: one instance serves every call without a config
+
 MAX_DEPTH = 100.0  # m: larger values are invalid pixels (e.g. a wrong depth scale turning mm into m x 1000)
 # The largest float32 below MAX_DEPTH: OpenCV's THRESH_TOZERO_INV zeroes values above its threshold, and
 # ``z > _BELOW_MAX_DEPTH`` is ``z >= MAX_DEPTH`` for float32 z.
@@ -282,7 +284,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
         grasp was found (or ``realign_if`` asked for it) and a plane exists.
     """
-    cfg = config or DetectConfig()
+    cfg = config or _DEFAULT_CONFIG
     grip = gripper or Gripper()
     fr = _front(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
     z, cam, f, plane, sel, surf, timing = fr.z, fr.cam, fr.scale, fr.plane, fr.sel, fr.surf, fr.timing
@@ -291,7 +293,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     if sel is None:
         return fr.no_target(camera)
     u, v = sel.seed_px
-    seed_point = cam.backproject_pixels(u, v, z[v, u])
+    seed_point = cam.backproject_pixel(u, v, z[v, u])
     grasps: list[Grasp] = []
     rejections: list[Rejection] = []
     contour_px = None
@@ -403,14 +405,14 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
                        mask: np.ndarray | None, config: DetectConfig | None, with_surface: bool) -> Detection:
     """:func:`realign_detection`; without ``with_surface`` the top surface is segmented only when the
     realignment needs it (no plane at the seed), and the result then reports no surface."""
-    cfg = config or DetectConfig()
+    cfg = config or _DEFAULT_CONFIG
     fr = _front(depth, camera, roi, mask, cfg, 1.0, None, surface=with_surface)  # full resolution for the planes
     z, plane, sel, surf, timing, t0 = fr.z, fr.plane, fr.sel, fr.surf, fr.timing, fr.t0
     support_n = None if plane is None else plane.normal
     if sel is None:
         return fr.no_target(camera)
     u, v = sel.seed_px
-    point = camera.backproject_pixels(u, v, z[v, u])
+    point = camera.backproject_pixel(u, v, z[v, u])
     height = float(plane.height(point)) if plane is not None else float("nan")
     target = Target((u, v), point, 0 if surf is None else surf.pixels, height)
     t3 = time.perf_counter()
@@ -619,7 +621,7 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
     safe: tuple[Grasp, int] | None = None
     latest: tuple[Grasp, int] | None = None
     aim = (round(camera.cx), round(camera.cy))
-    on_failure = (config or DetectConfig()).realign_on_failure
+    on_failure = (config or _DEFAULT_CONFIG).realign_on_failure
 
     def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> tuple[Detection, bool]:
         nonlocal safe, latest
