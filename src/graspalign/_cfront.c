@@ -921,13 +921,16 @@ static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
                 {
                     const __m128d vx = _mm_set1_pd(nx), vy = _mm_set1_pd(ny), vz = _mm_set1_pd(nz);
                     const __m128d vo = _mm_set1_pd(o), vt = _mm_set1_pd(thr), sign = _mm_set1_pd(-0.0);
+                    __m128i acc = _mm_setzero_si128();  /* minus the count per lane: a true compare is -1 */
                     for (; t + 2 <= nq; t += 2) {
                         __m128d d = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(qx + t), vx), _mm_mul_pd(_mm_loadu_pd(qy + t), vy));
                         d = _mm_add_pd(d, _mm_mul_pd(_mm_loadu_pd(qz + t), vz));
                         d = _mm_andnot_pd(sign, _mm_add_pd(d, vo)); /* fabs */
-                        int m = _mm_movemask_pd(_mm_cmplt_pd(d, vt));
-                        cnt += (m & 1) + (m >> 1);
+                        acc = _mm_add_epi64(acc, _mm_castpd_si128(_mm_cmplt_pd(d, vt)));
                     }
+                    int64_t lanes[2];
+                    _mm_storeu_si128((__m128i *)lanes, acc);
+                    cnt -= (Py_ssize_t)(lanes[0] + lanes[1]);
                 }
 #endif
                 for (; t < nq; t++) {
