@@ -281,6 +281,17 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
         np.testing.assert_array_equal(sp.view(bool), want & stepped)
         rows, cols = np.nonzero(want.any(axis=1))[0], np.nonzero(want.any(axis=0))[0]
         assert got == (int(want.sum()), int((want & stepped).sum()), rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+        # With the last fit's pixels and the ray tables: the comparison and grid_plane's fit of sp as well.
+        gx, gy = np.linspace(-0.3, 0.3, w), np.linspace(-0.2, 0.2, h)
+        fit = _native.cfront.grid_plane(z, sp, h, w, gx, gy)
+        other = sp.copy()
+        other.flat[int(rng.integers(0, other.size))] ^= 1
+        for prev, same in ((sp.copy(), True), (other, False), (b"", False)):
+            s2, p2 = np.empty_like(surf), np.empty_like(sp)
+            more = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev, gx, gy)
+            assert more[:6] == got and more[6] == same and more[7] == (fit is not None)
+            if fit is not None:
+                assert more[8] == fit
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -321,6 +332,31 @@ def test_window_plane_is_the_trimmed_refit(monkeypatch: pytest.MonkeyPatch, seed
         assert got is not None
         np.testing.assert_array_equal(_bits(np.array(got)), _bits(np.concatenate([n, c])))
     assert refits >= 5
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_surface_rim_matches_numpy(seed: int) -> None:
+    """surface_rim: the surface plus the pixels of its 3x3 dilation (within the given rows and columns) that
+    are valid and within tol of the plane, as the numpy/OpenCV rim step, sub-ranges at the box's edges too."""
+    rng = np.random.default_rng(seed)
+    k3 = np.ones((3, 3), np.uint8)
+    for _ in range(60):
+        h, w = (int(x) for x in rng.integers(3, 40, 2))
+        z = rng.uniform(0.49, 0.51, (h, w)).astype(np.float32)
+        valid = (rng.random((h, w)) < 0.9).astype(np.uint8)
+        surf = (rng.random((h, w)) < rng.uniform(0.1, 0.7)).astype(np.uint8)
+        ax = rng.normal(0.0, 0.01, w).astype(np.float32)
+        ay = (1.0 + rng.normal(0.0, 0.01, h)).astype(np.float32)
+        nc, tol = float(np.float32(0.5)), float(np.float32(rng.uniform(0.002, 0.01)))
+        b0, a0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        b1, a1 = int(rng.integers(b0 + 1, h + 1)), int(rng.integers(a0 + 1, w + 1))
+        out = np.empty((b1 - b0, a1 - a0), np.uint8)
+        _native.cfront.surface_rim(z, valid, h, w, ax, ay, nc, tol, surf, b0, b1, a0, a1, out)
+        sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
+        d = (ax[None, a0:a1] + ay[b0:b1, None]) * z[b0:b1, a0:a1] - np.float32(nc)
+        rim = valid[b0:b1, a0:a1].view(bool) & (np.abs(d) < np.float32(tol))
+        want = cv2.dilate(sub, k3).view(bool) & rim | sub.view(bool)
+        np.testing.assert_array_equal(out.view(bool), want)
 
 
 def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:

@@ -1164,6 +1164,32 @@ done:
     return ret;
 }
 
+/* grid_plane's fit: 1 and (nx, ny, nz, cx, cy, cz) in out, or 0 (no pixel set, or LAPACK needed). */
+static int grid_fit(const float *z, const unsigned char *m, Py_ssize_t w, const double *gx, const double *gy,
+                    Py_ssize_t i0, Py_ssize_t i1, Py_ssize_t j0, Py_ssize_t j1, double out[6])
+{
+    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
+    for (Py_ssize_t i = i0; i < i1; i++)
+        for (Py_ssize_t j = j0; j < j1; j++)
+            if (m[i * w + j]) {
+                double zz = (double)z[i * w + j];
+                sum3_add(&t, zz * gx[j], zz * gy[i], zz);
+            }
+    if (t.n == 0)
+        return 0;
+    double cx = t.v[0] / (double)t.n, cy = t.v[1] / (double)t.n, cz = t.v[2] / (double)t.n;
+    for (Py_ssize_t i = i0; i < i1; i++)
+        for (Py_ssize_t j = j0; j < j1; j++)
+            if (m[i * w + j]) {
+                double zz = (double)z[i * w + j];
+                scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
+            }
+    out[3] = cx;
+    out[4] = cy;
+    out[5] = cz;
+    return smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], out);
+}
+
 /* grid_plane(z, mask, h, w, gx, gy[, i0, i1, j0, j1]) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of
  * the points (z gx[j], z gy[i], z) of the float32 (h, w) z (in float64) where the uint8 mask is set, in raster order (as
  * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. Only rows
@@ -1188,31 +1214,11 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
         PyBuffer_Release(&gyb);
         return NULL;
     }
-    const float *z = (const float *)zb.buf;
-    const double *gx = (const double *)gxb.buf, *gy = (const double *)gyb.buf;
-    const unsigned char *m = (const unsigned char *)mb.buf;
-    double nv[3], cx = 0.0, cy = 0.0, cz = 0.0;
-    int ok = 0;
+    double out[6];
+    int ok;
     Py_BEGIN_ALLOW_THREADS
-    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
-    for (Py_ssize_t i = i0; i < i1; i++)
-        for (Py_ssize_t j = j0; j < j1; j++)
-            if (m[i * w + j]) {
-                double zz = (double)z[i * w + j];
-                sum3_add(&t, zz * gx[j], zz * gy[i], zz);
-            }
-    if (t.n > 0) {
-        cx = t.v[0] / (double)t.n;
-        cy = t.v[1] / (double)t.n;
-        cz = t.v[2] / (double)t.n;
-        for (Py_ssize_t i = i0; i < i1; i++)
-            for (Py_ssize_t j = j0; j < j1; j++)
-                if (m[i * w + j]) {
-                    double zz = (double)z[i * w + j];
-                    scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
-                }
-        ok = smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
-    }
+    ok = grid_fit((const float *)zb.buf, (const unsigned char *)mb.buf, w, (const double *)gxb.buf,
+                  (const double *)gyb.buf, i0, i1, j0, j1, out);
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&zb);
     PyBuffer_Release(&mb);
@@ -1220,7 +1226,7 @@ static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
     PyBuffer_Release(&gyb);
     if (!ok)
         Py_RETURN_NONE;
-    return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], cx, cy, cz);
+    return Py_BuildValue("(dddddd)", out[0], out[1], out[2], out[3], out[4], out[5]);
 }
 
 /* label_percentile(hs, labels, w, x, y, bw, bh, lab, q[, lw, lx, ly]) -> (count, value): target._percentile(q)
@@ -1845,7 +1851,10 @@ done:
  * with sp = surf & stepped; each pixel's cand, dilation, closing and cut is computed once, when the fill
  * first needs it. surf and sp are uint8 (h, w) outputs (zeroed here); i0..i1, j0..j1 the rows and columns
  * (inclusive-exclusive) holding surf. None when the seed pixel is not in closed (the caller's full-box code
- * then picks a component). z float32, valid, reg uint8, all (h, w); ax float32 (w,), ay float32 (h,). */
+ * then picks a component). z float32, valid, reg uint8, all (h, w); ax float32 (w,), ay float32 (h,).
+ * With (prev, gx, gy) (prev uint8 (h, w) or empty, gx, gy float64 (w,), (h,)) the result also holds
+ * whether sp equals prev, and grid_plane's fit of sp: (..., same, ok, (nx, ny, nz, cx, cy, cz)), ok = 0
+ * when grid_plane would give None. */
 enum { G_SK = 1, G_SV = 2, G_CK = 4, G_CV = 8, G_DK = 16, G_DV = 32, G_EK = 64, G_EV = 128 };
 
 typedef struct {
@@ -1936,24 +1945,28 @@ static inline int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 
 static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
 {
-    Py_buffer zb, vb, rb, axb, ayb, sb, pb;
+    Py_buffer zb, vb, rb, axb, ayb, sb, pb, qb = {0}, gxb = {0}, gyb = {0};
     Py_ssize_t h, w, r0, c0;
     float nc, tol, edge;
-    if (!PyArg_ParseTuple(args, "y*y*y*nny*y*fffnnw*w*", &zb, &vb, &rb, &h, &w, &axb, &ayb, &nc, &tol, &edge,
-                          &r0, &c0, &sb, &pb))
+    if (!PyArg_ParseTuple(args, "y*y*y*nny*y*fffnnw*w*|y*y*y*", &zb, &vb, &rb, &h, &w, &axb, &ayb, &nc, &tol, &edge,
+                          &r0, &c0, &sb, &pb, &qb, &gxb, &gyb))
         return NULL;
+    const int fit = gxb.buf != NULL;
     PyObject *ret = NULL;
-    Py_ssize_t *queue = NULL;
+    int32_t *queue = NULL;  /* pixel indices (a box has fewer than 2^31 pixels) */
     unsigned char *st = NULL;
-    if (h < 1 || w < 1 || r0 < 0 || r0 >= h || c0 < 0 || c0 >= w || check_len(&zb, h * w * 4, "z") < 0
+    if (h < 1 || w < 1 || r0 < 0 || r0 >= h || c0 < 0 || c0 >= w || h * w > INT32_MAX
+        || check_len(&zb, h * w * 4, "z") < 0
         || check_len(&vb, h * w, "valid") < 0 || check_len(&rb, h * w, "reg") < 0 || check_len(&axb, w * 4, "ax") < 0
-        || check_len(&ayb, h * 4, "ay") < 0 || check_len(&sb, h * w, "surf") < 0 || check_len(&pb, h * w, "sp") < 0) {
+        || check_len(&ayb, h * 4, "ay") < 0 || check_len(&sb, h * w, "surf") < 0 || check_len(&pb, h * w, "sp") < 0
+        || (fit && ((qb.len != 0 && check_len(&qb, h * w, "prev") < 0) || gyb.buf == NULL
+                    || check_len(&gxb, w * 8, "gx") < 0 || check_len(&gyb, h * 8, "gy") < 0))) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "grow_surface: bad size");
         goto done;
     }
     st = (unsigned char *)PyMem_RawCalloc((size_t)(h * w), 1);
-    queue = (Py_ssize_t *)PyMem_RawMalloc((size_t)(h * w) * sizeof(Py_ssize_t));
+    queue = (int32_t *)PyMem_RawMalloc((size_t)(h * w) * sizeof(int32_t));
     if (!st || !queue) {
         PyErr_NoMemory();
         goto done;
@@ -1963,14 +1976,15 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
                   (const unsigned char *)vb.buf, (const unsigned char *)rb.buf, st, h, w, nc, tol, edge};
         unsigned char *o = (unsigned char *)sb.buf, *op = (unsigned char *)pb.buf;
         Py_ssize_t tail = 0, nsp = 0, i0 = r0, i1 = r0, j0 = c0, j1 = c0;
-        int seeded;
+        int seeded, same = 0, ok = 0;
+        double pl[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
         Py_BEGIN_ALLOW_THREADS
         memset(o, 0, (size_t)(h * w));
         memset(op, 0, (size_t)(h * w));
         seeded = g_closed(&g, r0, c0);
         if (seeded) {
             Py_ssize_t head = 0;
-            queue[tail++] = r0 * w + c0;
+            queue[tail++] = (int32_t)(r0 * w + c0);
             o[r0 * w + c0] = 1;
             while (head < tail) {
                 Py_ssize_t p = queue[head++], r = p / w, c = p - r * w;
@@ -1984,24 +1998,31 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
                 }
                 if (r > 0 && !o[p - w] && g_closed(&g, r - 1, c)) {
                     o[p - w] = 1;
-                    queue[tail++] = p - w;
+                    queue[tail++] = (int32_t)(p - w);
                 }
                 if (r + 1 < h && !o[p + w] && g_closed(&g, r + 1, c)) {
                     o[p + w] = 1;
-                    queue[tail++] = p + w;
+                    queue[tail++] = (int32_t)(p + w);
                 }
                 if (c > 0 && !o[p - 1] && g_closed(&g, r, c - 1)) {
                     o[p - 1] = 1;
-                    queue[tail++] = p - 1;
+                    queue[tail++] = (int32_t)(p - 1);
                 }
                 if (c + 1 < w && !o[p + 1] && g_closed(&g, r, c + 1)) {
                     o[p + 1] = 1;
-                    queue[tail++] = p + 1;
+                    queue[tail++] = (int32_t)(p + 1);
                 }
             }
         }
+        if (seeded && fit) {
+            same = qb.len != 0 && memcmp(op, qb.buf, (size_t)(h * w)) == 0;
+            ok = grid_fit(g.z, op, w, (const double *)gxb.buf, (const double *)gyb.buf, i0, i1 + 1, j0, j1 + 1, pl);
+        }
         Py_END_ALLOW_THREADS
-        if (seeded)
+        if (seeded && fit)
+            ret = Py_BuildValue("(nnnnnnii(dddddd))", tail, nsp, i0, i1 + 1, j0, j1 + 1, same, ok, pl[0], pl[1], pl[2],
+                                pl[3], pl[4], pl[5]);
+        else if (seeded)
             ret = Py_BuildValue("(nnnnnn)", tail, nsp, i0, i1 + 1, j0, j1 + 1);
         else {
             ret = Py_None;
@@ -2018,6 +2039,12 @@ done:
     PyBuffer_Release(&ayb);
     PyBuffer_Release(&sb);
     PyBuffer_Release(&pb);
+    if (qb.buf)
+        PyBuffer_Release(&qb);
+    if (gxb.buf)
+        PyBuffer_Release(&gxb);
+    if (gyb.buf)
+        PyBuffer_Release(&gyb);
     return ret;
 }
 
@@ -2382,6 +2409,65 @@ done:
     return ret;
 }
 
+/* surface_rim(z, valid, h, w, ax, ay, nc, tol, surf, b0, b1, a0, a1, out): segment_surface's rim step on the
+ * rows b0..b1 and columns a0..a1 (inclusive-exclusive) of the (h, w) box: out (uint8, (b1 - b0, a1 - a0)) =
+ * surf | (3x3 dilation of surf within those rows and columns & valid & |(ax[j] + ay[i]) z - nc| < tol), the
+ * membership test in float32 as surface_below. z float32, valid and surf uint8, all (h, w). */
+static PyObject *surface_rim(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, vb, axb, ayb, sb, ob;
+    Py_ssize_t h, w, b0, b1, a0, a1;
+    float nc, tol;
+    if (!PyArg_ParseTuple(args, "y*y*nny*y*ffy*nnnnw*", &zb, &vb, &h, &w, &axb, &ayb, &nc, &tol, &sb, &b0, &b1, &a0, &a1,
+                          &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (h < 1 || w < 1 || b0 < 0 || b1 > h || b0 >= b1 || a0 < 0 || a1 > w || a0 >= a1
+        || check_len(&zb, h * w * 4, "z") < 0 || check_len(&vb, h * w, "valid") < 0 || check_len(&axb, w * 4, "ax") < 0
+        || check_len(&ayb, h * 4, "ay") < 0 || check_len(&sb, h * w, "surf") < 0
+        || check_len(&ob, (b1 - b0) * (a1 - a0), "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "surface_rim: bad size");
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf, *ax = (const float *)axb.buf, *ay = (const float *)ayb.buf;
+        const unsigned char *v = (const unsigned char *)vb.buf, *sf = (const unsigned char *)sb.buf;
+        unsigned char *o = (unsigned char *)ob.buf;
+        const Py_ssize_t W = w, B0 = b0, B1 = b1, A0 = a0, A1 = a1, OW = a1 - a0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = B0; i < B1; i++)
+            for (Py_ssize_t j = A0; j < A1; j++) {
+                Py_ssize_t p = i * W + j;
+                int on = sf[p] != 0;
+                if (!on && v[p]) {
+                    float a = ax[j] + ay[i];
+                    a = a * z[p];
+                    a = a - nc;
+                    if (fabsf(a) < tol) {
+                        Py_ssize_t ia = i > B0 ? i - 1 : B0, ib = i + 1 < B1 ? i + 1 : i;
+                        Py_ssize_t ja = j > A0 ? j - 1 : A0, jb = j + 1 < A1 ? j + 1 : j;
+                        for (Py_ssize_t q = ia; q <= ib && !on; q++)
+                            for (Py_ssize_t r = ja; r <= jb && !on; r++)
+                                on = sf[q * W + r] != 0;
+                    }
+                }
+                o[(i - B0) * OW + (j - A0)] = (unsigned char)on;
+            }
+        Py_END_ALLOW_THREADS
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&axb);
+    PyBuffer_Release(&ayb);
+    PyBuffer_Release(&sb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"clean", clean, METH_VARARGS, "clean(src, dst, h, w, r, max_holes) -> (valid, holes, filled)."},
     {"center", center, METH_VARARGS, "center(src, n, k, dst, c): column means and centred copy."},
@@ -2407,6 +2493,7 @@ static PyMethodDef methods[] = {
     {"polygon", polygon, METH_VARARGS, "polygon(bpts, m, idx, n, eps, verts, normals, lengths): the contour's polygon."},
     {"window_plane", window_plane, METH_VARARGS, "window_plane(...) -> plane | None: segment_surface's seed plane."},
     {"side_windows", side_windows, METH_VARARGS, "side_windows(...) -> bool: the edge windows' side-pixel test."},
+    {"surface_rim", surface_rim, METH_VARARGS, "surface_rim(...): segment_surface's rim step."},
     {"lsq_line", lsq_line, METH_VARARGS, "lsq_line(points, n) -> (centroid, direction): contour._fit_line."},
     {NULL, NULL, 0, NULL},
 };

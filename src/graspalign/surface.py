@@ -180,15 +180,20 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
         grown = None
         if fast:
             # The numpy code below, evaluated only where the fill from the seed reaches (None: the seed is
-            # off the closed candidates, and the numpy code picks the component).
+            # off the closed candidates, and the numpy code picks the component). For float32 depth the
+            # kernel also compares with the last fit's pixels and fits the new ones (as fit()).
             ax, ay, nc = tables(n, c)
             surf, sp = np.empty((hb, wb), bool), np.empty((hb, wb), bool)
+            extra = () if z64 is not None else (b"" if fitted is None else fitted.view(np.uint8), gx, gy)
             grown = c_mod.grow_surface(z32, valid_all.view(np.uint8), reg8, hb, wb, ax, ay, float(nc),
                                        float(tol32), float(np.float32(edge)), v0 - y0, u0 - x0,
-                                       surf.view(np.uint8), sp.view(np.uint8))
+                                       surf.view(np.uint8), sp.view(np.uint8), *extra)
+        same = plane = None  # the kernel's answers, when it gave them
         if grown is not None:
             n_sp = grown[1]
             rows, cols = grown[2:4], grown[4:6]
+            if len(grown) > 6:
+                same, plane = bool(grown[6]), (grown[8] if grown[7] else None)
         else:
             stepped = step_cut() if stepped is None else stepped
             cand = below(n, c, stepped)
@@ -209,23 +214,28 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
             rows, cols = (0, hb), (0, wb)
         if n_sp < 6:
             return None
-        if fitted is not None and np.array_equal(sp, fitted):
+        if fitted is not None and (np.array_equal(sp, fitted) if same is None else same):
             # A fixed point: refitting the same pixels gives the same plane, so every further iteration
             # would repeat this one exactly.
             break
-        n, c = fit(sp, *rows, *cols)
+        n, c = fit(sp, *rows, *cols) if plane is None else _towards_camera(np.array(plane[:3]), np.array(plane[3:]))
         fitted = sp
     # The edge cut also removed the surface's own rim pixels (they neighbour the drop): give them back.
     # Rim and hole filling change nothing two pixels beyond the surface's rows and columns, so they work there.
     b0, b1 = max(0, rows[0] - 2), min(hb, rows[1] + 2)
     a0, a1 = max(0, cols[0] - 2), min(wb, cols[1] + 2)
-    sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
     ax, ay, nc = tables(n, c)
-    d = ax[None, a0:a1] + ay[b0:b1, None]
-    d *= z32[b0:b1, a0:a1]
-    d -= nc
-    rim = valid_all[b0:b1, a0:a1] & (np.abs(d, out=d) < tol32)  # below(n, c, valid_all) there
-    sub = cv2.dilate(sub.view(np.uint8), k3).view(bool) & rim | sub
+    if c_mod is not None:  # the code below in one pass
+        sub = np.empty((b1 - b0, a1 - a0), bool)
+        c_mod.surface_rim(z32, valid_all.view(np.uint8), hb, wb, ax, ay, float(nc), float(tol32), surf.view(np.uint8),
+                          b0, b1, a0, a1, sub.view(np.uint8))
+    else:
+        sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
+        d = ax[None, a0:a1] + ay[b0:b1, None]
+        d *= z32[b0:b1, a0:a1]
+        d -= nc
+        rim = valid_all[b0:b1, a0:a1] & (np.abs(d, out=d) < tol32)  # below(n, c, valid_all) there
+        sub = cv2.dilate(sub.view(np.uint8), k3).view(bool) & rim | sub
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = sub.view(np.uint8)  # a fresh array: drawing into it in place is fine
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
