@@ -1312,9 +1312,28 @@ static Py_ssize_t select_within(const double h[4], const double *q0, const doubl
                                 const double *w, Py_ssize_t n, double thr, unsigned char *sel,
                                 const unsigned char *prev, int *same)
 {
-    Py_ssize_t cnt = 0;
+    Py_ssize_t cnt = 0, i = 0;
     int eq = prev != NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
+#if defined(__SSE2__)
+    {
+        /* Two points at a time: hom_dist's operations per lane. */
+        const __m128d v0 = _mm_set1_pd(h[0]), v1 = _mm_set1_pd(h[1]), v2 = _mm_set1_pd(h[2]), v3 = _mm_set1_pd(h[3]);
+        const __m128d vt = _mm_set1_pd(thr), sign = _mm_set1_pd(-0.0);
+        for (; i + 2 <= n; i += 2) {
+            __m128d d = _mm_add_pd(_mm_mul_pd(v0, _mm_loadu_pd(q0 + i)), _mm_mul_pd(v1, _mm_loadu_pd(q1 + i)));
+            d = _mm_add_pd(d, _mm_mul_pd(v2, _mm_loadu_pd(q2 + i)));
+            d = _mm_add_pd(d, _mm_mul_pd(v3, _mm_loadu_pd(w + i)));
+            int bits = _mm_movemask_pd(_mm_cmplt_pd(_mm_andnot_pd(sign, d), vt));
+            unsigned char s0 = (unsigned char)(bits & 1), s1 = (unsigned char)(bits >> 1);
+            sel[i] = s0;
+            sel[i + 1] = s1;
+            cnt += s0 + s1;
+            if (eq && (s0 != prev[i] || s1 != prev[i + 1]))
+                eq = 0;
+        }
+    }
+#endif
+    for (; i < n; i++) {
         sel[i] = hom_dist(h, q0, q1, q2, w, i) < thr;
         cnt += sel[i];
         if (eq && sel[i] != prev[i])
@@ -1332,6 +1351,53 @@ static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const uns
     Py_ssize_t i = 0;
     while (i < n && !sel[i])
         i++;
+    if ((rows == 10 || rows == 4) && i < n) {
+        /* The two sizes the plane search uses, with register accumulators (independent chains; the same
+         * additions in the same order per row). */
+        const double *m0 = mom, *m1 = mom + n, *m2 = mom + 2 * n, *m3 = mom + 3 * n;
+        double a0 = m0[i], a1 = m1[i], a2 = m2[i], a3 = m3[i];
+        if (rows == 4) {
+            for (Py_ssize_t j = i + 1; j < n; j++)
+                if (sel[j]) {
+                    a0 = a0 + m0[j];
+                    a1 = a1 + m1[j];
+                    a2 = a2 + m2[j];
+                    a3 = a3 + m3[j];
+                }
+            out[0] = a0;
+            out[1] = a1;
+            out[2] = a2;
+            out[3] = a3;
+            return;
+        }
+        const double *m4 = mom + 4 * n, *m5 = mom + 5 * n, *m6 = mom + 6 * n, *m7 = mom + 7 * n;
+        const double *m8 = mom + 8 * n, *m9 = mom + 9 * n;
+        double a4 = m4[i], a5 = m5[i], a6 = m6[i], a7 = m7[i], a8 = m8[i], a9 = m9[i];
+        for (Py_ssize_t j = i + 1; j < n; j++)
+            if (sel[j]) {
+                a0 = a0 + m0[j];
+                a1 = a1 + m1[j];
+                a2 = a2 + m2[j];
+                a3 = a3 + m3[j];
+                a4 = a4 + m4[j];
+                a5 = a5 + m5[j];
+                a6 = a6 + m6[j];
+                a7 = a7 + m7[j];
+                a8 = a8 + m8[j];
+                a9 = a9 + m9[j];
+            }
+        out[0] = a0;
+        out[1] = a1;
+        out[2] = a2;
+        out[3] = a3;
+        out[4] = a4;
+        out[5] = a5;
+        out[6] = a6;
+        out[7] = a7;
+        out[8] = a8;
+        out[9] = a9;
+        return;
+    }
     double acc[16];
     for (Py_ssize_t r = 0; r < rows; r++)
         acc[r] = i < n ? mom[r * n + i] : 0.0;
@@ -1388,6 +1454,7 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
     unsigned char *hits = NULL, *fre = NULL, *sel = NULL, *prev = NULL, *masks = NULL;
     Py_ssize_t *lat = NULL, *counts = NULL;
     double *qw = NULL, *fits = NULL;
+    float *qf = NULL;
     int *exact = NULL;
     if (n < 1 || m < 0 || max_planes < 0 || refine < 0 || check_len(&mb, 10 * n * 8, "mom") < 0
         || check_len(&lb, n, "lattice") < 0 || check_len(&hb, 4 * m * 8, "hyp") < 0) {
@@ -1411,35 +1478,62 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
     fits = (double *)PyMem_RawMalloc(mp * 9 * sizeof(double));
     exact = (int *)PyMem_RawMalloc(mp * sizeof(int));
     counts = (Py_ssize_t *)PyMem_RawMalloc((size_t)(m > 0 ? m : 1) * sizeof(Py_ssize_t));
-    if (!hits || !fre || !sel || !prev || !masks || !lat || !qw || !fits || !exact || !counts) {
+    qf = (float *)PyMem_RawMalloc((size_t)(ns > 0 ? ns : 1) * 4 * sizeof(float));
+    if (!hits || !fre || !sel || !prev || !masks || !lat || !qw || !fits || !exact || !counts || !qf) {
         PyErr_NoMemory();
         goto done;
     }
     int fallback = 0;
     Py_ssize_t np_ = 0;
+    const Py_ssize_t M = m;  /* a copy the stores below cannot alias (m's address went to PyArg_ParseTuple) */
     Py_BEGIN_ALLOW_THREADS
     const double *q0 = mom, *q1 = mom + n, *q2 = mom + 2 * n, *q3 = mom + 3 * n;
     for (Py_ssize_t i = 0, t = 0; i < n; i++)
         if (lattice[i])
             lat[t++] = i;
-    /* float32 scores of every hypothesis on the lattice points */
-    for (Py_ssize_t k = 0; k < m; k++) {
-        float h0 = (float)hyp[k], h1 = (float)hyp[m + k], h2 = (float)hyp[2 * m + k], h3 = (float)hyp[3 * m + k];
-        unsigned char *hr = hits + k * ns;
+    /* float32 scores of every hypothesis on the lattice points, whose coordinates are converted to float32
+     * once (columns qf[0..3]); four points at a time with SSE (the same float32 operations per point). */
+    {
+        const float t32 = thr32;
+        float *qf0 = qf, *qf1 = qf + ns, *qf2 = qf + 2 * ns, *qf3 = qf + 3 * ns;
         for (Py_ssize_t t = 0; t < ns; t++) {
             Py_ssize_t i = lat[t];
-            float d = h0 * (float)q0[i] + h1 * (float)q1[i];
-            d = d + h2 * (float)q2[i];
-            d = d + h3 * (float)q3[i];
-            hr[t] = fabsf(d) < thr32;
+            qf0[t] = (float)q0[i];
+            qf1[t] = (float)q1[i];
+            qf2[t] = (float)q2[i];
+            qf3[t] = (float)q3[i];
+        }
+        for (Py_ssize_t k = 0; k < m; k++) {
+            float h0 = (float)hyp[k], h1 = (float)hyp[m + k], h2 = (float)hyp[2 * m + k], h3 = (float)hyp[3 * m + k];
+            unsigned char *hr = hits + k * ns;
+            Py_ssize_t t = 0;
+#if defined(__SSE2__)
+            const __m128 v0 = _mm_set1_ps(h0), v1 = _mm_set1_ps(h1), v2 = _mm_set1_ps(h2), v3 = _mm_set1_ps(h3);
+            const __m128 vt = _mm_set1_ps(t32), sign = _mm_set1_ps(-0.0f);
+            for (; t + 4 <= ns; t += 4) {
+                __m128 d = _mm_add_ps(_mm_mul_ps(v0, _mm_loadu_ps(qf0 + t)), _mm_mul_ps(v1, _mm_loadu_ps(qf1 + t)));
+                d = _mm_add_ps(d, _mm_mul_ps(v2, _mm_loadu_ps(qf2 + t)));
+                d = _mm_add_ps(d, _mm_mul_ps(v3, _mm_loadu_ps(qf3 + t)));
+                int bits = _mm_movemask_ps(_mm_cmplt_ps(_mm_andnot_ps(sign, d), vt));
+                hr[t] = (unsigned char)(bits & 1);
+                hr[t + 1] = (unsigned char)((bits >> 1) & 1);
+                hr[t + 2] = (unsigned char)((bits >> 2) & 1);
+                hr[t + 3] = (unsigned char)((bits >> 3) & 1);
+            }
+#endif
+            for (; t < ns; t++) {
+                float d = h0 * qf0[t] + h1 * qf1[t];
+                d = d + h2 * qf2[t];
+                d = d + h3 * qf3[t];
+                hr[t] = fabsf(d) < t32;
+            }
         }
     }
     for (Py_ssize_t t = 0; t < ns; t++)
         fre[t] = 1;
     for (Py_ssize_t i = 0; i < n; i++)
         qw[i] = q3[i];
-    /* Inlier counts on the free lattice points, kept up to date as points are taken (the same integers
-     * as counting again every round). */
+    /* Inlier counts on the free lattice points (all free now; recounted after each plane takes some). */
     for (Py_ssize_t k = 0; k < m; k++) {
         const unsigned char *hr = hits + k * ns;
         Py_ssize_t c = 0;
@@ -1533,12 +1627,21 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
         for (Py_ssize_t i = 0; i < n; i++)
             if (sel[i])
                 qw[i] = NAN;
+        /* Take this plane's lattice points, then count each hypothesis' hits among the free ones again (the
+         * same integers as decrementing; a contiguous row of hits at a time, which the compiler vectorises). */
+        Py_ssize_t ntk = 0;
         for (Py_ssize_t t = 0; t < ns; t++)
             if (fre[t] && sel[lat[t]]) {
                 fre[t] = 0;
-                for (Py_ssize_t k = 0; k < m; k++)
-                    counts[k] -= hits[k * ns + t];
+                ntk++;
             }
+        for (Py_ssize_t k = 0; k < M && ntk > 0; k++) {
+            const unsigned char *hr = hits + k * ns;
+            unsigned int c = 0;
+            for (Py_ssize_t t = 0; t < ns; t++)
+                c += (unsigned int)(hr[t] & fre[t]);
+            counts[k] = (Py_ssize_t)c;
+        }
     }
     Py_END_ALLOW_THREADS
     if (fallback) {
@@ -1571,6 +1674,7 @@ done:
     PyMem_RawFree(fits);
     PyMem_RawFree(exact);
     PyMem_RawFree(counts);
+    PyMem_RawFree(qf);
     PyBuffer_Release(&mb);
     PyBuffer_Release(&lb);
     PyBuffer_Release(&hb);
