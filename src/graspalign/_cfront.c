@@ -131,6 +131,25 @@ static PyObject *clean(PyObject *Py_UNUSED(self), PyObject *args)
                 Py_ssize_t y = idx[k] / w, x = idx[k] - y * w;
                 Py_ssize_t ya = y - r < 0 ? 0 : y - r, yb = y + r + 1 > h ? h : y + r + 1;
                 Py_ssize_t xa = x - r < 0 ? 0 : x - r, xb = x + r + 1 > w ? w : x + r + 1;
+#if defined(__SSE2__)
+                if (r == 2 && xb - xa == 5 && yb - ya == 5) {
+                    /* The default radius away from the border: four columns by vector, the fifth by scalar
+                     * (the values are >= 0 and NaN-free, so the max is exact in any order). */
+                    const float *p = d + ya * w + xa;
+                    __m128 m4 = _mm_loadu_ps(p);
+                    float m = p[4];
+                    for (int t = 1; t < 5; t++) {
+                        const float *q = p + t * w;
+                        m4 = _mm_max_ps(m4, _mm_loadu_ps(q));
+                        m = q[4] > m ? q[4] : m;
+                    }
+                    m4 = _mm_max_ps(m4, _mm_shuffle_ps(m4, m4, _MM_SHUFFLE(1, 0, 3, 2)));
+                    m4 = _mm_max_ps(m4, _mm_shuffle_ps(m4, m4, _MM_SHUFFLE(2, 3, 0, 1)));
+                    float v4 = _mm_cvtss_f32(m4);
+                    val[k] = v4 > m ? v4 : m;
+                    continue;
+                }
+#endif
                 val[k] = window_max(d, w, ya, yb, xa, xb);
             }
             for (Py_ssize_t k = 0; k < holes; k++)
