@@ -255,7 +255,7 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
     rng = np.random.default_rng(seed)
     k3 = np.ones((3, 3), np.uint8)
     for _ in range(60):
-        h, w = (int(x) for x in rng.integers(1, 48, 2))
+        h, w = (int(x) for x in rng.integers(1, 48 if seed % 2 else 160, 2))
         z = rng.uniform(0.49, 0.51, (h, w)).astype(np.float32)
         z[rng.random((h, w)) < 0.05] = np.float32(rng.choice([0.0, 0.2, 30.0, 50.0]))  # holes, steps, far depth
         valid = ((z > 0) & (rng.random((h, w)) < 0.97)).astype(np.uint8)
@@ -287,11 +287,17 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
         other = sp.copy()
         other.flat[int(rng.integers(0, other.size))] ^= 1
         for prev, same in ((sp.copy(), True), (other, False), (b"", False)):
-            s2, p2 = np.empty_like(surf), np.empty_like(sp)
-            more = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev, gx, gy)
-            assert more[:6] == got and more[6] == same and more[7] == (fit is not None)
-            if fit is not None:
-                assert more[8] == fit
+            # budget: -1 the default switch to whole-box passes, 0 those passes at once, 1 a switch after
+            # the seed, 10^9 never: the same fill.
+            for budget in (-1, 0, 1, 10**9):
+                s2, p2 = np.empty_like(surf), np.empty_like(sp)
+                more = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev,
+                                                   gx, gy, budget)
+                assert more[:6] == got and more[6] == same and more[7] == (fit is not None)
+                np.testing.assert_array_equal(s2, surf)
+                np.testing.assert_array_equal(p2, sp)
+                if fit is not None:
+                    assert more[8] == fit
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -1977,7 +1977,9 @@ done:
  * then picks a component). z float32, valid, reg uint8, all (h, w); ax float32 (w,), ay float32 (h,).
  * With (prev, gx, gy) (prev uint8 (h, w) or empty, gx, gy float64 (w,), (h,)) the result also holds
  * whether sp equals prev, and grid_plane's fit of sp: (..., same, ok, (nx, ny, nz, cx, cy, cz)), ok = 0
- * when grid_plane would give None. */
+ * when grid_plane would give None. Once the fill passes budget pixels (default a sixteenth of the box; 0: at
+ * once) every pixel's bits are computed by whole-box passes instead (g_all) and the fill restarts: the
+ * same result at the lower cost for large surfaces. */
 enum { G_SK = 1, G_SV = 2, G_CK = 4, G_CV = 8, G_DK = 16, G_DV = 32, G_EK = 64, G_EV = 128 };
 
 typedef struct {
@@ -2066,13 +2068,179 @@ static inline int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
     return (g->st[p] & G_EV) != 0;
 }
 
+/* Every pixel's bits of the lazy evaluation at once (for a surface that turns out large, where the
+ * per-pixel evaluation costs more than whole-box passes): the edge cut by separable row and column max/min
+ * (exact in any order: no NaN, the zeros are +0.0), the band test, the 3x3 dilation and erosion by separable
+ * ORs and ANDs over the neighbours inside the box (what the clipped 3x3 windows of g_dilated and g_closed
+ * see). f: 4 h w floats, t: 3 h w bytes of scratch. */
+static void g_all(Grow *g, float *f, unsigned char *t)
+{
+    const Py_ssize_t h = g->h, w = g->w, n = h * w;
+    const float *z = g->z;
+    const unsigned char *v = g->v, *reg = g->reg;
+    unsigned char *st = g->st;
+    float *hv = f, *lv = f + n, *hx = f + 2 * n, *lx = f + 3 * n;
+    unsigned char *cand = t, *t2 = t + n, *dil = t + 2 * n;
+    for (Py_ssize_t p = 0; p < n; p++) {
+        hv[p] = v[p] ? z[p] : 0.0f;
+        lv[p] = v[p] ? z[p] : 10.0f;
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const float *a = hv + i * w, *b = lv + i * w;
+        float *ho = hx + i * w, *lo = lx + i * w;
+        if (w == 1) {
+            ho[0] = a[0];
+            lo[0] = b[0];
+            continue;
+        }
+        ho[0] = a[1] > a[0] ? a[1] : a[0];
+        lo[0] = b[1] < b[0] ? b[1] : b[0];
+        Py_ssize_t j = 1;
+#if defined(__SSE2__)
+        for (; j + 4 <= w - 1; j += 4) {
+            _mm_storeu_ps(ho + j, _mm_max_ps(_mm_max_ps(_mm_loadu_ps(a + j - 1), _mm_loadu_ps(a + j)), _mm_loadu_ps(a + j + 1)));
+            _mm_storeu_ps(lo + j, _mm_min_ps(_mm_min_ps(_mm_loadu_ps(b + j - 1), _mm_loadu_ps(b + j)), _mm_loadu_ps(b + j + 1)));
+        }
+#endif
+        for (; j < w - 1; j++) {
+            float m = a[j - 1] > a[j] ? a[j - 1] : a[j];
+            ho[j] = a[j + 1] > m ? a[j + 1] : m;
+            float l = b[j - 1] < b[j] ? b[j - 1] : b[j];
+            lo[j] = b[j + 1] < l ? b[j + 1] : l;
+        }
+        ho[w - 1] = a[w - 2] > a[w - 1] ? a[w - 2] : a[w - 1];
+        lo[w - 1] = b[w - 2] < b[w - 1] ? b[w - 2] : b[w - 1];
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const float *h0 = hx + (i > 0 ? i - 1 : i) * w, *h1 = hx + i * w, *h2 = hx + (i + 1 < h ? i + 1 : i) * w;
+        const float *l0 = lx + (i > 0 ? i - 1 : i) * w, *l1 = lx + i * w, *l2 = lx + (i + 1 < h ? i + 1 : i) * w;
+        const float ayi = g->ay[i], edge = g->edge, nc = g->nc, tol = g->tol;
+        const float *zr = z + i * w, *ax = g->ax;
+        const unsigned char *vr = v + i * w;
+        unsigned char *sr = st + i * w, *cr = cand + i * w;
+        for (Py_ssize_t j = 0; j < w; j++) {
+            float mx = h0[j] > h1[j] ? h0[j] : h1[j];
+            mx = h2[j] > mx ? h2[j] : mx;
+            float mn = l0[j] < l1[j] ? l0[j] : l1[j];
+            mn = l2[j] < mn ? l2[j] : mn;
+            float step = mx - mn;
+            float d = ax[j] + ayi;
+            d = d * zr[j];
+            d = d - nc;
+            int sv = (vr[j] != 0) & (step < edge);
+            int cv = sv & (fabsf(d) < tol);
+            sr[j] = (unsigned char)(G_SK | G_CK | (sv ? G_SV : 0) | (cv ? G_CV : 0));
+            cr[j] = (unsigned char)cv;
+        }
+    }
+    /* dilation: along the row into t2, then along the column into dil */
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const unsigned char *c = cand + i * w;
+        unsigned char *o = t2 + i * w;
+        if (w == 1) {
+            o[0] = c[0];
+            continue;
+        }
+        o[0] = c[0] | c[1];
+        for (Py_ssize_t j = 1; j < w - 1; j++)
+            o[j] = c[j - 1] | c[j] | c[j + 1];
+        o[w - 1] = c[w - 2] | c[w - 1];
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const unsigned char *a0 = t2 + (i > 0 ? i - 1 : i) * w, *a1 = t2 + i * w, *a2 = t2 + (i + 1 < h ? i + 1 : i) * w;
+        unsigned char *o = dil + i * w;
+        for (Py_ssize_t j = 0; j < w; j++)
+            o[j] = a0[j] | a1[j] | a2[j];
+    }
+    /* erosion of the dilation, cut by the region: along the row into t2, then along the column */
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const unsigned char *c = dil + i * w;
+        unsigned char *o = t2 + i * w;
+        if (w == 1) {
+            o[0] = c[0];
+            continue;
+        }
+        o[0] = c[0] & c[1];
+        for (Py_ssize_t j = 1; j < w - 1; j++)
+            o[j] = c[j - 1] & c[j] & c[j + 1];
+        o[w - 1] = c[w - 2] & c[w - 1];
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const unsigned char *a0 = t2 + (i > 0 ? i - 1 : i) * w, *a1 = t2 + i * w, *a2 = t2 + (i + 1 < h ? i + 1 : i) * w;
+        const unsigned char *dr = dil + i * w, *rr = reg + i * w;
+        unsigned char *sr = st + i * w;
+        for (Py_ssize_t j = 0; j < w; j++) {
+            unsigned char e = (unsigned char)((rr[j] != 0) & a0[j] & a1[j] & a2[j]);
+            sr[j] = (unsigned char)(sr[j] | G_DK | G_EK | (dr[j] ? G_DV : 0) | (e ? G_EV : 0));
+        }
+    }
+}
+
+/* The 4-connected component through (r0, c0) of the pixels whose closed bit g_all set, by spans along the
+ * rows (the same set as grow_surface's fill): into o, sp (with the edge-cut bit) and the bounds; returns its
+ * size. stack: room for 3 h w + 4 pixel indices. */
+static Py_ssize_t span_fill(const Grow *g, Py_ssize_t r0, Py_ssize_t c0, unsigned char *o, unsigned char *op,
+                            int32_t *stack, Py_ssize_t *nsp, Py_ssize_t *i0, Py_ssize_t *i1, Py_ssize_t *j0,
+                            Py_ssize_t *j1)
+{
+    const Py_ssize_t h = g->h, w = g->w;
+    const unsigned char *st = g->st;
+    Py_ssize_t top = 0, count = 0, ns = 0, a0 = r0, a1 = r0, b0 = c0, b1 = c0;
+    stack[top++] = (int32_t)(r0 * w + c0);
+    while (top > 0) {
+        Py_ssize_t p = stack[--top], r = p / w, c = p - r * w;
+        if (o[p])
+            continue;
+        const unsigned char *sr = st + r * w;
+        unsigned char *orow = o + r * w, *prow = op + r * w;
+        Py_ssize_t xl = c, xr = c;
+        while (xl > 0 && (sr[xl - 1] & G_EV) && !orow[xl - 1])
+            xl--;
+        while (xr + 1 < w && (sr[xr + 1] & G_EV) && !orow[xr + 1])
+            xr++;
+        for (Py_ssize_t x = xl; x <= xr; x++) {
+            orow[x] = 1;
+            unsigned char sv = (sr[x] & G_SV) != 0;
+            prow[x] = sv;
+            ns += sv;
+        }
+        count += xr - xl + 1;
+        a0 = r < a0 ? r : a0;
+        a1 = r > a1 ? r : a1;
+        b0 = xl < b0 ? xl : b0;
+        b1 = xr > b1 ? xr : b1;
+        for (int d = -1; d <= 1; d += 2) {
+            Py_ssize_t rr = r + d;
+            if (rr < 0 || rr >= h)
+                continue;
+            const unsigned char *s2 = st + rr * w, *o2 = o + rr * w;
+            Py_ssize_t x = xl;
+            while (x <= xr) {
+                if ((s2[x] & G_EV) && !o2[x]) {
+                    stack[top++] = (int32_t)(rr * w + x);  /* one seed per run of fillable pixels */
+                    while (x <= xr && (s2[x] & G_EV) && !o2[x])
+                        x++;
+                } else {
+                    x++;
+                }
+            }
+        }
+    }
+    *nsp = ns;
+    *i0 = a0;
+    *i1 = a1;
+    *j0 = b0;
+    *j1 = b1;
+    return count;
+}
+
 static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, rb, axb, ayb, sb, pb, qb = {0}, gxb = {0}, gyb = {0};
-    Py_ssize_t h, w, r0, c0;
+    Py_ssize_t h, w, r0, c0, budget = -1;
     float nc, tol, edge;
-    if (!PyArg_ParseTuple(args, "y*y*y*nny*y*fffnnw*w*|y*y*y*", &zb, &vb, &rb, &h, &w, &axb, &ayb, &nc, &tol, &edge,
-                          &r0, &c0, &sb, &pb, &qb, &gxb, &gyb))
+    if (!PyArg_ParseTuple(args, "y*y*y*nny*y*fffnnw*w*|y*y*y*n", &zb, &vb, &rb, &h, &w, &axb, &ayb, &nc, &tol, &edge,
+                          &r0, &c0, &sb, &pb, &qb, &gxb, &gyb, &budget))
         return NULL;
     const int fit = gxb.buf != NULL;
     PyObject *ret = NULL;
@@ -2104,12 +2272,47 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
         Py_BEGIN_ALLOW_THREADS
         memset(o, 0, (size_t)(h * w));
         memset(op, 0, (size_t)(h * w));
+        /* Past budget pixels the surface is large: every pixel's bits by whole-box passes (g_all), then the
+         * fill again by spans (the same bits, so the same result). */
+        budget = budget < 0 ? h * w / 16 : budget;
+        int eager = 0;
+        float *fs = NULL;
+        unsigned char *ts = NULL;
+        int32_t *stack = NULL;
+        if (budget == 0) {
+            fs = (float *)PyMem_RawMalloc((size_t)(h * w) * 4 * sizeof(float));
+            ts = (unsigned char *)PyMem_RawMalloc((size_t)(h * w) * 3);
+            stack = (int32_t *)PyMem_RawMalloc((size_t)(3 * h * w + 4) * sizeof(int32_t));
+            if (fs && ts && stack) {
+                g_all(&g, fs, ts);
+                eager = 1;
+            }
+        }
         seeded = g_closed(&g, r0, c0);
-        if (seeded) {
+    restart:
+        if (seeded && eager) {
+            tail = span_fill(&g, r0, c0, o, op, stack, &nsp, &i0, &i1, &j0, &j1);
+        } else if (seeded) {
             Py_ssize_t head = 0;
             queue[tail++] = (int32_t)(r0 * w + c0);
             o[r0 * w + c0] = 1;
             while (head < tail) {
+                if (tail > budget && budget > 0) {
+                    fs = (float *)PyMem_RawMalloc((size_t)(h * w) * 4 * sizeof(float));
+                    ts = (unsigned char *)PyMem_RawMalloc((size_t)(h * w) * 3);
+                    stack = (int32_t *)PyMem_RawMalloc((size_t)(3 * h * w + 4) * sizeof(int32_t));
+                    budget = 0;  /* no second switch */
+                    if (fs && ts && stack) {
+                        g_all(&g, fs, ts);
+                        memset(o, 0, (size_t)(h * w));
+                        memset(op, 0, (size_t)(h * w));
+                        tail = nsp = 0;
+                        i0 = i1 = r0;
+                        j0 = j1 = c0;
+                        eager = 1;
+                        goto restart;
+                    }
+                }
                 Py_ssize_t p = queue[head++], r = p / w, c = p - r * w;
                 i0 = r < i0 ? r : i0;
                 i1 = r > i1 ? r : i1;
@@ -2137,6 +2340,9 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
                 }
             }
         }
+        PyMem_RawFree(fs);
+        PyMem_RawFree(ts);
+        PyMem_RawFree(stack);
         if (seeded && fit) {
             same = qb.len != 0 && memcmp(op, qb.buf, (size_t)(h * w)) == 0;
             ok = grid_fit(g.z, op, w, (const double *)gxb.buf, (const double *)gyb.buf, i0, i1 + 1, j0, j1 + 1, pl);

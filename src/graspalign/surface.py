@@ -176,24 +176,28 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     fitted = None  # the surface pixels of the last fit
     rows, cols = (0, hb), (0, wb)  # rows and columns (inclusive-exclusive) holding the surface
     reg8 = np.ascontiguousarray(reg).view(np.uint8)
+    grown_px = 0  # the pixels of the last iteration's surface
     for _ in range(config.iterations + 1):
         grown = None
         if fast:
             # The numpy code below, evaluated only where the fill from the seed reaches (None: the seed is
-            # off the closed candidates, and the numpy code picks the component). For float32 depth the
-            # kernel also compares with the last fit's pixels and fits the new ones (as fit()).
+            # off the closed candidates, and the numpy code picks the component). It also compares them with
+            # the last fit's pixels and fits them (as fit() does for float32 depth).
             ax, ay, nc = tables(n, c)
             surf, sp = np.empty((hb, wb), bool), np.empty((hb, wb), bool)
-            extra = () if z64 is not None else (b"" if fitted is None else fitted.view(np.uint8), gx, gy)
+            # A surface that was large in the last iteration is grown by whole-box passes at once (budget 0),
+            # else lazily until it turns out large (the kernel's default budget); the same result either way.
+            budget = 0 if grown_px * 16 > hb * wb else -1
+            prev = b"" if fitted is None else fitted.view(np.uint8)
             grown = c_mod.grow_surface(z32, valid_all.view(np.uint8), reg8, hb, wb, ax, ay, float(nc),
                                        float(tol32), float(np.float32(edge)), v0 - y0, u0 - x0,
-                                       surf.view(np.uint8), sp.view(np.uint8), *extra)
+                                       surf.view(np.uint8), sp.view(np.uint8), prev, gx, gy, budget)
         same = plane = None  # the kernel's answers, when it gave them
         if grown is not None:
-            n_sp = grown[1]
+            grown_px, n_sp = grown[0], grown[1]
             rows, cols = grown[2:4], grown[4:6]
-            if len(grown) > 6:
-                same, plane = bool(grown[6]), (grown[8] if grown[7] else None)
+            # The kernel's fit uses the float32 depth: the float64 one (z64) is fitted below instead.
+            same, plane = bool(grown[6]), (grown[8] if grown[7] and z64 is None else None)
         else:
             stepped = step_cut() if stepped is None else stepped
             cand = below(n, c, stepped)
