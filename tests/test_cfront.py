@@ -341,6 +341,26 @@ def test_window_plane_is_the_trimmed_refit(monkeypatch: pytest.MonkeyPatch, seed
 
 
 @pytest.mark.parametrize("seed", range(3))
+def test_step_free_matches_the_opencv_edge_cut(seed: int) -> None:
+    """step_free (the shared edge_free passes): valid & (3x3 max - 3x3 min < edge) of z where valid (else 0
+    for the max, 10 for the min), as cv2.dilate / cv2.erode with their default border, at every box size."""
+    rng = np.random.default_rng(seed)
+    k3 = np.ones((3, 3), np.uint8)
+    for _ in range(60):
+        h, w = (int(x) for x in rng.integers(1, 50, 2))
+        z = rng.uniform(0.49, 0.53, (h, w)).astype(np.float32)
+        z[rng.random((h, w)) < 0.05] = np.float32(rng.choice([0.2, 30.0]))
+        valid = (rng.random((h, w)) < 0.9).astype(np.uint8)
+        edge = float(np.float32(rng.uniform(0.004, 0.03)))
+        out = np.full((h, w), 7, np.uint8)
+        _native.cfront.step_free(z, valid, h, w, edge, out)
+        v = valid.view(bool)
+        zf = np.where(v, z, np.float32(0.0))
+        want = v & (cv2.dilate(zf, k3) - cv2.erode(np.where(v, zf, np.float32(10.0)), k3) < np.float32(edge))
+        np.testing.assert_array_equal(out.view(bool), want)
+
+
+@pytest.mark.parametrize("seed", range(3))
 def test_surface_rim_matches_numpy(seed: int) -> None:
     """surface_rim: the surface plus the pixels of its 3x3 dilation (within the given rows and columns) that
     are valid and within tol of the plane, as the numpy/OpenCV rim step, sub-ranges at the box's edges too."""

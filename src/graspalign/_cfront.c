@@ -1370,53 +1370,6 @@ static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const uns
     Py_ssize_t i = 0;
     while (i < n && !sel[i])
         i++;
-    if ((rows == 10 || rows == 4) && i < n) {
-        /* The two sizes the plane search uses, with register accumulators (independent chains; the same
-         * additions in the same order per row). */
-        const double *m0 = mom, *m1 = mom + n, *m2 = mom + 2 * n, *m3 = mom + 3 * n;
-        double a0 = m0[i], a1 = m1[i], a2 = m2[i], a3 = m3[i];
-        if (rows == 4) {
-            for (Py_ssize_t j = i + 1; j < n; j++)
-                if (sel[j]) {
-                    a0 = a0 + m0[j];
-                    a1 = a1 + m1[j];
-                    a2 = a2 + m2[j];
-                    a3 = a3 + m3[j];
-                }
-            out[0] = a0;
-            out[1] = a1;
-            out[2] = a2;
-            out[3] = a3;
-            return;
-        }
-        const double *m4 = mom + 4 * n, *m5 = mom + 5 * n, *m6 = mom + 6 * n, *m7 = mom + 7 * n;
-        const double *m8 = mom + 8 * n, *m9 = mom + 9 * n;
-        double a4 = m4[i], a5 = m5[i], a6 = m6[i], a7 = m7[i], a8 = m8[i], a9 = m9[i];
-        for (Py_ssize_t j = i + 1; j < n; j++)
-            if (sel[j]) {
-                a0 = a0 + m0[j];
-                a1 = a1 + m1[j];
-                a2 = a2 + m2[j];
-                a3 = a3 + m3[j];
-                a4 = a4 + m4[j];
-                a5 = a5 + m5[j];
-                a6 = a6 + m6[j];
-                a7 = a7 + m7[j];
-                a8 = a8 + m8[j];
-                a9 = a9 + m9[j];
-            }
-        out[0] = a0;
-        out[1] = a1;
-        out[2] = a2;
-        out[3] = a3;
-        out[4] = a4;
-        out[5] = a5;
-        out[6] = a6;
-        out[7] = a7;
-        out[8] = a8;
-        out[9] = a9;
-        return;
-    }
     double acc[16];
     for (Py_ssize_t r = 0; r < rows; r++)
         acc[r] = i < n ? mom[r * n + i] : 0.0;
@@ -1886,6 +1839,61 @@ done:
     return ret;
 }
 
+/* The depth-edge cut of segment_surface for a whole (h, w) box: out = v & (max - min < edge), with max over
+ * each pixel's 3x3 neighbourhood (clipped to the box) of z where v else 0, and min of z where v else 10
+ * (cv2.dilate / cv2.erode with their default border); separable, a row then a column pass (exact in any
+ * order: no NaN, the zeros are +0.0). f: 4 h w floats of scratch. */
+static void edge_free(const float *z, const unsigned char *v, Py_ssize_t h, Py_ssize_t w, float edge, float *f,
+                      unsigned char *out)
+{
+    const Py_ssize_t n = h * w;
+    float *hv = f, *lv = f + n, *hx = f + 2 * n, *lx = f + 3 * n;
+    for (Py_ssize_t p = 0; p < n; p++) {
+        hv[p] = v[p] ? z[p] : 0.0f;
+        lv[p] = v[p] ? z[p] : 10.0f;
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const float *a = hv + i * w, *b = lv + i * w;
+        float *ho = hx + i * w, *lo = lx + i * w;
+        if (w == 1) {
+            ho[0] = a[0];
+            lo[0] = b[0];
+            continue;
+        }
+        ho[0] = a[1] > a[0] ? a[1] : a[0];
+        lo[0] = b[1] < b[0] ? b[1] : b[0];
+        Py_ssize_t j = 1;
+#if defined(__SSE2__)
+        for (; j + 4 <= w - 1; j += 4) {
+            _mm_storeu_ps(ho + j, _mm_max_ps(_mm_max_ps(_mm_loadu_ps(a + j - 1), _mm_loadu_ps(a + j)), _mm_loadu_ps(a + j + 1)));
+            _mm_storeu_ps(lo + j, _mm_min_ps(_mm_min_ps(_mm_loadu_ps(b + j - 1), _mm_loadu_ps(b + j)), _mm_loadu_ps(b + j + 1)));
+        }
+#endif
+        for (; j < w - 1; j++) {
+            float m = a[j - 1] > a[j] ? a[j - 1] : a[j];
+            ho[j] = a[j + 1] > m ? a[j + 1] : m;
+            float l = b[j - 1] < b[j] ? b[j - 1] : b[j];
+            lo[j] = b[j + 1] < l ? b[j + 1] : l;
+        }
+        ho[w - 1] = a[w - 2] > a[w - 1] ? a[w - 2] : a[w - 1];
+        lo[w - 1] = b[w - 2] < b[w - 1] ? b[w - 2] : b[w - 1];
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        const float *h0 = hx + (i > 0 ? i - 1 : i) * w, *h1 = hx + i * w, *h2 = hx + (i + 1 < h ? i + 1 : i) * w;
+        const float *l0 = lx + (i > 0 ? i - 1 : i) * w, *l1 = lx + i * w, *l2 = lx + (i + 1 < h ? i + 1 : i) * w;
+        const unsigned char *vr = v + i * w;
+        unsigned char *orow = out + i * w;
+        for (Py_ssize_t j = 0; j < w; j++) {
+            float mx = h0[j] > h1[j] ? h0[j] : h1[j];
+            mx = h2[j] > mx ? h2[j] : mx;
+            float mn = l0[j] < l1[j] ? l0[j] : l1[j];
+            mn = l2[j] < mn ? l2[j] : mn;
+            float step = mx - mn;
+            orow[j] = (unsigned char)((vr[j] != 0) & (step < edge));
+        }
+    }
+}
+
 /* step_free(z, valid, h, w, edge, out): surface.segment_surface's depth-edge cut: out = valid & (max - min <
  * edge) per pixel of the float32 (h, w) z, with max over its 3x3 neighbourhood (clipped to the box) of z
  * where valid else 0, and min of z where valid else 10 (cv2.dilate / cv2.erode with their default border,
@@ -1898,66 +1906,25 @@ static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
     if (!PyArg_ParseTuple(args, "y*y*nnfw*", &zb, &vb, &h, &w, &edge, &ob))
         return NULL;
     PyObject *ret = NULL;
-    float *hx = NULL, *lx = NULL;
+    float *f = NULL;
     if (h < 1 || w < 1 || check_len(&zb, h * w * 4, "z") < 0 || check_len(&vb, h * w, "valid") < 0
         || check_len(&ob, h * w, "out") < 0) {
         if (!PyErr_Occurred())
             PyErr_SetString(PyExc_ValueError, "step_free: bad size");
         goto done;
     }
-    hx = (float *)PyMem_RawMalloc((size_t)(h * w) * sizeof(float));
-    lx = (float *)PyMem_RawMalloc((size_t)(h * w) * sizeof(float));
-    if (!hx || !lx) {
+    f = (float *)PyMem_RawMalloc((size_t)(h * w) * 4 * sizeof(float));
+    if (!f) {
         PyErr_NoMemory();
         goto done;
     }
-    {
-        const float *z = (const float *)zb.buf;
-        const unsigned char *v = (const unsigned char *)vb.buf;
-        unsigned char *o = (unsigned char *)ob.buf;
-        Py_BEGIN_ALLOW_THREADS
-        /* Separable: the max and min over each row's 3 neighbours, then over 3 rows (exact in any order). */
-        for (Py_ssize_t i = 0; i < h; i++) {
-            const float *zr = z + i * w;
-            const unsigned char *vr = v + i * w;
-            float *hr = hx + i * w, *lr = lx + i * w;
-            for (Py_ssize_t j = 0; j < w; j++) {
-                float hi = vr[j] ? zr[j] : 0.0f, lo = vr[j] ? zr[j] : 10.0f;
-                if (j > 0) {
-                    float h2 = vr[j - 1] ? zr[j - 1] : 0.0f, l2 = vr[j - 1] ? zr[j - 1] : 10.0f;
-                    hi = h2 > hi ? h2 : hi;
-                    lo = l2 < lo ? l2 : lo;
-                }
-                if (j + 1 < w) {
-                    float h2 = vr[j + 1] ? zr[j + 1] : 0.0f, l2 = vr[j + 1] ? zr[j + 1] : 10.0f;
-                    hi = h2 > hi ? h2 : hi;
-                    lo = l2 < lo ? l2 : lo;
-                }
-                hr[j] = hi;
-                lr[j] = lo;
-            }
-        }
-        for (Py_ssize_t i = 0; i < h; i++) {
-            const float *h0 = hx + (i > 0 ? i - 1 : i) * w, *h1 = hx + i * w, *h2 = hx + (i + 1 < h ? i + 1 : i) * w;
-            const float *l0 = lx + (i > 0 ? i - 1 : i) * w, *l1 = lx + i * w, *l2 = lx + (i + 1 < h ? i + 1 : i) * w;
-            const unsigned char *vr = v + i * w;
-            unsigned char *orow = o + i * w;
-            for (Py_ssize_t j = 0; j < w; j++) {
-                float mx = h0[j] > h1[j] ? h0[j] : h1[j];
-                mx = h2[j] > mx ? h2[j] : mx;
-                float mn = l0[j] < l1[j] ? l0[j] : l1[j];
-                mn = l2[j] < mn ? l2[j] : mn;
-                float step = mx - mn;
-                orow[j] = (unsigned char)(vr[j] != 0 && step < edge);
-            }
-        }
-        Py_END_ALLOW_THREADS
-    }
+    Py_BEGIN_ALLOW_THREADS
+    edge_free((const float *)zb.buf, (const unsigned char *)vb.buf, h, w, edge, f, (unsigned char *)ob.buf);
+    Py_END_ALLOW_THREADS
     ret = Py_None;
     Py_INCREF(ret);
 done:
-    PyMem_RawFree(hx);
-    PyMem_RawFree(lx);
+    PyMem_RawFree(f);
     PyBuffer_Release(&zb);
     PyBuffer_Release(&vb);
     PyBuffer_Release(&ob);
@@ -2069,65 +2036,27 @@ static inline int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
 }
 
 /* Every pixel's bits of the lazy evaluation at once (for a surface that turns out large, where the
- * per-pixel evaluation costs more than whole-box passes): the edge cut by separable row and column max/min
- * (exact in any order: no NaN, the zeros are +0.0), the band test, the 3x3 dilation and erosion by separable
+ * per-pixel evaluation costs more than whole-box passes): the edge cut (edge_free), the band test, the 3x3 dilation and erosion by separable
  * ORs and ANDs over the neighbours inside the box (what the clipped 3x3 windows of g_dilated and g_closed
  * see). f: 4 h w floats, t: 3 h w bytes of scratch. */
 static void g_all(Grow *g, float *f, unsigned char *t)
 {
     const Py_ssize_t h = g->h, w = g->w, n = h * w;
     const float *z = g->z;
-    const unsigned char *v = g->v, *reg = g->reg;
+    const unsigned char *reg = g->reg;
     unsigned char *st = g->st;
-    float *hv = f, *lv = f + n, *hx = f + 2 * n, *lx = f + 3 * n;
     unsigned char *cand = t, *t2 = t + n, *dil = t + 2 * n;
-    for (Py_ssize_t p = 0; p < n; p++) {
-        hv[p] = v[p] ? z[p] : 0.0f;
-        lv[p] = v[p] ? z[p] : 10.0f;
-    }
+    edge_free(z, g->v, h, w, g->edge, f, dil);  /* the cut into dil, which is free until the dilation */
     for (Py_ssize_t i = 0; i < h; i++) {
-        const float *a = hv + i * w, *b = lv + i * w;
-        float *ho = hx + i * w, *lo = lx + i * w;
-        if (w == 1) {
-            ho[0] = a[0];
-            lo[0] = b[0];
-            continue;
-        }
-        ho[0] = a[1] > a[0] ? a[1] : a[0];
-        lo[0] = b[1] < b[0] ? b[1] : b[0];
-        Py_ssize_t j = 1;
-#if defined(__SSE2__)
-        for (; j + 4 <= w - 1; j += 4) {
-            _mm_storeu_ps(ho + j, _mm_max_ps(_mm_max_ps(_mm_loadu_ps(a + j - 1), _mm_loadu_ps(a + j)), _mm_loadu_ps(a + j + 1)));
-            _mm_storeu_ps(lo + j, _mm_min_ps(_mm_min_ps(_mm_loadu_ps(b + j - 1), _mm_loadu_ps(b + j)), _mm_loadu_ps(b + j + 1)));
-        }
-#endif
-        for (; j < w - 1; j++) {
-            float m = a[j - 1] > a[j] ? a[j - 1] : a[j];
-            ho[j] = a[j + 1] > m ? a[j + 1] : m;
-            float l = b[j - 1] < b[j] ? b[j - 1] : b[j];
-            lo[j] = b[j + 1] < l ? b[j + 1] : l;
-        }
-        ho[w - 1] = a[w - 2] > a[w - 1] ? a[w - 2] : a[w - 1];
-        lo[w - 1] = b[w - 2] < b[w - 1] ? b[w - 2] : b[w - 1];
-    }
-    for (Py_ssize_t i = 0; i < h; i++) {
-        const float *h0 = hx + (i > 0 ? i - 1 : i) * w, *h1 = hx + i * w, *h2 = hx + (i + 1 < h ? i + 1 : i) * w;
-        const float *l0 = lx + (i > 0 ? i - 1 : i) * w, *l1 = lx + i * w, *l2 = lx + (i + 1 < h ? i + 1 : i) * w;
-        const float ayi = g->ay[i], edge = g->edge, nc = g->nc, tol = g->tol;
+        const float ayi = g->ay[i], nc = g->nc, tol = g->tol;
         const float *zr = z + i * w, *ax = g->ax;
-        const unsigned char *vr = v + i * w;
+        const unsigned char *er = dil + i * w;
         unsigned char *sr = st + i * w, *cr = cand + i * w;
         for (Py_ssize_t j = 0; j < w; j++) {
-            float mx = h0[j] > h1[j] ? h0[j] : h1[j];
-            mx = h2[j] > mx ? h2[j] : mx;
-            float mn = l0[j] < l1[j] ? l0[j] : l1[j];
-            mn = l2[j] < mn ? l2[j] : mn;
-            float step = mx - mn;
             float d = ax[j] + ayi;
             d = d * zr[j];
             d = d - nc;
-            int sv = (vr[j] != 0) & (step < edge);
+            int sv = er[j];
             int cv = sv & (fabsf(d) < tol);
             sr[j] = (unsigned char)(G_SK | G_CK | (sv ? G_SV : 0) | (cv ? G_CV : 0));
             cr[j] = (unsigned char)cv;

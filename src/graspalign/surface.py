@@ -228,18 +228,14 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     # Rim and hole filling change nothing two pixels beyond the surface's rows and columns, so they work there.
     b0, b1 = max(0, rows[0] - 2), min(hb, rows[1] + 2)
     a0, a1 = max(0, cols[0] - 2), min(wb, cols[1] + 2)
-    ax, ay, nc = tables(n, c)
     if c_mod is not None:  # the code below in one pass
+        ax, ay, nc = tables(n, c)
         sub = np.empty((b1 - b0, a1 - a0), bool)
         c_mod.surface_rim(z32, valid_all.view(np.uint8), hb, wb, ax, ay, float(nc), float(tol32), surf.view(np.uint8),
                           b0, b1, a0, a1, sub.view(np.uint8))
     else:
         sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
-        d = ax[None, a0:a1] + ay[b0:b1, None]
-        d *= z32[b0:b1, a0:a1]
-        d -= nc
-        rim = valid_all[b0:b1, a0:a1] & (np.abs(d, out=d) < tol32)  # below(n, c, valid_all) there
-        sub = cv2.dilate(sub.view(np.uint8), k3).view(bool) & rim | sub
+        sub = cv2.dilate(sub.view(np.uint8), k3).view(bool) & below(n, c, valid_all)[b0:b1, a0:a1] | sub
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = sub.view(np.uint8)  # a fresh array: drawing into it in place is fine
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
