@@ -14,8 +14,9 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign import _linalg, _native, contour, pipeline, planes, surface, target
+from graspalign import _linalg, _native, contour, depthprep, pipeline, planes, surface, target
 from graspalign.camera import Camera
+from graspalign.realign import edge_window_counts, new_side_counts
 from graspalign.synthetic import DepthNoise, demo_scenes, render
 
 pytestmark = pytest.mark.skipif(_native.cfront is None, reason="graspalign._cfront is not built")
@@ -67,8 +68,8 @@ def test_prepare_and_fill_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int
     np.testing.assert_array_equal(_bits(got), _bits(want))
     for r in (1, 2, 3):
         def prepared_filled(x: np.ndarray, r: int = r) -> np.ndarray:
-            z, filled = pipeline._prepare(pipeline._check_depth(x, None), r)
-            return z if filled else pipeline._fill_holes(z, r)
+            z, filled = depthprep.clean_depth(depthprep.check_depth(x, None), r)
+            return z if filled else depthprep.fill_holes(z, r)
         got, want = _both(monkeypatch, prepared_filled, d)
         np.testing.assert_array_equal(_bits(got), _bits(want))
 
@@ -405,7 +406,7 @@ def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_edge_window_counts_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) -> None:
-    """The flat-top fallback's test of its edge windows (pipeline._edge_window_counts): the C kernel's
+    """The flat-top fallback's test of its edge windows (realign.edge_window_counts): the C kernel's
     summed-area table gives the numpy box filter's count in every pixel's window, and the same decision,
     for the seed window's planes, a box at the image border, a seen window partly outside the box, and
     thresholds on both sides of the largest count."""
@@ -421,13 +422,13 @@ def test_edge_window_counts_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: i
     decided = set()
     for box, anchor, r in ((sel.bbox, (u, v), 29), ((0, 0, w, h // 2), (3, 4), 7)):
         x0, y0, x1, y1 = box
-        counts = pipeline._new_side_counts(z, cam, sel.component, found, box,
-                                           (anchor[0] - r, anchor[1] - r, anchor[0] + r + 1, anchor[1] + r + 1), r)
+        counts = new_side_counts(z, cam, sel.component, found, box,
+                                 (anchor[0] - r, anchor[1] - r, anchor[0] + r + 1, anchor[1] + r + 1), r)
         far = ((np.abs(np.arange(x0, x1) - anchor[0]) >= 7.5)[None, :]
                | (np.abs(np.arange(y0, y1) - anchor[1]) >= 7.5)[:, None]) & sel.component[y0:y1, x0:x1]
         top = int(counts[far].max()) if far.any() else 0
         for need in sorted({1, max(1, top), top + 1, 175}):
-            got, want = _both(monkeypatch, pipeline._edge_window_counts, z, cam, sel.component, found, box, anchor,
+            got, want = _both(monkeypatch, edge_window_counts, z, cam, sel.component, found, box, anchor,
                               r, 7.5, need)
             assert (got is None) == (want is None) == (need > top)  # the decision at its boundary
             decided.add(got is None)

@@ -338,18 +338,19 @@ def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_change
     """The depth the collision check reads: invalid pixels inside the top's convex hull get the top plane's
     depth (exact render: the top is 0.65 - 0.06 = 0.59 m away); invalid pixels elsewhere stay invalid; an
     image without lost depth inside the top is passed through as the same array."""
-    from graspalign.pipeline import _front, _unknown_as_top
+    from graspalign.collision import unknown_as_top
+    from graspalign.pipeline import _target_view
 
     box = Box.on_table((0.07, 0.045, 0.06), yaw_deg=30.0)
     r = render_scene([box], noise=False)
-    fr = _front(r.depth, kinect, None, None, DetectConfig(), 1.0, None)
-    assert _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox) is fr.z
+    view = _target_view(r.depth, kinect, None, None, DetectConfig(), 1.0, None)
+    assert unknown_as_top(view.z, kinect, view.surf, view.target.bbox) is view.z
     depth = _bitten_top(box, r, kinect)
     depth[:5, :] = 0.0  # lost depth far from the object
-    fr = _front(depth, kinect, None, None, DetectConfig(fill_holes_px=0), 1.0, None)
-    out = _unknown_as_top(fr.z, kinect, fr.surf, fr.sel.bbox)
-    changed = out != fr.z
-    assert changed.sum() > 500 and np.all(fr.z[changed] == 0)
+    view = _target_view(depth, kinect, None, None, DetectConfig(fill_holes_px=0), 1.0, None)
+    out = unknown_as_top(view.z, kinect, view.surf, view.target.bbox)
+    changed = out != view.z
+    assert changed.sum() > 500 and np.all(view.z[changed] == 0)
     np.testing.assert_allclose(out[changed], 0.59, atol=1e-4)
     # Only pixels of the true top, which the lost disc hid: its footprint in the image, within a pixel.
     true_top = np.abs(r.depth - 0.59) < 1e-4

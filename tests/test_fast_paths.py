@@ -15,7 +15,7 @@ import pytest
 
 from graspalign import target
 from graspalign.collision import _window_median
-from graspalign.pipeline import MAX_DEPTH, _fill_holes, prepare_depth
+from graspalign.depthprep import MAX_DEPTH, fill_holes, prepare_depth
 
 
 def _prepare_reference(d: np.ndarray) -> np.ndarray:
@@ -74,11 +74,11 @@ def test_fill_holes_matches_the_numpy_reference(seed: int, radius: int) -> None:
     z[rng.random(z.shape) < 0.3] = 0.0
     far = cv2.dilate(z, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8))
     want = np.where(z == 0, far, z)
-    got = _fill_holes(z, radius)
+    got = fill_holes(z, radius)
     np.testing.assert_array_equal(got, want)
     assert got is not z or not (z == 0).any()
     full = np.ones((3, 3), np.float32)
-    assert _fill_holes(full, 2) is full  # nothing to fill: no copy
+    assert fill_holes(full, 2) is full  # nothing to fill: no copy
 
 
 @pytest.mark.parametrize("seed", range(40))

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from graspalign.pipeline import grasp_loop
+from graspalign.loop import grasp_loop
 from graspalign.synthetic import Box, DepthNoise, Scene, render, to_camera, to_world, top_down_pose
 
 T0 = top_down_pose(0.65)
@@ -96,3 +96,15 @@ def test_loop_is_deterministic(kinect, gripper):
         np.testing.assert_array_equal(pa, pb)
         assert _json_without_timing(da) == _json_without_timing(db)
     np.testing.assert_array_equal(a.grasp_pose, b.grasp_pose)
+
+
+def test_the_loop_is_still_found_where_it_was_before_it_moved_to_its_module() -> None:
+    import graspalign
+    import graspalign.loop as loop
+    import graspalign.pipeline as pipeline
+
+    for name in ("LoopResult", "View", "centre_pose", "grasp_loop"):
+        assert getattr(pipeline, name) is getattr(loop, name)
+    assert graspalign.grasp_loop is loop.grasp_loop and graspalign.LoopResult is loop.LoopResult
+    with pytest.raises(AttributeError, match="no_such_name"):
+        _ = pipeline.no_such_name

@@ -5,6 +5,7 @@ Ground truth: ray-cast scenes whose faces are known (``synthetic.face_normals``)
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -12,7 +13,8 @@ import pytest
 
 from graspalign.camera import Camera
 from graspalign.contour import Contour, _edge_normals
-from graspalign.pipeline import detect, realign, realign_detection
+from graspalign.pipeline import DetectConfig, detect, realign, realign_detection
+from graspalign.realign import new_side_counts, realign_target
 from graspalign.realign import realign as realign_at_seed
 from graspalign.synthetic import (
     Box,
@@ -28,6 +30,8 @@ from graspalign.synthetic import (
 )
 
 KINECT = Camera.from_fov(640, 480, 57)
+# The module (``graspalign.realign`` the attribute is the package's function of that name).
+REALIGN = importlib.import_module("graspalign.realign")
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -128,7 +132,7 @@ def test_a_flat_top_with_nothing_beside_it_is_answered_without_tracing_its_conto
     scene, pose = SCENES["flat_box"]
     depth = render(scene, KINECT, pose, noise=DepthNoise(), rng=5).depth
     monkeypatch.setattr(P, "segment_surface", lambda *a, **k: pytest.fail("the top surface was segmented"))
-    monkeypatch.setattr(P, "_realign_plane", lambda *a, **k: pytest.fail("an edge window was searched"))
+    monkeypatch.setattr(REALIGN, "realign", lambda *a, **k: pytest.fail("an edge window was searched"))
     assert realign(depth, KINECT) is None
 
 
@@ -160,20 +164,17 @@ def test_edge_windows_are_searched_only_where_they_see_new_surface(monkeypatch, 
     nothing new and is not done. A large top's right edge point sits 30 px right of the seed, its window
     reaches the sloped face: it alone is searched (the other three see only the faced plane) and it finds
     that face."""
-    import graspalign.pipeline as P
-
     seed = (300, 240)
     z, comp = _flat_with_a_slope(seed, 40)
     searched = []
-    real = P._realign_plane
+    real = realign_at_seed
 
     def spy(z_: np.ndarray, cam: Camera, px: tuple[int, int], *a: object, **k: object) -> object:
         searched.append(px)
         return real(z_, cam, px, *a, **k)
 
-    monkeypatch.setattr(P, "_realign_plane", spy)
-    cfg = P.DetectConfig()
-    r = P._realign_target(z, KINECT, seed, comp, lambda: _square(seed, half), cfg.planes)
+    monkeypatch.setattr(REALIGN, "realign", spy)
+    r = realign_target(z, KINECT, seed, comp, lambda: _square(seed, half), DetectConfig().planes)
     if half == 16.0:
         assert searched == [] and r is None
     else:
@@ -184,18 +185,17 @@ def test_edge_windows_are_searched_only_where_they_see_new_surface(monkeypatch, 
 def test_new_side_counts_are_window_sums_of_the_off_plane_pixels() -> None:
     """Brute force: per pixel, the count of component pixels off the found plane, outside the seen window,
     in the (2r + 1)^2 window around it."""
-    import graspalign.pipeline as P
     from graspalign.planes import find_planes
 
     seed = (300, 240)
     z, comp = _flat_with_a_slope(seed, 40)
     comp[250:255, 330:338] = False  # a notch in the component
     z[245, 350] = 0.0  # a dropout
-    cfg = P.DetectConfig().planes
+    cfg = DetectConfig().planes
     found = find_planes(z, KINECT, seed, cfg, mask=comp, pixels=False)
     assert len(found.planes) == 1  # the faced plane
     box, r, seen = (200, 150, 440, 330), 6, (280, 230, 320, 250)
-    got = P._new_side_counts(z, KINECT, comp, found, box, seen, r)
+    got = new_side_counts(z, KINECT, comp, found, box, seen, r)
     x0, y0 = box[:2]
     us, vs = np.meshgrid(np.arange(KINECT.width), np.arange(KINECT.height))
     pts = np.stack([(us - KINECT.cx) / KINECT.fx * z, (vs - KINECT.cy) / KINECT.fy * z, z], axis=-1)

@@ -14,7 +14,8 @@ from .camera import Camera, load_camera
 from .depth_io import DepthImage, load_depth, load_mask
 from .errors import GraspAlignError, InputError
 from .gripper import PRESETS, Gripper, load_gripper
-from .pipeline import DetectConfig, LoopResult, detect, grasp_loop, realign
+from .loop import LoopResult, grasp_loop
+from .pipeline import DetectConfig, detect, realign
 from .results import Detection, Grasp, Plane, Realignment, Target
 
 __version__ = "0.1.0"

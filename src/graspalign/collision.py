@@ -13,6 +13,8 @@ that profile come, per candidate grasp depth:
 * the floor limit: fingertips never go below the support plane.
 
 A neighbour closer than a finger blocks a deep grasp; a shallower pinch above it is tried next.
+Invalid depth is free space (the projector shadows border every object), except inside the top surface's
+convex hull, where :func:`unknown_as_top` puts the top's plane (lost depth biting into an object).
 All geometry is metric in the camera optical frame.
 """
 
@@ -24,16 +26,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 
+import cv2
 import numpy as np
 
 from . import _native
 from ._linalg import cross3
 from .camera import Camera, cached_rays
+from .depthprep import MAX_DEPTH
 from .gripper import Gripper
 from .results import Grasp, Rejection
+from .surface import Surface
 from .tbeam import BeamCandidate
 
-__all__ = ["CollisionConfig", "evaluate_candidates", "score_weights"]
+__all__ = ["CollisionConfig", "evaluate_candidates", "score_weights", "unknown_as_top"]
 
 
 @dataclass(frozen=True)
@@ -436,6 +441,32 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel:
                   lay.pl, depths, depths - gripper.finger_length, geo.live.astype(np.uint8), par, code, first, sp,
                   sm, width, mid, gap, contact)
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
+
+
+def unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, int, int, int]) -> np.ndarray:
+    """``z`` with every invalid (0) pixel inside the convex hull of the top surface set to the depth of
+    the surface's plane along that pixel's ray (m): the depth image the collision check reads. ``box`` =
+    ``(x0, y0, x1, y1)`` holds the surface (its mask is 0 elsewhere). Returns ``z`` itself when there is
+    no such pixel (the usual case: the hole filling closes small gaps)."""
+    x0, y0, x1, y1 = box
+    if np.count_nonzero(z[y0:y1, x0:x1]) == (y1 - y0) * (x1 - x0):  # no invalid pixel in the box
+        return z
+    cnts, _ = cv2.findContours(surf.mask[y0:y1, x0:x1].view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not cnts:
+        return z
+    hull = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(np.concatenate(cnts)), 1)
+    vv, uu = np.nonzero(hull.view(bool) & (z[y0:y1, x0:x1] <= 0))
+    if vv.size == 0:
+        return z
+    uu, vv = uu + x0, vv + y0
+    rx, ry = cached_rays(cam)
+    n, c = surf.normal, surf.point
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = float(n @ c) / (n[0] * rx[uu] + n[1] * ry[vv] + n[2])  # the ray p = t (x, y, 1) meets the plane
+    out = z.copy()
+    out[vv, uu] = np.where((t > 0) & (t < MAX_DEPTH), t, 0.0)
+    return out
 
 
 def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandidate], top_normal: np.ndarray,

@@ -14,21 +14,31 @@ facing it is exactly the paper's remedy. To allow merely re-centring on a faced 
 ``min_tilt_deg=0``. When no plane qualifies (e.g. the flat top of a box seen from straight above with no
 other face in the window) the result is ``None``.
 
+Flat tops (beyond the paper). :func:`realign_target` realigns around a detection's target: when the seed
+window sees only the faced top, the planes are searched again just inside the top's boundary, where the
+neighbouring faces meet it, but only in windows that can see target pixels the seed window did not
+(:func:`new_side_counts`, :func:`edge_window_counts`).
+
 Frames: everything in the current camera's optical frame (x right, y down, z forward), metres.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
+import cv2
 import numpy as np
 
-from .camera import Camera
+from . import _native
+from ._linalg import dot3
+from .camera import Camera, cached_rays
+from .contour import Contour
 from .errors import InputError
 from .planes import PlaneConfig, PlaneSet, find_planes
 from .results import Realignment
 
-__all__ = ["choose_plane", "look_along", "realign"]
+__all__ = ["choose_plane", "edge_window_counts", "look_along", "new_side_counts", "realign", "realign_target"]
 
 
 def _vec3(a: object, name: str) -> tuple[float, float, float]:
@@ -149,3 +159,116 @@ def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg
     pose = look_along(best.normal, best.point, dist, np.array([0.0, nz, -ny]))
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, -nz))))
     return Realignment(best, pose, tilt, candidates)
+
+
+def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
+                    box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
+    """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
+    ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
+    plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
+    Float32 ``(y1 - y0, x1 - x0)`` of exact integers (the component lies inside ``box``)."""
+    x0, y0, x1, y1 = box
+    xs, ys = cached_rays(cam)
+    u0, v0, u1, v1 = seen
+    zb = z[y0:y1, x0:x1]
+    side = (zb > 0) & component[y0:y1, x0:x1]
+    # Per plane n . p - n . c with p = z (x, y, 1): one multiply-add per pixel from row/column tables.
+    for n0, n1, n2, nc in _plane_rows(found).tolist():
+        ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
+        side &= np.abs(zb * ray - nc) >= found.threshold
+    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
+    return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+
+def _plane_rows(found: PlaneSet) -> np.ndarray:
+    """``(k, 4)`` float64 rows ``(n0, n1, n2, n . c)`` of the planes found."""
+    return np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
+
+
+def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
+                       box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float, need: int
+                       ) -> Callable[[int, int], float] | None:
+    """The new side pixels (:func:`new_side_counts`, the seed window around ``anchor`` seen) in the window of
+    a pixel ``(u, v)`` of ``box``, as a function; ``None`` when no ``component`` pixel at least ``near`` from
+    ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. The C kernel
+    decides from a summed-area table of the side pixels without forming the count image."""
+    x0, y0, x1, y1 = box
+    au, av = anchor
+    c_mod = _native.cfront
+    if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
+            and component.flags.c_contiguous and x1 > x0 and y1 > y0):
+        xs, ys = cached_rays(cam)
+        pl = _plane_rows(found)
+        bw, bh = x1 - x0, y1 - y0
+        sat = np.empty((bh + 1, bw + 1), np.int32)
+        if not c_mod.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
+                                  np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
+                                  float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
+                                  float(near), int(need), sat):
+            return None
+
+        def window_sum(u: int, v: int) -> float:
+            i, j = v - y0, u - x0
+            ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
+            return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
+        return window_sum
+    counts = new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
+    # The most any edge window could see: around a target pixel not too close to the seed.
+    far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
+    far &= component[y0:y1, x0:x1]
+    if not far.any() or float(counts[far].max()) < need:
+        return None
+    return lambda u, v: float(counts[v - y0, u - x0])
+
+
+def realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
+                   contour_of: Callable[[], Contour | None], planes: PlaneConfig,
+                   bbox: tuple[int, int, int, int] | None = None) -> Realignment | None:
+    """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
+
+    Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
+    are searched again around points just inside the top's boundary (the middles of its longest edges, moved
+    inwards by half the window's half-width), where the neighbouring faces meet it; the realignment with most
+    inliers wins. An edge window is searched only where it can see something the seed window did not: its centre
+    at least a quarter of the window's half-width from the seed's (7.5 px at 640x480; a smaller shift re-draws
+    the seed window's RANSAC on nearly the same pixels, which in the evaluation only found planes bridging a
+    gear's hub and body), and a plane's minimum support of new "side" pixels in it: target pixels off every
+    plane the seed window found, outside the seed window. When no target pixel meets both, the top's contour is
+    not traced at all. (A seed window without any plane leaves every edge window to be searched.)
+    ``z``: a :func:`~graspalign.depthprep.prepare_depth` image; ``contour_of()`` gives the top surface's contour
+    (default :class:`~graspalign.contour.ContourConfig`) or ``None``; ``bbox`` (x0, y0, x1, y1) contains
+    ``component`` (default: the image).
+    """
+    found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
+    best = choose_plane(found)
+    if best is not None:
+        return best
+    h, w = z.shape
+    box = bbox if bbox is not None else (0, 0, w, h)
+    r = max(1, math.ceil(planes.window_px * cam.width / planes.reference_width) - 1)  # planes' window
+    need = max(3, math.ceil(planes.min_support * (2 * r + 1) ** 2))  # a plane's minimum support
+    inset = 0.5 * planes.window_px * cam.width / planes.reference_width
+    near = 0.5 * inset  # an edge window this close to the seed's shares >= 87 % of its rows and columns
+    au, av = found.anchor_px if found.anchor_px is not None else seed
+    counts = None
+    if found.planes:
+        counts = edge_window_counts(z, cam, component, found, box, (au, av), r, near, need)
+        if counts is None:
+            return None
+    contour = contour_of()
+    if contour is None:
+        return None
+    found_r = []
+    mids = contour.midpoints
+    for i in np.argsort(-contour.lengths)[:4]:
+        p = mids[i] - inset * contour.normals[i]
+        pu, pv = round(float(p[0])), round(float(p[1]))
+        if not (0 <= pu < cam.width and 0 <= pv < cam.height and component[pv, pu]):
+            continue
+        if counts is not None and (max(abs(pu - au), abs(pv - av)) < near or counts(pu, pv) < need):
+            continue
+        got = realign(z, cam, (pu, pv), planes, surface_mask=component)
+        if got is not None:
+            found_r.append(got)
+    return max(found_r, key=lambda q: q.plane.inliers) if found_r else None

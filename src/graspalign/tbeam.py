@@ -4,7 +4,9 @@ The paper places a gripper-sized double T-beam at the centre ``S`` of every cont
 when an antipodal edge fits inside; the grasp centre ``G`` then sits midway between the two edges (eq. 1).
 Its Section 4.2 names the weakness of one placement per edge: we place the beam at several fractions along
 every edge and add a sweep of closing directions through the surface centroid, which also serves round
-contours without straight edges. Everything here is in pixels; ``collision`` measures in metres.
+contours without straight edges. :func:`order_candidates` ranks the placements for evaluation and
+:func:`split_too_wide` applies the paper's test that the opened gripper must span them. Everything here is in
+pixels (the width test converts with the caller's metres per pixel); ``collision`` measures in metres.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 from .contour import Contour
 
-__all__ = ["BeamCandidate", "TBeamConfig", "place_tbeams", "ray_polygon_exit"]
+__all__ = ["BeamCandidate", "TBeamConfig", "order_candidates", "place_tbeams", "ray_polygon_exit", "split_too_wide"]
 
 
 @dataclass(frozen=True)
@@ -208,3 +210,23 @@ def _dedupe(cen: np.ndarray, dirs: np.ndarray, anti: list[float], config: TBeamC
             taken |= near[i]
             keep.append(k)
     return keep
+
+
+def order_candidates(cands: list[BeamCandidate], centroid: tuple[float, float], area: float) -> list[BeamCandidate]:
+    """The placements most promising first: by antipodality minus half their centre's distance from the
+    surface ``centroid`` ``(u, v)`` in units of ``sqrt(area)`` (pixels, area in pixels; a stable sort)."""
+    if not cands:
+        return cands
+    cen = np.array([c.center for c in cands])
+    off = np.linalg.norm(cen - np.array(centroid), axis=1) / max(1.0, float(np.sqrt(area)))
+    order = np.argsort(-(np.array([c.antipodality for c in cands]) - 0.5 * off), kind="stable")
+    return [cands[i] for i in order]
+
+
+def split_too_wide(cands: list[BeamCandidate], metres_per_px: float, max_width: float
+                   ) -> tuple[list[BeamCandidate], list[BeamCandidate]]:
+    """The paper's T-beam test: ``(fitting, too_wide)`` placements, too wide when the antipodal edges lie
+    farther apart than ``max_width`` metres at ``metres_per_px`` (the opened gripper does not span them);
+    order kept in both."""
+    wide = [c for c in cands if c.width_px * metres_per_px > max_width]
+    return [c for c in cands if c.width_px * metres_per_px <= max_width], wide

@@ -1,0 +1,50 @@
+"""All detection parameters in one frozen dataclass: the pipeline's own switches and each step's config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .collision import CollisionConfig
+from .contour import ContourConfig
+from .planes import PlaneConfig
+from .surface import SurfaceConfig
+from .target import TargetConfig
+from .tbeam import TBeamConfig
+
+__all__ = ["DetectConfig"]
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """All detection parameters; the defaults reproduce the paper where it gives numbers.
+
+    Attributes:
+        top_k: number of grasps returned, best first.
+        candidate_batch: T-beam placements evaluated per batch; evaluation stops once top_k + 3 grasps are
+            accepted (placements are ordered by antipodality and centrality first).
+        fill_holes_px: invalid pixels with a valid neighbour within this radius are filled with the farthest
+            neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
+        downsample: image scale factor in (0, 1] applied before detection (the paper downsampled; 1 = off).
+        realign_on_failure: compute a realignment when no grasp is found.
+        silhouette_fallback: when the top surface offers no grasp, try the object's whole silhouette
+            (beyond the paper; off = the paper's top-surface-only detection, for ablations).
+        unknown_inside_top: the collision check takes invalid pixels inside the convex hull of the top
+            surface as that surface (beyond the paper). Invalid depth is otherwise free space, as it must be
+            for the projector shadows that border every object; but a patch of lost depth that bites into
+            an object (specular, dark or IR-absorbing material) would then look like room for a finger
+            beside a narrower object. Off = every invalid pixel is free space, for ablations.
+    """
+
+    top_k: int = 5
+    candidate_batch: int = 12
+    fill_holes_px: int = 2
+    downsample: float = 1.0
+    realign_on_failure: bool = True
+    silhouette_fallback: bool = True
+    unknown_inside_top: bool = True
+    target: TargetConfig = field(default_factory=TargetConfig)
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
+    contour: ContourConfig = field(default_factory=ContourConfig)
+    tbeam: TBeamConfig = field(default_factory=TBeamConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    planes: PlaneConfig = field(default_factory=PlaneConfig)

@@ -1,0 +1,140 @@
+"""The closed loop of the paper's Fig. 1: detect -> (realign -> move the camera -> detect)*.
+
+The caller supplies ``view(pose) -> depth`` and so decides how the camera moves (a robot, a simulator, a
+test's renderer); poses are 4x4 camera poses in the initial camera frame (optical: x right, y down, z
+forward; metres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+from .gripper import Gripper
+from .pipeline import DetectConfig, detect
+from .results import Detection, Grasp
+
+__all__ = ["LoopResult", "View", "centre_pose", "grasp_loop"]
+
+View = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """Outcome of :func:`grasp_loop`.
+
+    Attributes:
+        grasp: the chosen grasp, expressed in the INITIAL camera frame, or ``None``.
+        grasp_pose: 4x4 pose of that grasp in the initial camera frame, or ``None``.
+        views: ``(camera pose in the initial camera frame, Detection)`` for every view taken.
+        reorientations: number of realignments performed.
+        grasp_view: index into ``views`` of the view whose detection gave ``grasp``, or ``None``.
+    """
+
+    grasp: Grasp | None
+    grasp_pose: np.ndarray | None
+    views: tuple[tuple[np.ndarray, Detection], ...]
+    reorientations: int
+    grasp_view: int | None = None
+
+
+def centre_pose(point: np.ndarray, standoff: float | None = None) -> np.ndarray:
+    """Pose (in the current camera frame) of a camera with the same orientation whose optical axis passes
+    through ``point`` at distance ``standoff`` (default: the point's current depth): paper Fig. 1b."""
+    p = np.asarray(point, dtype=np.float64)
+    d = float(p[2]) if standoff is None else float(standoff)
+    t = np.eye(4)
+    t[:3, 3] = p - np.array([0.0, 0.0, d])
+    return t
+
+
+def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
+    r = pose[:3, :3]
+    return replace(
+        grasp,
+        position=r @ grasp.position + pose[:3, 3],
+        rotation=r @ grasp.rotation,
+        contacts=grasp.contacts @ r.T + pose[:3, 3],
+    )
+
+
+def _risky(g: Grasp, min_depth: float, max_tilt_deg: float) -> bool:
+    """A grasp worth improving on: a shallow pinch, or an approach far off the camera's axis (the camera
+    then did not see the approach corridor)."""
+    return g.depth < min_depth or float(np.degrees(np.arccos(np.clip(g.approach[2], -1.0, 1.0)))) > max_tilt_deg
+
+
+def grasp_loop(
+    view: View,
+    camera: Camera,
+    gripper: Gripper | None = None,
+    *,
+    max_reorientations: int = 3,
+    centre: bool = True,
+    standoff: float | None = None,
+    config: DetectConfig | None = None,
+    roi: tuple[int, int, int, int] | None = None,
+    workspace: Callable[[np.ndarray], np.ndarray | None] | None = None,
+    risky_depth: float = 0.010,
+    risky_tilt_deg: float = 15.0,
+) -> LoopResult:
+    """detect -> (realign -> detect)* for a caller that can move the camera.
+
+    ``view(pose)`` must return a depth image taken from ``pose``, a 4x4 camera pose in the initial camera
+    frame. With ``centre`` the camera first moves to put the nearest object on its optical axis at
+    ``standoff`` metres (default: its current distance), as in the paper's Fig. 1b. ``roi`` applies to the
+    first view only; ``workspace(pose)``, when given, returns the allowed-pixel mask of every view (e.g. the
+    inside of a bin, whose walls must never be the target).
+
+    Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
+    ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
+    the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
+    latest non-risky one of any view, else the latest one.
+    """
+    if max_reorientations < 0:
+        raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
+    on_failure = (config or DetectConfig()).realign_on_failure
+
+    def risky(g: Grasp | None) -> bool:
+        return g is not None and _risky(g, risky_depth, risky_tilt_deg)
+
+    def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> Detection:
+        mask = workspace(pose) if workspace is not None else None
+        # A risky grasp also gets a realignment, on the same target (the aimed one after a realignment).
+        return detect(
+            view(pose),
+            camera,
+            gripper,
+            roi=roi if first else None,
+            mask=mask,
+            config=config,
+            seed_px=seed,
+            realign_if=lambda g: on_failure if g is None else risky(g),
+        )
+
+    pose = np.eye(4)
+    views = [(pose, look(pose, first=True))]
+    if views[-1][1].target is not None and centre:
+        pose = pose @ centre_pose(views[-1][1].target.point, standoff)
+        views.append((pose, look(pose)))
+    aim = (round(camera.cx), round(camera.cy))
+    k = 0
+    while (
+        (views[-1][1].best is None or risky(views[-1][1].best))
+        and views[-1][1].realignment is not None
+        and k < max_reorientations
+    ):
+        pose = pose @ views[-1][1].realignment.camera_pose
+        views.append((pose, look(pose, seed=aim)))
+        k += 1
+    with_grasp = [i for i, (_, d) in enumerate(views) if d.best is not None]
+    safe = [i for i in with_grasp if not risky(views[i][1].best)]
+    if not with_grasp:
+        return LoopResult(None, None, tuple(views), k)
+    i = (safe or with_grasp)[-1]
+    pick = _grasp_in(views[i][1].best, views[i][0])
+    return LoopResult(pick, pick.pose(), tuple(views), k, grasp_view=i)
