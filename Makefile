@@ -29,9 +29,28 @@ test: $(VENV)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -n $(WORKERS) -q
 
+# Files `make lint` does not format-check yet: `ruff format FILE` on one, then take it off this list.
+# The goal is an empty list; the modules mypy skips for now are listed in pyproject.toml.
+FORMAT_PENDING := benchmarks/_common.py benchmarks/bench_detect.py benchmarks/bench_drift.py \
+    benchmarks/bench_memory.py benchmarks/bench_planes_open3d.py benchmarks/bench_realign_gain.py \
+    src/graspalign/_linalg.py src/graspalign/camera.py src/graspalign/cli.py src/graspalign/contour.py \
+    src/graspalign/depth_io.py src/graspalign/evaluation/cli.py src/graspalign/evaluation/protocol.py \
+    src/graspalign/evaluation/report.py src/graspalign/evaluation/runner.py \
+    src/graspalign/evaluation/summary.py src/graspalign/gripper.py src/graspalign/overlay.py \
+    src/graspalign/planes.py src/graspalign/sim/kinect.py src/graspalign/sim/trial.py \
+    src/graspalign/surface.py src/graspalign/synthetic.py src/graspalign/target.py tests/conftest.py \
+    tests/sim/test_evaluation_run.py tests/test_benchmarks.py tests/test_camera.py tests/test_ccollision.py \
+    tests/test_cfront.py tests/test_cli.py tests/test_contour.py tests/test_depth_io.py \
+    tests/test_evaluation.py tests/test_fast_paths.py tests/test_overlay.py tests/test_planes.py \
+    tests/test_real_frames.py tests/test_synthetic.py tests/test_target.py
+comma := ,
+empty :=
+space := $(empty) $(empty)
+
 lint: $(VENV)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff format --check --extend-exclude "$(subst $(space),$(comma),$(strip $(FORMAT_PENDING)))" src tests benchmarks
+	$(BIN)/mypy src
 
 bench: $(VENV)/.test-installed
 	$(BIN)/python benchmarks/bench_detect.py

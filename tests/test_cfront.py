@@ -78,7 +78,7 @@ def test_prepare_rejects_all_invalid_with_both_paths(monkeypatch: pytest.MonkeyP
     d = np.array([[0.0, np.nan], [-1.0, np.inf]], np.float32)
     for c_mod in (_native.cfront, None):
         monkeypatch.setattr(_native, "cfront", c_mod)
-        with pytest.raises(pipeline.InputError, match="no valid pixel"):
+        with pytest.raises(depthprep.InputError, match="no valid pixel"):
             pipeline.prepare_depth(d)
 
 

@@ -38,8 +38,9 @@ def short_axis(box: Box) -> np.ndarray:
     return box.R[:, int(np.argmin(box.size[:2]))]
 
 
-def box_grasp_errors(det: Detection, box: Box, T: np.ndarray, world_grasp, angle,
-                     gripper: Gripper = DEFAULT_GRIPPER) -> dict[str, float]:
+def box_grasp_errors(
+    det: Detection, box: Box, T: np.ndarray, world_grasp, angle, gripper: Gripper = DEFAULT_GRIPPER
+) -> dict[str, float]:
     """Errors of the best grasp against an upright box: width (m), closing axis (deg), centre xy (m),
     approach (deg), height of the grasp below the top minus its depth (m), and the lowest fingertip
     corner's height above the table (m)."""
@@ -48,8 +49,7 @@ def box_grasp_errors(det: Detection, box: Box, T: np.ndarray, world_grasp, angle
     wg = world_grasp(g, T)
     short = min(box.size[:2])
     # Pad corners reach (opening / 2 + thickness) along the closing axis and width / 2 along the jaw axis.
-    low = (g.opening / 2 + gripper.finger_thickness) * abs(wg.closing[2]) + gripper.finger_width / 2 * abs(
-        wg.jaw[2])
+    low = (g.opening / 2 + gripper.finger_thickness) * abs(wg.closing[2]) + gripper.finger_width / 2 * abs(wg.jaw[2])
     return {
         "width": abs(g.width - short),
         "axis_deg": angle(wg.closing, short_axis(box), undirected=True),
@@ -60,8 +60,9 @@ def box_grasp_errors(det: Detection, box: Box, T: np.ndarray, world_grasp, angle
     }
 
 
-def assert_box_grasp(err: dict[str, float], width_tol: float = WIDTH_TOL, axis_tol: float = AXIS_TOL_DEG,
-                     centre_tol: float = CENTRE_TOL) -> None:
+def assert_box_grasp(
+    err: dict[str, float], width_tol: float = WIDTH_TOL, axis_tol: float = AXIS_TOL_DEG, centre_tol: float = CENTRE_TOL
+) -> None:
     assert err["width"] <= width_tol, err
     assert err["axis_deg"] <= axis_tol, err
     assert err["centre"] <= centre_tol, err
@@ -74,8 +75,9 @@ def assert_box_grasp(err: dict[str, float], width_tol: float = WIDTH_TOL, axis_t
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("yaw", BOX_YAWS)
 @pytest.mark.parametrize("size", BOX_SIZES, ids=lambda s: "x".join(f"{1e3 * v:.0f}" for v in s))
-def test_box_grasp_closes_on_short_side_at_centre(size, yaw, seed, render_scene, kinect, gripper, world_grasp,
-                                                  angle, grasp_conventions):
+def test_box_grasp_closes_on_short_side_at_centre(
+    size, yaw, seed, render_scene, kinect, gripper, world_grasp, angle, grasp_conventions
+):
     box = Box.on_table(size, yaw_deg=yaw)
     r = render_scene([box], seed=seed)
     det = detect(r.depth, kinect, gripper)
@@ -85,8 +87,9 @@ def test_box_grasp_closes_on_short_side_at_centre(size, yaw, seed, render_scene,
         grasp_conventions(g, gripper)
 
 
-def test_box_under_camera_tilted_like_real_frames_closes_on_short_side(render_scene, kinect, gripper, world_grasp,
-                                                                      angle):
+def test_box_under_camera_tilted_like_real_frames_closes_on_short_side(
+    render_scene, kinect, gripper, world_grasp, angle
+):
     """The real gqcnn frames look at the table 12.7 deg off vertical. The short side (40 mm) of a
     60 x 40 x 50 mm box lying across the tilt remains the narrow grasp."""
     T = top_down_pose(0.65, tilt_deg=12.7, tilt_axis="x")
@@ -127,8 +130,9 @@ def test_tilted_camera_never_puts_a_finger_into_space_it_cannot_see(render_scene
 
 
 @pytest.mark.parametrize(("x", "y", "yaw"), [(0.10, 0.0, 0.0), (-0.10, 0.0, 0.0), (0.0, 0.08, 90.0)])
-def test_box_off_the_optical_axis_gets_contacts_on_its_side_faces(x, y, yaw, render_scene, kinect, gripper,
-                                                                  world_grasp, angle):
+def test_box_off_the_optical_axis_gets_contacts_on_its_side_faces(
+    x, y, yaw, render_scene, kinect, gripper, world_grasp, angle
+):
     """A 40 x 60 x 50 mm box 8-10 cm off the optical axis shows the camera one side wall. The contacts at
     the grasp depth must still lie on the two side faces (within 3 mm), one on each."""
     box = Box.on_table((0.04, 0.06, 0.05), x=x, y=y, yaw_deg=yaw)
@@ -145,9 +149,9 @@ def test_box_off_the_optical_axis_gets_contacts_on_its_side_faces(x, y, yaw, ren
 # -------------------------------------------------------------------------------------------- cylinders
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("radius", [0.015, 0.02, 0.025, 0.035])
-def test_upright_cylinder_grasp_spans_its_diameter_through_the_axis(radius, seed, render_scene, kinect,
-                                                                    gripper, world_grasp, angle,
-                                                                    grasp_conventions):
+def test_upright_cylinder_grasp_spans_its_diameter_through_the_axis(
+    radius, seed, render_scene, kinect, gripper, world_grasp, angle, grasp_conventions
+):
     cyl = Cylinder.upright(radius, 0.08, x=0.01, y=-0.02)
     r = render_scene([cyl], seed=seed)
     det = detect(r.depth, kinect, gripper)
@@ -191,30 +195,33 @@ def test_box_wider_than_gripper_both_ways_gives_no_grasp(yaw, seed, render_scene
 
 
 # ---------------------------------------------------------------------------------- tight neighbours
-def _around(target_yaw: float, offsets: list[tuple[float, float]], sizes: list[tuple[float, float, float]]
-            ) -> list[Box]:
+def _around(
+    target_yaw: float, offsets: list[tuple[float, float]], sizes: list[tuple[float, float, float]]
+) -> list[Box]:
     """Boxes at ``offsets`` (target-local x, y) from the origin, all yawed with the target."""
     r = rot("z", target_yaw)[:2, :2]
-    return [Box.on_table(s, *(r @ np.asarray(o)), yaw_deg=target_yaw)
-            for o, s in zip(offsets, sizes, strict=True)]
+    return [Box.on_table(s, *(r @ np.asarray(o)), yaw_deg=target_yaw) for o, s in zip(offsets, sizes, strict=True)]
 
 
-def _assert_pads_clear(det: Detection, T: np.ndarray, gripper: Gripper, target: Box, neighbours: list[Box],
-                       world_grasp, pad_collides) -> None:
+def _assert_pads_clear(
+    det: Detection, T: np.ndarray, gripper: Gripper, target: Box, neighbours: list[Box], world_grasp, pad_collides
+) -> None:
     """No returned grasp puts a finger pad inside a neighbour's or the target's volume."""
     for g in det.grasps:
         wg = world_grasp(g, T)
         for b in [*neighbours, target]:
             assert not pad_collides(wg, gripper, box_top_corners(b), b.size[2]), (
                 f"pad of grasp at {wg.position} (width {g.width}, opening {g.opening}, depth {g.depth}) "
-                f"hits the box at {b.c}")
+                f"hits the box at {b.c}"
+            )
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("yaw", [0.0, 30.0])
 @pytest.mark.parametrize("gap", [0.005, 0.008])
 def test_box_flanked_closer_than_a_finger_is_grasped_only_along_the_free_direction(
-        gap, yaw, seed, render_scene, kinect, gripper, world_grasp, angle, pad_collides):
+    gap, yaw, seed, render_scene, kinect, gripper, world_grasp, angle, pad_collides
+):
     """60 x 40 x 50 mm target; 60 x 40 x 40 mm neighbours on both long sides, ``gap`` < finger thickness
     away. Closing on the short side is blocked; closing along the long side (60 mm) is free, and a pinch
     would have to keep its fingertips above the neighbours' tops (40 mm)."""
@@ -244,15 +251,17 @@ def test_box_flanked_closer_than_a_finger_is_grasped_only_along_the_free_directi
 @pytest.mark.parametrize("yaw", [0.0, 30.0])
 @pytest.mark.parametrize("gap", [0.005, 0.008])
 def test_box_walled_in_by_lower_neighbours_is_grasped_by_a_pinch_above_them(
-        gap, yaw, seed, render_scene, kinect, gripper, world_grasp, pad_collides, finger_pads):
+    gap, yaw, seed, render_scene, kinect, gripper, world_grasp, pad_collides, finger_pads
+):
     """60 x 40 x 50 mm target ringed on all four sides by 20 mm high boxes ``gap`` away: every deep grasp
     collides, the only free grasp is a shallow pinch of the top 30 mm whose fingertips stay above 20 mm."""
     target = Box.on_table((0.06, 0.04, 0.05), yaw_deg=yaw)
     hn = 0.02
     dy, dx = 0.04 + gap, 0.05 + gap
     ring_len = 0.06 + 2 * (gap + 0.04)  # covers the corners
-    neighbours = _around(yaw, [(0.0, dy), (0.0, -dy), (dx, 0.0), (-dx, 0.0)],
-                         [(ring_len, 0.04, hn)] * 2 + [(0.04, 0.04, hn)] * 2)
+    neighbours = _around(
+        yaw, [(0.0, dy), (0.0, -dy), (dx, 0.0), (-dx, 0.0)], [(ring_len, 0.04, hn)] * 2 + [(0.04, 0.04, hn)] * 2
+    )
     r = render_scene([target, *neighbours], seed=seed)
     det = detect(r.depth, kinect, gripper, config=DetectConfig(top_k=100))
     assert det.target is not None and r.labels[det.target.pixel[1], det.target.pixel[0]] == 0
@@ -270,8 +279,16 @@ def test_pad_collision_helper_detects_overlap_and_clearance(gripper, world_grasp
     rot_down = np.diag([1.0, -1.0, -1.0])  # closing +x, jaw -y, approach -z: right-handed
 
     def grasp_at(z: float) -> object:
-        g = Grasp(position=np.array([0.0, 0.0, z]), rotation=rot_down, width=0.04, opening=0.05, depth=0.02,
-                  score=0.5, pixel=(0.0, 0.0), contacts=np.array([[-0.02, 0.0, z], [0.02, 0.0, z]]))
+        g = Grasp(
+            position=np.array([0.0, 0.0, z]),
+            rotation=rot_down,
+            width=0.04,
+            opening=0.05,
+            depth=0.02,
+            score=0.5,
+            pixel=(0.0, 0.0),
+            contacts=np.array([[-0.02, 0.0, z], [0.02, 0.0, z]]),
+        )
         return world_grasp(g, np.eye(4))
 
     def square(x0: float) -> np.ndarray:
@@ -307,15 +324,16 @@ def _bitten_top(box: Box, r, camera, radius_px: float = 30.0) -> np.ndarray:
     box's +y top edge: a specular or dark patch biting into the top."""
     edge_mid = box.c + box.R @ np.array([0.0, box.size[1] / 2, box.size[2] / 2])
     u, v = camera.project(to_camera(edge_mid[None], r.T_world_cam))[0]
-    yy, xx = np.mgrid[0:camera.height, 0:camera.width]
+    yy, xx = np.mgrid[0 : camera.height, 0 : camera.width]
     depth = r.depth.copy()
     depth[(xx - u) ** 2 + (yy - v) ** 2 <= radius_px**2] = 0.0
     return depth
 
 
 @pytest.mark.parametrize("yaw", [0.0, 30.0, 60.0])
-def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(yaw, render_scene, kinect, gripper,
-                                                                      world_grasp, pad_collides):
+def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(
+    yaw, render_scene, kinect, gripper, world_grasp, pad_collides
+):
     """A 70 x 45 x 60 mm box whose depth is lost in a 30 px disc on the middle of a long top edge (a specular
     or dark patch: 2.2 cm into the top, wider than a finger's 2 cm side gap). The visible top then has a
     bite out of it. Taking the invalid pixels inside the top's convex hull as the top, no grasp puts a pad
@@ -330,8 +348,9 @@ def test_depth_lost_inside_the_tops_outline_is_not_room_for_a_finger(yaw, render
     for g in det.grasps:  # and at least 3 mm clear (the detector plans min_gap = 4 mm per side), not just 0
         assert not pad_collides(world_grasp(g, r.T_world_cam), gripper, corners, box.size[2], tol=-0.003)
     ablation = detect(depth, kinect, gripper, config=DetectConfig(unknown_inside_top=False))
-    assert any(pad_collides(world_grasp(g, r.T_world_cam), gripper, corners, box.size[2])
-               for g in ablation.grasps), "the bite must be a trap without the policy, or this test shows nothing"
+    assert any(pad_collides(world_grasp(g, r.T_world_cam), gripper, corners, box.size[2]) for g in ablation.grasps), (
+        "the bite must be a trap without the policy, or this test shows nothing"
+    )
 
 
 def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_changes(render_scene, kinect):
@@ -355,8 +374,9 @@ def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_change
     # Only pixels of the true top, which the lost disc hid: its footprint in the image, within a pixel.
     true_top = np.abs(r.depth - 0.59) < 1e-4
     near_top = np.zeros_like(true_top)
-    near_top[1:-1, 1:-1] = true_top[1:-1, 1:-1] | true_top[:-2, 1:-1] | true_top[2:, 1:-1] | true_top[1:-1, :-2] \
-        | true_top[1:-1, 2:]
+    near_top[1:-1, 1:-1] = (
+        true_top[1:-1, 1:-1] | true_top[:-2, 1:-1] | true_top[2:, 1:-1] | true_top[1:-1, :-2] | true_top[1:-1, 2:]
+    )
     assert np.all(near_top[changed])
     assert np.all(out[:5] == 0)
 
@@ -374,13 +394,15 @@ def _distance_to_outline(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("yaw", [20.0, 60.0])
 def test_downsampled_detection_is_correct_and_reports_full_resolution_pixels(
-        yaw, seed, render_scene, kinect, gripper, world_grasp, angle):
+    yaw, seed, render_scene, kinect, gripper, world_grasp, angle
+):
     box = Box.on_table((0.06, 0.04, 0.05), yaw_deg=yaw)
     r = render_scene([box], seed=seed)
     det = detect(r.depth, kinect, gripper, config=DetectConfig(downsample=0.5))
     assert (det.width, det.height) == (kinect.width, kinect.height)
-    assert_box_grasp(box_grasp_errors(det, box, r.T_world_cam, world_grasp, angle),
-                     width_tol=0.008, axis_tol=8.0, centre_tol=0.008)
+    assert_box_grasp(
+        box_grasp_errors(det, box, r.T_world_cam, world_grasp, angle), width_tol=0.008, axis_tol=8.0, centre_tol=0.008
+    )
     g = det.best
     # The grasp pixel is the full-resolution projection of the grasp centre on the top surface.
     top_point = g.position - g.depth * g.approach
@@ -446,9 +468,22 @@ def test_detection_json_of_failures_is_strict_json(render_scene, kinect, gripper
 
 
 def test_detect_is_deterministic(render_scene, kinect, gripper):
-    r = render_scene([Box.on_table((0.07, 0.035, 0.04), yaw_deg=33.0),
-                      Cylinder.upright(0.02, 0.03, x=0.09, y=0.05)], seed=4)
+    r = render_scene(
+        [Box.on_table((0.07, 0.035, 0.04), yaw_deg=33.0), Cylinder.upright(0.02, 0.03, x=0.09, y=0.05)], seed=4
+    )
     a = detect(r.depth, kinect, gripper).to_json()
     b = detect(r.depth.copy(), kinect, gripper).to_json()
     assert _without_timing(a) == _without_timing(b)
     assert math.isfinite(_strict_json(a)["grasps"][0]["score"])
+
+
+def test_the_old_center_spellings_still_read_the_centre_with_a_deprecation_warning() -> None:
+    from graspalign.collision import CollisionConfig
+    from graspalign.tbeam import BeamCandidate
+
+    cand = BeamCandidate((12.5, 40.0), (1.0, 0.0), 30.0, 0.99, "edge")
+    with pytest.warns(DeprecationWarning, match="centre"):
+        assert cand.center == cand.centre == (12.5, 40.0)
+    cfg = CollisionConfig(max_centre_shift=0.03)
+    with pytest.warns(DeprecationWarning, match="max_centre_shift"):
+        assert cfg.max_center_shift == 0.03

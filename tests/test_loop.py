@@ -17,8 +17,10 @@ from graspalign.synthetic import Box, DepthNoise, Scene, render, to_camera, to_w
 
 T0 = top_down_pose(0.65)
 DOWN = np.array([0.0, 0.0, -1.0])
-BOXES = [Box.on_table((0.06, 0.04, 0.05), x=0.08, y=-0.05, yaw_deg=25.0),
-         Box.on_table((0.07, 0.035, 0.04), x=-0.06, y=0.07, yaw_deg=70.0)]
+BOXES = [
+    Box.on_table((0.06, 0.04, 0.05), x=0.08, y=-0.05, yaw_deg=25.0),
+    Box.on_table((0.07, 0.035, 0.04), x=-0.06, y=0.07, yaw_deg=70.0),
+]
 
 
 def make_view(scene: Scene, camera, seed: int, calls: list[np.ndarray] | None = None):
@@ -34,8 +36,9 @@ def make_view(scene: Scene, camera, seed: int, calls: list[np.ndarray] | None = 
 
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("box", BOXES, ids=["60x40x50", "70x35x40"])
-def test_loop_grasps_box_in_the_centred_view_without_reorientation(box, seed, kinect, gripper, world_grasp,
-                                                                   angle, grasp_conventions):
+def test_loop_grasps_box_in_the_centred_view_without_reorientation(
+    box, seed, kinect, gripper, world_grasp, angle, grasp_conventions
+):
     calls: list[np.ndarray] = []
     res = grasp_loop(make_view(Scene((box,)), kinect, seed, calls), kinect, gripper)
     assert res.reorientations == 0

@@ -55,8 +55,10 @@ def _same(a, b) -> None:
 SCENES = {
     # A lying hexagonal prism with a 50 mm flat top facing the camera: the seed window sees only the top;
     # the re-search at the top's edges finds the faces sloping away at 60 degrees.
-    "hex_prism": (Scene((Prism.lying(regular_polygon(6, 0.05, phase_deg=0.0), 0.12, yaw_deg=20.0),)),
-                  top_down_pose(0.6)),
+    "hex_prism": (
+        Scene((Prism.lying(regular_polygon(6, 0.05, phase_deg=0.0), 0.12, yaw_deg=20.0),)),
+        top_down_pose(0.6),
+    ),
     "flat_box": (Scene((Box.on_table((0.06, 0.04, 0.05), yaw_deg=20.0),)), top_down_pose(0.6)),
     "leaning_plate": (Scene((_plate(),)), top_down_pose(0.6)),
 }
@@ -146,7 +148,7 @@ def _flat_with_a_slope(seed: tuple[int, int], start_px: int, tilt_deg: float = 3
     cols = np.arange(KINECT.width) >= seed[0] + start_px
     z[:, cols] = (0.6 - k * x0) / (1.0 - k * xr[cols])
     comp = np.zeros(z.shape, bool)
-    comp[seed[1] - 60:seed[1] + 61, seed[0] - 60:seed[0] + 121] = True
+    comp[seed[1] - 60 : seed[1] + 61, seed[0] - 60 : seed[0] + 121] = True
     return z.astype(np.float32), comp
 
 
@@ -200,8 +202,8 @@ def test_new_side_counts_are_window_sums_of_the_off_plane_pixels() -> None:
     us, vs = np.meshgrid(np.arange(KINECT.width), np.arange(KINECT.height))
     pts = np.stack([(us - KINECT.cx) / KINECT.fx * z, (vs - KINECT.cy) / KINECT.fy * z, z], axis=-1)
     side = comp & (z > 0) & (np.abs(found.planes[0].distance(pts.reshape(-1, 3)).reshape(z.shape)) >= found.threshold)
-    side[seen[1]:seen[3], seen[0]:seen[2]] = False
+    side[seen[1] : seen[3], seen[0] : seen[2]] = False
     assert side.sum() > 1000
     for v, u in [(240, 300), (240, 345), (151, 201), (329, 439), (200, 360), (300, 420)]:
-        want = int(side[max(0, v - r):v + r + 1, max(0, u - r):u + r + 1].sum())
+        want = int(side[max(0, v - r) : v + r + 1, max(0, u - r) : u + r + 1].sum())
         assert got[v - y0, u - x0] == want, (u, v)

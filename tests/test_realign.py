@@ -227,9 +227,7 @@ def test_paper_method_faces_the_largest_cluster() -> None:
     res = realign(r.depth, KINECT, seed, cfg)
     assert res is not None
     true = _true_normals(scene.shapes[0], pose)
-    gentle = true[
-        int(np.argmin([_angle(t, np.array([0.0, 0.0, -1.0])) if -t[2] < 0.999 else 180.0 for t in true]))
-    ]
+    gentle = true[int(np.argmin([_angle(t, np.array([0.0, 0.0, -1.0])) if -t[2] < 0.999 else 180.0 for t in true]))]
     assert _angle(res.plane.normal, gentle) < 0.5
     assert res.plane.inliers == max(p.inliers for p in find_planes(r.depth, KINECT, seed, cfg).planes)
 

@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
+from typing import cast
 
 import cv2
 import numpy as np
@@ -53,7 +55,7 @@ class CollisionConfig:
         floor_margin: fingertips stay at least this far above the support plane (m).
         min_gap: smallest free gap between pad and object per side when approaching (m).
         max_gap: widest gap per side tried first when the space beside the object is free (m).
-        max_center_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
+        max_centre_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
         min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
         slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
@@ -72,36 +74,56 @@ class CollisionConfig:
     floor_margin: float = 0.003
     min_gap: float = 0.004
     max_gap: float = 0.020
-    max_center_shift: float = 0.02
+    max_centre_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
     palm_margin: float = 0.005
     min_width: float = 0.003
     slope_window: float = 0.004
     slope_max_depth: float = 0.020
 
+    @property
+    def max_center_shift(self) -> float:
+        """Deprecated spelling of :attr:`max_centre_shift`."""
+        warnings.warn(
+            "CollisionConfig.max_center_shift is deprecated: use max_centre_shift", DeprecationWarning, stacklevel=2
+        )
+        return self.max_centre_shift
+
 
 # Documented score: weighted mean of terms in [0, 1].
 score_weights: dict[str, float] = {
     "antipodality": 0.25,  # the contour edges' normals agree with the closing line
-    "centring": 0.15,      # the closing line passes near the surface centroid (less torque)
-    "contact": 0.20,       # fraction of the pad width touching the object on both sides
-    "depth": 0.10,         # grasp depth / deepest possible depth
-    "clearance": 0.10,     # free gap beyond the pads / the preferred gap
+    "centring": 0.15,  # the closing line passes near the surface centroid (less torque)
+    "contact": 0.20,  # fraction of the pad width touching the object on both sides
+    "depth": 0.10,  # grasp depth / deepest possible depth
+    "clearance": 0.10,  # free gap beyond the pads / the preferred gap
     "width_margin": 0.20,  # 1 - width / max_opening: prefers the narrow side of an object
 }
 
 
 def _lift(camera: Camera, px: np.ndarray, n: np.ndarray, p0: np.ndarray) -> np.ndarray:
     """3-D points ``(..., 3)`` where the pixel rays ``(..., 2)`` meet the plane through p0 with normal n."""
-    r = np.stack([(px[..., 0] - camera.cx) / camera.fx, (px[..., 1] - camera.cy) / camera.fy,
-                  np.ones(px.shape[:-1])], axis=-1)
+    r = np.stack(
+        [(px[..., 0] - camera.cx) / camera.fx, (px[..., 1] - camera.cy) / camera.fy, np.ones(px.shape[:-1])], axis=-1
+    )
     t = (p0 @ n) / (r @ n)
     return r * t[..., None]
 
 
-def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, jaw: np.ndarray, a: np.ndarray,
-            s: np.ndarray, lanes: np.ndarray, ks: np.ndarray, n: np.ndarray, p0: np.ndarray, seen_k0: bool = False
-            ) -> tuple[np.ndarray, np.ndarray | None]:
+def _sample(
+    depth: np.ndarray,
+    camera: Camera,
+    g0: np.ndarray,
+    cl: np.ndarray,
+    jaw: np.ndarray,
+    a: np.ndarray,
+    s: np.ndarray,
+    lanes: np.ndarray,
+    ks: np.ndarray,
+    n: np.ndarray,
+    p0: np.ndarray,
+    seen_k0: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Scene heights over the top plane at the sample points ``g0 + s cl + lane jaw + k a``.
 
     Returns ``t`` ``(C, K, J, S)``: height relative to the top plane (m) of what the camera sees at each
@@ -116,6 +138,7 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
     def comp(i: int) -> np.ndarray:  # float32: millimetre geometry needs no more, and halves the traffic
         g, c, j = (x[:, i, None, None, None].astype(f32) for x in (g0, cl, jaw))
         return g + s32[None, None, None, :] * c + l32[None, None, :, None] * j + k32[:, :, None, None] * f32(a[i])
+
     qz = comp(2)
     h, w = depth.shape
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -148,8 +171,10 @@ def _sample(depth: np.ndarray, camera: Camera, g0: np.ndarray, cl: np.ndarray, j
     seen = None
     if seen_k0:
         z0, u0, v0 = z[:, 0], ui[:, 0], vi[:, 0]
-        seen = (z0 * (cl[:, 0, None, None] * xs[u0] + cl[:, 1, None, None] * ys[v0] + cl[:, 2, None, None])
-                - (g0 * cl).sum(axis=1)[:, None, None])
+        seen = (
+            z0 * (cl[:, 0, None, None] * xs[u0] + cl[:, 1, None, None] * ys[v0] + cl[:, 2, None, None])
+            - (g0 * cl).sum(axis=1)[:, None, None]
+        )
         seen[z0 <= 0] = np.nan
     return t, seen
 
@@ -208,9 +233,19 @@ def _window_median(prof: np.ndarray, s: np.ndarray, lo: np.ndarray, hi: np.ndarr
     return med, k > 0
 
 
-def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.ndarray,
-            fingertip: Callable[[np.ndarray, int], np.ndarray], palm_top: np.ndarray, palm_lvl: np.ndarray,
-            depths: np.ndarray, live: np.ndarray, gripper: Gripper, config: CollisionConfig) -> _Levels:
+def _levels(
+    s: np.ndarray,
+    prof: np.ndarray,
+    prof_lane: np.ndarray,
+    s_seen: np.ndarray,
+    fingertip: Callable[[np.ndarray, int], np.ndarray],
+    palm_top: np.ndarray,
+    palm_lvl: np.ndarray,
+    depths: np.ndarray,
+    live: np.ndarray,
+    gripper: Gripper,
+    config: CollisionConfig,
+) -> _Levels:
     """The grasp-depth checks for all candidates and depths at once (vectorised over ``(C, L)``).
 
     Arrays: ``s (S,)`` closing-axis samples (m); ``prof (C, S)`` and ``prof_lane (C, J, S)`` heights over
@@ -220,29 +255,50 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
     highest pad sample at depth ``l`` of candidates ``idx``: the pad footprints are sampled only for the
     depths that pass every other check, deepest first, until one is accepted (the sampling is per
     candidate, so this is the same result as sampling everything, for a fraction of the cost).
-    The checks, in order: palm collision, material under the beam centre, an edge on both sides, a
-    non-speck width, no sloped contact on a shallow pinch, the stroke and centre shift, a free pad footprint
-    at the widest gap that fits. Comparisons against heights use the heights' dtype, exactly like a scalar
-    comparison would.
+    The checks, in order: palm collision, material under the beam centre, an edge on both sides
+    (:func:`_contacts`), a non-speck width, no sloped contact on a shallow pinch, the stroke and centre shift
+    (:func:`_fit_checks`), a free pad footprint at the widest gap that fits (:func:`_pad_gaps`). Comparisons
+    against heights use the heights' dtype, exactly like a scalar comparison would.
     """
+    code = np.full(depths.shape, _OK, np.int8)
+    sp, sm, lane_occ = _contacts(code, s, prof, prof_lane, s_seen, palm_top, palm_lvl, depths, gripper, config)
+    width, mid = _fit_checks(code, s, prof, sp, sm, depths, gripper, config)
+    gap, first = _pad_gaps(code, s, prof, fingertip, sp, sm, width, depths, live, gripper, config)
+    return _Levels(code, first, sp, sm, width, mid, gap, _pad_contact(lane_occ, s, sp, sm, first))
+
+
+def _mark(code: np.ndarray, cond: np.ndarray, c: int) -> None:
+    """Record failure ``c`` where ``cond`` holds and no earlier check failed (in place)."""
+    code[(code == _OK) & cond] = c
+
+
+def _contacts(
+    code: np.ndarray,
+    s: np.ndarray,
+    prof: np.ndarray,
+    prof_lane: np.ndarray,
+    s_seen: np.ndarray,
+    palm_top: np.ndarray,
+    palm_lvl: np.ndarray,
+    d: np.ndarray,
+    gripper: Gripper,
+    config: CollisionConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The palm, beam-centre and edge checks (failures marked in ``code (C, L)``) and the contacts: ``sp, sm
+    (C, L)`` on the closing axis (m) and the occupied lanes ``(C, L, J, S)`` at each fingertip level (arrays
+    as in :func:`_levels`)."""
     S = len(s)
     i0 = S // 2
-    d = depths
     level = -d + config.occupancy_tol  # (C, L) fingertip level over the top plane
     lv_h = level.astype(prof.dtype)[..., None]
     palm_level = -d + gripper.finger_length - config.occupancy_tol
-    code = np.full(d.shape, _OK, np.int8)
     fail = (palm_top[:, None] > palm_level.astype(palm_top.dtype)) | (palm_lvl > palm_level.astype(palm_lvl.dtype))
     code[fail] = _COLLISION
-
-    def mark(cond: np.ndarray, c: int) -> None:
-        code[(code == _OK) & cond] = c
-
     occ = prof[:, None, :] > lv_h  # (C, L, S)
-    mark(~occ[..., i0 - 1:i0 + 2].any(axis=-1), _NO_ANTIPODAL)
+    _mark(code, ~occ[..., i0 - 1 : i0 + 2].any(axis=-1), _NO_ANTIPODAL)
     jp = i0 + _first_free(occ[..., i0:])
-    jm = i0 - _first_free(occ[..., :i0 + 1][..., ::-1])
-    mark((jp >= S) | (jm < 0), _TOO_WIDE)
+    jm = i0 - _first_free(occ[..., : i0 + 1][..., ::-1])
+    _mark(code, (jp >= S) | (jm < 0), _TOO_WIDE)
     jp_c, jm_c = np.minimum(jp, S - 1), np.maximum(jm, 0)
     sp = s[jp_c] - config.step / 2.0
     sm = s[jm_c] + config.step / 2.0
@@ -256,19 +312,53 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
     far_m = np.where(seen & ((r > jm[..., None]) & (r <= i0))[:, :, None], s_seen_b, np.inf).min(axis=(-2, -1))
     sp = np.where(far_p > -np.inf, np.minimum(sp, far_p), sp)
     sm = np.where(far_m < np.inf, np.maximum(sm, far_m), sm)
+    return sp, sm, lane_occ
+
+
+def _fit_checks(
+    code: np.ndarray,
+    s: np.ndarray,
+    prof: np.ndarray,
+    sp: np.ndarray,
+    sm: np.ndarray,
+    d: np.ndarray,
+    gripper: Gripper,
+    config: CollisionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The width, slope, stroke and centre-shift checks between the contacts ``sp, sm (C, L)`` (failures
+    marked in ``code``); returns the width and the jaw centre on the closing axis ``(C, L)`` (m)."""
+    level = -d + config.occupancy_tol
     width = sp - sm
-    mark(width < config.min_width, _NO_ANTIPODAL)
+    _mark(code, width < config.min_width, _NO_ANTIPODAL)
     # Sloped: just outside either contact the surface is still within slope_window of the contact level.
     w = config.slope_window
     sloped = np.zeros(d.shape, bool)
     for lo, hi in ((sp + 0.6 * w, sp + w), (sm - w, sm - 0.6 * w)):
         med, has = _window_median(prof, s, lo, hi)
         sloped |= has & (med.astype(np.float64) > level - w)
-    mark((d <= config.slope_max_depth) & sloped, _SLOPED)
+    _mark(code, (d <= config.slope_max_depth) & sloped, _SLOPED)
     mid = 0.5 * (sp + sm)
-    mark((width + 2 * config.min_gap > gripper.max_opening) | (np.abs(mid) > config.max_center_shift), _TOO_WIDE)
-    # Pads: open as wide as the free space and the stroke allow (up to max_gap per side: slack for
-    # calibration error, the dominant fault), then the preferred gap, then the smallest one.
+    _mark(code, (width + 2 * config.min_gap > gripper.max_opening) | (np.abs(mid) > config.max_centre_shift), _TOO_WIDE)
+    return width, mid
+
+
+def _pad_gaps(
+    code: np.ndarray,
+    s: np.ndarray,
+    prof: np.ndarray,
+    fingertip: Callable[[np.ndarray, int], np.ndarray],
+    sp: np.ndarray,
+    sm: np.ndarray,
+    width: np.ndarray,
+    d: np.ndarray,
+    live: np.ndarray,
+    gripper: Gripper,
+    config: CollisionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pad footprints, deepest depth first per candidate: the gap per side ``(C, L)`` (m, NaN where not
+    tried or blocked) and the deepest accepted depth index ``(C,)`` (-1: none); blocked pads are marked in
+    ``code``. The pads open as wide as the free space and the stroke allow (up to ``max_gap`` per side: slack
+    for calibration error, the dominant fault), else the preferred gap, else the smallest one."""
     room = (gripper.max_opening - width) / 2.0
     dpref = gripper.clearance / 2.0
     ft = gripper.finger_thickness
@@ -294,9 +384,14 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
         code[idx[~found], li] = _COLLISION
         first[idx[found]] = li
         todo[idx[found]] = False
-    # Contact at the accepted depth: lanes in which the object reaches within 3 mm of both contacts.
+    return gap, first
+
+
+def _pad_contact(lane_occ: np.ndarray, s: np.ndarray, sp: np.ndarray, sm: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """The pad contact fraction ``(C,)`` at the accepted depth (0 without one): the share of lanes in which
+    the object reaches within 3 mm of both contacts."""
     ci = np.nonzero(first >= 0)[0]
-    contact = np.zeros(len(d))
+    contact = np.zeros(len(first))
     if ci.size:
         li = first[ci]
         lo_c = lane_occ[ci, li]  # (A, J, S)
@@ -305,7 +400,7 @@ def _levels(s: np.ndarray, prof: np.ndarray, prof_lane: np.ndarray, s_seen: np.n
         near_m = (s < sm_a + 0.003) & (s > sm_a)
         both = (lo_c & near_p[:, None]).any(axis=2) & (lo_c & near_m[:, None]).any(axis=2)
         contact[ci] = both.mean(axis=1)
-    return _Levels(code, first, sp, sm, width, mid, gap, contact)
+    return contact
 
 
 @dataclass(frozen=True)
@@ -337,7 +432,7 @@ class _Layout:
     ``s (S,)`` along the closing axis (1 ``step`` apart, beyond the opened pads and the palm); ``pad (J,)``
     lanes across the pads and ``ext (E,)`` the palm's extra lanes (it is wider than the pads); ``palm_in
     (S,)`` the samples under the palm; ``sp3 (S3,)``, ``pl (P,)``: the palm underside's 5 mm grid with a
-    5 mm margin (the palm meets walls and whole objects, not specks); ``fr (L,)`` the grasp depths as
+    5 mm margin (the palm meets walls and whole objects, not specks); ``depth_fractions (L,)`` the grasp depths as
     fractions of the deepest, deepest first. Read-only: cached per gripper and configuration.
     """
 
@@ -347,7 +442,7 @@ class _Layout:
     palm_in: np.ndarray
     sp3: np.ndarray
     pl: np.ndarray
-    fr: np.ndarray
+    depth_fractions: np.ndarray
 
 
 @functools.lru_cache(maxsize=32)
@@ -359,16 +454,23 @@ def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
     pad = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
     extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
     rim = palm_j / 2.0 + config.palm_margin
-    lay = _Layout(s, pad, np.concatenate([extra, -extra]), np.abs(s) <= palm_c / 2.0,
-                  np.ascontiguousarray(s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]),
-                  np.linspace(-rim, rim, 5), np.linspace(1.0, 0.0, config.levels))
+    lay = _Layout(
+        s,
+        pad,
+        np.concatenate([extra, -extra]),
+        np.abs(s) <= palm_c / 2.0,
+        np.ascontiguousarray(s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]),
+        np.linspace(-rim, rim, 5),
+        np.linspace(1.0, 0.0, config.levels),
+    )
     for a in vars(lay).values():
         a.flags.writeable = False
     return lay
 
 
-def _frame(camera: Camera, cen_px: np.ndarray, dir_px: np.ndarray, n: np.ndarray, p0: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _frame(
+    camera: Camera, cen_px: np.ndarray, dir_px: np.ndarray, n: np.ndarray, p0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Beam centres ``g0``, closing axes ``cl`` and jaw axes ``(C, 3)`` of T-beam placements at pixels
     ``cen_px (C, 2)`` closing along ``dir_px (C, 2)``, on the top plane through ``p0`` with unit normal ``n``
     (towards the camera). The columns (closing, jaw, approach = -n) are right-handed."""
@@ -381,22 +483,35 @@ def _frame(camera: Camera, cen_px: np.ndarray, dir_px: np.ndarray, n: np.ndarray
 def _depths(d_max: np.ndarray, gripper: Gripper, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
     """Grasp depths ``(C, L)`` tried (m, deepest first, down to ``d_max (C,)``) and whether a candidate has
     room for a grasp at all (``d_max >= gripper.min_depth``)."""
-    depths = gripper.min_depth + lay.fr[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    depths = (
+        gripper.min_depth
+        + lay.depth_fractions[None, :] * (np.maximum(d_max, gripper.min_depth) - gripper.min_depth)[:, None]
+    )
     return depths, np.isfinite(d_max) & (d_max >= gripper.min_depth)
 
 
 def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
     """Sample the footprints and run the grasp-depth checks with numpy: the reference path."""
-    depth, camera, g0, cl, jaw, a, n, top_point, s = (geo.depth, geo.camera, geo.g0, geo.cl, geo.jaw, geo.a,
-                                                      geo.n, geo.p0, geo.lay.s)
+    depth, camera, g0, cl, jaw, a, n, top_point, s = (
+        geo.depth,
+        geo.camera,
+        geo.g0,
+        geo.cl,
+        geo.jaw,
+        geo.a,
+        geo.n,
+        geo.p0,
+        geo.lay.s,
+    )
     pad_lanes, depths = geo.lay.pad, geo.depths
     at_top = np.zeros((len(g0), 1))  # the top level, k = 0
     t_pad, s_seen = _sample(depth, camera, g0, cl, jaw, a, s, pad_lanes, at_top, n, top_point, seen_k0=True)
     t_ext, _ = _sample(depth, camera, g0, cl, jaw, a, s, geo.lay.ext, at_top, n, top_point)
 
     def fingertip(idx: np.ndarray, li: int) -> np.ndarray:
-        t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li:li + 1], n,
-                       top_point)
+        t, _ = _sample(
+            depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li : li + 1], n, top_point
+        )
         return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
 
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
@@ -410,6 +525,7 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
     sp3, pl = geo.lay.sp3, geo.lay.pl
     t_pl, _ = _sample(depth, camera, g0, cl, jaw, a, sp3, pl, depths - gripper.finger_length, n, top_point)
     palm_lvl = t_pl.max(axis=(2, 3))  # (C, L)
+    assert s_seen is not None  # sampled with seen_k0
     return _levels(s, prof, prof_lane, s_seen, fingertip, palm_top, palm_lvl, depths, geo.live, gripper, config)
 
 
@@ -428,18 +544,61 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel:
     lay = geo.lay
     depths = np.ascontiguousarray(geo.depths, f64)
     w = config.slope_window
-    par = np.array([config.occupancy_tol, gripper.finger_length, config.step / 2.0, config.min_width, w, 0.6 * w,
-                    config.slope_max_depth, 2 * config.min_gap, gripper.max_opening, config.max_center_shift,
-                    config.max_gap, gripper.clearance / 2.0, gripper.finger_thickness, config.min_gap], f64)
+    par = np.array(
+        [
+            config.occupancy_tol,
+            gripper.finger_length,
+            config.step / 2.0,
+            config.min_width,
+            w,
+            0.6 * w,
+            config.slope_max_depth,
+            2 * config.min_gap,
+            gripper.max_opening,
+            config.max_centre_shift,
+            config.max_gap,
+            gripper.clearance / 2.0,
+            gripper.finger_thickness,
+            config.min_gap,
+        ],
+        f64,
+    )
     shape = depths.shape
     code = np.empty(shape, np.int8)
     first = np.empty(len(g0), np.int64)
     sp, sm, width, mid, gap = (np.empty(shape) for _ in range(5))
     contact = np.empty(len(g0))
-    kernel.levels(z, tx, ty, np.ascontiguousarray(xs, f64), np.ascontiguousarray(ys, f64), camv, g0, cl, jaw, gcl,
-                  np.ascontiguousarray(geo.a, f64), lay.s, lay.pad, lay.ext, lay.palm_in.view(np.uint8), lay.sp3,
-                  lay.pl, depths, depths - gripper.finger_length, geo.live.astype(np.uint8), par, code, first, sp,
-                  sm, width, mid, gap, contact)
+    kernel.levels(
+        z,
+        tx,
+        ty,
+        np.ascontiguousarray(xs, f64),
+        np.ascontiguousarray(ys, f64),
+        camv,
+        g0,
+        cl,
+        jaw,
+        gcl,
+        np.ascontiguousarray(geo.a, f64),
+        lay.s,
+        lay.pad,
+        lay.ext,
+        lay.palm_in.view(np.uint8),
+        lay.sp3,
+        lay.pl,
+        depths,
+        depths - gripper.finger_length,
+        geo.live.astype(np.uint8),
+        par,
+        code,
+        first,
+        sp,
+        sm,
+        width,
+        mid,
+        gap,
+        contact,
+    )
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
 
@@ -469,10 +628,17 @@ def unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, in
     return out
 
 
-def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandidate], top_normal: np.ndarray,
-                        top_point: np.ndarray, surface_centroid_px: tuple[float, float], gripper: Gripper,
-                        support_height_of: callable | None, config: CollisionConfig = CollisionConfig()
-                        ) -> tuple[list[Grasp], list[Rejection]]:
+def evaluate_candidates(
+    depth: np.ndarray,
+    camera: Camera,
+    cands: list[BeamCandidate],
+    top_normal: np.ndarray,
+    top_point: np.ndarray,
+    surface_centroid_px: tuple[float, float],
+    gripper: Gripper,
+    support_height_of: Callable[[np.ndarray], np.ndarray] | None,
+    config: CollisionConfig = CollisionConfig(),
+) -> tuple[list[Grasp], list[Rejection]]:
     """Turn T-beam placements into metric, collision-free grasps.
 
     Args:
@@ -489,8 +655,8 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     n = top_normal / np.linalg.norm(top_normal)
     a = -n  # approach: from the gripper into the scene
     if a[2] < math.cos(math.radians(config.max_approach_tilt_deg)):
-        return [], [Rejection(c.center, _ang(c), "too_tilted") for c in cands]
-    cen_px = np.array([c.center for c in cands], dtype=np.float64)
+        return [], [Rejection(c.centre, _ang(c), "too_tilted") for c in cands]
+    cen_px = np.array([c.centre for c in cands], dtype=np.float64)
     dir_px = np.array([c.direction for c in cands], dtype=np.float64)
     g0, cl, jaw = _frame(camera, cen_px, dir_px, n, top_point)
     lay = _layout(gripper, config)
@@ -507,21 +673,21 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
     kernel = _native.ccollision  # the compiled kernel when built (same bits: it works on float32 depth), else numpy
     if kernel is not None and depth.dtype == np.float32:
-        lv = _levels_c(geo, gripper, config, kernel)
+        levels = _levels_c(geo, gripper, config, kernel)
     else:
-        lv = _levels_numpy(geo, gripper, config)
+        levels = _levels_numpy(geo, gripper, config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:
-            rejections.append(Rejection(cand.center, _ang(cand), "too_shallow"))
-        elif lv.first[ci] < 0:
-            rejections.append(Rejection(cand.center, _ang(cand), _REASONS[lv.code[ci, -1]]))
-    acc = np.nonzero(ok_d & (lv.first >= 0))[0]
+            rejections.append(Rejection(cand.centre, _ang(cand), "too_shallow"))
+        elif levels.first[ci] < 0:
+            rejections.append(Rejection(cand.centre, _ang(cand), _REASONS[levels.code[ci, -1]]))
+    acc = np.nonzero(ok_d & (levels.first >= 0))[0]
     if not acc.size:
         return [], rejections
-    li = lv.first[acc]
-    d, width, mid, gap = depths[acc, li], lv.width[acc, li], lv.mid[acc, li], lv.gap[acc, li]
-    sp, sm = lv.sp[acc, li], lv.sm[acc, li]
+    li = levels.first[acc]
+    d, width, mid, gap = depths[acc, li], levels.width[acc, li], levels.mid[acc, li], levels.gap[acc, li]
+    sp, sm = levels.sp[acc, li], levels.sm[acc, li]
     cl_a, on_top = cl[acc], g0[acc] + mid[:, None] * cl[acc]
     centre = on_top + d[:, None] * a
     contacts = np.stack([centre + (sm - mid)[:, None] * cl_a, centre + (sp - mid)[:, None] * cl_a], axis=1)
@@ -535,15 +701,25 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     terms = {
         "antipodality": np.clip((np.array([cands[i].antipodality for i in acc]) - 0.94) / 0.06, 0.0, 1.0),
         "centring": np.maximum(0.0, 1.0 - perp / max(gripper.finger_width, 1e-3)),
-        "contact": lv.contact[acc],
+        "contact": levels.contact[acc],
         "depth": d / gripper.finger_depth,
         "clearance": np.minimum(1.0, gap / max(dpref, 1e-6)),
         "width_margin": np.maximum(0.0, 1.0 - width / gripper.max_opening),
     }
-    score = sum(score_weights[k] * v for k, v in terms.items())
-    grasps = [Grasp(position=centre[i], rotation=rot[i], width=float(width[i]), opening=float(width[i] + 2 * gap[i]),
-                    depth=float(d[i]), score=float(score[i]), pixel=(float(cpx[i, 0]), float(cpx[i, 1])),
-                    contacts=contacts[i]) for i in range(len(acc))]
+    score = cast(np.ndarray, sum(score_weights[k] * v for k, v in terms.items()))
+    grasps = [
+        Grasp(
+            position=centre[i],
+            rotation=rot[i],
+            width=float(width[i]),
+            opening=float(width[i] + 2 * gap[i]),
+            depth=float(d[i]),
+            score=float(score[i]),
+            pixel=(float(cpx[i, 0]), float(cpx[i, 1])),
+            contacts=contacts[i],
+        )
+        for i in range(len(acc))
+    ]
     return grasps, rejections
 
 

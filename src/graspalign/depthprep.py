@@ -14,8 +14,9 @@ import numpy as np
 from . import _native
 from .camera import Camera
 from .errors import InputError
+from .target import workspace_mask
 
-__all__ = ["MAX_DEPTH", "check_depth", "clean_depth", "downsample", "fill_holes", "prepare_depth"]
+__all__ = ["MAX_DEPTH", "check_depth", "clean_depth", "downsample", "fill_holes", "prepare_depth", "prepare_view"]
 
 MAX_DEPTH = 100.0  # m: larger values are invalid pixels (e.g. a wrong depth scale turning mm into m x 1000)
 # The largest float32 below MAX_DEPTH: OpenCV's THRESH_TOZERO_INV zeroes values above its threshold, and
@@ -112,3 +113,37 @@ def downsample(
             bool
         )
     return z, allowed, cam
+
+
+def prepare_view(
+    depth: np.ndarray,
+    camera: Camera,
+    roi: tuple[int, int, int, int] | None,
+    mask: np.ndarray | None,
+    fill_radius: int,
+    scale: float,
+    seed_px: tuple[int, int] | None,
+) -> tuple[np.ndarray, np.ndarray | None, Camera, tuple[int, int] | None]:
+    """The view the detector works on: validated depth, its holes filled within ``fill_radius`` px, scaled by
+    ``scale`` in (0, 1]; the workspace of ``roi`` ``(x0, y0, x1, y1)`` and ``mask`` (``None`` when neither is
+    given: every pixel, which the kernels read without an all-true image), the camera and ``seed_px``
+    ``(u, v)`` at that scale.
+
+    Raises:
+        InputError: a bad depth image (:func:`prepare_depth`), ROI or mask, or ``scale`` outside (0, 1].
+    """
+    # At full resolution the C kernel fills the holes while it validates (else fill_holes after resizing).
+    full = type(scale) in (int, float) and scale == 1.0 and type(fill_radius) is int
+    z, filled = clean_depth(check_depth(depth, camera), fill_radius if full else 0)
+    allowed = None if roi is None and mask is None else workspace_mask(z.shape, roi, mask)
+    f = float(scale)
+    if not (0.0 < f <= 1.0):
+        raise InputError(f"downsample must be in (0, 1], got {f}")
+    cam = camera
+    if f < 1.0:
+        z, allowed, cam = downsample(z, allowed, camera, f)
+        if seed_px is not None:
+            seed_px = (round((seed_px[0] + 0.5) * f - 0.5), round((seed_px[1] + 0.5) * f - 0.5))
+    if not filled:
+        z = fill_holes(z, fill_radius)
+    return z, allowed, cam, seed_px

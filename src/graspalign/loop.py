@@ -136,5 +136,7 @@ def grasp_loop(
     if not with_grasp:
         return LoopResult(None, None, tuple(views), k)
     i = (safe or with_grasp)[-1]
-    pick = _grasp_in(views[i][1].best, views[i][0])
+    pose, best = views[i][0], views[i][1].best
+    assert best is not None
+    pick = _grasp_in(best, pose)
     return LoopResult(pick, pick.pose(), tuple(views), k, grasp_view=i)

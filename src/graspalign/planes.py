@@ -239,11 +239,11 @@ class _Window(NamedTuple):
     Points are stored relative to ``A`` and in units of ``unit``, the power of two nearest above A's
     depth: ``q = (p - A) / unit``. Relative to A they are a few cm, so moment sums lose no digits; the
     power-of-two unit makes every computation scale-free (no overflow or underflow at any depth scale)
-    without changing a single rounding. They are transposed, so that every hot product is one contiguous
-    BLAS call: ``moments`` rows are ``qx, qy, qz, 1, qx qx, qx qy, qx qz, qy qy, qy qz, qz qz`` of the N
-    usable points, ``[n, off] @ moments[:4]`` the signed distances (in units) to the plane
-    ``n @ q + off = 0``, and ``moments @ mask`` a subset's coordinate sums, count and second-moment sums
-    in one product.
+    without changing a single rounding. They are transposed, so that every hot loop runs along contiguous
+    rows: ``moments`` rows are ``qx, qy, qz, 1, qx qx, qx qy, qx qz, qy qy, qy qz, qz qz`` of the N usable
+    points, ``[n, off] @ moments[:4]`` the signed distances (in units) to the plane ``n @ q + off = 0``, and
+    the row sums of a subset's columns (:func:`_sel_sums`, in a fixed order) its coordinate sums, count and
+    second-moment sums.
     """
 
     z: np.ndarray  # (h, w) float64 depth of the slice (m)

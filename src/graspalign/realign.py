@@ -161,8 +161,15 @@ def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg
     return Realignment(best, pose, tilt, candidates)
 
 
-def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
-                    box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
+def new_side_counts(
+    z: np.ndarray,
+    cam: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    seen: tuple[int, int, int, int],
+    r: int,
+) -> np.ndarray:
     """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
     ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
     plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
@@ -176,7 +183,7 @@ def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: Pl
     for n0, n1, n2, nc in _plane_rows(found).tolist():
         ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
         side &= np.abs(zb * ray - nc) >= found.threshold
-    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    side[max(0, v0 - y0) : max(0, v1 - y0), max(0, u0 - x0) : max(0, u1 - x0)] = False
     k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
     return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
@@ -186,9 +193,17 @@ def _plane_rows(found: PlaneSet) -> np.ndarray:
     return np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
 
 
-def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
-                       box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float, need: int
-                       ) -> Callable[[int, int], float] | None:
+def edge_window_counts(
+    z: np.ndarray,
+    cam: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    anchor: tuple[int, int],
+    r: int,
+    near: float,
+    need: int,
+) -> Callable[[int, int], float] | None:
     """The new side pixels (:func:`new_side_counts`, the seed window around ``anchor`` seen) in the window of
     a pixel ``(u, v)`` of ``box``, as a function; ``None`` when no ``component`` pixel at least ``near`` from
     ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. The C kernel
@@ -196,22 +211,50 @@ def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found:
     x0, y0, x1, y1 = box
     au, av = anchor
     c_mod = _native.cfront
-    if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
-            and component.flags.c_contiguous and x1 > x0 and y1 > y0):
+    if (
+        c_mod is not None
+        and z.dtype == np.float32
+        and z.flags.c_contiguous
+        and component.dtype == bool
+        and component.flags.c_contiguous
+        and x1 > x0
+        and y1 > y0
+    ):
         xs, ys = cached_rays(cam)
         pl = _plane_rows(found)
         bw, bh = x1 - x0, y1 - y0
         sat = np.empty((bh + 1, bw + 1), np.int32)
-        if not c_mod.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
-                                  np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
-                                  float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
-                                  float(near), int(need), sat):
+        if not c_mod.side_windows(
+            z,
+            component.view(np.uint8),
+            z.shape[1],
+            x0,
+            y0,
+            bw,
+            bh,
+            np.ascontiguousarray(xs[x0:x1]),
+            np.ascontiguousarray(ys[y0:y1]),
+            pl,
+            len(pl),
+            float(found.threshold),
+            au - r,
+            av - r,
+            au + r + 1,
+            av + r + 1,
+            r,
+            au,
+            av,
+            float(near),
+            int(need),
+            sat,
+        ):
             return None
 
         def window_sum(u: int, v: int) -> float:
             i, j = v - y0, u - x0
             ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
             return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
+
         return window_sum
     counts = new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
     # The most any edge window could see: around a target pixel not too close to the seed.
@@ -222,9 +265,15 @@ def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found:
     return lambda u, v: float(counts[v - y0, u - x0])
 
 
-def realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
-                   contour_of: Callable[[], Contour | None], planes: PlaneConfig,
-                   bbox: tuple[int, int, int, int] | None = None) -> Realignment | None:
+def realign_target(
+    z: np.ndarray,
+    cam: Camera,
+    seed: tuple[int, int],
+    component: np.ndarray,
+    contour_of: Callable[[], Contour | None],
+    planes: PlaneConfig,
+    bbox: tuple[int, int, int, int] | None = None,
+) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes

@@ -39,9 +39,12 @@ class Target:
     height: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
-        return {"pixel": [int(self.pixel[0]), int(self.pixel[1])], "point": _vec(self.point),
-                "surface_pixels": int(self.surface_pixels),
-                "height": None if not np.isfinite(self.height) else round(float(self.height), 6)}
+        return {
+            "pixel": [int(self.pixel[0]), int(self.pixel[1])],
+            "point": _vec(self.point),
+            "surface_pixels": int(self.surface_pixels),
+            "height": None if not np.isfinite(self.height) else round(float(self.height), 6),
+        }
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class Grasp:
         width: object width between the two contacts (m).
         opening: jaw opening to approach with (m), ``<= gripper.max_opening``.
         depth: how far the fingertips reach below the top surface (m).
-        score: ranking score in [0, 1], higher is better (see ``tbeam.score``).
+        score: ranking score in [0, 1], higher is better (the weighted terms of ``collision.score_weights``).
         pixel: ``(u, v)`` image position of the grasp centre.
         contacts: ``(2, 3)`` the two contact points on the object's sides at the grasp depth (m).
     """
@@ -85,10 +88,16 @@ class Grasp:
         return t
 
     def to_json(self) -> dict[str, Any]:
-        return {"position": _vec(self.position), "rotation": _vec(self.rotation), "width": round(self.width, 6),
-                "opening": round(self.opening, 6), "depth": round(self.depth, 6),
-                "score": round(self.score, 6), "pixel": [round(float(x), 2) for x in self.pixel],
-                "contacts": _vec(self.contacts)}
+        return {
+            "position": _vec(self.position),
+            "rotation": _vec(self.rotation),
+            "width": round(self.width, 6),
+            "opening": round(self.opening, 6),
+            "depth": round(self.depth, 6),
+            "score": round(self.score, 6),
+            "pixel": [round(float(x), 2) for x in self.pixel],
+            "contacts": _vec(self.contacts),
+        }
 
 
 @dataclass(frozen=True)
@@ -146,9 +155,13 @@ class Realignment:
     candidates: tuple[Plane, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        return {"normal": _vec(self.plane.normal), "point": _vec(self.plane.point),
-                "inliers": int(self.plane.inliers), "camera_pose": _vec(self.camera_pose),
-                "tilt_deg": round(float(self.tilt_deg), 4)}
+        return {
+            "normal": _vec(self.plane.normal),
+            "point": _vec(self.plane.point),
+            "inliers": int(self.plane.inliers),
+            "camera_pose": _vec(self.camera_pose),
+            "tilt_deg": round(float(self.tilt_deg), 4),
+        }
 
 
 @dataclass(frozen=True)

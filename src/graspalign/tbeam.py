@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,7 +51,7 @@ class BeamCandidate:
     """A T-beam placement that found an antipodal edge.
 
     Attributes:
-        center: ``(u, v)`` grasp centre G in pixels (eq. 1: midway between the two edges).
+        centre: ``(u, v)`` grasp centre G in pixels (eq. 1: midway between the two edges).
         direction: unit closing direction in the image ``(du, dv)``.
         width_px: distance between the two edges along the closing line (pixels).
         antipodality: cosine of the worse of the two edge-normal angles to the closing line.
@@ -58,15 +59,22 @@ class BeamCandidate:
             ``"sweep"`` (centroid sweep).
     """
 
-    center: tuple[float, float]
+    centre: tuple[float, float]
     direction: tuple[float, float]
     width_px: float
     antipodality: float
     source: str
 
+    @property
+    def center(self) -> tuple[float, float]:
+        """Deprecated spelling of :attr:`centre`."""
+        warnings.warn("BeamCandidate.center is deprecated: use .centre", DeprecationWarning, stacklevel=2)
+        return self.centre
 
-def _exits(origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.ndarray | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
+
+def _exits(
+    origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised :func:`ray_polygon_exit` for ``(P, 2)`` rays: distances ``(P,)`` (inf: none) and edges."""
     a = contour.vertices
     e = np.concatenate([a[1:], a[:1]]) - a  # (E, 2): next vertex - vertex (np.roll without its overhead)
@@ -84,15 +92,20 @@ def _exits(origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.nda
     return t[np.arange(len(j)), j], j
 
 
-def ray_polygon_exit(origin: np.ndarray, direction: np.ndarray, contour: Contour,
-                     skip: int | None = None) -> tuple[float, int] | None:
+def ray_polygon_exit(
+    origin: np.ndarray, direction: np.ndarray, contour: Contour, skip: int | None = None
+) -> tuple[float, int] | None:
     """Distance along a ray to its first exit through the polygon boundary.
 
     Returns ``(t, edge_index)`` of the nearest crossing with ``t > 1e-6`` through an edge whose outward
     normal faces the ray (an exit), skipping edge ``skip``; ``None`` when the ray leaves nowhere.
     """
-    t, j = _exits(np.asarray(origin, float)[None], np.asarray(direction, float)[None], contour,
-                  None if skip is None else np.array([skip]))
+    t, j = _exits(
+        np.asarray(origin, float)[None],
+        np.asarray(direction, float)[None],
+        contour,
+        None if skip is None else np.array([skip]),
+    )
     return None if not np.isfinite(t[0]) else (float(t[0]), int(j[0]))
 
 
@@ -105,8 +118,9 @@ def _sweep(n: int) -> tuple[np.ndarray, np.ndarray]:
     return ang, dd
 
 
-def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
-                 ) -> tuple[list[BeamCandidate], list[tuple[tuple[float, float], float]]]:
+def place_tbeams(
+    contour: Contour, config: TBeamConfig = TBeamConfig()
+) -> tuple[list[BeamCandidate], list[tuple[tuple[float, float], float]]]:
     """All T-beam placements with an antipodal edge, and the placements without one.
 
     Returns ``(candidates, no_antipodal)`` where ``no_antipodal`` lists ``((u, v), angle)`` for overlays.
@@ -116,11 +130,11 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
     v = contour.vertices
     nrm = contour.normals
     n_e = len(v)
-    fr = np.asarray(config.fractions, dtype=np.float64)
+    fractions = np.asarray(config.fractions, dtype=np.float64)
     long_edge = contour.lengths >= config.min_edge_px
     # Placements: every fraction on long edges, the centre on short ones.
-    ei = np.concatenate([np.repeat(np.nonzero(long_edge)[0], len(fr)), np.nonzero(~long_edge)[0]])
-    fi = np.concatenate([np.tile(fr, int(long_edge.sum())), np.full(int((~long_edge).sum()), 0.5)])
+    ei = np.concatenate([np.repeat(np.nonzero(long_edge)[0], len(fractions)), np.nonzero(~long_edge)[0]])
+    fi = np.concatenate([np.tile(fractions, int(long_edge.sum())), np.full(int((~long_edge).sum()), 0.5)])
     b = np.concatenate([v[1:], v[:1]])  # next vertices (np.roll without its overhead)
     inward = -nrm[ei]
     origins = v[ei] + fi[:, None] * (b[ei] - v[ei]) + 1e-3 * inward
@@ -149,8 +163,9 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
         dv = np.linalg.norm(exitp[:, None, :] - v[None, :, :], axis=2)  # (P, E) distances to the vertices
         kv = np.argmin(dv, axis=1)
         near = dv[np.arange(len(kv)), kv] <= np.maximum(3.0, 0.08 * tt)
-        cone = ((np.einsum("ij,ij->i", nrm[(kv - 1) % n_e], inward) > 0.2)
-                & (np.einsum("ij,ij->i", nrm[kv], inward) > 0.2))
+        cone = (np.einsum("ij,ij->i", nrm[(kv - 1) % n_e], inward) > 0.2) & (
+            np.einsum("ij,ij->i", nrm[kv], inward) > 0.2
+        )
         vtx_ok = hit & ~good & near & cone
         tv = t[vtx_ok]
         cen_parts.append(origins[vtx_ok] + (0.5 * tv)[:, None] * inward[vtx_ok])
@@ -159,8 +174,11 @@ def place_tbeams(contour: Contour, config: TBeamConfig = TBeamConfig()
         anti_l += [config.vertex_antipodality] * len(tv)
         src_l += ["vertex"] * len(tv)
     miss = ~good & ~vtx_ok
-    missed += zip(map(tuple, origins[miss].tolist()),
-                  map(math.atan2, inward[miss, 1].tolist(), inward[miss, 0].tolist()), strict=True)
+    missed += zip(
+        map(tuple, origins[miss].tolist()),
+        map(math.atan2, inward[miss, 1].tolist(), inward[miss, 0].tolist()),
+        strict=True,
+    )
     if config.sweep_directions > 0 and n_e >= 3:
         centroid = v.mean(axis=0)
         ang, dd = _sweep(config.sweep_directions)
@@ -217,14 +235,15 @@ def order_candidates(cands: list[BeamCandidate], centroid: tuple[float, float], 
     surface ``centroid`` ``(u, v)`` in units of ``sqrt(area)`` (pixels, area in pixels; a stable sort)."""
     if not cands:
         return cands
-    cen = np.array([c.center for c in cands])
+    cen = np.array([c.centre for c in cands])
     off = np.linalg.norm(cen - np.array(centroid), axis=1) / max(1.0, float(np.sqrt(area)))
     order = np.argsort(-(np.array([c.antipodality for c in cands]) - 0.5 * off), kind="stable")
     return [cands[i] for i in order]
 
 
-def split_too_wide(cands: list[BeamCandidate], metres_per_px: float, max_width: float
-                   ) -> tuple[list[BeamCandidate], list[BeamCandidate]]:
+def split_too_wide(
+    cands: list[BeamCandidate], metres_per_px: float, max_width: float
+) -> tuple[list[BeamCandidate], list[BeamCandidate]]:
     """The paper's T-beam test: ``(fitting, too_wide)`` placements, too wide when the antipodal edges lie
     farther apart than ``max_width`` metres at ``metres_per_px`` (the opened gripper does not span them);
     order kept in both."""

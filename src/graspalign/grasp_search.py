@@ -1,0 +1,159 @@
+"""The grasp search of paper 3.1 on one target: contour -> double T-beams -> collision check, on the top
+surface and, beyond the paper, on the object's whole silhouette when the top offers no grasp.
+
+Everything in the camera optical frame (x right, y down, z forward), metres; regions are bool ``(H, W)``
+masks, pixels ``(u, v)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .collision import evaluate_candidates, unknown_as_top
+from .config import DetectConfig
+from .contour import Contour, extract_contour
+from .gripper import Gripper
+from .results import Grasp, Rejection
+from .surface import Surface
+from .target import SupportPlane, TargetSelection
+from .tbeam import order_candidates, place_tbeams, split_too_wide
+
+__all__ = ["TargetGrasps", "add_times", "grasps_on_target"]
+
+
+@dataclass(frozen=True)
+class _RegionGrasps:
+    """What :func:`_grasps_in_region` found: accepted grasps (unsorted), the region's contour (``None``: none),
+    its vertices when its placements were evaluated, the rejected placements, and stage times (ms)."""
+
+    grasps: list[Grasp]
+    contour: Contour | None
+    outline: np.ndarray | None
+    rejections: list[Rejection]
+    timing: dict[str, float]
+
+
+def _grasps_in_region(
+    z_free: np.ndarray,
+    cam: Camera,
+    region: np.ndarray,
+    normal: np.ndarray,
+    point: np.ndarray,
+    box: tuple[int, int, int, int],
+    grip: Gripper,
+    support_height: Callable[[np.ndarray], np.ndarray] | None,
+    cfg: DetectConfig,
+) -> _RegionGrasps:
+    """contour -> T-beams -> collision check on one region (a bool mask, empty outside ``box``) whose grasps
+    approach along ``-normal`` from the plane through ``point``; ``z_free`` is the depth the collision check
+    reads."""
+    timing: dict[str, float] = {}
+    t_a = time.perf_counter()
+    contour = extract_contour(region, cfg.contour)
+    t_b = time.perf_counter()
+    timing["contour"] = (t_b - t_a) * 1e3
+    if contour is None:
+        return _RegionGrasps([], None, None, [], timing)
+    cands, missed = place_tbeams(contour, cfg.tbeam)
+    t_c = time.perf_counter()
+    timing["tbeam"] = (t_c - t_b) * 1e3
+    rejections = [Rejection(p, a, "no_antipodal") for p, a in missed]
+    # Moments of the target's box only (the region is empty outside it); binary moments are integer
+    # sums, so shifting them back to image coordinates is exact.
+    x0, y0, x1, y1 = box
+    m = cv2.moments(region[y0:y1, x0:x1].view(np.uint8), binaryImage=True)
+    if m["m00"] <= 0:
+        return _RegionGrasps([], contour, None, rejections, timing)
+    centroid = ((m["m10"] + x0 * m["m00"]) / m["m00"], (m["m01"] + y0 * m["m00"]) / m["m00"])
+    # Evaluate the most promising placements first in batches and stop once enough grasps are found: the
+    # metric evaluation is the expensive stage.
+    cands = order_candidates(cands, centroid, m["m00"])
+    cands, wide = split_too_wide(cands, float(point[2]) / np.sqrt(cam.fx * cam.fy), grip.max_opening + 0.005)
+    rejections += [Rejection(c.centre, float(np.arctan2(c.direction[1], c.direction[0])), "too_wide") for c in wide]
+    found: list[Grasp] = []
+    batch = max(8, cfg.candidate_batch)
+    for b0 in range(0, len(cands), batch):
+        got, rej = evaluate_candidates(
+            z_free, cam, cands[b0 : b0 + batch], normal, point, centroid, grip, support_height, cfg.collision
+        )
+        found += got
+        rejections += rej
+        if len(found) >= cfg.top_k + 3:
+            break
+    timing["collision"] = (time.perf_counter() - t_c) * 1e3
+    return _RegionGrasps(found, contour, contour.vertices, rejections, timing)
+
+
+def _silhouette(selection: TargetSelection, seed: tuple[int, int], box: tuple[int, int, int, int]) -> np.ndarray:
+    """The target's whole silhouette: the 8-connected part of its above-support component that holds the
+    ``seed`` pixel (else the largest part), labelled inside ``box`` (same part, less image)."""
+    x0, y0, x1, y1 = box
+    _, lab = cv2.connectedComponents(selection.component[y0:y1, x0:x1].astype(np.uint8), connectivity=8)
+    k = lab[seed[1] - y0, seed[0] - x0]
+    if k == 0:
+        k = int(np.bincount(lab[lab > 0]).argmax()) if (lab > 0).any() else 0
+    out = np.zeros_like(selection.component)
+    out[y0:y1, x0:x1] = lab == k
+    return out
+
+
+def add_times(timing: dict[str, float], stages: dict[str, float]) -> None:
+    """Add the stage times ``stages`` (ms) to ``timing`` (in place; new stages last)."""
+    for k, ms in stages.items():
+        timing[k] = timing.get(k, 0.0) + ms
+
+
+@dataclass(frozen=True)
+class TargetGrasps:
+    """What :func:`grasps_on_target` found: grasps (unsorted), the outline and mask of the region they were
+    found on, its pixel count, the rejected placements, the top surface's contour and stage times (ms)."""
+
+    grasps: list[Grasp]
+    outline: np.ndarray | None
+    surface_mask: np.ndarray | None
+    surface_pixels: int
+    rejections: list[Rejection]
+    top_contour: Contour | None
+    timing: dict[str, float]
+
+
+def grasps_on_target(
+    z: np.ndarray,
+    cam: Camera,
+    plane: SupportPlane | None,
+    selection: TargetSelection,
+    surf: Surface | None,
+    seed_point: np.ndarray,
+    grip: Gripper,
+    cfg: DetectConfig,
+) -> TargetGrasps:
+    """The grasps of paper 3.1 on the target's top surface ``surf`` (``None``: not found) in the prepared
+    depth ``z``; beyond the paper, when the top surface offers none (a small knob, a curved or uneven top), on
+    the object's whole silhouette, measured from a support-parallel plane at its top (``seed_point``, m)."""
+    box = selection.bbox if selection.bbox is not None else (0, 0, cam.width, cam.height)
+    # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
+    z_free = unknown_as_top(z, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z
+    support_height = plane.height if plane is not None else None
+    grasps: list[Grasp] = []
+    outline, surface_mask, n_surface, top_contour = None, None, 0, None
+    rejections: list[Rejection] = []
+    timing: dict[str, float] = {}
+    if surf is not None:
+        top = _grasps_in_region(z_free, cam, surf.mask, surf.normal, surf.point, box, grip, support_height, cfg)
+        grasps, outline, top_contour = top.grasps, top.outline, top.contour
+        rejections, timing, surface_mask, n_surface = top.rejections, top.timing, surf.mask, surf.pixels
+    if not grasps and plane is not None and cfg.silhouette_fallback:
+        whole = _silhouette(selection, selection.seed_px, box)
+        sil = _grasps_in_region(z_free, cam, whole, plane.normal, seed_point, box, grip, support_height, cfg)
+        timing = dict(timing)
+        add_times(timing, sil.timing)
+        rejections = rejections + sil.rejections
+        if sil.grasps:
+            grasps, outline, surface_mask, n_surface = sil.grasps, sil.outline, whole, int(np.count_nonzero(whole))
+    return TargetGrasps(grasps, outline, surface_mask, n_surface, rejections, top_contour, timing)
