@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspalign.camera import Camera, load_camera
+from graspalign.camera import FOOTPRINT_RANGE, Camera, check_footprint, load_camera
 from graspalign.errors import InputError
 
-PRIMESENSE = Path("/work/shared/data/real/gqcnn-primesense/primesense.intr")
+# ../shared next to the repository (tests/ -> repository -> its parent)
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
+PRIMESENSE = SHARED / "data" / "real" / "gqcnn-primesense" / "primesense.intr"
 
 
 def _write(tmp_path: Path, obj: object, name: str = "cam.json") -> Path:
@@ -191,3 +193,38 @@ def test_backproject_pixel_is_backproject_pixels_of_scalars() -> None:
             got = cam.backproject_pixel(u, v, z)
             assert got.shape == want.shape == (3,)
             np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
+
+
+# ----------------------------------------------------------------------------- pixel footprint (usable)
+def test_footprint_bounds_are_one_micrometre_and_fifty_millimetres_per_pixel():
+    """A 640x480 camera with fx = fy = 500: one pixel spans z / 500 at depth z. Exactly at either bound it is
+    accepted; a relative 1e-12 beyond, refused with the footprint, the distance and the usable range in the message."""
+    cam = Camera(640, 480, 500.0, 500.0, 319.5, 239.5)
+    assert FOOTPRINT_RANGE == (1e-6, 0.05)
+    check_footprint(cam, 0.5)  # 1 mm: a Kinect at half a metre
+    check_footprint(cam, 500 * 1e-6)  # 1 um
+    check_footprint(cam, 500 * 0.05)  # 50 mm
+    for z in (500 * 1e-6 * (1 - 1e-12), 500 * 0.05 * (1 + 1e-12)):
+        with pytest.raises(InputError, match=r"pixel footprint .* working distance .* usable: 1e-06 to 0.05 m"):
+            check_footprint(cam, z)
+
+
+@pytest.mark.parametrize("fx", [5e-324, 1e-300, 1e-30, 1e-3, 1.0, 1e7, 1e30, 1e300])
+def test_absurd_focal_length_is_refused_at_a_half_metre(fx):
+    cam = Camera(640, 480, fx, fx, 319.5, 239.5)
+    with pytest.raises(InputError, match="footprint"):
+        check_footprint(cam, 0.5)
+
+
+def test_one_axis_outside_the_range_is_enough_to_refuse():
+    """fx fine (1 mm pixels at 0.5 m), fy a million times longer: 1 nm along y."""
+    with pytest.raises(InputError, match=r"fy=5e\+08"):
+        check_footprint(Camera(640, 480, 500.0, 5e8, 319.5, 239.5), 0.5)
+
+
+@pytest.mark.skipif(not PRIMESENSE.exists(), reason=f"{PRIMESENSE} not present (shared gqcnn data)")
+def test_primesense_intrinsics_are_usable_at_table_distance_but_not_for_depth_in_micrometres():
+    cam = load_camera(PRIMESENSE)
+    check_footprint(cam, 0.7)  # the gqcnn frames' table is ~0.7 m away: ~1.3 mm pixels
+    with pytest.raises(InputError, match="footprint"):
+        check_footprint(cam, 0.7e-3 * 1e-3)  # a millimetre reading taken as metres twice over: 0.7 um away

@@ -379,3 +379,126 @@ def test_demo_noise_is_seeded_so_reruns_give_the_same_results(tmp_path):
         a, b = (json.loads((tmp_path / d / p.name).read_text()) for d in "ab")
         a.pop("timing_ms"), b.pop("timing_ms")
         assert a == b
+
+
+# ------------------------------------------------------------------------------ inputs never overwritten
+def _digest(paths: list[Path]) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in paths}
+
+
+def test_overlay_next_to_its_png_input_goes_to_stem_overlay_png_and_the_input_keeps_its_bytes(tmp_path, capsys):
+    """`detect frames/d.png --out frames --overlay` used to replace the depth image with its overlay."""
+    frames = tmp_path / "frames"
+    save_depth_png(frames / "d.png", box_depth())
+    before = (frames / "d.png").read_bytes()
+    rc, _, err = run(["detect", str(frames / "d.png"), "--out", str(frames), "--overlay"], capsys)
+    assert rc == 0, err
+    assert (frames / "d.png").read_bytes() == before
+    assert sorted(p.name for p in frames.iterdir()) == ["d.json", "d.overlay.png", "d.png"]
+    assert cv2.imread(str(frames / "d.overlay.png")).shape == (480, 640, 3)  # the 8-bit colour overlay
+    assert_grasp_on_box(json.loads((frames / "d.json").read_text()))
+    assert str(frames / "d.overlay.png") in err[0]  # the summary says where it went
+    # the depth image still loads as the same depth
+    rc, stdout, _ = run(["detect", str(frames / "d.png")], capsys)
+    assert rc == 0 and json.loads(stdout)["grasps"]
+
+
+def test_input_reached_through_a_symlinked_directory_or_a_hard_link_is_not_overwritten(tmp_path, capsys):
+    frames = tmp_path / "frames"
+    save_depth_png(frames / "d.png", box_depth())
+    before = (frames / "d.png").read_bytes()
+    (tmp_path / "link").symlink_to(frames)  # link/d.png is frames/d.png
+    rc, _, err = run(["detect", str(tmp_path / "link" / "d.png"), "--out", str(frames), "--overlay"], capsys)
+    assert rc == 0, err
+    assert (frames / "d.png").read_bytes() == before and (frames / "d.overlay.png").is_file()
+    out = tmp_path / "out"
+    out.mkdir()
+    os.link(frames / "d.png", out / "d.png")  # out/d.png is the same inode as the input
+    rc, _, err = run(["detect", str(frames / "d.png"), "--out", str(out), "--overlay"], capsys)
+    assert rc == 0, err
+    assert (out / "d.png").read_bytes() == before and os.path.samefile(out / "d.png", frames / "d.png")
+    assert sorted(p.name for p in out.iterdir()) == ["d.json", "d.overlay.png", "d.png"]
+
+
+def test_json_output_named_like_the_intrinsics_file_goes_to_stem_detection_json(tmp_path, capsys):
+    np.save(tmp_path / "d.npy", box_depth())
+    cam = tmp_path / "d.json"
+    cam.write_text(json.dumps(KINECT.to_dict()))
+    before = cam.read_bytes()
+    rc, _, err = run(["detect", str(tmp_path / "d.npy"), "--intrinsics", str(cam), "--out", str(tmp_path)], capsys)
+    assert rc == 0, err
+    assert cam.read_bytes() == before
+    assert_grasp_on_box(json.loads((tmp_path / "d.detection.json").read_text()))
+
+
+def test_mask_named_like_the_overlay_is_kept(tmp_path, capsys):
+    np.save(tmp_path / "d.npy", box_depth())
+    cv2.imwrite(str(tmp_path / "d.png"), np.full((480, 640), 255, np.uint8))
+    before = (tmp_path / "d.png").read_bytes()
+    rc, _, err = run(["detect", str(tmp_path / "d.npy"), "--mask", str(tmp_path / "d.png"), "--out", str(tmp_path),
+                      "--overlay"], capsys)
+    assert rc == 0, err
+    assert (tmp_path / "d.png").read_bytes() == before and (tmp_path / "d.overlay.png").is_file()
+
+
+def test_when_the_renamed_output_is_an_input_too_nothing_is_written_and_exit_2(tmp_path, capsys):
+    """Inputs d.png and d.overlay.png, overlays into their own directory: d's overlay can go to neither name."""
+    for name in ("d.png", "d.overlay.png"):
+        save_depth_png(tmp_path / name, box_depth())
+    before = _digest(sorted(tmp_path.iterdir()))
+    rc, stdout, err = run(["detect", str(tmp_path / "d.png"), str(tmp_path / "d.overlay.png"), "--out",
+                           str(tmp_path), "--overlay"], capsys)
+    assert rc == 2 and stdout == ""
+    assert len(err) == 1 and err[0].startswith(f"{ERR}{tmp_path / 'd.png'}: would overwrite an input"), err
+    assert "nothing was written" in err[0]
+    assert _digest(sorted(tmp_path.iterdir())) == before  # no JSON of the first input either
+
+
+def test_an_output_name_taken_by_another_output_is_renamed_too(tmp_path, capsys):
+    """x.png's overlay is renamed x.overlay.png, the plain overlay name of the input x.overlay.npy, whose
+    overlay then goes to x.overlay.overlay.png: no output replaces an input or another output."""
+    save_depth_png(tmp_path / "x.png", box_depth())
+    np.save(tmp_path / "x.overlay.npy", box_depth(seed=1))
+    before = _digest(sorted(tmp_path.iterdir()))
+    rc, _, err = run(["detect", str(tmp_path / "x.png"), str(tmp_path / "x.overlay.npy"), "--out", str(tmp_path),
+                      "--overlay"], capsys)
+    assert rc == 0, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "x.json", "x.overlay.json", "x.overlay.npy", "x.overlay.overlay.png", "x.overlay.png", "x.png"]
+    assert _digest([tmp_path / n for n in before]) == before
+    assert json.loads((tmp_path / "x.overlay.json").read_text())["source"] == str(tmp_path / "x.overlay.npy")
+
+
+def test_demo_never_writes_over_a_real_frame(tmp_path, capsys):
+    """A real-frame output name that is (a hard link to) the frame itself: that frame is refused with one
+    error line and exit 2, its bytes kept; the other outputs are written."""
+    src = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "gqcnn-primesense"
+    if not (src / "primesense.intr").is_file():
+        pytest.skip(f"{src} not present (shared gqcnn data)")
+    root = tmp_path / "real"
+    (root / "single").mkdir(parents=True)
+    (root / "primesense.intr").write_bytes((src / "primesense.intr").read_bytes())
+    frame = next(iter(sorted(src.glob("*/depth_*.npy"))))
+    (root / "single" / "depth_0.npy").write_bytes(frame.read_bytes())
+    out = tmp_path / "out"
+    out.mkdir()
+    os.link(root / "single" / "depth_0.npy", out / "real_single_0.png")  # the overlay's name is the frame
+    before = (root / "single" / "depth_0.npy").read_bytes()
+    rc = run_demo(out, real_root=root)
+    err = capsys.readouterr().err
+    assert rc == 2 and "would overwrite an input" in err
+    assert (root / "single" / "depth_0.npy").read_bytes() == before
+    assert (out / "box.png").is_file()
+
+
+@pytest.mark.parametrize("fx", ["1e-300", "5e-324", "1e-30", "0.001", "1e7", "1e30", "1e300"])
+def test_absurd_focal_length_in_the_intrinsics_gives_one_line_naming_the_footprint_and_exit_2(tmp_path, capsys, fx):
+    """Finite focal lengths far too small or too large: 1e300 divided by zero and 1e-300 indexed an empty array
+    in the pipeline (a traceback, exit 1). The box is 0.6-0.65 m away: pixels of kilometres or nanometres."""
+    np.save(tmp_path / "d.npy", box_depth())
+    cam = tmp_path / "cam.json"
+    cam.write_text(f'{{"fx": {fx}, "fy": {fx}, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}}')
+    for mode in ("detect", "realign"):
+        rc, stdout, err = run([mode, str(tmp_path / "d.npy"), "--intrinsics", str(cam)], capsys)
+        assert rc == 2 and stdout == "" and len(err) == 1, err
+        assert err[0].startswith(f"{ERR}{tmp_path / 'd.npy'}: intrinsics fx=") and "footprint" in err[0], err[0]

@@ -13,9 +13,14 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign.depth_io import DepthImage, load_depth, load_mask, save_depth_png
+import graspalign as ga
+from graspalign.camera import Camera
+from graspalign.depth_io import DepthImage, load_depth, load_mask, save_depth_png, working_distance
 from graspalign.errors import InputError
 from graspalign.fileio import atomic_write_bytes, atomic_write_image, atomic_write_json, atomic_write_text
+from graspalign.overlay import save_overlay
+from graspalign.pipeline import realign_detection
+from graspalign.synthetic import Box, Scene, render, top_down_pose
 
 
 def _depth_m(h: int = 12, w: int = 16, seed: int = 0) -> np.ndarray:
@@ -363,3 +368,148 @@ def test_atomic_write_image_writes_decodable_png(tmp_path):
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "i.png"), cv2.IMREAD_UNCHANGED), img)
     with pytest.raises(InputError, match="extension"):
         atomic_write_image(tmp_path / "noext", img)
+
+
+# ------------------------------------------------------------------- the API takes what the loaders return
+def _box_scene() -> tuple[np.ndarray, Camera]:
+    """A 60 x 40 x 50 mm box (narrow side 40 mm) on a table 0.65 m below a 320x240 Kinect-like camera."""
+    cam = Camera.from_fov(320, 240, 57.0)
+    box = Box.on_table((0.06, 0.04, 0.05), x=0.01, y=-0.01, yaw_deg=20.0)
+    return render(Scene((box,)), cam, top_down_pose(0.65)).depth, cam
+
+
+def _doc(det: ga.Detection) -> dict:
+    d = det.to_dict()
+    d.pop("timing_ms")
+    return d
+
+
+def _same_realignment(a: ga.Realignment | None, b: ga.Realignment | None) -> bool:
+    return (a is None) == (b is None) and (a is None or np.array_equal(a.camera_pose, b.camera_pose))
+
+
+def test_detect_realign_and_grasp_loop_accept_the_depth_image_load_depth_returns(tmp_path):
+    """`ga.detect(ga.load_depth(path), camera)` used to fail with 'got shape ()'. Loaded from .npy it gives the
+    box grasp (40 mm across) and the same result as the array; so do realign and the loop's views."""
+    z, cam = _box_scene()
+    np.save(tmp_path / "d.npy", z)
+    img = ga.load_depth(tmp_path / "d.npy")
+    det = ga.detect(img, cam)
+    assert det.best is not None and abs(det.best.width - 0.040) <= 0.006
+    assert _doc(det) == _doc(ga.detect(img.depth, cam))
+    assert _same_realignment(ga.realign(img, cam), ga.realign(img.depth, cam))
+    assert realign_detection(img, cam).target.pixel == realign_detection(img.depth, cam).target.pixel
+    loop = ga.grasp_loop(lambda pose: img, cam, centre=False)  # a view callback returning the loader's object
+    assert loop.grasp is not None and abs(loop.grasp.width - 0.040) <= 0.006
+
+
+def test_the_camera_stored_in_an_npz_is_used_when_none_is_given(tmp_path):
+    """An .npz with K carries its camera: detect(img, None) uses it; an explicit camera wins over it."""
+    z, cam = _box_scene()
+    np.savez(tmp_path / "d.npz", depth=z, K=cam.K)
+    img = ga.load_depth(tmp_path / "d.npz")
+    assert img.camera == cam
+    det = ga.detect(img, None)
+    assert det.best is not None and abs(det.best.width - 0.040) <= 0.006
+    assert _doc(det) == _doc(ga.detect(z, cam))
+    assert _same_realignment(ga.realign(img, None), ga.realign(z, cam))
+    other = Camera.from_fov(320, 240, 70.0)  # a wider lens: each pixel spans more, the box measures 52 mm
+    assert abs(ga.detect(img, other).best.width - 0.040 * cam.fx / other.fx) <= 0.006
+
+
+def test_a_skewed_stored_K_is_refused_as_a_camera(tmp_path):
+    K = np.array([[300.0, 2.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
+    np.savez(tmp_path / "s.npz", depth=np.full((240, 320), 0.6, np.float32), K=K)
+    img = ga.load_depth(tmp_path / "s.npz")
+    with pytest.raises(InputError, match="skew"):
+        ga.detect(img, None)
+
+
+@pytest.mark.parametrize(
+    ("depth", "camera", "words"),
+    [
+        ("depth.npy", "cam", ("file path (str)", "load_depth")),
+        (Path("depth.npy"), "cam", ("file path (pathlib.PosixPath", "load_depth")),
+        (b"depth.npy", "cam", ("file path (bytes)",)),
+        (None, "cam", ("got NoneType", "numpy array", "DepthImage")),
+        ({"depth": 1}, "cam", ("got dict", "numpy array", "DepthImage")),
+        (object(), "cam", ("got object",)),
+        ("array", None, ("camera is None", "graspalign.Camera")),
+        ("array", "cam.json", ("camera must be a graspalign.Camera", "got str")),
+        ("array", {"fx": 300}, ("got dict",)),
+        ("image", None, ("carries no intrinsics",)),
+    ],
+)
+def test_a_wrong_type_names_the_type_received_and_what_is_accepted(tmp_path, depth, camera, words):
+    z, cam = _box_scene()
+    np.save(tmp_path / "d.npy", z)
+    depth = {"array": z, "image": load_depth(tmp_path / "d.npy")}.get(depth, depth) if isinstance(depth, str) and \
+        depth in ("array", "image") else depth
+    camera = cam if camera == "cam" else camera
+    for fn in (ga.detect, ga.realign, realign_detection):
+        with pytest.raises(InputError) as ei:
+            fn(depth, camera)
+        msg = str(ei.value)
+        assert msg.startswith(f"{fn.__name__}: ") and "\n" not in msg, msg
+        for w in words:
+            assert w in msg, msg
+
+
+def test_grasp_loop_names_a_view_that_is_not_callable_and_a_camera_of_the_wrong_type():
+    z, cam = _box_scene()
+    with pytest.raises(InputError, match=r"view must be a callable view\(pose\) -> depth.*got numpy\.ndarray"):
+        ga.grasp_loop(z, cam)
+    with pytest.raises(InputError, match=r"camera must be a graspalign\.Camera.*got NoneType"):
+        ga.grasp_loop(lambda pose: z, None)
+
+
+def test_working_distance_is_pipeline_max_depth_aware():
+    """The footprint check's notion of a valid pixel is the pipeline's (farther than MAX_DEPTH is invalid)."""
+    from graspalign import depth_io, pipeline
+
+    assert depth_io._MAX_VALID_DEPTH == pipeline.MAX_DEPTH
+    z = np.full((64, 64), 0.5)
+    z[:40] = pipeline.MAX_DEPTH * 2  # most pixels beyond the limit: invalid, not the working distance
+    assert working_distance(z) == 0.5
+    z = np.zeros((100, 100))
+    z[1, 1] = 0.7  # off the sampled grid (every 4th row and column): the whole image is used
+    assert working_distance(z) == pytest.approx(0.7)
+    assert working_distance(np.zeros((5, 5))) is None
+
+
+# ------------------------------------------------------------------------- API writers never replace inputs
+def test_save_overlay_and_save_depth_png_refuse_the_file_the_depth_came_from(tmp_path):
+    z, cam = _box_scene()
+    save_depth_png(tmp_path / "d.png", z)
+    before = (tmp_path / "d.png").read_bytes()
+    img = load_depth(tmp_path / "d.png")
+    det = ga.detect(img, cam)
+    (tmp_path / "link.png").symlink_to(tmp_path / "d.png")
+    os.link(tmp_path / "d.png", tmp_path / "hard.png")
+    for target in ("d.png", "link.png", "hard.png"):
+        with pytest.raises(InputError, match="would overwrite an input file"):
+            save_overlay(tmp_path / target, img, det, cam)
+        with pytest.raises(InputError, match="would overwrite an input file"):
+            save_depth_png(tmp_path / target, img)
+    assert (tmp_path / "d.png").read_bytes() == before
+    assert (tmp_path / "hard.png").read_bytes() == before and (tmp_path / "link.png").is_symlink()
+    assert cv2.imread(str(save_overlay(tmp_path / "o.png", img, det, cam, scale=1))).shape == (240, 320, 3)
+    assert np.array_equal(load_depth(save_depth_png(tmp_path / "copy.png", img)).depth, img.depth)
+
+
+def test_atomic_writers_refuse_a_protected_path_before_writing(tmp_path):
+    src = tmp_path / "in.json"
+    src.write_text('{"keep": true}\n')
+    os.link(src, tmp_path / "alias.json")
+    (tmp_path / "sub").mkdir()
+    writers = (lambda p: atomic_write_json(p, {"a": 1}, protect=[src]),
+               lambda p: atomic_write_text(p, "x", protect=[src]), lambda p: atomic_write_bytes(p, b"x", protect=[src]),
+               lambda p: atomic_write_image(p, np.zeros((2, 2), np.uint8), params=None, protect=[src]))
+    for dst in (src, tmp_path / "alias.json", tmp_path / "sub" / ".." / "in.json"):
+        for write in writers:
+            with pytest.raises(InputError, match="would overwrite an input"):
+                write(dst)
+    assert src.read_text() == '{"keep": true}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alias.json", "in.json", "sub"]  # no temp file
+    atomic_write_json(tmp_path / "out.json", {"a": 1}, protect=[src])
+    assert json.loads((tmp_path / "out.json").read_text()) == {"a": 1}

@@ -282,7 +282,32 @@ def depth_problems(depth: Any, cam: ga.Camera) -> set[str]:
         z = a.astype(np.float32)
     if not np.any(np.isfinite(z) & (z > 0) & (z < _MAX_DEPTH)):
         out.add("no valid pixel")
+    elif footprint_problem(z, cam):
+        out.add("footprint")
     return out
+
+
+FOOTPRINT = (1e-6, 0.05)  # m per pixel: the documented usable range (camera.FOOTPRINT_RANGE)
+
+
+def documented_working_distance(z: np.ndarray) -> float:
+    """The documented working distance of a float32 ``(H, W)`` image with some valid pixel: the median of the
+    valid pixels on every ceil(H/32)-th row and ceil(W/32)-th column, else of the whole image."""
+    h, w = z.shape
+    grid = z[:: math.ceil(h / 32), :: math.ceil(w / 32)]
+    for sample in (grid, z):
+        ok = np.isfinite(sample) & (sample > 0) & (sample < _MAX_DEPTH)
+        if ok.any():
+            return float(np.median(sample[ok].astype(np.float64)))
+    raise AssertionError("no valid pixel")
+
+
+def footprint_problem(z: np.ndarray, cam: ga.Camera) -> bool:
+    """Whether one pixel at the working distance spans less than 1 um or more than 50 mm along x or y."""
+    d = documented_working_distance(z)
+    with np.errstate(all="ignore"):
+        sizes = (d / cam.fx, d / cam.fy)
+    return not all(FOOTPRINT[0] <= s <= FOOTPRINT[1] for s in sizes)
 
 
 grippers = st.one_of(
@@ -306,6 +331,22 @@ grippers = st.one_of(
         st.floats(0.0, 0.03),
     ),
 )
+
+
+def focal_lengths() -> st.SearchStrategy[float]:
+    """Positive finite doubles: log-uniform over all 632 decades (subnormals to 1e308), log-uniform over 1-1e7
+    (where the usable footprints of 0.1-10 m distances and their bounds lie), and fixed extremes."""
+    log_uniform = st.floats(-323.3, 308.2).map(lambda e: min(max(10.0**e, 5e-324), 1.7e308))
+    return st.one_of(
+        log_uniform,
+        st.floats(0.0, 7.0).map(lambda e: 10.0**e),  # the decades around the usable range, boundaries included
+        st.sampled_from([5e-324, 2.2e-308, 1e-300, 1e-30, 1e-10, 1.0, 8.0, 13.0, 1e5, 6.5e5, 1e7, 1e30, 1e300]),
+    )
+
+
+def centres(side: int) -> st.SearchStrategy[float]:
+    """Principal point coordinates across the whole documented range ``[-0.5, side - 0.5]``, ends included."""
+    return st.one_of(st.floats(-0.5, side - 0.5), st.sampled_from([-0.5, side - 0.5, (side - 1) / 2]))
 
 
 _CORRUPTIONS = ["none"] * 4 + ["holes", "blob_hole", "scale", "constant", "single", "random", "spikes"]
@@ -347,11 +388,14 @@ def cases(draw: st.DrawFn, big: bool = False) -> Case:
         depth = depth.ravel()
     elif layout == "scalar":
         depth = depth.ravel()[0]
-    camera_kind = _pick(draw, ["scene"] * 8 + ["wild", "mismatch"])
+    camera_kind = _pick(draw, ["scene"] * 8 + ["wild", "mismatch", "decades", "decades"])
     if camera_kind == "wild":  # extreme but valid intrinsics
         fx = draw(st.floats(1e-3, 1e6))
         fy = fx * _pick(draw, [1.0, 1e-3, 1e3])
         cam = ga.Camera(w, h, fx, fy, draw(st.floats(-0.5, w - 0.5)), draw(st.floats(-0.5, h - 0.5)))
+    elif camera_kind == "decades":  # any positive double: subnormal to huge, log-uniform, centres anywhere
+        fx, fy = draw(focal_lengths()), draw(st.one_of(st.just(None), focal_lengths()))
+        cam = ga.Camera(w, h, fx, fx if fy is None else fy, draw(centres(w)), draw(centres(h)))
     elif camera_kind == "mismatch":
         dw, dh = _pick(draw, [(1, 0), (0, 1), (-1, 0), (w, h)])
         if w + dw >= 1 and h + dh >= 1:
@@ -497,6 +541,47 @@ def test_fuzzed_scenes_reach_the_grasp_and_realignment_stages() -> None:
         r = realign_detection(z, cam).realignment
         realigns += r is not None
     assert grasps >= 10 and realigns >= 10, (grasps, realigns)
+
+
+_SCENE_Z, _SCENE_CAM = scene(np.random.default_rng(3), 48, 64)  # a table with boxes, 48x64
+
+
+@fuzz(400)
+@given(
+    fx=st.one_of(focal_lengths(), st.floats(1.8, 6.4).map(lambda e: 10.0**e)),  # and often a usable one
+    fy=st.one_of(st.none(), st.none(), focal_lengths()),  # None: fy = fx
+    cx=centres(64),
+    cy=centres(48),
+    realign=st.booleans(),
+)
+def test_any_focal_length_gives_a_result_or_a_footprint_error(
+    fx: float, fy: float | None, cx: float, cy: float, realign: bool
+) -> None:
+    """A valid scene seen through any positive intrinsics (subnormal to 1e308 over all decades, centres anywhere
+    in the image): a valid result when one pixel spans 1 um-50 mm at the working distance, else an InputError
+    naming the footprint; never a traceback (fx = 1e300 divided by zero, fx = 1e-300 indexed an empty array)."""
+    cam = ga.Camera(64, 48, fx, fx if fy is None else fy, cx, cy)
+    if realign:
+        res, exc = call(realign_detection, _SCENE_Z, cam, bound=SMALL_BOUND_S)
+    else:
+        res, exc = call(ga.detect, _SCENE_Z, cam, bound=SMALL_BOUND_S)
+    if footprint_problem(_SCENE_Z.astype(np.float32), cam):
+        event("refused")
+        assert_names(exc, {"footprint"})
+        return
+    event("accepted")
+    assert exc is None, f"usable intrinsics refused: {exc}"
+    check_detection(res, cam, ga.Gripper(), 5, None, False)
+
+
+def test_focal_length_generator_covers_accepted_and_refused_footprints() -> None:
+    """The scene's camera (2.3 mm pixels at 3 m) is accepted; 100x shorter or 10000x longer focal lengths are
+    refused."""
+    z = _SCENE_Z.astype(np.float32)
+    c = _SCENE_CAM
+    assert not footprint_problem(z, c) and (_SCENE_Z > 0).any()
+    for k in (1e-2, 1e4):
+        assert footprint_problem(z, ga.Camera(64, 48, c.fx * k, c.fy * k, c.cx, c.cy))
 
 
 # ------------------------------------------------------------------------------------------ Camera(...)

@@ -17,24 +17,30 @@ and an older output keeps its bytes.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
 import os
 import pickle
+import shutil
+import socket
 import struct
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pytest
-from _fuzz import call  # the shared harness (tests/_fuzz.py)
+from _fuzz import call, time_bound  # the shared harness (tests/_fuzz.py)
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -765,6 +771,146 @@ def test_bad_shared_option_file_gives_one_error_line_and_exit_2(
     assert rc == 2 and stdout == ""
     assert len(err) == 1 and err[0].startswith(ERR), err
     assert any(w.lower() in err[0].lower() for w in words), err[0]
+
+
+# ------------------------------------------------------------------------ files that are not regular files
+# What a user may hand over by mistake: a named pipe (opening it for reading waits for a writer: forever),
+# a link to an endless device (/dev/zero, /dev/urandom never reach EOF), /dev/null, a directory, a socket,
+# links that lead nowhere or in a circle. Each must be refused before it is opened or read, in every role.
+SPECIAL_KINDS = ["fifo", "dev_zero", "dev_urandom", "dev_null", "directory", "socket", "link_to_dir", "dangling",
+                 "loop"]
+# role -> file extensions the role accepts (the refusal must not depend on the name looking right)
+ROLES = {"depth": [".npy", ".npz", ".png", ".tif"], "mask": [".png", ".npy"], "intrinsics": [".json", ".intr"],
+         "gripper": [".json"]}
+DEVICE = ("character device",)
+SPECIAL_WORDS = {"fifo": ("pipe",), "dev_zero": DEVICE, "dev_urandom": DEVICE, "dev_null": DEVICE,
+                 "directory": ("directory",), "socket": ("socket",), "link_to_dir": ("directory",),
+                 "dangling": ("no such file", "nor an existing file"),
+                 "loop": ("symbolic links", "nor an existing file")}
+
+
+@contextlib.contextmanager
+def special_file(kind: str, ext: str) -> Iterator[Path]:
+    """A special file ``kind`` named ``f<ext>`` in a fresh short directory under /tmp (a socket's path must stay
+    below ~100 characters), removed afterwards."""
+    d = Path(tempfile.mkdtemp(prefix="ga", dir="/tmp"))
+    p = d / f"f{ext}"
+    sock = None
+    try:
+        if kind == "fifo":
+            os.mkfifo(p)
+        elif kind.startswith("dev_"):
+            p.symlink_to(f"/dev/{kind[4:]}")
+        elif kind == "directory":
+            p.mkdir()
+        elif kind == "socket":
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            sock.bind(str(p))
+        elif kind == "link_to_dir":
+            p.symlink_to(d)
+        elif kind == "dangling":
+            p.symlink_to(d / "nowhere")
+        else:  # a symlink loop
+            p.symlink_to(d / "other")
+            (d / "other").symlink_to(p)
+        yield p
+    finally:
+        if sock is not None:
+            sock.close()
+        shutil.rmtree(d)
+
+
+def _load_role(role: str, path: Path) -> tuple[Any, InputError | None]:
+    if role == "depth":
+        return call(ga.load_depth, path, bound=5.0)
+    if role == "mask":
+        return call(ga.load_mask, path, (240, 320), bound=5.0)
+    return call(ga.load_camera if role == "intrinsics" else ga.load_gripper, path, bound=5.0)
+
+
+@st.composite
+def special_cases(draw: st.DrawFn) -> tuple[str, str, str]:
+    role = draw(st.sampled_from(sorted(ROLES)))
+    return draw(st.sampled_from(SPECIAL_KINDS)), role, draw(st.sampled_from(ROLES[role]))
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX special files")
+@fuzz(120)
+@given(special_cases())
+def test_loader_given_a_pipe_device_socket_or_directory_refuses_it_at_once(case: tuple[str, str, str]) -> None:
+    """Every loader, for every special kind and file name: an InputError that starts with the path and names
+    the kind, within 5 s (a FIFO used to block the open forever, /dev/zero the read)."""
+    kind, role, ext = case
+    with special_file(kind, ext) as p:
+        _, exc = _load_role(role, p)
+        assert_refused(exc, p, *SPECIAL_WORDS[kind])
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX special files")
+@fuzz(60)
+@given(special_cases())
+def test_command_given_a_pipe_device_socket_or_directory_fails_that_input_only(
+    capfd: pytest.CaptureFixture[str], good_depth: np.ndarray, case: tuple[str, str, str]
+) -> None:
+    """The same files through ``graspalign detect`` (in-process, 20 s bound): one error line naming the file,
+    exit 2; as a depth input the good input next to it is still processed; as a shared option file
+    (--intrinsics, --gripper, --mask) the call stops before reading any depth."""
+    kind, role, ext = case
+    with special_file(kind, ext) as p:
+        good = p.parent.parent / f"{p.parent.name}-good.npy"
+        np.save(good, good_depth)
+        try:
+            argv = ["detect", "-q", "--fov", "57"]
+            argv += [str(p), str(good)] if role == "depth" else [str(good), f"--{role}", str(p)]
+            if role == "intrinsics":
+                argv.remove("--fov"), argv.remove("57")
+            capfd.readouterr()
+            with time_bound(20.0):
+                rc = main(argv)
+            out, err = capfd.readouterr()
+        finally:
+            good.unlink()
+    lines = err.splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith(f"{ERR}{p}"), lines
+    assert any(w in lines[0].lower() for w in SPECIAL_WORDS[kind]), lines[0]
+    if role == "depth":
+        assert_box_grasp(json.loads(out))
+    else:
+        assert out == ""
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX special files")
+@pytest.mark.parametrize(
+    ("kind", "option", "ext"),
+    [("fifo", None, ".npy"), ("dev_zero", None, ".png"), ("dev_urandom", "--intrinsics", ".json"),
+     ("fifo", "--gripper", ".json"), ("fifo", "--mask", ".png"), ("dev_zero", "--mask", ".npy")],
+)
+def test_command_in_a_subprocess_never_hangs_on_a_pipe_or_an_endless_device(
+    tmp_path: Path, good_depth: np.ndarray, kind: str, option: str | None, ext: str
+) -> None:
+    """The installed command as a user runs it, killed after 60 s: a hang fails the test instead of blocking
+    the suite. Exit 2, one error line naming the file, no traceback."""
+    np.save(tmp_path / "good.npy", good_depth)
+    with special_file(kind, ext) as p:
+        args = [str(p), str(tmp_path / "good.npy")] if option is None else [str(tmp_path / "good.npy"), option, str(p)]
+        try:
+            r = subprocess.run([sys.executable, "-m", "graspalign.cli", "detect", "-q", *args], capture_output=True,
+                               text=True, timeout=60, check=False)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"graspalign detect hung on {kind} given as {option or 'depth'}")
+    lines = r.stderr.splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"{ERR}{p}"), r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_file_beyond_the_read_limit_is_refused_naming_the_limit(tmp_path: Path) -> None:
+    """A regular file larger than any image within ``max_pixels`` is refused before it is read whole."""
+    p = tmp_path / "big.npy"
+    p.write_bytes(_npy(_Z) + b"\x00" * 2_000_000)
+    _, exc = call(ga.load_depth, p, max_pixels=1000)
+    assert_refused(exc, p, "max_pixels=1000")
+    img, exc = call(ga.load_depth, p)  # within the default limit: the trailing bytes are never read
+    assert exc is None and img.depth.shape == _Z.shape
 
 
 # ------------------------------------------------------------------------------------- atomic outputs

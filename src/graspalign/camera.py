@@ -18,8 +18,18 @@ import numpy as np
 
 from ._validate import finite_real
 from .errors import InputError
+from .fileio import read_bounded
 
-__all__ = ["Camera", "load_camera"]
+__all__ = ["FOOTPRINT_RANGE", "Camera", "check_footprint", "load_camera"]
+
+# The usable size of one pixel at the working distance, metres (checked by detect/realign per image, where
+# the distance is known). Above 50 mm a pixel is wider than a gripper's fingers (11-22 mm for the presets)
+# and than most objects it can hold: no contour, edge or finger footprint can be resolved. Below 1 um the
+# 15-pixel plane window spans less than any depth sensor's noise, and an 85 mm opening would cover more
+# pixels than the largest accepted image side (100000). Outside these bounds the intrinsics or the depth
+# units are wrong (e.g. fx in metres instead of pixels, depth in um), and the floating-point geometry
+# degenerates (fx = 1e300 or a subnormal fx overflows or divides by zero).
+FOOTPRINT_RANGE = (1e-6, 0.05)
 
 
 @dataclass(frozen=True)
@@ -142,6 +152,26 @@ class Camera:
                 "cx": self.cx, "cy": self.cy}
 
 
+def check_footprint(camera: Camera, distance: float) -> None:
+    """Refuse intrinsics whose pixel footprint at ``distance`` (m) lies outside :data:`FOOTPRINT_RANGE`.
+
+    The footprint along x is ``distance / fx`` and along y ``distance / fy``; both must be usable.
+
+    Raises:
+        InputError: naming the focal lengths, the distance, the footprint and the usable range.
+    """
+    lo, hi = FOOTPRINT_RANGE
+    with np.errstate(all="ignore"):
+        sizes = (float(distance) / camera.fx, float(distance) / camera.fy)
+    if all(lo <= s <= hi for s in sizes):
+        return
+    s = min(sizes) if min(sizes) < lo else max(sizes)
+    raise InputError(f"intrinsics fx={camera.fx:.6g}, fy={camera.fy:.6g} give a pixel footprint of {s:.3g} m at the "
+                     f"working distance {distance:.4g} m (median depth); usable: {lo:g} to {hi:g} m per pixel "
+                     f"({lo * 1e6:g} um to {hi * 1e3:g} mm: check that the focal lengths are in pixels and the depth "
+                     "in metres)")
+
+
 def _num(d: dict, key: str, path: str) -> float:
     if key not in d:
         raise InputError(f"{path}: intrinsics lack the field '{key}'")
@@ -208,13 +238,12 @@ def read_json(path: str | os.PathLike[str], what: str, limit: int = 1_000_000) -
     """Parse a small JSON file; every failure is an :class:`InputError` naming the file and ``what``."""
     p = Path(path)
     try:
-        if p.is_dir():
-            raise InputError(f"{p}: is a directory, expected a {what} JSON file")
-        if p.stat().st_size > limit:
-            raise InputError(f"{p}: {what} file is larger than {limit // 1_000_000} MB")
-        raw = p.read_bytes()
-    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
-        raise InputError(f"{p}: cannot read {what} ({getattr(exc, 'strerror', None) or exc})") from None
+        os.stat(p)
+    except FileNotFoundError:
+        raise InputError(f"{p}: cannot read {what} (no such file)") from None
+    except (OSError, ValueError):  # ValueError: a NUL byte in the path; read_bounded names the problem
+        pass
+    raw = read_bounded(p, what, limit)  # refuses pipes, devices and directories before reading
     try:
         return json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:

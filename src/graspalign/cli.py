@@ -4,6 +4,12 @@ Machine output (JSON, schema ``graspalign/detection-v1``) goes to stdout or to `
 human summary per input goes to stderr. Bad input is reported as ONE stderr line
 ``graspalign: error: <file>: <problem>`` and gives exit code 2 at the end of the run; the other inputs
 of the same call are still processed and written. Genuine bugs are not caught: they raise.
+
+Inputs are never overwritten: where ``DIR/<stem>.png`` (the overlay) or ``DIR/<stem>.json`` would be one of
+the call's input files (the depth images, ``--intrinsics``, ``--gripper``, ``--mask``; compared as files,
+so symlinks and hard links count), ``DIR/<stem>.overlay.png`` or ``DIR/<stem>.detection.json`` is written
+instead; if that too is an input or another output, the call is refused with exit 2 before anything is
+written. Only regular files are read (a named pipe or ``/dev/zero`` is refused before it is opened).
 """
 
 from __future__ import annotations
@@ -53,6 +59,8 @@ examples:
 
 intrinsics: --intrinsics FILE (Open3D, gqcnn .intr or plain fx/fy/cx/cy JSON), --fov DEG, the 'K'
 stored in an .npz, or else a Kinect-like --fov 57 (said so in the summary).
+outputs never replace an input: 'graspalign detect frames/d.png --out frames --overlay' writes
+frames/d.json and frames/d.overlay.png (and <stem>.detection.json where <stem>.json is an input).
 exit codes: 0 success, 2 bad input (one line 'graspalign: error: <file>: <problem>' per problem).
 """
 
@@ -136,7 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--top-k", metavar="N", type=_positive_int, default=5,
                         help="grasps returned (default 5)")
     common.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json per input instead of stdout")
-    common.add_argument("--overlay", action="store_true", help="also write DIR/<stem>.png (needs --out)")
+    common.add_argument("--overlay", action="store_true",
+                        help="also write DIR/<stem>.png (needs --out; DIR/<stem>.overlay.png where DIR/<stem>.png "
+                             "is an input file)")
     common.add_argument("--no-timing", action="store_true",
                         help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
                              "input then gives byte-identical output (for diffs, caches and regression tests)")
@@ -248,8 +258,61 @@ def _unique_stems(paths: Sequence[str]) -> list[str]:
     return out
 
 
-def _process(src: str, stem: str, opts: _Options, jsonl: bool) -> bool:
-    """Run one input and write its outputs; returns False (after one error line) on bad input."""
+@dataclass(frozen=True)
+class _Outputs:
+    """The files one input's results go to (``overlay`` None without ``--overlay``)."""
+
+    json: Path
+    overlay: Path | None
+
+
+def _option_files(opts: _Options, gripper_spec: str) -> list[str]:
+    """The input files of the call besides the depth images (intrinsics, gripper JSON, mask)."""
+    files = [f for f in (opts.intrinsics, opts.mask) if f is not None]
+    if gripper_spec not in PRESETS:
+        files.append(gripper_spec)
+    return files
+
+
+def _plan_outputs(sources: Sequence[str], stems: Sequence[str], opts: _Options,
+                  option_files: Sequence[str]) -> list[_Outputs]:
+    """``DIR/<stem>.json`` and ``DIR/<stem>.png`` per input, renamed ``<stem>.detection.json`` and
+    ``<stem>.overlay.png`` where the plain name is one of the call's input files (compared by
+    :func:`~graspalign.fileio.file_key`: symlinks and hard links count).
+
+    Raises:
+        InputError: an output would still be an input or another output (nothing has been written yet).
+    """
+    from .fileio import file_key
+
+    assert opts.out is not None
+    inputs = {file_key(f): f for f in (*sources, *option_files)}
+    taken: dict[tuple[object, ...], Path] = {}
+
+    def pick(plain: Path, alt: Path) -> Path:
+        for path in (plain, alt):
+            key = file_key(path)
+            if key in inputs:
+                clash = f"the input {inputs[key]}"
+            elif key in taken:
+                clash = f"the output {taken[key]}"
+            else:
+                taken[key] = path
+                return path
+        raise InputError(f"{plain}: would overwrite an input file, and so would {alt} ({clash}); rename the input "
+                         "or choose another --out (nothing was written)")
+
+    plan = []
+    for stem in stems:
+        js = pick(opts.out / f"{stem}.json", opts.out / f"{stem}.detection.json")
+        png = pick(opts.out / f"{stem}.png", opts.out / f"{stem}.overlay.png") if opts.overlay else None
+        plan.append(_Outputs(js, png))
+    return plan
+
+
+def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, protect: Sequence[str]) -> bool:
+    """Run one input and write its outputs (``outputs`` None: JSON on stdout); returns False (after one error
+    line) on bad input. ``protect``: the option files, never to be written over (as is ``src``)."""
     from .depth_io import load_depth, load_mask
     from .fileio import atomic_write_json
     from .pipeline import DetectConfig, detect, realign_detection
@@ -270,15 +333,16 @@ def _process(src: str, stem: str, opts: _Options, jsonl: bool) -> bool:
     if opts.no_timing:  # wall-clock times are the only part of the document that varies between runs
         del doc["timing_ms"]
     written: list[str] = []
-    if opts.out is not None:
-        json_path = opts.out / f"{stem}.json"
+    if outputs is not None:
+        json_path = outputs.json
+        keep = (src, *protect)  # checked again at the write (a file may have appeared since the plan)
         try:
-            written.append(str(atomic_write_json(json_path, doc)))
-            if opts.overlay:
+            written.append(str(atomic_write_json(json_path, doc, protect=keep)))
+            if outputs.overlay is not None:
                 from .overlay import save_overlay
 
                 shown = replace(det, timing_ms={}) if opts.no_timing else det  # no "... ms" caption either
-                png = save_overlay(opts.out / f"{stem}.png", img.depth, shown, cam, opts.gripper, roi=opts.roi)
+                png = save_overlay(outputs.overlay, img.depth, shown, cam, opts.gripper, roi=opts.roi, protect=keep)
                 written.append(str(png))
         except InputError as exc:
             _error(str(exc))
@@ -302,8 +366,13 @@ def _options(args: argparse.Namespace) -> _Options:
     """Validate the options shared by all inputs (loads the intrinsics and the gripper once)."""
     if args.overlay and args.out is None:
         raise InputError("--overlay: needs --out DIR (the overlay is written as DIR/<stem>.png)")
-    if args.mask is not None and not Path(args.mask).is_file():
-        raise InputError(f"{args.mask}: no such mask file (--mask)")
+    if args.mask is not None:
+        from .fileio import check_regular
+
+        try:
+            check_regular(args.mask, "mask")  # a pipe or a device is refused before any input is read
+        except InputError as exc:
+            raise InputError(f"{exc} (--mask)") from None
     camera = load_camera(args.intrinsics) if args.intrinsics is not None else None
     gripper = load_gripper(args.gripper)
     out = Path(args.out) if args.out is not None else None
@@ -326,11 +395,18 @@ def _run_files(args: argparse.Namespace) -> int:
     except InputError as exc:
         _error(str(exc))
         return 2
-    if opts.out is not None and not _make_dir(opts.out):
-        return 2
+    protect = _option_files(opts, args.gripper)
+    plan: list[_Outputs | None] = [None] * len(args.depth)
+    if opts.out is not None:
+        try:
+            plan = list(_plan_outputs(args.depth, _unique_stems(args.depth), opts, protect))
+        except InputError as exc:
+            _error(str(exc))
+            return 2
+        if not _make_dir(opts.out):
+            return 2
     jsonl = len(args.depth) > 1
-    ok = [_process(src, stem, opts, jsonl) for src, stem in zip(args.depth, _unique_stems(args.depth),
-                                                                   strict=True)]
+    ok = [_process(src, outs, opts, jsonl, protect) for src, outs in zip(args.depth, plan, strict=True)]
     return 0 if all(ok) else 2
 
 
@@ -401,12 +477,13 @@ def find_real_data(cwd: Path | None = None) -> Path | None:
 
 
 def _write_case(out: Path, name: str, source: str, depth: np.ndarray, det: Detection, camera: Camera,
-                gripper: Gripper, roi: tuple[int, int, int, int] | None) -> None:
+                gripper: Gripper, roi: tuple[int, int, int, int] | None, inputs: Sequence[Path] = ()) -> None:
+    """``out/<name>.json`` and ``.png``; ``inputs`` (the frame and its intrinsics) are never written over."""
     from .fileio import atomic_write_json
     from .overlay import save_overlay
 
-    atomic_write_json(out / f"{name}.json", det.to_dict(source=source))
-    save_overlay(out / f"{name}.png", depth, det, camera, gripper, roi=roi)
+    atomic_write_json(out / f"{name}.json", det.to_dict(source=source), protect=inputs)
+    save_overlay(out / f"{name}.png", depth, det, camera, gripper, roi=roi, protect=inputs)
 
 
 def _demo_synthetic(out: Path, gripper: Gripper, seed: int) -> list[DemoRow]:
@@ -440,7 +517,12 @@ def _demo_real(root: Path, out: Path, gripper: Gripper) -> tuple[list[DemoRow], 
             _error(_prefixed(str(f), exc))
             failed += 1
             continue
-        _write_case(out, name, str(f), depth, det, cam, gripper, REAL_ROI)
+        try:
+            _write_case(out, name, str(f), depth, det, cam, gripper, REAL_ROI, (f, root / "primesense.intr"))
+        except InputError as exc:  # --out inside the data directory: a frame is never replaced
+            _error(str(exc))
+            failed += 1
+            continue
         rows.append(_row(name, det))
     return rows, failed
 

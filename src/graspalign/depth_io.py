@@ -23,17 +23,27 @@ import sys
 import tokenize
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
+from .camera import Camera, check_footprint
 from .errors import InputError
+from .fileio import check_regular, open_regular, read_bounded
 
-__all__ = ["DepthImage", "load_depth", "load_mask", "save_depth_png"]
+__all__ = [
+    "DepthImage",
+    "depth_and_camera",
+    "load_depth",
+    "load_mask",
+    "loop_inputs",
+    "save_depth_png",
+    "working_distance",
+]
 
 DEPTH_FORMATS = (".npy", ".npz", ".png", ".tif", ".tiff")
 MASK_FORMATS = (".png", ".npy")
@@ -61,14 +71,113 @@ class DepthImage:
         """Bool ``(H, W)``: pixels with a depth measurement."""
         return self.depth > 0
 
+    @property
+    def camera(self) -> Camera | None:
+        """The :class:`~graspalign.camera.Camera` of the stored ``K`` (``.npz`` files), else ``None``.
+
+        Raises:
+            InputError: ``K`` has skew (only pinhole matrices without skew are supported).
+        """
+        if self.K is None:
+            return None
+        K = self.K
+        if abs(K[0, 1]) > 1e-9:
+            raise InputError(f"{self.path}: 'K' has skew {K[0, 1]}; only pinhole matrices without skew are "
+                             "supported")
+        h, w = self.depth.shape
+        return Camera(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+
+
+# ------------------------------------------------------------------------------------- the API's inputs
+_MAX_VALID_DEPTH = 100.0  # m, pipeline.MAX_DEPTH: farther pixels are invalid (tested to agree)
+_GRID = 32  # the working distance is the median over at most _GRID x _GRID sampled pixels (~20 us)
+_DEPTH_TYPES = "a numpy array (H, W) of metres or the DepthImage that graspalign.load_depth returns"
+
+
+def _type_name(x: object) -> str:
+    t = type(x)
+    return t.__qualname__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__qualname__}"
+
+
+def working_distance(depth: np.ndarray) -> float | None:
+    """The median depth (m) of the valid pixels (finite, > 0, < 100 m) of the grid of every
+    ``ceil(H / 32)``-th row and ``ceil(W / 32)``-th column (from row and column 0), or of the whole image
+    when none of those is valid; ``None`` without a valid pixel. ``depth``: 2-D real array."""
+    h, w = depth.shape
+    for sample in (depth[:: -(-h // _GRID), :: -(-w // _GRID)], depth):
+        with np.errstate(all="ignore"):
+            z = sample.astype(np.float32).astype(np.float64)
+            z = z[np.isfinite(z) & (z > 0) & (z < _MAX_VALID_DEPTH)]
+        if z.size:
+            return float(np.median(z))
+    return None
+
+
+def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> tuple[Any, Camera]:
+    """The depth array and camera of an API call (``detect``, ``realign``, ``realign_detection``).
+
+    ``depth`` may be an array (or an array-like, checked later for shape and dtype) or a :class:`DepthImage`;
+    ``camera`` a :class:`~graspalign.camera.Camera`, or ``None`` when ``depth`` is a DepthImage that carries
+    intrinsics (an ``.npz`` with ``K``): an explicit camera wins over the stored ``K``. The camera's pixel
+    footprint at the image's working distance (:func:`working_distance`) must be usable
+    (:func:`~graspalign.camera.check_footprint`). The array is returned as given (no copy).
+
+    Raises:
+        InputError: a type other than those accepted (the message names the type received and the accepted
+            ones), no camera, or a pixel footprint outside :data:`~graspalign.camera.FOOTPRINT_RANGE`.
+    """
+    if isinstance(depth, DepthImage):
+        if camera is None:
+            camera = depth.camera
+            if camera is None:
+                raise InputError(f"{caller}: camera is None and the depth image {depth.path or '(unnamed)'} "
+                                 "carries no intrinsics (only an .npz with 'K' does); pass a graspalign.Camera")
+        depth = depth.depth
+    elif isinstance(depth, (str, bytes, os.PathLike)):
+        raise InputError(f"{caller}: depth is a file path ({_type_name(depth)}), not an image: load it with "
+                         f"graspalign.load_depth(path) and pass the result; accepted: {_DEPTH_TYPES}")
+    elif not (isinstance(depth, (np.ndarray, np.generic, list, tuple, int, float))
+              or hasattr(depth, "__array__") or hasattr(depth, "__array_interface__")):
+        raise InputError(f"{caller}: depth must be {_DEPTH_TYPES}, got {_type_name(depth)}")
+    if not isinstance(camera, Camera):
+        if camera is None:
+            raise InputError(f"{caller}: camera is None; pass a graspalign.Camera (load_camera, Camera.from_fov) "
+                             "or a DepthImage that carries intrinsics")
+        raise InputError(f"{caller}: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
+                         f"DepthImage.camera), got {_type_name(camera)}")
+    if not isinstance(depth, np.ndarray):
+        try:
+            depth = np.asarray(depth)
+        except (ValueError, TypeError):  # e.g. a ragged list: the pipeline's shape check names it
+            return depth, camera
+    if depth.dtype.kind in "fiu":
+        d = depth[..., 0] if depth.ndim == 3 and depth.shape[2] == 1 else depth
+        if d.ndim == 2 and d.size:
+            z = working_distance(d)
+            if z is not None:
+                check_footprint(camera, z)
+    return depth, camera
+
+
+def loop_inputs(view: object, camera: object) -> tuple[Callable[[np.ndarray], Any], Camera]:
+    """The view callback and camera of ``grasp_loop``; each view's depth is checked by ``detect``.
+
+    Raises:
+        InputError: ``view`` is not callable or ``camera`` is not a Camera (naming the type received).
+    """
+    if not callable(view):
+        raise InputError(f"grasp_loop: view must be a callable view(pose) -> depth (an array or a DepthImage), "
+                         f"got {_type_name(view)}")
+    if not isinstance(camera, Camera):
+        raise InputError(f"grasp_loop: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
+                         f"DepthImage.camera), got {_type_name(camera)}")
+    return view, camera
+
 
 # ---------------------------------------------------------------------------------------------- helpers
 def _check_file(path: str | os.PathLike[str], formats: tuple[str, ...], what: str) -> tuple[Path, str]:
     p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, expected a {what} file")
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
+    check_regular(p, what)  # a FIFO or /dev/zero would block or never end: refused before any open
     ext = p.suffix.lower()
     if ext not in formats:
         raise InputError(f"{p}: unsupported {what} format '{ext or '(none)'}'; expected one of "
@@ -76,15 +185,12 @@ def _check_file(path: str | os.PathLike[str], formats: tuple[str, ...], what: st
     return p, ext
 
 
-def _read_bytes(p: Path, limit: int, max_pixels: int) -> bytes:
-    try:
-        size = p.stat().st_size
-        if size > limit:
-            raise InputError(f"{p}: file is {size} bytes, larger than any image within the limit "
-                             f"max_pixels={max_pixels}")
-        return p.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+def _limit_why(max_pixels: int) -> str:
+    return f"(no image within the limit max_pixels={max_pixels} is that large)"
+
+
+def _read_bytes(p: Path, limit: int, max_pixels: int, what: str = "image") -> bytes:
+    return read_bounded(p, what, limit, _limit_why(max_pixels))
 
 
 def _check_pixels(p: Path, shape: tuple[int, ...], max_pixels: int) -> None:
@@ -292,17 +398,31 @@ def _load_tiff_depth(p: Path, max_pixels: int) -> np.ndarray:
     return img
 
 
-def _load_npy(p: Path, max_pixels: int) -> np.ndarray:
+def _file_limit(max_pixels: int) -> int:
+    """Bytes of the largest file holding a depth array within ``max_pixels`` (8-byte elements, headers)."""
+    return max_pixels * 8 + (1 << 20)
+
+
+def _checked_size(f: BinaryIO, p: Path, max_pixels: int) -> int:
+    size = os.fstat(f.fileno()).st_size
+    if size > _file_limit(max_pixels):
+        raise InputError(f"{p}: file is larger than the limit of {_file_limit(max_pixels)} bytes "
+                         f"{_limit_why(max_pixels)}")
+    return size
+
+
+def _load_npy(p: Path, max_pixels: int, what: str) -> np.ndarray:
     try:
-        with open(p, "rb") as f:
-            return _read_npy_array(f, p, max_pixels, os.fstat(f.fileno()).st_size)
+        with open_regular(p, what) as f:
+            return _read_npy_array(f, p, max_pixels, _checked_size(f, p, max_pixels))
     except OSError as exc:
         raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
 
 
 def _load_npz(p: Path, max_pixels: int) -> tuple[np.ndarray, np.ndarray | None]:
     try:
-        with zipfile.ZipFile(p) as z:
+        with open_regular(p, "depth image") as fz, zipfile.ZipFile(fz) as z:
+            _checked_size(fz, p, max_pixels)
             names = {n[:-4] if n.endswith(".npy") else n: n for n in z.namelist()}
             if "depth" not in names:
                 raise InputError(f"{p}: .npz has no array named 'depth' (found: "
@@ -357,7 +477,7 @@ def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001,
     p, ext = _check_file(path, DEPTH_FORMATS, "depth image")
     K = None
     if ext == ".npy":
-        raw = _load_npy(p, max_pixels)
+        raw = _load_npy(p, max_pixels, "depth image")
     elif ext == ".npz":
         raw, K = _load_npz(p, max_pixels)
     elif ext == ".png":
@@ -367,18 +487,25 @@ def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001,
     return DepthImage(_to_metres(raw, p, depth_scale), K, str(p))
 
 
-def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray, depth_scale: float = 0.001) -> Path:
+def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray | DepthImage, depth_scale: float = 0.001, *,
+                   protect: Iterable[str | os.PathLike[str]] = ()) -> Path:
     """Write depth ``(H, W)`` metres as a 16-bit PNG of ``round(depth / depth_scale)`` units, atomically.
 
-    Invalid pixels (0, negative, NaN, inf) are written as 0.
+    Invalid pixels (0, negative, NaN, inf) are written as 0. ``depth`` may be a :class:`DepthImage`: its file
+    is then never overwritten, like every file in ``protect`` (also through a symlink or a hard link).
 
     Raises:
-        InputError: not a ``.png`` path, not a 2-D array, or a depth beyond ``65535 * depth_scale``.
+        InputError: not a ``.png`` path, not a 2-D array, a depth beyond ``65535 * depth_scale``, or ``path``
+            is an input file (refused before anything is written).
     """
-    from .fileio import atomic_write_image
+    from .fileio import atomic_write_image, check_not_input
 
     _check_scale(depth_scale)
     p = Path(path)
+    protect = tuple(protect)
+    if isinstance(depth, DepthImage):
+        protect, depth = (*protect, depth.path), depth.depth
+    check_not_input(p, protect)
     if p.suffix.lower() != ".png":
         raise InputError(f"{p}: save_depth_png writes PNG files; use a .png extension")
     d = np.asarray(depth, dtype=np.float64)
@@ -389,7 +516,7 @@ def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray, depth_scale:
     if units.max() > 65535:
         raise InputError(f"{p}: depth {d[ok].max():.4g} m exceeds the 16-bit range "
                          f"{65535 * depth_scale:.4g} m at depth_scale={depth_scale}")
-    return atomic_write_image(p, units.astype(np.uint16))
+    return atomic_write_image(p, units.astype(np.uint16), protect=protect)
 
 
 def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
@@ -406,7 +533,7 @@ def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
     """
     p, ext = _check_file(path, MASK_FORMATS, "mask")
     if ext == ".npy":
-        m = _load_npy(p, max_pixels)
+        m = _load_npy(p, max_pixels, "mask")
         if m.dtype.kind not in "biuf":
             raise InputError(f"{p}: mask dtype {m.dtype} is not bool or numeric")
         if m.dtype.kind == "f" and np.isnan(m).any():
@@ -414,7 +541,7 @@ def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
         m = _to_2d(m, p)
         mask = m != 0
     else:
-        b = _read_bytes(p, max_pixels * 8 + (1 << 20), max_pixels)
+        b = _read_bytes(p, max_pixels * 8 + (1 << 20), max_pixels, "mask")
         w, h, bit, _ = _png_header(b, p)
         _check_pixels(p, (h, w), max_pixels)
         if bit not in (1, 2, 4, 8, 16):

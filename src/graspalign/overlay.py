@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -29,6 +31,9 @@ from .camera import Camera
 from .errors import InputError
 from .gripper import Gripper
 from .results import Detection, Grasp
+
+if TYPE_CHECKING:
+    from .depth_io import DepthImage
 
 __all__ = [
     "BEST_COLOR",
@@ -311,15 +316,26 @@ def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | Non
     return img
 
 
-def save_overlay(path: str | os.PathLike[str], depth: np.ndarray, detection: Detection,
+def save_overlay(path: str | os.PathLike[str], depth: np.ndarray | DepthImage, detection: Detection,
                  camera: Camera | None = None, gripper: Gripper | None = None, *,
-                 roi: tuple[int, int, int, int] | None = None, scale: int | None = None) -> Path:
+                 roi: tuple[int, int, int, int] | None = None, scale: int | None = None,
+                 protect: Iterable[str | os.PathLike[str]] = ()) -> Path:
     """Render the overlay (:func:`render_overlay`) and write it atomically; the extension picks the format.
 
+    ``depth`` may be the :class:`~graspalign.depth_io.DepthImage` that ``load_depth`` returned: its file is then
+    never overwritten, like every file in ``protect`` (also through a symlink or a hard link).
+
     Raises:
-        InputError: as :func:`render_overlay`, or an extension OpenCV cannot encode.
+        InputError: as :func:`render_overlay`, an extension OpenCV cannot encode, or ``path`` is an input
+            (the DepthImage's file or one in ``protect``), refused before anything is written.
         OSError: the directory cannot be created or written.
     """
-    from .fileio import atomic_write_image
+    from .depth_io import DepthImage
+    from .fileio import atomic_write_image, check_not_input
 
-    return atomic_write_image(path, render_overlay(depth, detection, camera, gripper, roi=roi, scale=scale))
+    protect = tuple(protect)
+    if isinstance(depth, DepthImage):
+        protect, depth = (*protect, depth.path), depth.depth
+    check_not_input(path, protect)  # before rendering
+    img = render_overlay(depth, detection, camera, gripper, roi=roi, scale=scale)
+    return atomic_write_image(path, img, protect=protect)

@@ -20,6 +20,7 @@ from ._linalg import dot3
 from .camera import Camera, cached_rays
 from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
+from .depth_io import depth_and_camera, loop_inputs
 from .errors import InputError
 from .gripper import Gripper
 from .planes import PlaneConfig, PlaneSet, find_planes
@@ -284,6 +285,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
         A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
         grasp was found (or ``realign_if`` asked for it) and a plane exists.
     """
+    depth, camera = depth_and_camera(depth, camera, "detect")  # a DepthImage too; type and intrinsics checked
     cfg = config or _DEFAULT_CONFIG
     grip = gripper or Gripper()
     fr = _front(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
@@ -398,6 +400,7 @@ def realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, in
     Selects the target exactly like :func:`detect`, then fits planes around its z_min point whether or
     not a grasp would exist; ``realignment`` is ``None`` only when no valid plane exists.
     """
+    depth, camera = depth_and_camera(depth, camera, "realign_detection")  # as in detect
     return _realign_detection(depth, camera, roi, mask, config, with_surface=True)
 
 
@@ -438,6 +441,7 @@ def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     is segmented only when the planes around the seed find no neighbouring face (same result as
     :func:`realign_detection`, which always reports the surface).
     """
+    depth, camera = depth_and_camera(depth, camera, "realign")  # as in detect
     return _realign_detection(depth, camera, roi, mask, config, with_surface=False).realignment
 
 
@@ -615,6 +619,7 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
     the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
     latest non-risky one of any view, else the latest one.
     """
+    view, camera = loop_inputs(view, camera)  # each view's depth (array or DepthImage) is checked by detect
     if max_reorientations < 0:
         raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
     views: list[tuple[np.ndarray, Detection]] = []
