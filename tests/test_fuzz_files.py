@@ -847,7 +847,7 @@ def test_loader_given_a_pipe_device_socket_or_directory_refuses_it_at_once(case:
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX special files")
-@fuzz(60)
+@fuzz(100)
 @given(special_cases())
 def test_command_given_a_pipe_device_socket_or_directory_fails_that_input_only(
     capfd: pytest.CaptureFixture[str], good_depth: np.ndarray, case: tuple[str, str, str]

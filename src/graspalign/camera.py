@@ -161,8 +161,7 @@ def check_footprint(camera: Camera, distance: float) -> None:
         InputError: naming the focal lengths, the distance, the footprint and the usable range.
     """
     lo, hi = FOOTPRINT_RANGE
-    with np.errstate(all="ignore"):
-        sizes = (float(distance) / camera.fx, float(distance) / camera.fy)
+    sizes = (float(distance) / camera.fx, float(distance) / camera.fy)  # Python floats: inf, never an error
     if all(lo <= s <= hi for s in sizes):
         return
     s = min(sizes) if min(sizes) < lo else max(sizes)

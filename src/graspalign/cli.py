@@ -290,17 +290,18 @@ def _plan_outputs(sources: Sequence[str], stems: Sequence[str], opts: _Options,
     taken: dict[tuple[object, ...], Path] = {}
 
     def pick(plain: Path, alt: Path) -> Path:
+        clashes = []
         for path in (plain, alt):
             key = file_key(path)
             if key in inputs:
-                clash = f"the input {inputs[key]}"
+                clashes.append(f"an input file (the input {inputs[key]})")
             elif key in taken:
-                clash = f"the output {taken[key]}"
+                clashes.append(f"another output ({taken[key]})")
             else:
                 taken[key] = path
                 return path
-        raise InputError(f"{plain}: would overwrite an input file, and so would {alt} ({clash}); rename the input "
-                         "or choose another --out (nothing was written)")
+        raise InputError(f"{plain}: would overwrite {clashes[0]}, and {alt} would overwrite {clashes[1]}; rename the "
+                         "input or choose another --out (nothing was written)")
 
     plan = []
     for stem in stems:

@@ -100,16 +100,24 @@ def _type_name(x: object) -> str:
 
 
 def working_distance(depth: np.ndarray) -> float | None:
-    """The median depth (m) of the valid pixels (finite, > 0, < 100 m) of the grid of every
+    """The median depth (m) of the valid pixels (finite, > 0, < 100 m as float32) of the grid of every
     ``ceil(H / 32)``-th row and ``ceil(W / 32)``-th column (from row and column 0), or of the whole image
     when none of those is valid; ``None`` without a valid pixel. ``depth``: 2-D real array."""
     h, w = depth.shape
     for sample in (depth[:: -(-h // _GRID), :: -(-w // _GRID)], depth):
-        with np.errstate(all="ignore"):
-            z = sample.astype(np.float32).astype(np.float64)
-            z = z[np.isfinite(z) & (z > 0) & (z < _MAX_VALID_DEPTH)]
-        if z.size:
-            return float(np.median(z))
+        if sample.dtype == np.float32:
+            z = sample
+        else:
+            with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
+                z = sample.astype(np.float32)
+        z = z[(z > 0) & (z < _MAX_VALID_DEPTH)].astype(np.float64)  # NaN fails both comparisons
+        n = z.size
+        if n:
+            k = n // 2
+            if n % 2:
+                return float(np.partition(z, k)[k])
+            part = np.partition(z, (k - 1, k))  # np.median's mean of the two middle values, without its overhead
+            return float((part[k - 1] + part[k]) / 2.0)
     return None
 
 
