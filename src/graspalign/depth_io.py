@@ -90,7 +90,7 @@ class DepthImage:
 
 # ------------------------------------------------------------------------------------- the API's inputs
 _MAX_VALID_DEPTH = 100.0  # m, pipeline.MAX_DEPTH: farther pixels are invalid (tested to agree)
-_GRID = 32  # the working distance is the median over at most _GRID x _GRID sampled pixels (~20 us)
+_GRID = 32  # the working distance: the median of at most _GRID x _GRID sampled pixels (~1 % of a detect call)
 _DEPTH_TYPES = "a numpy array (H, W) of metres or the DepthImage that graspalign.load_depth returns"
 
 
