@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .camera import Camera
+from .depth_io import loop_inputs
 from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
@@ -95,6 +96,7 @@ def grasp_loop(
     the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
     latest non-risky one of any view, else the latest one.
     """
+    view, camera = loop_inputs(view, camera)  # each view's depth (array or DepthImage) is checked by detect
     if max_reorientations < 0:
         raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
     on_failure = (config or DetectConfig()).realign_on_failure

@@ -19,6 +19,7 @@ import numpy as np
 from .camera import Camera
 from .config import DetectConfig
 from .contour import Contour, ContourConfig, extract_contour
+from .depth_io import depth_and_camera
 from .depthprep import MAX_DEPTH, prepare_depth, prepare_view
 from .grasp_search import TargetGrasps, add_times, grasps_on_target
 from .gripper import Gripper
@@ -123,6 +124,7 @@ def detect(
         A :class:`Detection`; grasps in the camera optical frame, best first; ``realignment`` filled when no
         grasp was found (or ``realign_if`` asked for it) and a plane exists.
     """
+    depth, camera = depth_and_camera(depth, camera, "detect")  # a DepthImage too; type and intrinsics checked
     cfg = config or _DEFAULT_CONFIG
     view = _target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
     selection, surf = view.target, view.surf
@@ -190,6 +192,7 @@ def realign_detection(
     Selects the target exactly like :func:`detect`, then fits planes around its z_min point whether or
     not a grasp would exist; ``realignment`` is ``None`` only when no valid plane exists.
     """
+    depth, camera = depth_and_camera(depth, camera, "realign_detection")  # as in detect
     return _realign_detection(depth, camera, roi, mask, config, with_surface=True)
 
 
@@ -207,6 +210,7 @@ def realign(
     is segmented only when the planes around the seed find no neighbouring face (same result as
     :func:`realign_detection`, which always reports the surface).
     """
+    depth, camera = depth_and_camera(depth, camera, "realign")  # as in detect
     return _realign_detection(depth, camera, roi, mask, config, with_surface=False).realignment
 
 
