@@ -50,6 +50,8 @@ examples:
   graspalign detect scene.npy --no-timing > a.json           byte-identical JSON on every run
   graspalign realign scene.npy --gripper franka-hand         where to move the camera
   graspalign demo --out out                                  synthetic + real scenes, a table
+  graspalign detect rec.bag --topic /camera/depth/image_rect_raw --every 5 --out res
+                                                             a recording: res/rec-000000.json, res/index.jsonl
 
 intrinsics: --intrinsics FILE (Open3D, gqcnn .intr or plain fx/fy/cx/cy JSON), --fov DEG, the 'K'
 stored in an .npz, or else a Kinect-like --fov 57 (said so in the summary).
@@ -118,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     common = _Parser(add_help=False)
     common.add_argument("depth", nargs="+", metavar="DEPTH",
-                        help="depth image(s): .npy/.npz (float metres or integer units), 16-bit .png/.tif")
+                        help="depth image(s): .npy/.npz (float metres or integer units), 16-bit .png/.tif; or "
+                             "recordings: ROS 2 bag folder, .mcap, .db3, ROS 1 or RealSense .bag")
     cam = common.add_mutually_exclusive_group()
     cam.add_argument("--intrinsics", metavar="FILE",
                      help="camera intrinsics JSON (Open3D, gqcnn .intr, plain)")
@@ -141,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
                              "input then gives byte-identical output (for diffs, caches and regression tests)")
     common.add_argument("-q", "--quiet", action="store_true", help="no per-input summary on stderr")
+    from .recording_cli import add_recording_arguments  # light: rosbags is imported only to read
+
+    add_recording_arguments(common, _positive_int)
 
     sub.add_parser("detect", parents=[common], formatter_class=fmt, epilog=_EPILOG,
                    help="find grasps (and a realignment when there is none)",
@@ -329,8 +335,12 @@ def _run_files(args: argparse.Namespace) -> int:
     if opts.out is not None and not _make_dir(opts.out):
         return 2
     jsonl = len(args.depth) > 1
-    ok = [_process(src, stem, opts, jsonl) for src, stem in zip(args.depth, _unique_stems(args.depth),
-                                                                   strict=True)]
+    from .recording import is_recording
+    from .recording_cli import run_recording
+
+    n_rec = sum(map(is_recording, args.depth))
+    ok = [run_recording(src, stem, opts, args, n_rec) if is_recording(src) else _process(src, stem, opts, jsonl)
+          for src, stem in zip(args.depth, _unique_stems(args.depth), strict=True)]
     return 0 if all(ok) else 2
 
 
