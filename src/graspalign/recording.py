@@ -203,7 +203,8 @@ def _realsense_depth_unit(reader: Any, topic: str) -> float | None:
     if not conns:
         return None
     for conn, _, raw in reader.messages(connections=conns):
-        value = float(reader.deserialize(raw, conn.msgtype).data)
+        # Stored as float32: its shortest decimal is the unit the device reports (1e-4, not 1.0000000475e-4).
+        value = float(str(np.float32(reader.deserialize(raw, conn.msgtype).data)))
         if math.isfinite(value) and value > 0:
             return value
     return None
