@@ -11,20 +11,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import Stores, get_typestore
+from scipy.spatial.transform import Rotation
 
-pytest.importorskip("rosbags")
-from rosbags.highlevel import AnyReader  # noqa: E402
-from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin  # noqa: E402
-from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-import graspalign as ga  # noqa: E402
-from graspalign.cli import main  # noqa: E402
-from graspalign.pipeline import DetectConfig, detect, realign_detection  # noqa: E402
-from graspalign.recording import RecordingWarning, depth_topics, iter_recording  # noqa: E402
-from graspalign.synthetic import DepthNoise, demo_scenes, render  # noqa: E402
+import graspalign as ga
+from graspalign.cli import main
+from graspalign.pipeline import DetectConfig, detect, realign_detection
+from graspalign.recording import RecordingWarning, depth_topics, iter_recording
+from graspalign.synthetic import DepthNoise, demo_scenes, render
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "gqcnn-primesense"
 REAL_ROI = "40,20,600,350"
@@ -44,12 +42,16 @@ def _real_frames() -> list[np.ndarray]:
     return [np.load(f)[:, :, 0].astype(np.float32) for f in files]
 
 
-def _synthetic(names: tuple[str, ...] = ("box", "cylinder", "clutter", "wide_box"), repeats: int = 1
-               ) -> list[np.ndarray]:
+def _synthetic(
+    names: tuple[str, ...] = ("box", "cylinder", "clutter", "wide_box"), repeats: int = 1
+) -> list[np.ndarray]:
     """A sequence of Kinect-noise renderings (each frame its own noise seed)."""
     scenes = demo_scenes(KINECT)
-    return [render(scenes[n][0], KINECT, scenes[n][1], noise=DepthNoise(), rng=np.random.default_rng([7, k, i])).depth
-            for k in range(repeats) for i, n in enumerate(names)]
+    return [
+        render(scenes[n][0], KINECT, scenes[n][1], noise=DepthNoise(), rng=np.random.default_rng([7, k, i])).depth
+        for k in range(repeats)
+        for i, n in enumerate(names)
+    ]
 
 
 def _to_mm(depth: np.ndarray) -> np.ndarray:
@@ -59,18 +61,24 @@ def _to_mm(depth: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- bag writers
 def _msgs(ts, ros1: bool):
     T = ts.types
-    pre = "" if not ros1 else ""
 
     def header(i: int, frame: str = "camera_depth_optical_frame"):
         kw = {"seq": i} if ros1 else {}
-        return T[f"{pre}std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=100 + i, nanosec=250),
-                                              frame_id=frame, **kw)
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=100 + i, nanosec=250), frame_id=frame, **kw
+        )
 
     def image(i: int, arr: np.ndarray, encoding: str, frame: str = "camera_depth_optical_frame"):
         h, w = arr.shape[:2]
-        return T["sensor_msgs/msg/Image"](header=header(i, frame), height=h, width=w, encoding=encoding,
-                                          is_bigendian=0, step=arr.strides[0],
-                                          data=np.ascontiguousarray(arr).view(np.uint8).reshape(-1))
+        return T["sensor_msgs/msg/Image"](
+            header=header(i, frame),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=arr.strides[0],
+            data=np.ascontiguousarray(arr).view(np.uint8).reshape(-1),
+        )
 
     def info(i: int, cam: ga.Camera, model: str = "plumb_bob", d: tuple = (0.0,) * 5):
         K = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], dtype=np.float64)
@@ -78,13 +86,20 @@ def _msgs(ts, ros1: bool):
         names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
         roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         return T["sensor_msgs/msg/CameraInfo"](
-            header=header(i), height=cam.height, width=cam.width, distortion_model=model,
+            header=header(i),
+            height=cam.height,
+            width=cam.width,
+            distortion_model=model,
             **dict(zip(names, (np.array(d, dtype=np.float64), K, np.eye(3).reshape(-1), P), strict=True)),
-            binning_x=0, binning_y=0, roi=roi)
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
 
     def compressed(i: int, fmt: str, data: bytes):
-        return T["sensor_msgs/msg/CompressedImage"](header=header(i), format=fmt,
-                                                    data=np.frombuffer(data, dtype=np.uint8))
+        return T["sensor_msgs/msg/CompressedImage"](
+            header=header(i), format=fmt, data=np.frombuffer(data, dtype=np.uint8)
+        )
 
     return image, info, compressed
 
@@ -115,9 +130,16 @@ class Bag:
         self.w.close()
 
 
-def write_stream(path: Path, kind: str, frames: list[np.ndarray], encoding: str, cam: ga.Camera,
-                 info_cam: ga.Camera | None = None, extra: dict[str, np.ndarray] | None = None,
-                 distortion: tuple[str, tuple] = ("plumb_bob", (0.0,) * 5)) -> Path:
+def write_stream(
+    path: Path,
+    kind: str,
+    frames: list[np.ndarray],
+    encoding: str,
+    cam: ga.Camera,
+    info_cam: ga.Camera | None = None,
+    extra: dict[str, np.ndarray] | None = None,
+    distortion: tuple[str, tuple] = ("plumb_bob", (0.0,) * 5),
+) -> Path:
     """The usual ROS driver layout: depth + CameraInfo per frame (1 s apart), optionally more image topics."""
     bag = Bag(path, kind)
     for i, d in enumerate(frames):
@@ -172,16 +194,33 @@ def test_ros2_sqlite3_16uc1_real_frames_match_detect_on_the_same_png(tmp_path, c
     for i, d in enumerate(frames):
         pngs.append(tmp_path / f"f{i}.png")
         cv2.imwrite(str(pngs[-1]), _to_mm(d))
-    rc, err = _run(["detect", *pngs, "--intrinsics", REAL / "primesense.intr", "--roi", REAL_ROI, "--no-timing",
-                    "--out", tmp_path / "ref"], capsys)
+    rc, err = _run(
+        [
+            "detect",
+            *pngs,
+            "--intrinsics",
+            REAL / "primesense.intr",
+            "--roi",
+            REAL_ROI,
+            "--no-timing",
+            "--out",
+            tmp_path / "ref",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     n_grasps = 0
     for i, doc in enumerate(docs):
         ref = json.loads((tmp_path / "ref" / f"f{i}.json").read_text())
         assert _core(doc) == _core(ref)
         rec = doc["recording"]
-        assert rec == {"topic": DEPTH, "index": i, "stamp_ns": (100 + i) * SEC + 250,
-                       "log_time_ns": T0 + i * SEC + 1, "frame_id": "camera_depth_optical_frame"}
+        assert rec == {
+            "topic": DEPTH,
+            "index": i,
+            "stamp_ns": (100 + i) * SEC + 250,
+            "log_time_ns": T0 + i * SEC + 1,
+            "frame_id": "camera_depth_optical_frame",
+        }
         n_grasps += len(doc["grasps"])
     assert n_grasps > 0
     rows = _index(tmp_path / "out")
@@ -301,8 +340,11 @@ def test_every_start_duration_select_frames_by_recording_time(tmp_path, capsys):
     rc, err = _run(["detect", bag, "--every", 2, "--start", 2, "--duration", 5, "--out", tmp_path / "o"], capsys)
     assert rc == 0, err
     assert [r["index"] for r in _index(tmp_path / "o")] == [0, 2, 4]
-    assert sorted(p.name for p in (tmp_path / "o").glob("*.json")) == ["s-000000.json", "s-000002.json",
-                                                                       "s-000004.json"]
+    assert sorted(p.name for p in (tmp_path / "o").glob("*.json")) == [
+        "s-000000.json",
+        "s-000002.json",
+        "s-000004.json",
+    ]
 
 
 def test_write_bag_poses_match_the_json(tmp_path, capsys):
@@ -318,7 +360,8 @@ def test_write_bag_poses_match_the_json(tmp_path, capsys):
         with AnyReader([res]) as r:
             assert {c.topic: c.msgtype for c in r.connections} == {
                 "/graspalign/grasps": "geometry_msgs/msg/PoseArray",
-                "/graspalign/realignment": "geometry_msgs/msg/PoseStamped"}
+                "/graspalign/realignment": "geometry_msgs/msg/PoseStamped",
+            }
             for c, t, raw in r.messages():
                 m = r.deserialize(raw, c.msgtype)
                 (poses if c.topic == "/graspalign/grasps" else realigned).append((t, m))
@@ -337,8 +380,7 @@ def test_write_bag_poses_match_the_json(tmp_path, capsys):
         assert len(realigned) == len(with_realign)
         for (_, m), doc in zip(realigned, with_realign, strict=True):
             T = np.asarray(doc["realignment"]["camera_pose"])
-            np.testing.assert_allclose([m.pose.position.x, m.pose.position.y, m.pose.position.z], T[:3, 3],
-                                       atol=1e-6)
+            np.testing.assert_allclose([m.pose.position.x, m.pose.position.y, m.pose.position.z], T[:3, 3], atol=1e-6)
             q = m.pose.orientation
             np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), T[:3, :3], atol=1e-5)
         if mode == "realign":
@@ -419,8 +461,9 @@ def test_wrong_topic_type_unsupported_encoding_mismatched_info_and_ambiguity(tmp
 
 def test_distortion_is_named_in_one_warning(tmp_path, capsys):
     d = _synthetic(("box",)) * 3
-    bag = write_stream(tmp_path / "w", "sqlite3", d, "16UC1", KINECT,
-                       distortion=("plumb_bob", (0.1, -0.05, 0.0, 0.0, 0.0)))
+    bag = write_stream(
+        tmp_path / "w", "sqlite3", d, "16UC1", KINECT, distortion=("plumb_bob", (0.1, -0.05, 0.0, 0.0, 0.0))
+    )
     with pytest.warns(RecordingWarning, match="distortion model 'plumb_bob'"):
         assert len(list(iter_recording(bag))) == 3
     rc, err = _run(["detect", bag, "--out", tmp_path / "o"], capsys)

@@ -133,8 +133,9 @@ def depth_topics(path: str | os.PathLike[str]) -> list[tuple[str, str, int]]:
 
 
 def _image_topics(reader: Any) -> list[tuple[str, str, int]]:
-    return sorted((name, info.msgtype, info.msgcount) for name, info in reader.topics.items()
-                  if info.msgtype in IMAGE_TYPES)
+    return sorted(
+        (name, info.msgtype, info.msgcount) for name, info in reader.topics.items() if info.msgtype in IMAGE_TYPES
+    )
 
 
 def _describe_topics(topics: Sequence[tuple[str, str, int]]) -> str:
@@ -149,16 +150,20 @@ def _choose_topic(p: Path, reader: Any, topic: str | None) -> tuple[str, str]:
         if info is None:
             raise InputError(f"{p}: no topic {topic!r}; image topics: {_describe_topics(images)}")
         if info.msgtype not in IMAGE_TYPES:
-            raise InputError(f"{p}: topic {topic} is {info.msgtype}, not sensor_msgs/Image or CompressedImage; "
-                             f"image topics: {_describe_topics(images)}")
+            raise InputError(
+                f"{p}: topic {topic} is {info.msgtype}, not sensor_msgs/Image or CompressedImage; "
+                f"image topics: {_describe_topics(images)}"
+            )
         return topic, info.msgtype
     if not images:
         raise InputError(f"{p}: no sensor_msgs/Image or CompressedImage topic in the recording")
     if len(images) > 1:  # colour and infrared streams are recorded beside the depth: prefer topics named so
         named = [t for t in images if "depth" in t[0].lower()]
         if len(named) != 1:
-            raise InputError(f"{p}: {len(named) or len(images)} candidate depth topics, choose one with --topic: "
-                             f"{_describe_topics(named or images)}")
+            raise InputError(
+                f"{p}: {len(named) or len(images)} candidate depth topics, choose one with --topic: "
+                f"{_describe_topics(named or images)}"
+            )
         images = named
     return images[0][0], images[0][1]
 
@@ -170,8 +175,9 @@ def _choose_info(p: Path, reader: Any, topic: str, info_topic: str | None) -> st
         info = reader.topics.get(info_topic)
         if info is None or info.msgtype != INFO_TYPE:
             what = "no topic" if info is None else f"{info.msgtype} on"
-            raise InputError(f"{p}: {what} {info_topic!r} (--info-topic); CameraInfo topics: "
-                             f"{', '.join(infos) or 'none'}")
+            raise InputError(
+                f"{p}: {what} {info_topic!r} (--info-topic); CameraInfo topics: {', '.join(infos) or 'none'}"
+            )
         return info_topic
     if not infos:
         return None
@@ -188,8 +194,9 @@ def _choose_info(p: Path, reader: Any, topic: str, info_topic: str | None) -> st
     best = max(shared(n) for n in infos)
     tied = [n for n in infos if shared(n) == best]
     if len(tied) > 1 or (best == 0 and len(infos) > 1):
-        raise InputError(f"{p}: cannot tell which CameraInfo belongs to {topic}, choose one with --info-topic: "
-                         f"{', '.join(tied)}")
+        raise InputError(
+            f"{p}: cannot tell which CameraInfo belongs to {topic}, choose one with --info-topic: {', '.join(tied)}"
+        )
     return tied[0]
 
 
@@ -255,8 +262,9 @@ def _decode_png(data: bytes | np.ndarray) -> np.ndarray:
     if img is None:
         raise InputError("compressed image data is not a readable PNG")
     if img.ndim != 2 or img.dtype != np.uint16:
-        raise InputError(f"compressed depth must be a single-channel 16-bit PNG, got {img.dtype} with shape "
-                         f"{img.shape}")
+        raise InputError(
+            f"compressed depth must be a single-channel 16-bit PNG, got {img.dtype} with shape {img.shape}"
+        )
     return img
 
 
@@ -307,9 +315,11 @@ def _camera_from_info(msg: Any, topic: str) -> tuple[Camera, str | None]:
     model = str(msg.distortion_model)
     note = None
     if np.any(D != 0) or model.lower() not in _ZERO_DISTORTION_MODELS:
-        note = (f"CameraInfo on {topic}: distortion model {model!r} with coefficients {np.round(D, 6).tolist()} "
-                "is ignored (the depth image is taken as an undistorted pinhole image; rectify it for exact "
-                "geometry)")
+        note = (
+            f"CameraInfo on {topic}: distortion model {model!r} with coefficients {np.round(D, 6).tolist()} "
+            "is ignored (the depth image is taken as an undistorted pinhole image; rectify it for exact "
+            "geometry)"
+        )
     return cam, note
 
 
@@ -324,8 +334,13 @@ class _Intrinsics:
     warned: bool = False
 
     def update(self, msg: Any) -> None:
-        key = (int(msg.width), int(msg.height), tuple(np.asarray(_field(msg, "k")).tolist()),
-               tuple(np.asarray(_field(msg, "d")).tolist()), str(msg.distortion_model))
+        key = (
+            int(msg.width),
+            int(msg.height),
+            tuple(np.asarray(_field(msg, "k")).tolist()),
+            tuple(np.asarray(_field(msg, "d")).tolist()),
+            str(msg.distortion_model),
+        )
         if key == self.key:
             return
         cam, note = _camera_from_info(msg, str(self.topic))
@@ -345,9 +360,17 @@ class _Intrinsics:
         return cam
 
 
-def iter_recording(path: str | os.PathLike[str], topic: str | None = None, info_topic: str | None = None,
-                   every: int = 1, start: float | None = None, duration: float | None = None, *,
-                   camera: Camera | None = None, depth_scale: float | None = None) -> Iterator[RecordedFrame]:
+def iter_recording(
+    path: str | os.PathLike[str],
+    topic: str | None = None,
+    info_topic: str | None = None,
+    every: int = 1,
+    start: float | None = None,
+    duration: float | None = None,
+    *,
+    camera: Camera | None = None,
+    depth_scale: float | None = None,
+) -> Iterator[RecordedFrame]:
     """Yield the depth frames of a recording in time order.
 
     Args:
@@ -393,8 +416,17 @@ def iter_recording(path: str | os.PathLike[str], topic: str | None = None, info_
             raise InputError(f"{p}: corrupt or truncated recording: {_reason(exc)}") from None
 
 
-def _frames(p: Path, reader: Any, topic: str | None, info_topic: str | None, every: int, start: float | None,
-            duration: float | None, override: Camera | None, depth_scale: float | None) -> Iterator[RecordedFrame]:
+def _frames(
+    p: Path,
+    reader: Any,
+    topic: str | None,
+    info_topic: str | None,
+    every: int,
+    start: float | None,
+    duration: float | None,
+    override: Camera | None,
+    depth_scale: float | None,
+) -> Iterator[RecordedFrame]:
     topic, msgtype = _choose_topic(p, reader, topic)
     info_name = _choose_info(p, reader, topic, info_topic) if override is None or info_topic else None
     scale = depth_scale or _realsense_depth_unit(reader, topic) or MM
@@ -433,8 +465,9 @@ def _frames(p: Path, reader: Any, topic: str | None, info_topic: str | None, eve
         raise InputError(f"no message on {info_name} for the {len(pending)} depth images; give --intrinsics FILE")
 
 
-def _frame(p: Path, msg: Any, index: int, log_ns: int, topic: str, intr: _Intrinsics, scale: float,
-           compressed: bool) -> RecordedFrame:
+def _frame(
+    p: Path, msg: Any, index: int, log_ns: int, topic: str, intr: _Intrinsics, scale: float, compressed: bool
+) -> RecordedFrame:
     try:
         unit = float(getattr(msg, "depth_units", 0.0) or 0.0)  # RealSense's extended Image carries it
         s = unit if math.isfinite(unit) and unit > 0 else scale
@@ -478,8 +511,9 @@ class ResultBagWriter:
         except (WriterError, OSError) as exc:
             raise InputError(f"{self.path}: cannot write the result bag ({_reason(exc)})") from None
         self._grasps = self._writer.add_connection(GRASPS_TOPIC, "geometry_msgs/msg/PoseArray", typestore=self._ts)
-        self._realign = self._writer.add_connection(REALIGNMENT_TOPIC, "geometry_msgs/msg/PoseStamped",
-                                                    typestore=self._ts)
+        self._realign = self._writer.add_connection(
+            REALIGNMENT_TOPIC, "geometry_msgs/msg/PoseStamped", typestore=self._ts
+        )
         self.frames = 0
 
     def _pose(self, R: np.ndarray, t: np.ndarray) -> Any:
@@ -487,13 +521,15 @@ class ResultBagWriter:
         x, y, z, w = _quaternion(R)
         return T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=float(t[0]), y=float(t[1]), z=float(t[2])),
-            orientation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w))
+            orientation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+        )
 
     def write(self, frame: RecordedFrame, det: Detection) -> None:
         """Store the results of one frame."""
         T = self._ts.types
-        stamp = T["builtin_interfaces/msg/Time"](sec=frame.stamp_ns // 1_000_000_000,
-                                                  nanosec=frame.stamp_ns % 1_000_000_000)
+        stamp = T["builtin_interfaces/msg/Time"](
+            sec=frame.stamp_ns // 1_000_000_000, nanosec=frame.stamp_ns % 1_000_000_000
+        )
         header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame.frame_id or DEFAULT_FRAME_ID)
         poses = [self._pose(g.rotation, g.position) for g in det.grasps]
         arr = T["geometry_msgs/msg/PoseArray"](header=header, poses=poses)

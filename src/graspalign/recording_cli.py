@@ -53,9 +53,12 @@ def add_recording_arguments(parser: argparse.ArgumentParser, positive_int: Any) 
     g.add_argument("--every", metavar="N", type=positive_int, default=1, help="process every N-th frame")
     g.add_argument("--start", metavar="S", type=_seconds, help="skip the first S seconds")
     g.add_argument("--duration", metavar="D", type=_seconds, help="process D seconds from --start")
-    g.add_argument("--write-bag", metavar="DIR",
-                   help="also write the results as a ROS 2 bag: PoseArray on /graspalign/grasps, PoseStamped "
-                        "on /graspalign/realignment")
+    g.add_argument(
+        "--write-bag",
+        metavar="DIR",
+        help="also write the results as a ROS 2 bag: PoseArray on /graspalign/grasps, PoseStamped "
+        "on /graspalign/realignment",
+    )
 
 
 @contextmanager
@@ -88,10 +91,14 @@ def _write_json_fast(path: Path, doc: dict[str, Any]) -> None:
 def _index_line(index: int, stamp: int, file: str | None, det: Any, error: str | None = None) -> str:
     best = det.best if det is not None else None
     r = det.realignment if det is not None else None
-    row: dict[str, Any] = {"index": index, "stamp_ns": stamp, "file": file,
-                           "grasps": None if det is None else len(det.grasps),
-                           "best_score": None if best is None else round(best.score, 6),
-                           "realign_tilt_deg": None if r is None else round(float(r.tilt_deg), 4)}
+    row: dict[str, Any] = {
+        "index": index,
+        "stamp_ns": stamp,
+        "file": file,
+        "grasps": None if det is None else len(det.grasps),
+        "best_score": None if best is None else round(best.score, 6),
+        "realign_tilt_deg": None if r is None else round(float(r.tilt_deg), 4),
+    }
     if error is not None:
         row["error"] = error
     return json.dumps(row, allow_nan=False)
@@ -112,8 +119,10 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
     from .recording import ResultBagWriter, iter_recording
 
     if opts.fov is not None:
-        _error(f"{src}: --fov is not used with recordings (their CameraInfo gives the intrinsics; "
-               "--intrinsics FILE overrides it)")
+        _error(
+            f"{src}: --fov is not used with recordings (their CameraInfo gives the intrinsics; "
+            "--intrinsics FILE overrides it)"
+        )
         return False
     cfg = DetectConfig(top_k=opts.top_k)
     out = opts.out
@@ -123,8 +132,9 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
     topic = "?"
     with _warnings_as_lines(src), ExitStack() as stack:
         try:
-            frames = iter_recording(src, args.topic, args.info_topic, args.every, args.start, args.duration,
-                                    camera=opts.camera)
+            frames = iter_recording(
+                src, args.topic, args.info_topic, args.every, args.start, args.duration, camera=opts.camera
+            )
             bag = None
             if args.write_bag is not None:
                 dest = Path(args.write_bag) if n_recordings == 1 else Path(args.write_bag) / stem
@@ -150,9 +160,18 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
                     bar.update(1)
                     continue
                 doc = det.to_dict(source=src)
-                doc = {"schema": doc.pop("schema"), "source": doc.pop("source"),
-                       "recording": {"topic": fr.topic, "index": fr.index, "stamp_ns": fr.stamp_ns,
-                                     "log_time_ns": fr.log_time_ns, "frame_id": fr.frame_id}, **doc}
+                doc = {
+                    "schema": doc.pop("schema"),
+                    "source": doc.pop("source"),
+                    "recording": {
+                        "topic": fr.topic,
+                        "index": fr.index,
+                        "stamp_ns": fr.stamp_ns,
+                        "log_time_ns": fr.log_time_ns,
+                        "frame_id": fr.frame_id,
+                    },
+                    **doc,
+                }
                 if opts.no_timing:
                     del doc["timing_ms"]
                 name = f"{stem}-{fr.index:06d}"
