@@ -23,7 +23,6 @@ import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -217,14 +216,9 @@ def _realsense_depth_unit(reader: Any, topic: str) -> float | None:
     return None
 
 
-@lru_cache(maxsize=8)
-def _u16_lut(scale: float) -> np.ndarray:
-    """uint16 -> float32 metres, the same float64 product as ``depth_io`` rounded once; 0 stays invalid."""
-    return (np.arange(65536, dtype=np.float64) * scale).astype(np.float32)
-
-
 def _u16_to_metres(raw: np.ndarray, scale: float) -> np.ndarray:
-    return _u16_lut(scale)[raw]
+    """uint16 units -> float32 metres: the float64 product rounded once, as ``depth_io`` does; 0 stays 0."""
+    return np.multiply(raw, scale, dtype=np.float64).astype(np.float32)
 
 
 def _f32_to_metres(raw: np.ndarray) -> np.ndarray:

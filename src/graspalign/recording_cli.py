@@ -79,10 +79,10 @@ def _warnings_as_lines(src: str) -> Iterator[None]:
 
 
 def _write_json_fast(path: Path, doc: dict[str, Any]) -> None:
-    """Write a JSON document atomically (temporary file + rename) without fsync: a stream of hundreds of
-    small files per second must not wait for the disk; a crash loses at most the last files, never leaves
-    half of one."""
-    text = json.dumps(doc, indent=2, allow_nan=False, ensure_ascii=False) + "\n"
+    """Write a JSON document on one line, atomically (temporary file + rename) but without fsync: a stream
+    of hundreds of files per second must not wait for the disk (a crash loses at most the last files, never
+    leaves half of one), and the one-line form uses json's C encoder (``indent`` would not: 1.5 ms/frame)."""
+    text = json.dumps(doc, allow_nan=False, ensure_ascii=False) + "\n"
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
