@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import cv2
@@ -482,3 +483,38 @@ def test_no_camera_info_needs_intrinsics(tmp_path, capsys):
     intr.write_text(json.dumps(KINECT.to_dict()))
     assert _run(["detect", tmp_path / "n", "--intrinsics", intr, "--out", tmp_path / "o"], capsys)[0] == 0
     shutil.rmtree(tmp_path / "o")
+
+
+def test_fov_is_refused_for_recordings_and_images_still_work_beside_them(tmp_path, capsys):
+    d = _synthetic(("box",))[0]
+    bag = write_stream(tmp_path / "r", "sqlite3", [d], "16UC1", KINECT)
+    rc, err = _run(["detect", bag, "--fov", 57, "--out", tmp_path / "o"], capsys)
+    assert rc == 2 and "--fov is not used with recordings" in _error_lines(err)[0]
+    png = tmp_path / "one.png"
+    cv2.imwrite(str(png), _to_mm(d))
+    rc, err = _run(
+        ["detect", bag, png, "--intrinsics", _intr(tmp_path), "--no-timing", "--out", tmp_path / "o"], capsys
+    )
+    assert rc == 0, err
+    a, b = (
+        json.loads((tmp_path / "o" / "r-000000.json").read_text()),
+        json.loads((tmp_path / "o" / "one.json").read_text()),
+    )
+    assert a["source"] == str(bag) and _core(a) == _core(b)
+
+
+def _intr(tmp_path: Path) -> Path:
+    intr = tmp_path / "kinect.json"
+    intr.write_text(json.dumps(KINECT.to_dict()))
+    return intr
+
+
+def test_bench_recording_runs(tmp_path, capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_recording
+
+    assert bench_recording.main_(["--frames", "3", "--repeats", "1", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| sqlite3 |" in out and "| ros1    |" in out
+    doc = json.loads((tmp_path / "bench_recording.json").read_text())
+    assert len(doc["cli_fps"]["mcap"]) == 1 and doc["frames"] == 3
