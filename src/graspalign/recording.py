@@ -113,8 +113,167 @@ def _open_reader(p: Path) -> Any:
     try:
         reader.open()
     except (hl.AnyReaderError, OSError, ValueError, KeyError, IndexError) as exc:
-        raise InputError(f"{p}: cannot read the recording (corrupt or truncated?): {_reason(exc)}") from None
+        reason = _reason(exc)
+        if p.suffix.lower() == ".bag" and p.is_file() and ("index" in reason or "indexed" in reason):
+            # A recorder that was killed leaves no index (a RealSense or rosbag recording cut short): read the
+            # records in file order up to where they end.
+            scan = _Ros1Scan(p)
+            if scan.connections:
+                warnings.warn(
+                    f"the bag's index is missing or damaged ({reason}): reading it sequentially",
+                    RecordingWarning,
+                    stacklevel=3,
+                )
+                return scan
+        raise InputError(f"{p}: cannot read the recording (corrupt or truncated?): {reason}") from None
     return reader
+
+
+# ---------------------------------------------------------------------------------- ROS 1 sequential scan
+class _Conn(NamedTuple):
+    id: int
+    topic: str
+    msgtype: str
+    msgdef: str
+
+
+class _TopicInfo(NamedTuple):
+    msgtype: str
+    msgcount: int
+
+
+def _ros1_fields(b: bytes) -> dict[str, bytes]:
+    """A ROS 1 record header: ``u32 length`` + ``name=value`` fields."""
+    out, i = {}, 0
+    while i + 4 <= len(b):
+        n = int.from_bytes(b[i : i + 4], "little")
+        name, _, value = b[i + 4 : i + 4 + n].partition(b"=")
+        out[name.decode("latin-1")] = value
+        i += 4 + n
+    return out
+
+
+def _ros2_style(msgtype: str) -> str:
+    pkg, _, name = msgtype.rpartition("/")
+    return f"{pkg}/msg/{name}" if pkg and not pkg.endswith(("/msg", "/action")) else msgtype
+
+
+class _Ros1Scan:
+    """A ROS 1 bag (format 2.0) read record by record from its start, for files whose index is missing or
+    damaged: every complete message before the damage is readable. Offers the part of rosbags' AnyReader
+    that :func:`iter_recording` uses; ``damage`` says where the records end early (None when complete)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.damage: str | None = None
+        self._conns: dict[int, _Conn] = {}
+        counts: dict[int, int] = {}
+        self.start_time = 2**63 - 1
+        try:
+            for cid, t, _ in self._records(want=None):
+                counts[cid] = counts.get(cid, 0) + 1
+                self.start_time = min(self.start_time, t)
+        except InputError:
+            self._conns = {}
+        self.connections = list(self._conns.values())
+        self.topics = {c.topic: _TopicInfo(c.msgtype, counts.get(c.id, 0)) for c in self.connections}
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        self.typestore = get_typestore(Stores.EMPTY)
+        types: dict = {}
+        for c in self.connections:
+            types.update(get_types_from_msg(c.msgdef, c.msgtype))
+        self.typestore.register(types)
+
+    def _records(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        """``(connection id, time ns, raw message)`` in file order; records connections on the way; sets
+        ``damage`` where the file ends inside a record."""
+        import bz2
+
+        import lz4.frame
+
+        with self.path.open("rb") as f:
+            if f.readline() != b"#ROSBAG V2.0\n":
+                raise InputError("not a ROS 1 bag (format 2.0)")
+            n_msgs = 0
+
+            def read(n: int) -> bytes:
+                b = f.read(n)
+                if len(b) != n:
+                    raise EOFError
+                return b
+
+            try:
+                while True:
+                    head = f.read(4)
+                    if not head:
+                        break
+                    if len(head) != 4:
+                        raise EOFError
+                    fields = _ros1_fields(read(int.from_bytes(head, "little")))
+                    size = int.from_bytes(read(4), "little")
+                    op = fields.get("op", b"\0")[0]
+                    if op != 5:  # only chunks hold messages and connections (the index records are skipped)
+                        f.seek(size, os.SEEK_CUR)
+                        continue
+                    data = read(size)
+                    comp = fields.get("compression", b"none").decode()
+                    if comp == "lz4":
+                        data = lz4.frame.decompress(data)
+                    elif comp == "bz2":
+                        data = bz2.decompress(data)
+                    elif comp != "none":
+                        raise InputError(f"unsupported chunk compression {comp!r}")
+                    for rec in self._chunk(data, want):
+                        n_msgs += 1
+                        yield rec
+            except (EOFError, ValueError, OSError, RuntimeError) as exc:  # lz4/bz2 raise on a cut-off chunk
+                self.damage = (
+                    f"the bag ends inside a record after {n_msgs} readable messages (truncated?"
+                    f"{' ' + _reason(exc) if str(exc) else ''})"
+                )
+
+    def _chunk(self, data: bytes, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        i, n = 0, len(data)
+        while i + 4 <= n:
+            hl = int.from_bytes(data[i : i + 4], "little")
+            fields = _ros1_fields(data[i + 4 : i + 4 + hl])
+            j = i + 4 + hl
+            size = int.from_bytes(data[j : j + 4], "little")
+            body = data[j + 4 : j + 4 + size]
+            if len(body) != size:
+                raise EOFError
+            i = j + 4 + size
+            op = fields.get("op", b"\0")[0]
+            cid = int.from_bytes(fields.get("conn", b"\0\0\0\0"), "little")
+            if op == 7 and cid not in self._conns:
+                c = _ros1_fields(body)
+                topic = "/" + "/".join(x for x in fields.get("topic", b"").decode().split("/") if x)
+                self._conns[cid] = _Conn(
+                    cid, topic, _ros2_style(c["type"].decode()), c.get("message_definition", b"").decode()
+                )
+            elif op == 2 and (want is None or cid in want):
+                t = fields["time"]
+                yield cid, int.from_bytes(t[:4], "little") * 1_000_000_000 + int.from_bytes(t[4:8], "little"), body
+
+    def messages(
+        self, connections: Sequence[_Conn] = (), start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[_Conn, int, bytes]]:
+        want = {c.id for c in connections} if connections else None
+        for cid, t, raw in self._records(want):
+            if (start is None or t >= start) and (stop is None or t < stop):
+                yield self._conns[cid], t, raw
+
+    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        from rosbags.serde import SerdeError
+
+        try:
+            return self.typestore.deserialize_ros1(raw, msgtype)
+        except SerdeError as exc:
+            raise InputError(f"corrupt message: {_reason(exc)}") from None
+
+    def close(self) -> None:
+        pass
 
 
 def _reason(exc: BaseException) -> str:
@@ -455,6 +614,9 @@ def _frames(
             pending.append((k, log_ns, msg))
             continue
         yield _frame(p, msg, k, log_ns, topic, intr, scale, compressed)
+    damage = getattr(reader, "damage", None)  # a bag read without its index ended early
+    if damage:
+        raise InputError(damage)
     if pending:
         raise InputError(f"no message on {info_name} for the {len(pending)} depth images; give --intrinsics FILE")
 

@@ -9,6 +9,7 @@ written before stays (index lines are flushed per frame, result bags are closed 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -135,6 +136,10 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
             frames = iter_recording(
                 src, args.topic, args.info_topic, args.every, args.start, args.duration, camera=opts.camera
             )
+            stack.callback(frames.close)
+            # The first frame opens the recording and checks topic, encoding and intrinsics before any
+            # output file is created.
+            first = next(frames, None)
             bag = None
             if args.write_bag is not None:
                 dest = Path(args.write_bag) if n_recordings == 1 else Path(args.write_bag) / stem
@@ -144,7 +149,7 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
                 index = stack.enter_context(index_path.open("w", encoding="utf-8"))
             bar = stack.enter_context(_progress(src, opts.quiet))
             mask = None
-            for fr in frames:
+            for fr in itertools.chain([first] if first is not None else [], frames):
                 topic = fr.topic
                 if mask is None and opts.mask is not None:
                     mask = load_mask(opts.mask, fr.depth.shape)
