@@ -182,33 +182,27 @@ def _error_lines(err: str) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------------- tests
-def test_ros2_sqlite3_16uc1_real_frames_match_detect_on_the_same_png(tmp_path, capsys):
+@pytest.mark.parametrize(("kind", "encoding"), [("sqlite3", "16UC1"), ("mcap", "32FC1"), ("ros1", "16UC1")])
+def test_real_frames_match_detect_on_the_same_arrays(tmp_path, capsys, kind, encoding):
     frames = _real_frames()
     cam = ga.load_camera(REAL / "primesense.intr")
-    bag = write_stream(tmp_path / "real", "sqlite3", frames, "16UC1", cam)
+    bag = write_stream(tmp_path / ("real.bag" if kind == "ros1" else "real"), kind, frames, encoding, cam)
     rc, err = _run(["detect", bag, "--roi", REAL_ROI, "--no-timing", "--out", tmp_path / "out"], capsys)
     assert rc == 0, err
     docs = _docs(tmp_path / "out", "real")
     assert len(docs) == len(frames)
-    # The same millimetre arrays as 16-bit PNG files through the image path of the same command.
-    pngs = []
-    for i, d in enumerate(frames):
-        pngs.append(tmp_path / f"f{i}.png")
-        cv2.imwrite(str(pngs[-1]), _to_mm(d))
-    rc, err = _run(
-        [
-            "detect",
-            *pngs,
-            "--intrinsics",
-            REAL / "primesense.intr",
-            "--roi",
-            REAL_ROI,
-            "--no-timing",
-            "--out",
-            tmp_path / "ref",
-        ],
-        capsys,
-    )
+    # The same arrays through the image path of the same command: the shared float32 .npy files (32FC1),
+    # or the millimetres as 16-bit PNG files (16UC1).
+    refs = []
+    for i, (d, f) in enumerate(zip(frames, sorted(REAL.glob("*/depth_*.npy")), strict=True)):
+        if encoding == "32FC1":
+            refs.append(tmp_path / f"f{i}.npy")
+            shutil.copy(f, refs[-1])
+        else:
+            refs.append(tmp_path / f"f{i}.png")
+            cv2.imwrite(str(refs[-1]), _to_mm(d))
+    args = ["--intrinsics", REAL / "primesense.intr", "--roi", REAL_ROI, "--no-timing", "--out", tmp_path / "ref"]
+    rc, err = _run(["detect", *refs, *args], capsys)
     assert rc == 0, err
     n_grasps = 0
     for i, doc in enumerate(docs):
