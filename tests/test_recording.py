@@ -532,3 +532,18 @@ def test_bench_recording_runs(tmp_path, capsys):
     assert "| sqlite3 |" in out and "| ros1    |" in out
     doc = json.loads((tmp_path / "bench_recording.json").read_text())
     assert len(doc["cli_fps"]["mcap"]) == 1 and doc["frames"] == 3
+
+
+def test_bag_folder_without_metadata_reads_its_storage_file(tmp_path, capsys):
+    frames = _synthetic(("box", "cylinder"))
+    bag = write_stream(tmp_path / "k", "sqlite3", frames, "16UC1", KINECT)
+    (bag / "metadata.yaml").unlink()  # as a recorder that was killed leaves it
+    with pytest.warns(RecordingWarning, match="no metadata.yaml"):
+        got = [f.depth for f in iter_recording(bag)]
+    assert all(
+        np.array_equal(a, (_to_mm(d).astype(np.float64) * 0.001).astype(np.float32))
+        for a, d in zip(got, frames, strict=True)
+    )
+    rc, err = _run(["detect", bag, "--out", tmp_path / "o"], capsys)
+    assert rc == 0 and len(_index(tmp_path / "o")) == 2
+    assert "graspalign: warning:" in err

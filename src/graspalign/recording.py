@@ -83,11 +83,11 @@ class RecordedFrame(NamedTuple):
 
 
 def is_recording(path: str | os.PathLike[str]) -> bool:
-    """True for what :func:`iter_recording` reads: a ROS 2 bag folder (``metadata.yaml``) or a ``.bag``,
-    ``.mcap`` or ``.db3`` file."""
+    """True for what :func:`iter_recording` reads: a ROS 2 bag folder (``metadata.yaml``, or a single
+    ``.db3``/``.mcap`` file) or a ``.bag``, ``.mcap`` or ``.db3`` file."""
     p = Path(path)
     if p.is_dir():
-        return (p / "metadata.yaml").is_file()
+        return (p / "metadata.yaml").is_file() or any(x.suffix in (".db3", ".mcap") for x in p.iterdir())
     return p.suffix.lower() in (".bag", ".mcap", ".db3")
 
 
@@ -107,7 +107,18 @@ def _open_reader(p: Path) -> Any:
     if not p.exists():
         raise InputError(f"{p}: no such file or directory")
     if p.is_dir() and not (p / "metadata.yaml").is_file():
-        raise InputError(f"{p}: is a directory without metadata.yaml, not a ROS 2 bag")
+        # `ros2 bag record` writes metadata.yaml when it stops: a killed recorder leaves only the storage file.
+        files = sorted(x for x in p.iterdir() if x.suffix in (".db3", ".mcap"))
+        if len(files) != 1:
+            raise InputError(
+                f"{p}: is a directory without metadata.yaml and with {len(files)} .db3/.mcap files, not a ROS 2 bag"
+            )
+        warnings.warn(
+            f"no metadata.yaml (a recording that was not stopped cleanly?): reading {files[0].name}",
+            RecordingWarning,
+            stacklevel=3,
+        )
+        p = files[0]
     # Old ROS 2 bags store no message definitions: the standard sensor_msgs types are the same in every distro.
     reader = hl.AnyReader([p], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
     try:
