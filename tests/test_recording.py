@@ -385,37 +385,41 @@ def test_write_bag_poses_match_the_json(tmp_path, capsys):
 
 
 # -------------------------------------------------------------------------------------------- bad input
-def test_truncated_bags_give_one_line_and_exit_2(tmp_path, capsys):
-    frames = _synthetic(("box", "cylinder"))
-    for kind, name in (("mcap", "t2"), ("sqlite3", "t3")):  # rosbags cannot open these without their end
-        bag = write_stream(tmp_path / name, kind, frames, "16UC1", KINECT)
-        f = next(p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
-        os.truncate(f, f.stat().st_size * 2 // 3)
-        rc, err = _run(["detect", bag, "--out", tmp_path / f"o-{kind}"], capsys)
-        assert rc == 2
-        (line,) = _error_lines(err)
-        assert str(bag) in line and "truncated" in line, line
-        assert len(err.splitlines()) == 1
+def test_truncated_sqlite3_bag_gives_one_line_and_exit_2(tmp_path, capsys):
+    bag = write_stream(tmp_path / "t3", "sqlite3", _synthetic(("box", "cylinder")), "16UC1", KINECT)
+    f = next(bag.glob("*.db3"))
+    os.truncate(f, f.stat().st_size * 2 // 3)  # SQLite cannot open it: nothing is readable
+    rc, err = _run(["detect", bag, "--out", tmp_path / "o"], capsys)
+    assert rc == 2
+    (line,) = _error_lines(err)
+    assert str(bag) in line and "truncated" in line, line
+    assert len(err.splitlines()) == 1
 
 
-@pytest.mark.parametrize("layout", ["ros", "realsense"])
-def test_truncated_ros1_bag_keeps_the_frames_before_the_cut(tmp_path, capsys, layout):
+@pytest.mark.parametrize("layout", ["ros1", "realsense", "mcap-folder", "mcap-file"])
+def test_truncated_bag_keeps_the_frames_before_the_cut(tmp_path, capsys, layout):
     frames = _synthetic(("box", "cylinder", "clutter", "wide_box", "lying_prism", "tilted_box"))
-    bag = tmp_path / "cut.bag"
-    if layout == "ros":
-        write_stream(bag, "ros1", frames, "16UC1", KINECT)
-    else:
+    if layout == "ros1":
+        bag = cut = write_stream(tmp_path / "cut.bag", "ros1", frames, "16UC1", KINECT)
+    elif layout == "realsense":
+        bag = cut = tmp_path / "cut.bag"
         _write_realsense(bag, frames, 0.001, KINECT)
+    else:
+        bag = write_stream(tmp_path / "cut", "mcap", frames, "16UC1", KINECT)
+        cut = next(bag.glob("*.mcap"))
+        bag = bag if layout == "mcap-folder" else cut
     whole = [f.depth for f in iter_recording(bag)]
-    os.truncate(bag, bag.stat().st_size * 2 // 3)  # the index at the end and the last chunks are gone
+    os.truncate(cut, cut.stat().st_size * 2 // 3)  # the index or summary at the end and the last frames are gone
     rc, err = _run(["detect", bag, "--no-timing", "--out", tmp_path / "o"], capsys)
     assert rc == 2
     (line,) = _error_lines(err)
     assert str(bag) in line and "truncated" in line, line
-    assert any("index is missing or damaged" in x for x in err.splitlines() if x.startswith("graspalign: warning:"))
+    warns = [x for x in err.splitlines() if x.startswith("graspalign: warning:")]
+    assert any("index is missing or damaged" in x for x in warns)
     rows = _index(tmp_path / "o")
     assert 1 <= len(rows) < len(frames) and [r["index"] for r in rows] == list(range(len(rows)))
-    assert [_core(d) for d in _docs(tmp_path / "o", "cut")] == [_expected(d, KINECT) for d in whole[: len(rows)]]
+    docs = _docs(tmp_path / "o", bag.stem)
+    assert [_core(d) for d in docs] == [_expected(d, KINECT) for d in whole[: len(rows)]]
 
 
 def test_corrupt_message_keeps_the_frames_before_it(tmp_path, capsys):

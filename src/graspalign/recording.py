@@ -125,17 +125,22 @@ def _open_reader(p: Path) -> Any:
         reader.open()
     except (hl.AnyReaderError, OSError, ValueError, KeyError, IndexError) as exc:
         reason = _reason(exc)
-        if p.suffix.lower() == ".bag" and p.is_file() and ("index" in reason or "indexed" in reason):
-            # A recorder that was killed leaves no index (a RealSense or rosbag recording cut short): read the
-            # records in file order up to where they end.
+        # A recorder that was killed leaves no index (ROS 1, RealSense) or no summary and footer (MCAP): read
+        # the records in file order up to where they end.
+        scan: _Scan | None = None
+        if p.is_file() and p.suffix.lower() == ".bag" and "index" in reason:
             scan = _Ros1Scan(p)
-            if scan.connections:
-                warnings.warn(
-                    f"the bag's index is missing or damaged ({reason}): reading it sequentially",
-                    RecordingWarning,
-                    stacklevel=3,
-                )
-                return scan
+        elif p.is_file() and p.suffix.lower() == ".mcap":
+            scan = _McapScan(p)
+        elif p.is_dir() and len(mcaps := sorted(p.glob("*.mcap"))) == 1:
+            scan = _McapScan(mcaps[0])
+        if scan is not None and scan.connections:
+            warnings.warn(
+                f"the file's index is missing or damaged ({reason}): reading it sequentially",
+                RecordingWarning,
+                stacklevel=3,
+            )
+            return scan
         raise InputError(f"{p}: cannot read the recording (corrupt or truncated?): {reason}") from None
     return reader
 
@@ -169,10 +174,10 @@ def _ros2_style(msgtype: str) -> str:
     return f"{pkg}/msg/{name}" if pkg and not pkg.endswith(("/msg", "/action")) else msgtype
 
 
-class _Ros1Scan:
-    """A ROS 1 bag (format 2.0) read record by record from its start, for files whose index is missing or
-    damaged: every complete message before the damage is readable. Offers the part of rosbags' AnyReader
-    that :func:`iter_recording` uses; ``damage`` says where the records end early (None when complete)."""
+class _Scan:
+    """A recording read record by record from its start, for files whose index is missing or damaged:
+    every complete message before the damage is readable. Offers the part of rosbags' AnyReader that
+    :func:`iter_recording` uses; ``damage`` says where the records end early (None when they are complete)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -184,17 +189,56 @@ class _Ros1Scan:
             for cid, t, _ in self._records(want=None):
                 counts[cid] = counts.get(cid, 0) + 1
                 self.start_time = min(self.start_time, t)
-        except InputError:
+        except InputError:  # not this format at all
             self._conns = {}
         self.connections = list(self._conns.values())
         self.topics = {c.topic: _TopicInfo(c.msgtype, counts.get(c.id, 0)) for c in self.connections}
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+        from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
         self.typestore = get_typestore(Stores.EMPTY)
         types: dict = {}
         for c in self.connections:
-            types.update(get_types_from_msg(c.msgdef, c.msgtype))
+            if c.msgdef.lstrip().startswith(("module ", "//")) or "IDL: " in c.msgdef[:200]:
+                types.update(get_types_from_idl(c.msgdef))
+            elif c.msgdef.strip():
+                types.update(get_types_from_msg(c.msgdef, c.msgtype))
         self.typestore.register(types)
+
+    def _records(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        raise NotImplementedError
+
+    def _deserialize(self, raw: bytes, msgtype: str) -> Any:
+        raise NotImplementedError
+
+    def messages(
+        self, connections: Sequence[_Conn] = (), start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[_Conn, int, bytes]]:
+        want = {c.id for c in connections} if connections else None
+        for cid, t, raw in self._records(want):
+            if (start is None or t >= start) and (stop is None or t < stop):
+                yield self._conns[cid], t, raw
+
+    def deserialize(self, raw: bytes, msgtype: str) -> Any:
+        from rosbags.serde import SerdeError
+
+        try:
+            return self._deserialize(raw, msgtype)
+        except (SerdeError, KeyError) as exc:
+            raise InputError(f"corrupt message: {_reason(exc)}") from None
+
+    def close(self) -> None:
+        pass
+
+    def _damaged(self, n_msgs: int, exc: BaseException) -> None:
+        detail = f": {_reason(exc)}" if str(exc) else ""
+        self.damage = f"the file ends inside a record after {n_msgs} readable messages (truncated?{detail})"
+
+
+class _Ros1Scan(_Scan):
+    """A ROS 1 bag (format 2.0) read record by record."""
+
+    def _deserialize(self, raw: bytes, msgtype: str) -> Any:
+        return self.typestore.deserialize_ros1(raw, msgtype)
 
     def _records(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         """``(connection id, time ns, raw message)`` in file order; records connections on the way; sets
@@ -239,10 +283,7 @@ class _Ros1Scan:
                         n_msgs += 1
                         yield rec
             except (EOFError, ValueError, OSError, RuntimeError) as exc:  # lz4/bz2 raise on a cut-off chunk
-                self.damage = (
-                    f"the bag ends inside a record after {n_msgs} readable messages (truncated?"
-                    f"{' ' + _reason(exc) if str(exc) else ''})"
-                )
+                self._damaged(n_msgs, exc)
 
     def _chunk(self, data: bytes, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         i, n = 0, len(data)
@@ -267,24 +308,88 @@ class _Ros1Scan:
                 t = fields["time"]
                 yield cid, int.from_bytes(t[:4], "little") * 1_000_000_000 + int.from_bytes(t[4:8], "little"), body
 
-    def messages(
-        self, connections: Sequence[_Conn] = (), start: int | None = None, stop: int | None = None
-    ) -> Iterator[tuple[_Conn, int, bytes]]:
-        want = {c.id for c in connections} if connections else None
-        for cid, t, raw in self._records(want):
-            if (start is None or t >= start) and (stop is None or t < stop):
-                yield self._conns[cid], t, raw
 
-    def deserialize(self, raw: bytes, msgtype: str) -> Any:
-        from rosbags.serde import SerdeError
+def _zstd() -> Any:
+    try:
+        from compression import zstd  # Python >= 3.14
+    except ImportError:
+        from backports import zstd  # a dependency of rosbags before 3.14
+    return zstd
 
-        try:
-            return self.typestore.deserialize_ros1(raw, msgtype)
-        except SerdeError as exc:
-            raise InputError(f"corrupt message: {_reason(exc)}") from None
 
-    def close(self) -> None:
-        pass
+class _McapScan(_Scan):
+    """An MCAP file read record by record (its summary and footer, where the index lives, may be missing)."""
+
+    def _deserialize(self, raw: bytes, msgtype: str) -> Any:
+        return self.typestore.deserialize_cdr(raw, msgtype)
+
+    def _records(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+        import lz4.frame
+
+        schemas: dict[int, tuple[str, str]] = {}
+        n_msgs = 0
+
+        def string(b: bytes, i: int) -> tuple[str, int]:
+            n = int.from_bytes(b[i : i + 4], "little")
+            if i + 4 + n > len(b):
+                raise EOFError
+            return b[i + 4 : i + 4 + n].decode(), i + 4 + n
+
+        def records(b: bytes, inner: bool) -> Iterator[tuple[int, int, bytes]]:
+            nonlocal n_msgs
+            i = 0
+            while i < len(b):
+                if i + 9 > len(b):
+                    raise EOFError
+                op, size = b[i], int.from_bytes(b[i + 1 : i + 9], "little")
+                body = b[i + 9 : i + 9 + size]
+                if len(body) != size:
+                    raise EOFError
+                i += 9 + size
+                if op == 0x03:  # schema: id, name, encoding, data
+                    sid = int.from_bytes(body[:2], "little")
+                    name, k = string(body, 2)
+                    _, k = string(body, k)
+                    data, _ = string(body, k)
+                    schemas[sid] = (name, data)
+                elif op == 0x04:  # channel: id, schema id, topic, ...
+                    cid, sid = int.from_bytes(body[:2], "little"), int.from_bytes(body[2:4], "little")
+                    if cid not in self._conns and sid in schemas:
+                        topic, _ = string(body, 4)
+                        self._conns[cid] = _Conn(cid, topic, schemas[sid][0], schemas[sid][1])
+                elif op == 0x05:  # message: channel id, sequence, log time, publish time, data
+                    cid = int.from_bytes(body[:2], "little")
+                    if cid in self._conns and (want is None or cid in want):
+                        n_msgs += 1
+                        yield cid, int.from_bytes(body[6:14], "little"), body[22:]
+                elif op == 0x06 and not inner:  # chunk: times, size, crc, compression, records
+                    comp, k = string(body, 28)
+                    length = int.from_bytes(body[k : k + 8], "little")
+                    data = body[k + 8 : k + 8 + length]
+                    if comp == "zstd":
+                        data = _zstd().decompress(data)
+                    elif comp == "lz4":
+                        data = lz4.frame.decompress(data)
+                    elif comp:
+                        raise InputError(f"unsupported MCAP chunk compression {comp!r}")
+                    yield from records(data, True)
+
+        with self.path.open("rb") as f:
+            if f.read(8) != b"\x89MCAP0\r\n":
+                raise InputError("not an MCAP file")
+            try:
+                while head := f.read(9):
+                    if len(head) != 9:
+                        raise EOFError
+                    op, size = head[0], int.from_bytes(head[1:9], "little")
+                    if op == 0x0F:  # data end: the summary follows
+                        break
+                    if op not in (0x03, 0x04, 0x05, 0x06):  # indexes, attachments, metadata: not needed
+                        f.seek(size, os.SEEK_CUR)
+                        continue
+                    yield from records(head + f.read(size), False)
+            except (EOFError, ValueError, RuntimeError) as exc:  # zstd/lz4 raise on a cut-off chunk
+                self._damaged(n_msgs, exc)
 
 
 def _reason(exc: BaseException) -> str:
