@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
 import cv2
@@ -489,6 +490,14 @@ def test_distortion_is_named_in_one_warning(tmp_path, capsys):
     assert rc == 0
     warns = [line for line in err.splitlines() if line.startswith("graspalign: warning:")]
     assert len(warns) == 1 and "plumb_bob" in warns[0] and str(bag) in warns[0]
+    # A fisheye model is no pinhole even with zero coefficients; plumb_bob with zeros is.
+    fish = write_stream(tmp_path / "f", "mcap", d[:1], "16UC1", KINECT, distortion=("equidistant", (0.0,) * 4))
+    with pytest.warns(RecordingWarning, match="'equidistant'"):
+        list(iter_recording(fish))
+    plain = write_stream(tmp_path / "p", "mcap", d[:1], "16UC1", KINECT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RecordingWarning)
+        assert len(list(iter_recording(plain))) == 1
 
 
 def test_no_camera_info_needs_intrinsics(tmp_path, capsys):

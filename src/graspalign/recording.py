@@ -53,7 +53,17 @@ DEFAULT_FRAME_ID = "camera_depth_optical_frame"  # for depth messages without a 
 MM = 0.001
 _PNG_SIG = b"\x89PNG\r\n\x1a\n"
 _CDEPTH_HEADER = 12  # compressed_depth_image_transport's ConfigHeader: int32 format, float32 depthParam[2]
-_ZERO_DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant", "none", "brown conrady", "")
+# Models that are a plain pinhole when their coefficients are zero (ROS names, RealSense names); fisheye
+# models (equidistant, Kannala-Brandt, F-theta) are not, whatever their coefficients.
+_PINHOLE_MODELS = (
+    "plumb_bob",
+    "rational_polynomial",
+    "brown conrady",
+    "inverse brown conrady",
+    "modified brown conrady",
+    "none",
+    "",
+)
 
 
 class RecordingWarning(UserWarning):
@@ -145,7 +155,7 @@ def _open_reader(p: Path) -> Any:
     return reader
 
 
-# ---------------------------------------------------------------------------------- ROS 1 sequential scan
+# ------------------------------------------------------- sequential scans (recordings without their index)
 class _Conn(NamedTuple):
     id: int
     topic: str
@@ -583,7 +593,7 @@ def _camera_from_info(msg: Any, topic: str) -> tuple[Camera, str | None]:
     D = np.asarray(_field(msg, "d"), dtype=np.float64).reshape(-1)
     model = str(msg.distortion_model)
     note = None
-    if np.any(D != 0) or model.lower() not in _ZERO_DISTORTION_MODELS:
+    if np.any(D != 0) or model.lower() not in _PINHOLE_MODELS:
         note = (
             f"CameraInfo on {topic}: distortion model {model!r} with coefficients {np.round(D, 6).tolist()} "
             "is ignored (the depth image is taken as an undistorted pinhole image; rectify it for exact "
