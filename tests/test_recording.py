@@ -560,3 +560,16 @@ def test_bag_folder_without_metadata_reads_its_storage_file(tmp_path, capsys):
     rc, err = _run(["detect", bag, "--out", tmp_path / "o"], capsys)
     assert rc == 0 and len(_index(tmp_path / "o")) == 2
     assert "graspalign: warning:" in err
+
+
+def test_blank_frame_is_listed_and_the_run_goes_on(tmp_path, capsys):
+    box = _synthetic(("box",))[0]
+    frames = [box, np.zeros_like(box), box]  # the sensor lost every pixel once
+    bag = write_stream(tmp_path / "z", "sqlite3", frames, "16UC1", KINECT)
+    rc, err = _run(["detect", bag, "--out", tmp_path / "o"], capsys)
+    assert rc == 0, err
+    rows = _index(tmp_path / "o")
+    assert [r["file"] for r in rows] == ["z-000000.json", None, "z-000002.json"]
+    assert "no valid pixel" in rows[1]["error"] and rows[1]["grasps"] is None
+    assert rows[0]["grasps"] == rows[2]["grasps"] > 0
+    assert "1 without valid depth skipped" in err

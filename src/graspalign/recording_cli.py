@@ -1,10 +1,10 @@
 """``graspalign detect RECORDING``: the command's shell around :mod:`graspalign.recording`.
 
 Per processed frame ``DIR/<stem>-<index>.json`` (the detection schema plus a ``recording`` object: topic,
-message index, stamp and log time in ns, frame id) and, with ``--overlay``, ``DIR/<stem>-<index>.png``;
-``DIR/<stem>.index.jsonl`` ... see :func:`run_recording`. Without ``--out`` the documents go to stdout as
-JSON Lines. Bad input ends the recording with ONE stderr line naming the file and the reason; what was
-written before stays (index lines are flushed per frame, result bags are closed properly).
+message index, stamp and log time in ns, frame id), ``DIR/index.jsonl`` and optionally overlays and a
+ROS 2 result bag (:func:`run_recording`). Without ``--out`` the documents go to stdout as JSON Lines. Bad
+input ends the recording with ONE stderr line naming the file and the reason; what was written before
+stays (index lines are flushed per frame, the result bag is closed properly).
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
     cfg = DetectConfig(top_k=opts.top_k)
     out = opts.out
     index_path = None if out is None else out / (INDEX_NAME if n_recordings == 1 else f"{stem}.{INDEX_NAME}")
-    n = n_grasped = 0
+    n = n_grasped = n_blank = 0
     t0 = time.perf_counter()
     topic = "?"
     with _warnings_as_lines(src), ExitStack() as stack:
@@ -159,6 +159,7 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
                     else:
                         det = realign_detection(fr.depth, fr.camera, opts.roi, mask, cfg)
                 except InputError as exc:  # e.g. a blank frame while the sensor starts: listed, not fatal
+                    n_blank += 1
                     if index is not None:
                         index.write(_index_line(fr.index, fr.stamp_ns, None, None, str(exc)) + "\n")
                         index.flush()
@@ -207,7 +208,8 @@ def run_recording(src: str, stem: str, opts: _Options, args: argparse.Namespace,
         dt = time.perf_counter() - t0
         rate = f", {n / dt:.0f} frames/s" if n and dt > 0 else ""
         to = f" -> {out}/" if out is not None else ""
-        print(f"{src}: {n} frames of {topic}, {n_grasped} with grasps{rate}{to}", file=sys.stderr)
+        blank = f", {n_blank} without valid depth skipped" if n_blank else ""
+        print(f"{src}: {n} frames of {topic}, {n_grasped} with grasps{blank}{rate}{to}", file=sys.stderr)
     return True
 
 
