@@ -142,7 +142,9 @@ def test_detect_bench_reports_every_stage_below_the_total(frames: dict[str, C.Fr
 def test_realign_and_plane_benches_run_on_a_tilted_view(frames: dict[str, C.Frame]) -> None:
     f = frames["box_tilted_view"]
     r = bench_detect.bench_realign([f], repeats=1)[f.name]
-    assert r["found"] and 0 < r["plane_stage"]["median"] < r["end_to_end"]["median"]
+    # Both times are measured and positive; their order is not asserted (one timed call each, and the
+    # machine may be loaded: speed goals live in the benchmark's output, not in tests).
+    assert r["found"] and r["plane_stage"]["median"] > 0 and r["end_to_end"]["median"] > 0
     assert f.name in bench_detect.realign_table({f.name: r})
     p = bench_planes_open3d.bench_planes([f], repeats=1)
     if "skipped" in p:
