@@ -27,7 +27,8 @@ import cv2
 import numpy as np
 
 from graspalign.camera import Camera, load_camera
-from graspalign.pipeline import DetectConfig, LoopResult, detect, grasp_loop, realign, realign_detection
+from graspalign.loop import LoopResult, grasp_loop
+from graspalign.pipeline import DetectConfig, detect, realign, realign_detection
 from graspalign.planes import PlaneConfig
 from graspalign.results import Detection, Grasp, Plane, Realignment
 from graspalign.synthetic import (
