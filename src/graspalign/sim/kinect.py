@@ -34,7 +34,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError
-from .physics import GROUP_HAND
+from .physics import GROUP_COLLISION, GROUP_HAND
 
 __all__ = [
     "BACKENDS",
@@ -55,7 +55,9 @@ KINECT_BASELINE = 0.075  # m, IR projector to IR camera (Khoshelham & Elberink 2
 BACKENDS = ("egl", "osmesa", "raycast")
 
 # Geom groups the sensor sees: every group but the hand's (same mask for the GL and ray-cast backends).
-_VISIBLE_GROUPS = np.array([0 if g == GROUP_HAND else 1 for g in range(mujoco.mjNGROUP)], dtype=np.uint8)
+_VISIBLE_GROUPS = np.array(
+    [0 if g in (GROUP_HAND, GROUP_COLLISION) else 1 for g in range(mujoco.mjNGROUP)], dtype=np.uint8
+)
 # MuJoCo cameras look along their -z with +y up; the optical frame is that rotated 180 deg about x.
 _CV_TO_MJ = np.diag([1.0, -1.0, -1.0])
 # Holes: candidate blobs are drawn from the generator in batches of this size (the image then depends on the

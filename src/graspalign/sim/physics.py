@@ -4,7 +4,8 @@ World frame: z up, metres, the table top is the plane z = 0. Camera poses are 4x
 OpenCV optical frame (x right, y down, z forward).
 
 Geom groups (``geom.group``), used to hide the gripper from the depth camera:
-``GROUP_SCENE`` table/bin/floor, ``GROUP_OBJECT`` graspable objects, ``GROUP_HAND`` gripper geoms.
+``GROUP_SCENE`` table/bin/floor, ``GROUP_OBJECT`` graspable objects, ``GROUP_HAND`` gripper geoms,
+``GROUP_COLLISION`` the convex collision parts of mesh objects (hidden: the sensor sees their visual mesh).
 Names: object bodies are ``obj_<key>`` (key like "a" or "a_2" for repeats) with a free joint ``obj_<key>``.
 """
 
@@ -16,6 +17,7 @@ import numpy as np
 GROUP_SCENE = 0
 GROUP_OBJECT = 1
 GROUP_HAND = 3
+GROUP_COLLISION = 4
 
 TIMESTEP = 0.001  # 2 ms made stiff grips chatter; 1 ms is stable
 # Stiff contacts: default softness let a 50 N grip push 3 cm into light objects.

@@ -1,0 +1,328 @@
+"""One trial of the clutter-removal protocol (VGN, Breyer et al. 2020) in the MuJoCo simulation.
+
+A trial builds one pile or packed scene (:mod:`.clutter_scenes`) and clears it grasp by grasp. Per round:
+the start view looks straight down at the workspace from :data:`INITIAL_HEIGHT`; the detector picks its
+target and grasp (centring the camera on it and realigning up to ``max_reorientations`` times, through
+:func:`graspalign.pipeline.grasp_loop`, restricted to the workspace); the grasp is executed in physics
+(approach, close, lift 10 cm, hold 1 s). A round succeeds when some object is lifted and held (any object:
+the benchmark's rule; one that is not the one targeted is counted as ``wrong_object``); the lifted objects
+are removed. A failed round leaves the scene as physics left it. After every round, objects that left the
+workspace are taken out (not counted as removed).
+
+The trial ends when the workspace is empty ("cleared"), after ``max_failures`` consecutive failed rounds
+("failures"; the benchmark's 2), when detection offers no grasp after its realignments ("no_grasp"; such a
+round is recorded but is not a grasp attempt, as in the benchmark), or after ``max_rounds`` rounds.
+
+Failure classes of an executed round (``outcome``): "slipped" (rose >= 2 cm, then lost), "missed" (closed
+on nothing or did not lift it), "collision" (the approach was stopped; ``hit`` says by what), "toppled" (an
+object tipped over by more than 30 degrees during a failed round), "unstable" (the physics diverged).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..gripper import Gripper
+from ..pipeline import DetectConfig, LoopResult, grasp_loop
+from . import hand as hand_mod
+from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_outside
+from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
+from .object_sets import resolve_object_set
+from .objects import quat_to_matrix
+from .scenes import object_pose, remove_object, settle
+from .trial import STANDOFF, _grasp_record, _hit_body, _top_down, _workspace_mask
+
+__all__ = ["INITIAL_HEIGHT", "OUTCOMES", "TRIAL_ENDS", "ClutterRunConfig", "Round", "run_clutter"]
+
+INITIAL_HEIGHT = 0.70  # m above the table: the Kinect v1 sees the whole 30 x 30 cm workspace
+TOPPLE_DEG = 30.0
+OUTCOMES = ("success", "no_grasp", "slipped", "missed", "collision", "toppled", "unstable", "empty")
+TRIAL_ENDS = ("cleared", "failures", "no_grasp", "max_rounds")
+_MISSED = {
+    "empty_grasp": "missed",
+    "not_lifted": "missed",
+    "slipped": "slipped",
+    "collision_on_approach": "collision",
+    "unstable": "unstable",
+}
+
+
+@dataclass(frozen=True)
+class ClutterRunConfig:
+    """One clutter-removal trial.
+
+    Attributes:
+        scene: "pile" or "packed".
+        objects: the object set: a folder of URDF objects, "household", or a-l keys ("a-l").
+        n_objects: objects drawn for the scene (benchmark: 5).
+        seed: seeds the objects drawn, their scales and poses, the sensor noise, every random choice.
+        max_reorientations: realignments allowed per round (0 = single view).
+        gripper: finger geometry shared by the detector and the simulated hand.
+        noise: the Kinect model.
+        backend: depth rendering backend.
+        keep_images: keep every round's views (for montages); failed rounds always keep their last view.
+        detect: detection parameters.
+        max_failures: consecutive failed rounds that end the trial (benchmark: 2).
+        max_rounds: safety cap on rounds (default ``2 * n_objects + 2``).
+    """
+
+    scene: str
+    objects: str
+    n_objects: int = 5
+    seed: int = 0
+    max_reorientations: int = 1
+    gripper: Gripper = field(default_factory=Gripper)
+    noise: KinectNoise = field(default_factory=KinectNoise)
+    backend: str = "auto"
+    keep_images: bool = False
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    max_failures: int = 2
+    max_rounds: int | None = None
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round's record (one line of ``trials.jsonl``) and its views ``(depth, Detection)``."""
+
+    record: dict[str, Any]
+    images: tuple[tuple[np.ndarray, Any], ...] = ()
+
+
+def _up(model: mujoco.MjModel, data: mujoco.MjData, inst: str) -> np.ndarray:
+    return quat_to_matrix(object_pose(model, data, inst)[1])[:, 2]
+
+
+def _held(
+    model: mujoco.MjModel, data: mujoco.MjData, h: hand_mod.HandHandles, bodies: dict[str, int], z0: dict[str, float]
+) -> list[str]:
+    """Instances touching a pad that rose at least ``LIFT_OK`` since the round began."""
+    touching: set[int] = set()
+    for i in range(data.ncon):
+        g1, g2 = int(data.contact.geom[i, 0]), int(data.contact.geom[i, 1])
+        if g1 in h.pads:
+            touching.add(int(model.geom_bodyid[g2]))
+        elif g2 in h.pads:
+            touching.add(int(model.geom_bodyid[g1]))
+    return [i for i, b in bodies.items() if i in z0 and b in touching and data.xipos[b, 2] - z0[i] >= hand_mod.LIFT_OK]
+
+
+def _label(name: str, scene: ClutterScene, target: str | None) -> str:
+    """A contact body name as the report shows it: table, target or neighbour:<object>."""
+    if name.startswith("obj_"):
+        inst = name[4:]
+        return "target" if inst == target else f"neighbour:{scene.name_of(inst)}"
+    return "table" if name in ("world", "table") else name
+
+
+def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
+    """Run one trial; returns one :class:`Round` per round (at least one: an empty scene gives "empty")."""
+    rng = np.random.default_rng(cfg.seed)
+    oset = resolve_object_set(cfg.objects)
+    wall0 = time.perf_counter()
+    items = oset.draw(rng, cfg.n_objects, SCALES[cfg.scene])
+
+    def extra(spec: mujoco.MjSpec) -> None:
+        hand_mod.add_hand(spec, cfg.gripper)
+        add_camera(spec)
+
+    scene = build_clutter_scene(cfg.scene, items, rng, extra=extra)
+    model, data = scene.model, scene.data
+    handles = hand_mod.hand_handles(model)
+    camera = KINECT_V1
+    sensor = DepthSensor(model, camera, backend=cfg.backend, noise=cfg.noise)
+    poly = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float) * (WORKSPACE_HALF + 0.01)
+    body_to_inst = {b: i for i, b in scene.bodies.items()}
+    build_s = time.perf_counter() - wall0
+    remaining = list(scene.placed)
+    base = {
+        "scene": cfg.scene,
+        "object_set": oset.name,
+        "trial": trial,
+        "seed": cfg.seed,
+        "max_reorientations": cfg.max_reorientations,
+        "placed": len(scene.placed),
+        "placed_objects": [scene.name_of(i) for i in scene.placed],
+        "scene_settled": scene.settled,
+        "render_backend": sensor.backend,
+    }
+    rounds: list[Round] = []
+    failures = removed = 0
+    max_rounds = cfg.max_rounds if cfg.max_rounds is not None else 2 * cfg.n_objects + 2
+    end = "cleared"
+    T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
+    try:
+        while remaining:
+            if len(rounds) >= max_rounds:
+                end = "max_rounds"
+                break
+            t_round = time.perf_counter()
+            n_round = len(rounds)
+            depths: list[np.ndarray] = []
+            render_ms: list[float] = []
+
+            def view(pose: np.ndarray, _d: list = depths, _r: list = render_ms, _n: int = n_round) -> np.ndarray:
+                t = time.perf_counter()
+                noise_rng = np.random.default_rng([cfg.seed, _n, len(_r)])
+                depth = sensor.render(data, T0 @ pose, rng=noise_rng)
+                _r.append((time.perf_counter() - t) * 1e3)
+                _d.append(depth)
+                return depth
+
+            def workspace(pose: np.ndarray) -> np.ndarray:
+                return _workspace_mask(camera, T0 @ pose, poly, 0.0)
+
+            t_det = time.perf_counter()
+            loop: LoopResult = grasp_loop(
+                view,
+                camera,
+                cfg.gripper,
+                max_reorientations=cfg.max_reorientations,
+                centre=True,
+                standoff=STANDOFF,
+                config=cfg.detect,
+                workspace=workspace,
+            )
+            timing = {
+                "render": round(sum(render_ms) / 1e3, 4),
+                "detect": round(time.perf_counter() - t_det - sum(render_ms) / 1e3, 4),
+            }
+            views = [
+                {
+                    "camera_pose_world": np.round(T0 @ p, 5).tolist(),
+                    "grasps": len(d.grasps),
+                    "target_pixel": list(d.target.pixel) if d.target else None,
+                    "realignment_tilt_deg": round(d.realignment.tilt_deg, 3) if d.realignment else None,
+                }
+                for p, d in loop.views
+            ]
+            images = tuple((z, d) for z, (_, d) in zip(depths, loop.views, strict=True))
+            rec: dict[str, Any] = {
+                **base,
+                "round": n_round,
+                "remaining_before": len(remaining),
+                "remaining_objects": [scene.name_of(i) for i in remaining],
+                "views": views,
+                "reorientations": loop.reorientations,
+                "grasp_view": loop.grasp_view,
+            }
+            target = None
+            if loop.grasp_pose is not None:
+                Tg = T0 @ loop.grasp_pose
+                a = Tg[:3, 2]
+                target = body_to_inst.get(_hit_body(model, data, Tg[:3, 3] - 0.3 * a, a))
+                if target not in remaining:  # the ray passed between the fingers: the nearest object
+                    d = [np.linalg.norm(data.xipos[scene.bodies[i]] - Tg[:3, 3]) for i in remaining]
+                    target = remaining[int(np.argmin(d))]
+            if loop.grasp is None:
+                rec.update(
+                    target=None,
+                    object=None,
+                    executed=False,
+                    success=False,
+                    outcome="no_grasp",
+                    reason="no_target" if not any(d.target for _, d in loop.views) else "no_grasp",
+                    lifted=[],
+                    wrong_object=False,
+                    hit=[],
+                    toppled=[],
+                    grasp=None,
+                    left_workspace=[],
+                )
+                timing["total"] = round(time.perf_counter() - t_round, 4)
+                rec["timing_s"] = timing
+                rounds.append(Round(rec, images))
+                end = "no_grasp"
+                break
+            assert target is not None
+            z0 = {i: float(data.xipos[scene.bodies[i], 2]) for i in remaining}
+            up0 = {i: _up(model, data, i) for i in remaining}
+            t_ex = time.perf_counter()
+            out = hand_mod.execute_grasp(
+                model, data, handles, T0 @ loop.grasp_pose, loop.grasp.opening, scene.bodies[target]
+            )
+            lifted = _held(model, data, handles, {i: scene.bodies[i] for i in remaining}, z0)
+            for i in lifted:
+                remove_object(model, data, i)
+            hand_mod.park_hand(model, data, handles)
+            settle(model, data, max_time=1.0)
+            timing["physics"] = round(time.perf_counter() - t_ex, 4)
+            still = [i for i in remaining if i not in lifted]
+            toppled = [
+                i
+                for i in still
+                if in_workspace(model, data, i)
+                and np.degrees(np.arccos(np.clip(_up(model, data, i) @ up0[i], -1, 1))) > TOPPLE_DEG
+            ]
+            gone = remove_outside(model, data, still)
+            success = bool(lifted)
+            if success:
+                outcome = "success"
+                failures = 0
+                removed += len(lifted)
+            else:
+                outcome = "toppled" if toppled else _MISSED.get(out.reason, "missed")
+                failures += 1
+            rec.update(
+                target=target,
+                object=scene.name_of(target),
+                executed=True,
+                success=success,
+                outcome=outcome,
+                reason=out.reason,
+                lifted=[scene.name_of(i) for i in lifted],
+                wrong_object=success and target not in lifted,
+                hit=sorted({_label(n, scene, target) for n in out.approach_contacts}) if not success else [],
+                toppled=[scene.name_of(i) for i in toppled],
+                left_workspace=[scene.name_of(i) for i in gone],
+                grasp={**_grasp_record(loop.grasp, T0 @ loop.grasp_pose), "lift_height": round(out.lift_height, 4)},
+            )
+            remaining = [i for i in still if i not in gone]
+            timing["total"] = round(time.perf_counter() - t_round, 4)
+            rec["timing_s"] = timing
+            rounds.append(Round(rec, images if (cfg.keep_images or not success) else ()))
+            if failures >= cfg.max_failures:
+                end = "failures"
+                break
+    finally:
+        sensor.close()
+    if not rounds:
+        rounds.append(
+            Round(
+                {
+                    **base,
+                    "round": 0,
+                    "remaining_before": 0,
+                    "remaining_objects": [],
+                    "views": [],
+                    "reorientations": 0,
+                    "grasp_view": None,
+                    "target": None,
+                    "object": None,
+                    "executed": False,
+                    "success": False,
+                    "outcome": "empty",
+                    "reason": "empty_scene",
+                    "lifted": [],
+                    "wrong_object": False,
+                    "hit": [],
+                    "toppled": [],
+                    "grasp": None,
+                    "left_workspace": [],
+                    "timing_s": {},
+                }
+            )
+        )
+    for r in rounds:
+        r.record["removed_total"] = removed
+        r.record["remaining_after_trial"] = len(remaining)
+        r.record["trial_end"] = end
+        r.record["last"] = r is rounds[-1]
+    rounds[0].record["timing_s"]["scene_build"] = round(build_s, 4)
+    if not cfg.keep_images:  # the no-grasp round that ends a trial keeps its last view only
+        rounds = [Round(r.record, r.images[-1:]) if not r.record["success"] else r for r in rounds]
+    return rounds
