@@ -28,9 +28,12 @@ _EVAL_EPILOG = """examples:
   graspalign evaluate --setup 1 --objects a-f --trials 10 --noise-scale 4 --dropout 0.1 --out results/faults
   graspalign evaluate --setup 1 --objects a-f --trials 10 --holes 0.05 --hole-radius 12 --out results/holes
   graspalign evaluate --setup 2 --objects a-f --trials 10 --pose-error-deg 2 --pose-error-mm 5 --out results/pose
+  graspalign evaluate --protocol clutter-removal --scene pile --objects household --trials 20 --out results/pile-hh
+  graspalign evaluate --protocol clutter-removal --scene packed --objects path/to/urdf_folder --objects-per-scene 5 \
+      --trials 100 --seed 0 --max-reorientations 1 --workers 2 --out results/packed
 
-writes DIR/trials.jsonl (one record per object attempt), summary.json (deterministic for a seed),
-timing.json (wall clock), report.md with success_rates.png and views_montage.png, views/*.png
+writes DIR/trials.jsonl (one record per object attempt; clutter-removal: per round),
+summary.json (deterministic for a seed), timing.json (wall clock), report.md with its plots, views/*.png
 """
 
 
@@ -99,20 +102,34 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add ``evaluate`` to an ``argparse`` subparsers object; returns the new parser (handler set)."""
     p = subparsers.add_parser(
         "evaluate",
-        help="run the paper's simulated pick evaluation (setups 1-3)",
+        help="run the paper's simulated pick evaluation (setups 1-3) or the clutter-removal benchmark",
         description="Run the paper's evaluation protocol (Section 4) in the MuJoCo simulation: setup 1 "
-        "runs every object alone TRIALS times; setups 2 and 3 run TRIALS scenes with all objects.",
+        "runs every object alone TRIALS times; setups 2 and 3 run TRIALS scenes with all objects. "
+        "With --protocol clutter-removal: TRIALS pile or packed scenes of --objects-per-scene objects drawn from "
+        "--objects, each cleared grasp by grasp (grasp success rate and declutter rate).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=_EVAL_EPILOG,
+    )
+    p.add_argument(
+        "--protocol",
+        choices=("paper", "clutter-removal"),
+        default="paper",
+        help="the paper's setups 1-3 (default) or the clutter-removal benchmark (VGN's pile/packed scenes)",
     )
     p.add_argument(
         "--setup",
         type=int,
         choices=(1, 2, 3),
-        required=True,
-        help="1 isolated objects, 2 a group a few cm apart, 3 a dense bin",
+        default=None,
+        help="paper protocol (required there): 1 isolated objects, 2 a group a few cm apart, 3 a dense bin",
     )
-    p.add_argument("--objects", required=True, metavar="KEYS", help="object keys: a-f, g-l, a,c,e or all")
+    p.add_argument("--scene", choices=("pile", "packed"), default=None,
+                   help="clutter-removal (required there): objects dropped as a pile or placed upright, packed")
+    p.add_argument("--objects-per-scene", type=_pos_int, default=5, metavar="N",
+                   help="clutter-removal: objects drawn per scene; default 5")
+    p.add_argument("--objects", required=True, metavar="KEYS|DIR|household",
+                   help="object keys: a-f, g-l, a,c,e or all; clutter-removal also: household, or a folder of "
+                   "URDF objects (NAME.urdf, NAME_visual.obj, NAME_collision.obj)")
     p.add_argument(
         "--trials",
         type=_pos_int,
@@ -163,9 +180,10 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--keep-images",
         type=_nonneg_int,
-        default=6,
+        default=None,
         metavar="N",
-        help="keep the views of the first N runs for the montage; default 6",
+        help="keep the views of the first N runs for the montage; default 6 (clutter-removal: 2 trials, and the "
+        "last view of every failed round)",
     )
     _add_fault_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -201,6 +219,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from .protocol import EvalConfig
     from .runner import evaluate
 
+    if args.protocol == "clutter-removal":
+        return _run_clutter(args)
+    if args.setup is None:
+        print("graspalign evaluate: error: --setup is required (or --protocol clutter-removal)", file=sys.stderr)
+        return 2
     try:
         cfg = EvalConfig(
             setup=args.setup,
@@ -211,7 +234,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             gripper=load_gripper(args.gripper),
             noise=args.noise == "on",
             render_backend=args.render,
-            keep_images=args.keep_images,
+            keep_images=6 if args.keep_images is None else args.keep_images,
             noise_scale=args.noise_scale,
             dropout=args.dropout,
             holes=args.holes,
@@ -250,6 +273,60 @@ def run_evaluate(args: argparse.Namespace) -> int:
             f"graspalign evaluate: {errors} attempt(s) ended in harness errors; see 'error' in trials.jsonl",
             file=sys.stderr,
         )
+        return 1
+    return 0
+
+
+def _run_clutter(args: argparse.Namespace) -> int:
+    from ..gripper import load_gripper
+    from .clutter import ClutterConfig
+    from .runner import evaluate
+
+    faults = {"--noise-scale": args.noise_scale != 1.0, "--dropout": args.dropout is not None,
+              "--holes": args.holes != 0.0, "--hole-radius": args.hole_radius != 6.0,
+              "--focal-error": args.focal_error != 0.0, "--pose-error-deg": args.pose_error_deg != 0.0,
+              "--pose-error-mm": args.pose_error_mm != 0.0, "--setup": args.setup is not None}
+    bad = [k for k, v in faults.items() if v]
+    if bad:
+        print(f"graspalign evaluate: error: {', '.join(bad)} belong to the paper's protocol, not clutter-removal",
+              file=sys.stderr)
+        return 2
+    if args.scene is None:
+        print("graspalign evaluate: error: --protocol clutter-removal needs --scene pile|packed", file=sys.stderr)
+        return 2
+    try:
+        cfg = ClutterConfig(
+            scene=args.scene,
+            objects=args.objects,
+            trials=args.trials,
+            objects_per_scene=args.objects_per_scene,
+            max_reorientations=args.max_reorientations,
+            seed=args.seed,
+            gripper=load_gripper(args.gripper),
+            noise=args.noise == "on",
+            render_backend=args.render,
+            keep_images=2 if args.keep_images is None else args.keep_images,
+        )
+        summary = evaluate(cfg, args.out, workers=args.workers, backend=args.backend, resume=args.resume,
+                           ray_address=args.ray_address, progress=not args.quiet)
+    except InputError as exc:
+        print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"graspalign evaluate: interrupted; continue with --resume --out {args.out}", file=sys.stderr)
+        return 130
+    g, d = summary["gsr"], summary["dr"]
+
+    def pct(st: dict[str, Any]) -> str:
+        return "n/a" if st["rate"] is None else f"{100 * st['rate']:.1f} % (95 % CI {100 * st['ci95'][0]:.1f}-" \
+            f"{100 * st['ci95'][1]:.1f})"
+
+    print(f"clutter removal, {cfg.scene} of {cfg.object_set_name}: GSR {g['successes']}/{g['attempts']} {pct(g)}, "
+          f"DR {d['removed']}/{d['placed']} {pct(d)}; failures "
+          + (", ".join(f"{k} {v}" for k, v in summary["failures"].items()) or "none"), file=sys.stderr)
+    print(f"wrote {Path(args.out) / 'summary.json'} and report.md", file=sys.stderr)
+    if summary["failures"].get("error", 0):
+        print("graspalign evaluate: some trials ended in harness errors; see 'error' in trials.jsonl", file=sys.stderr)
         return 1
     return 0
 

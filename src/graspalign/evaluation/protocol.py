@@ -245,7 +245,12 @@ def task_seed(seed: int, setup: int, objects: tuple[str, ...], trial: int) -> in
 
 def make_tasks(cfg: EvalConfig) -> tuple[Task, ...]:
     """All tasks of the protocol, trial-major (setup 1 interleaves the objects, so the first tasks - those
-    that keep images, and those done first - cover every object)."""
+    that keep images, and those done first - cover every object). A clutter-removal configuration
+    (:class:`graspalign.evaluation.clutter.ClutterConfig`) gives one task per trial."""
+    if getattr(cfg, "protocol", None) == "clutter-removal":
+        from .clutter import make_clutter_tasks
+
+        return make_clutter_tasks(cfg)  # type: ignore[arg-type]
     groups: list[tuple[str, ...]] = [(k,) for k in cfg.objects] if cfg.setup == 1 else [cfg.objects]
     tasks: list[Task] = []
     for trial in range(cfg.trials):
@@ -301,6 +306,10 @@ def _task_fields(task: Task, attempt: int) -> dict[str, Any]:
 def error_result(cfg: EvalConfig, task: Task, error: str) -> TaskResult:
     """The records of a task that raised or whose worker died: every object of the run fails with
     ``"reason": "error"`` and the ``error`` text (a traceback)."""
+    if getattr(cfg, "protocol", None) == "clutter-removal":
+        from .clutter import clutter_error_result
+
+        return clutter_error_result(cfg, task, error)  # type: ignore[arg-type]
     recs = tuple(
         {
             **_task_fields(task, i),
@@ -346,6 +355,10 @@ def _view_png(depth: np.ndarray, detection: Any, cfg: EvalConfig) -> bytes:
 
 def execute_task(cfg: EvalConfig, task: Task) -> TaskResult:
     """Run one task in the simulator; never raises (an exception becomes :func:`error_result`)."""
+    if getattr(cfg, "protocol", None) == "clutter-removal":
+        from .clutter import execute_clutter_task
+
+        return execute_clutter_task(cfg, task)  # type: ignore[arg-type]
     try:
         from ..sim.trial import run_scene
 

@@ -73,7 +73,9 @@ def load_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
         d = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(f"{p}: cannot read an evaluation summary ({exc})") from None
-    if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+    from .clutter import CLUTTER_SCHEMA
+
+    if not isinstance(d, dict) or d.get("schema") not in (SCHEMA, CLUTTER_SCHEMA):
         raise InputError(f"{p}: not a {SCHEMA} summary")
     return d
 
@@ -318,6 +320,13 @@ def write_report(dirs: Sequence[str | os.PathLike[str]], out_dir: str | os.PathL
         InputError: a directory without a valid summary, or one (setup, object) cell in two directories.
     """
     runs = _load(dirs)
+    clutter = [r.summary.get("protocol") == "clutter-removal" for r in runs]
+    if any(clutter):
+        if not all(clutter):
+            raise InputError("a report combines either the paper's protocol or clutter-removal evaluations, not both")
+        from .clutter_report import write_clutter_report
+
+        return write_clutter_report([r.path for r in runs], [r.summary for r in runs], Path(out_dir))
     cells = _cells(runs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -359,10 +359,10 @@ def evaluate(
         tqdm(
             total=len(tasks),
             initial=len(done),
-            unit="run",
+            unit="trial" if getattr(cfg, "protocol", None) == "clutter-removal" else "run",
             file=sys.stderr,
             disable=not progress,
-            desc=f"setup {cfg.setup}",
+            desc=getattr(cfg, "label", None) or f"setup {cfg.setup}",
             dynamic_ncols=True,
         ) as bar,
     ):

@@ -87,6 +87,10 @@ def summarize(
     """
     from .protocol import make_tasks
 
+    if getattr(cfg, "protocol", None) == "clutter-removal":
+        from .clutter import summarize_clutter
+
+        return summarize_clutter(cfg, records, total_tasks)  # type: ignore[arg-type]
     recs = _sorted_records(records)
     total = len(make_tasks(cfg)) if total_tasks is None else total_tasks
     per_obj: dict[str, list[int]] = {k: [0, 0] for k in dict.fromkeys(cfg.objects)}
