@@ -291,6 +291,7 @@ def _load(path: str, mtime: float, cache: str | None) -> MeshObject:
         inertia,
         friction,
         visual,
+        rolls=True,  # scanned objects are mostly round somewhere: rolling friction lets them come to rest
         rgba=tuple(float(x) for x in rgba),
         source=str(p),
         meta={"parts_from": how},
