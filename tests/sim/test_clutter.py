@@ -1,0 +1,264 @@
+"""Clutter scenes, the clutter-removal trial loop and its stop rules, and closed-loop physics that must succeed
+(the detector's own grasps lift objects) or must fail (a 2 cm gripper clears nothing)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco", reason="the simulation needs the [sim] extra")
+
+from graspalign.gripper import Gripper
+from graspalign.pipeline import LoopResult
+from graspalign.sim import clutter_trial
+from graspalign.sim.clutter_scenes import WORKSPACE_HALF, build_clutter_scene
+from graspalign.sim.clutter_trial import ClutterRunConfig, run_clutter
+from graspalign.sim.hand import GraspOutcome
+from graspalign.sim.household import HOUSEHOLD_KINDS, make_household
+from graspalign.sim.kinect import KinectNoise
+from graspalign.sim.object_sets import resolve_object_set
+from graspalign.sim.objects import quat_to_matrix
+from graspalign.sim.scenes import object_pose, objects_on_table
+from graspalign.sim.trial import RunConfig, run_scene
+
+VGN = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "objects" / "vgn"
+BLOCKS = "a,b,l"  # cube, bar, brick: every face at least 30 mm across
+
+
+def _cfg(**kw: object) -> ClutterRunConfig:
+    base: dict = {
+        "scene": "pile",
+        "objects": BLOCKS,
+        "n_objects": 3,
+        "seed": 4,
+        "backend": "raycast",
+        "noise": KinectNoise.off(),
+    }
+    return ClutterRunConfig(**{**base, **kw})
+
+
+def test_pile_scene_settles_inside_the_workspace_with_the_box_gone() -> None:
+    rng = np.random.default_rng(0)
+    items = resolve_object_set(BLOCKS).draw(rng, 4)
+    scene = build_clutter_scene("pile", items, rng)
+    m, d = scene.model, scene.data
+    assert 1 <= len(scene.placed) <= 4
+    assert sorted(objects_on_table(m, d)) == sorted(scene.placed)  # the rest were taken out
+    assert d.mocap_pos[m.body("dropbox").mocapid[0], 2] < -1  # the drop box is gone
+    for inst in scene.placed:
+        pos, _ = object_pose(m, d, inst)
+        assert abs(pos[0]) <= WORKSPACE_HALF and abs(pos[1]) <= WORKSPACE_HALF
+        assert 0.0 < pos[2] < 0.2  # fell down onto the table or the pile
+
+
+def test_packed_scene_stands_objects_upright_without_overlap() -> None:
+    rng = np.random.default_rng(1)
+    items = ["a", "l", "a"]
+    scene = build_clutter_scene("packed", items, rng)
+    m, d = scene.model, scene.data
+    assert len(scene.placed) >= 2
+    for inst in scene.placed:
+        _, q = object_pose(m, d, inst)
+        up = quat_to_matrix(q)[:, 2]
+        assert up[2] > 0.999  # upright: body z still world z, only yawed
+    for i in range(d.ncon):  # no two objects interpenetrate
+        c = d.contact[i]
+        b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+        if b1 in scene.bodies.values() and b2 in scene.bodies.values():
+            assert c.dist > -0.002
+
+
+def test_household_shapes_have_their_drawn_sizes_and_mass() -> None:
+    rng = np.random.default_rng(3)
+    for kind in HOUSEHOLD_KINDS:
+        o = make_household(kind, rng)
+        ext = o.vertices.max(axis=0) - o.vertices.min(axis=0)
+        assert 0.05 <= o.mass <= 1.0, kind
+        if kind == "flat_box":  # wider than the 85 mm gripper both ways when lying flat
+            assert ext[0] > 0.085 and ext[1] > 0.085
+        if kind == "can":
+            assert ext[2] >= 0.11 and ext[0] <= 0.076
+        if kind == "tool":  # the heavy head pulls the COM far towards +x
+            assert o.com[0] > 0.2 * ext[0] / 2
+
+
+def test_setup1_box_is_grasped_by_the_detectors_own_grasp_in_physics() -> None:
+    for seed in (1, 2):
+        (att,) = run_scene(RunConfig(setup=1, objects=("a",), seed=seed, backend="raycast"))
+        assert att.record["success"], att.record["reason"]
+        assert att.record["grasp"]["lift_height"] > 0.05
+
+
+def test_small_pile_is_cleared_grasp_by_grasp_and_lifted_objects_leave_the_scene() -> None:
+    rounds = run_clutter(_cfg())
+    recs = [r.record for r in rounds]
+    placed = recs[0]["placed"]
+    assert placed >= 2
+    ok = [r for r in recs if r["success"]]
+    assert ok, [(r["outcome"], r["reason"]) for r in recs]  # the detector's grasps lift objects in physics
+    assert recs[-1]["removed_total"] == sum(len(r["lifted"]) for r in ok)
+    for a, b in itertools.pairwise(recs):
+        # what was lifted in a round is gone in the next one; the count drops by what was lifted or left
+        assert b["remaining_before"] == a["remaining_before"] - len(a["lifted"]) - len(a["left_workspace"])
+    if recs[-1]["trial_end"] == "cleared":
+        assert recs[-1]["remaining_after_trial"] == 0
+
+
+def test_two_cm_gripper_clears_nothing() -> None:
+    tiny = Gripper(max_opening=0.02, clearance=0.004, name="tiny")
+    rounds = run_clutter(_cfg(gripper=tiny, seed=5))
+    recs = [r.record for r in rounds]
+    assert recs[0]["placed"] >= 1 and recs[0]["outcome"] != "empty"
+    assert recs[-1]["removed_total"] == 0
+    assert not any(r["success"] for r in recs)
+    assert recs[-1]["trial_end"] in ("no_grasp", "failures")
+
+
+def test_two_consecutive_failures_end_the_trial(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = []
+
+    def fail(model, data, handles, T, opening, target, **kw):  # type: ignore[no-untyped-def]
+        calls.append(target)
+        return GraspOutcome(False, "empty_grasp", 0.0, (), 0.0, 0.0, 0.0)
+
+    monkeypatch.setattr(clutter_trial.hand_mod, "execute_grasp", fail)
+    recs = [r.record for r in run_clutter(_cfg())]
+    assert len(calls) == 2 and len(recs) == 2
+    assert [r["outcome"] for r in recs] == ["missed", "missed"]
+    assert recs[-1]["trial_end"] == "failures" and recs[-1]["removed_total"] == 0
+    assert recs[1]["remaining_before"] == recs[0]["remaining_before"]  # a failed round removes nothing
+
+
+def test_no_grasp_after_the_realignments_ends_the_trial(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = clutter_trial.grasp_loop
+    seen = []
+
+    def nothing(view, camera, gripper, **kw):  # type: ignore[no-untyped-def]
+        res = real(view, camera, gripper, **kw)
+        seen.append(kw["max_reorientations"])
+        return LoopResult(None, None, res.views, res.reorientations)
+
+    monkeypatch.setattr(clutter_trial, "grasp_loop", nothing)
+    recs = [r.record for r in run_clutter(_cfg(max_reorientations=2))]
+    assert seen == [2] and len(recs) == 1
+    r = recs[0]
+    assert r["outcome"] == "no_grasp" and not r["executed"] and r["trial_end"] == "no_grasp"
+    assert r["removed_total"] == 0 and r["remaining_after_trial"] == r["placed"]
+
+
+def test_empty_workspace_ends_the_trial_as_cleared(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every executed grasp lifts its target (a scripted hand that carries it 10 cm up): the loop must stop
+    exactly when nothing is left, with every placed object removed."""
+
+    def lift(model, data, handles, T, opening, target, **kw):  # type: ignore[no-untyped-def]
+        import mujoco
+
+        body = int(target)
+        jnt = model.body_jntadr[body]
+        adr = model.jnt_qposadr[jnt]
+        data.qpos[adr + 2] += 0.10
+        mujoco.mj_forward(model, data)
+        return GraspOutcome(True, "ok", 0.1, (), 0.0, 0.0, 0.0)
+
+    monkeypatch.setattr(clutter_trial.hand_mod, "execute_grasp", lift)
+    monkeypatch.setattr(
+        clutter_trial,
+        "_held",
+        lambda model, data, h, bodies, z0: [i for i, b in bodies.items() if data.xipos[b, 2] - z0[i] >= 0.05],
+    )
+    recs = [r.record for r in run_clutter(_cfg())]
+    placed = recs[0]["placed"]
+    assert recs[-1]["trial_end"] == "cleared"
+    assert recs[-1]["removed_total"] + sum(len(r["left_workspace"]) for r in recs) == placed
+    assert len(recs) <= placed
+
+
+@pytest.mark.skipif(not VGN.is_dir(), reason="the benchmark's training objects are not in ../shared")
+def test_benchmark_training_objects_load_and_pile_up() -> None:
+    oset = resolve_object_set(str(VGN / "pile" / "train"))
+    assert oset.kind == "folder" and len(oset.members) == 303
+    rng = np.random.default_rng(2)
+    items = oset.draw(rng, 3, (0.8, 1.0))
+    scene = build_clutter_scene("pile", items, rng)
+    assert len(scene.placed) >= 1
+    for it in items:
+        assert it.mass > 0 and it.parts and it.visual is not None
+
+
+def test_clutter_summary_counts_gsr_and_dr_from_the_records() -> None:
+    from graspalign.evaluation.clutter import ClutterConfig, summarize_clutter
+
+    cfg = ClutterConfig(scene="pile", objects="a-l", trials=2)
+
+    def rec(task: int, rnd: int, **kw: object) -> dict:
+        return {
+            "task": f"t{task}",
+            "task_index": task,
+            "attempt": rnd,
+            "round": rnd,
+            "object_set": "a-l",
+            "object": "a",
+            "executed": True,
+            "success": True,
+            "outcome": "success",
+            "last": False,
+            "placed": 3,
+            "hit": [],
+            **kw,
+        }
+
+    recs = [
+        rec(0, 0),
+        rec(0, 1),
+        rec(0, 2, last=True, removed_total=3, trial_end="cleared"),
+        rec(1, 0),
+        rec(1, 1, success=False, outcome="collision", hit=["neighbour:b"]),
+        rec(
+            1,
+            2,
+            executed=False,
+            success=False,
+            outcome="no_grasp",
+            last=True,
+            removed_total=1,
+            trial_end="no_grasp",
+            placed=4,
+        ),
+    ]
+    s = summarize_clutter(cfg, recs)
+    assert (s["gsr"]["successes"], s["gsr"]["attempts"]) == (4, 5)
+    assert (s["dr"]["removed"], s["dr"]["placed"]) == (4, 7)
+    assert s["failures"] == {"collision": 1, "no_grasp": 1}
+    assert s["collision_hits"] == {"neighbour:b": 1}
+    assert s["trial_ends"] == {"cleared": 1, "no_grasp": 1}
+    assert s["per_object_set"]["a-l"]["gsr"]["attempts"] == 5
+    assert s["gsr"]["ci95"][0] < 0.8 < s["gsr"]["ci95"][1]
+
+
+def test_clutter_evaluation_writes_rounds_summary_report_and_resumes(tmp_path: Path) -> None:
+    from graspalign.evaluation import evaluate
+    from graspalign.evaluation.clutter import ClutterConfig
+
+    cfg = ClutterConfig(
+        scene="packed", objects=BLOCKS, trials=2, objects_per_scene=2, render_backend="raycast", keep_images=1, seed=1
+    )
+    a = tmp_path / "a"
+    s = evaluate(cfg, a, backend="inline", progress=False)
+    recs = [json.loads(x) for x in (a / "trials.jsonl").read_text().splitlines()]
+    assert s["protocol"] == "clutter-removal" and s["tasks"]["completed"] == 2
+    assert s["gsr"]["attempts"] == sum(r["executed"] for r in recs)
+    assert s["dr"]["placed"] == sum(r["placed"] for r in recs if r["last"])
+    md = (a / "report.md").read_text()
+    assert "Failure taxonomy" in md and "| `a` | packed |" in md
+    # a kill after the first trial: the second is re-run, the summary is the same
+    first = [line for line in (a / "trials.jsonl").read_text().splitlines() if '"task_index": 0' in line]
+    b = tmp_path / "b"
+    b.mkdir()
+    (b / "trials.jsonl").write_text("\n".join(first) + "\n")
+    (b / "config.json").write_text((a / "config.json").read_text())
+    evaluate(cfg, b, backend="inline", resume=True, progress=False, report=False)
+    assert (b / "summary.json").read_bytes() == (a / "summary.json").read_bytes()
