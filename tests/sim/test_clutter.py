@@ -192,7 +192,7 @@ def test_benchmark_training_objects_load_and_pile_up() -> None:
 def test_clutter_summary_counts_gsr_and_dr_from_the_records() -> None:
     from graspalign.evaluation.clutter import ClutterConfig, summarize_clutter
 
-    cfg = ClutterConfig(scene="pile", objects="a-l", trials=2)
+    cfg = ClutterConfig(scene="pile", objects="a-l", trials=3)
 
     def rec(task: int, rnd: int, **kw: object) -> dict:
         return {
@@ -216,7 +216,21 @@ def test_clutter_summary_counts_gsr_and_dr_from_the_records() -> None:
         rec(0, 1),
         rec(0, 2, last=True, removed_total=3, trial_end="cleared"),
         rec(1, 0),
-        rec(1, 1, success=False, outcome="collision", hit=["neighbour:b"]),
+        rec(1, 1, success=False, reason="collision_on_approach", hit=["neighbour:b"], toppled=[]),
+        # a slipped target that lands on its side stays "slipped"; a neighbour that tips makes "toppled"
+        rec(2, 0, success=False, reason="slipped", toppled=["a"], toppled_target=True),
+        rec(
+            2,
+            1,
+            success=False,
+            reason="empty_grasp",
+            toppled=["c"],
+            toppled_target=False,
+            last=True,
+            removed_total=0,
+            trial_end="failures",
+            placed=2,
+        ),
         rec(
             1,
             2,
@@ -230,13 +244,13 @@ def test_clutter_summary_counts_gsr_and_dr_from_the_records() -> None:
         ),
     ]
     s = summarize_clutter(cfg, recs)
-    assert (s["gsr"]["successes"], s["gsr"]["attempts"]) == (4, 5)
-    assert (s["dr"]["removed"], s["dr"]["placed"]) == (4, 7)
-    assert s["failures"] == {"collision": 1, "no_grasp": 1}
+    assert (s["gsr"]["successes"], s["gsr"]["attempts"]) == (4, 7)
+    assert (s["dr"]["removed"], s["dr"]["placed"]) == (4, 9)
+    assert s["failures"] == {"collision": 1, "no_grasp": 1, "slipped": 1, "toppled": 1}
     assert s["collision_hits"] == {"neighbour:b": 1}
-    assert s["trial_ends"] == {"cleared": 1, "no_grasp": 1}
-    assert s["per_object_set"]["a-l"]["gsr"]["attempts"] == 5
-    assert s["gsr"]["ci95"][0] < 0.8 < s["gsr"]["ci95"][1]
+    assert s["trial_ends"] == {"cleared": 1, "failures": 1, "no_grasp": 1}
+    assert s["per_object_set"]["a-l"]["gsr"]["attempts"] == 7
+    assert s["gsr"]["ci95"][0] < 4 / 7 < s["gsr"]["ci95"][1]
 
 
 def test_clutter_evaluation_writes_rounds_summary_report_and_resumes(tmp_path: Path) -> None:

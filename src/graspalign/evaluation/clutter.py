@@ -205,6 +205,25 @@ def execute_clutter_task(cfg: ClutterConfig, task: Task) -> TaskResult:
         return clutter_error_result(cfg, task, traceback.format_exc())
 
 
+def round_class(r: Mapping[str, Any]) -> str:
+    """A round's class from its facts: "success", "no_grasp", "error", "empty", or the failure class of an
+    executed round (:func:`graspalign.sim.clutter_trial.failure_class`; records written before
+    ``toppled_target`` existed take a toppled object of the target's name as the target)."""
+    if r.get("success"):
+        return "success"
+    if not r.get("executed"):
+        return str(r.get("outcome"))
+    from ..sim.clutter_trial import failure_class
+
+    toppled = list(r.get("toppled") or [])
+    tt = r.get("toppled_target")
+    if tt is None:
+        tt = r.get("object") in toppled
+    if tt and r.get("object") in toppled:
+        toppled.remove(r.get("object"))
+    return failure_class(str(r.get("reason")), toppled, bool(tt))
+
+
 def _dr(removed: int, placed: int) -> dict[str, Any]:
     from .summary import rate_stats
 
@@ -247,7 +266,7 @@ def summarize_clutter(
             o[0] += ok
             o[1] += 1
         if not r.get("success") and r.get("outcome") != "empty":
-            fails[str(r.get("outcome"))] += 1
+            fails[round_class(r)] += 1
             no_grasp += r.get("outcome") == "no_grasp"
             hits.update(r.get("hit") or [])
         if r.get("last"):

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .clutter import FAILURE_CLASSES
+from .clutter import FAILURE_CLASSES, round_class
 
 __all__ = ["plot_trial_montage", "write_clutter_report"]
 
@@ -95,7 +95,7 @@ def plot_trial_montage(run_dir: Path, path: str | os.PathLike[str]) -> Path | No
             if img is None:
                 continue
             a.imshow(img[:, :, ::-1])
-            what = "lifted " + ", ".join(r["lifted"]) if r.get("success") else r.get("outcome", "?")
+            what = "lifted " + ", ".join(r["lifted"]) if r.get("success") else round_class(r)
             a.set_title(f"round {r['round'] + 1}, {label} (v{v}): {what}", fontsize=8)
     fig.suptitle(
         f"{run_dir.name} · {task}: {rs[0].get('placed')} objects placed, ended '{rs[-1].get('trial_end')}'", fontsize=9
@@ -159,7 +159,7 @@ def write_clutter_report(dirs: Sequence[Path], summaries: Sequence[dict[str, Any
             vs = views.get((r["task"], int(r["attempt"])), {})
             g = r.get("grasp") or {}
             desc = (
-                f"{r['task']} round {r.get('round', 0) + 1}: **{r.get('outcome')}** ({r.get('reason')}), "
+                f"{r['task']} round {r.get('round', 0) + 1}: **{round_class(r)}** ({r.get('reason')}), "
                 f"target {r.get('object')}, {r.get('reorientations', 0)} realignments"
             )
             if r.get("hit"):

@@ -13,9 +13,10 @@ The trial ends when the workspace is empty ("cleared"), after ``max_failures`` c
 ("failures"; the benchmark's 2), when detection offers no grasp after its realignments ("no_grasp"; such a
 round is recorded but is not a grasp attempt, as in the benchmark), or after ``max_rounds`` rounds.
 
-Failure classes of an executed round (``outcome``): "slipped" (rose >= 2 cm, then lost), "missed" (closed
-on nothing or did not lift it), "collision" (the approach was stopped; ``hit`` says by what), "toppled" (an
-object tipped over by more than 30 degrees during a failed round), "unstable" (the physics diverged).
+Failure classes of an executed round (``outcome``, :func:`failure_class`): "toppled" (a neighbour tipped
+over by more than 30 degrees, or the target did on a stopped approach), "collision" (the approach was
+stopped; ``hit`` says by what), "slipped" (rose >= 2 cm, then lost; a target that falls and lands on its
+side stays "slipped"), "missed" (closed on nothing or did not lift it), "unstable" (the physics diverged).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from .objects import quat_to_matrix
 from .scenes import object_pose, remove_object, settle
 from .trial import STANDOFF, _grasp_record, _hit_body, _top_down, _workspace_mask
 
-__all__ = ["INITIAL_HEIGHT", "OUTCOMES", "TRIAL_ENDS", "ClutterRunConfig", "Round", "run_clutter"]
+__all__ = ["INITIAL_HEIGHT", "OUTCOMES", "TRIAL_ENDS", "ClutterRunConfig", "Round", "failure_class", "run_clutter"]
 
 INITIAL_HEIGHT = 0.70  # m above the table: the Kinect v1 sees the whole 30 x 30 cm workspace
 TOPPLE_DEG = 30.0
@@ -91,6 +92,13 @@ class Round:
 
     record: dict[str, Any]
     images: tuple[tuple[np.ndarray, Any], ...] = ()
+
+
+def failure_class(reason: str, toppled_neighbours: list[str], target_toppled: bool) -> str:
+    """The failure class of an executed round that lifted nothing, from the hand's ``reason`` and what tipped."""
+    if toppled_neighbours or (target_toppled and reason == "collision_on_approach"):
+        return "toppled"
+    return _MISSED.get(reason, "missed")
 
 
 def _up(model: mujoco.MjModel, data: mujoco.MjData, inst: str) -> np.ndarray:
@@ -265,7 +273,9 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 failures = 0
                 removed += len(lifted)
             else:
-                outcome = "toppled" if toppled else _MISSED.get(out.reason, "missed")
+                outcome = failure_class(
+                    out.reason, [scene.name_of(i) for i in toppled if i != target], target in toppled
+                )
                 failures += 1
             rec.update(
                 target=target,
