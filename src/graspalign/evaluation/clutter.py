@@ -196,9 +196,7 @@ def execute_clutter_task(cfg: ClutterConfig, task: Task) -> TaskResult:
         )
         images: list[tuple[str, bytes]] = []
         for i, r in enumerate(rounds):
-            n = len(r.record["views"])
-            for k, (depth, det) in enumerate(r.images):
-                v = n - len(r.images) + k  # failed rounds without keep_images keep only their last view
+            for v, (depth, det) in zip(r.image_views, r.images, strict=True):
                 images.append((f"{task.index:05d}_{task.task_id}_r{i:02d}_v{v}.png", _view_png(depth, det, cfg)))
         return TaskResult(task.task_id, records, tuple(images))
     except Exception:

@@ -160,7 +160,8 @@ def write_clutter_report(dirs: Sequence[Path], summaries: Sequence[dict[str, Any
             g = r.get("grasp") or {}
             desc = (
                 f"{r['task']} round {r.get('round', 0) + 1}: **{round_class(r)}** ({r.get('reason')}), "
-                f"target {r.get('object')}, {r.get('reorientations', 0)} realignments"
+                f"target {r.get('object')}, {r.get('reorientations', 0)} realignments, grasp from view "
+                f"{r.get('grasp_view')} of {len(r.get('views') or [])}"
             )
             if r.get("hit"):
                 desc += ", hit " + ", ".join(r["hit"])
@@ -169,7 +170,10 @@ def write_clutter_report(dirs: Sequence[Path], summaries: Sequence[dict[str, Any
             if g:
                 desc += f", width {1000 * g.get('width', 0):.0f} mm, depth {1000 * g.get('depth', 0):.0f} mm"
             md.append(f"- {desc}")
-            if vs:
+            gv = r.get("grasp_view")
+            if gv is not None and gv in vs and gv != max(vs):
+                md.append(f"  ![grasp view]({rel}/views/{vs[gv].name}) ![last view]({rel}/views/{vs[max(vs)].name})")
+            elif vs:
                 md.append(f"  ![last view]({rel}/views/{vs[max(vs)].name})")
         if len(recs) > MAX_FAILED_SHOWN:
             md.append(f"- ... and {len(recs) - MAX_FAILED_SHOWN} more in `trials.jsonl`")

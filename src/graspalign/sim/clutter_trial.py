@@ -66,7 +66,8 @@ class ClutterRunConfig:
         gripper: finger geometry shared by the detector and the simulated hand.
         noise: the Kinect model.
         backend: depth rendering backend.
-        keep_images: keep every round's views (for montages); failed rounds always keep their last view.
+        keep_images: keep every round's views (for montages); failed rounds always keep the view their grasp
+            came from and their last view.
         detect: detection parameters.
         max_failures: consecutive failed rounds that end the trial (benchmark: 2).
         max_rounds: safety cap on rounds (default ``2 * n_objects + 2``).
@@ -88,10 +89,12 @@ class ClutterRunConfig:
 
 @dataclass(frozen=True)
 class Round:
-    """One round's record (one line of ``trials.jsonl``) and its views ``(depth, Detection)``."""
+    """One round's record (one line of ``trials.jsonl``) and its kept views: ``images[k]`` = (depth,
+    Detection) of view number ``image_views[k]``."""
 
     record: dict[str, Any]
     images: tuple[tuple[np.ndarray, Any], ...] = ()
+    image_views: tuple[int, ...] = ()
 
 
 def failure_class(reason: str, toppled_neighbours: list[str], target_toppled: bool) -> str:
@@ -209,6 +212,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 for p, d in loop.views
             ]
             images = tuple((z, d) for z, (_, d) in zip(depths, loop.views, strict=True))
+            every = tuple(range(len(images)))
             rec: dict[str, Any] = {
                 **base,
                 "round": n_round,
@@ -243,7 +247,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 )
                 timing["total"] = round(time.perf_counter() - t_round, 4)
                 rec["timing_s"] = timing
-                rounds.append(Round(rec, images))
+                rounds.append(Round(rec, images, every))
                 end = "no_grasp"
                 break
             assert target is not None
@@ -294,7 +298,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
             remaining = [i for i in still if i not in gone]
             timing["total"] = round(time.perf_counter() - t_round, 4)
             rec["timing_s"] = timing
-            rounds.append(Round(rec, images if (cfg.keep_images or not success) else ()))
+            rounds.append(Round(rec, images, every) if (cfg.keep_images or not success) else Round(rec))
             if failures >= cfg.max_failures:
                 end = "failures"
                 break
@@ -333,6 +337,11 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
         r.record["trial_end"] = end
         r.record["last"] = r is rounds[-1]
     rounds[0].record["timing_s"]["scene_build"] = round(build_s, 4)
-    if not cfg.keep_images:  # the no-grasp round that ends a trial keeps its last view only
-        rounds = [Round(r.record, r.images[-1:]) if not r.record["success"] else r for r in rounds]
+    if not cfg.keep_images:  # a failed round keeps the view of its grasp and its last view
+        out = []
+        for r in rounds:
+            gv = r.record.get("grasp_view")
+            keep = sorted({len(r.images) - 1, *(() if gv is None else (gv,))}) if r.images else []
+            out.append(Round(r.record, tuple(r.images[k] for k in keep), tuple(keep)))
+        rounds = out
     return rounds
