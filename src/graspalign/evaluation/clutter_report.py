@@ -84,7 +84,7 @@ def plot_trial_montage(run_dir: Path, path: str | os.PathLike[str]) -> Path | No
 
     task, rs = chosen
     rs = [r for r in rs if r.get("views")]
-    fig, axes = plt.subplots(len(rs), 2, figsize=(8.0, 3.2 * len(rs)), dpi=100, squeeze=False)
+    fig, axes = plt.subplots(len(rs), 2, figsize=(6.0, 3.0 * len(rs)), dpi=80, squeeze=False)
     for ax, r in zip(axes, rs, strict=True):
         vs = views[(task, int(r["attempt"]))]
         gv = r.get("grasp_view")
@@ -94,6 +94,10 @@ def plot_trial_montage(run_dir: Path, path: str | os.PathLike[str]) -> Path | No
             img = cv2.imread(str(vs[v]), cv2.IMREAD_COLOR)
             if img is None:
                 continue
+            # The workspace fills the middle of the start view; the other views are centred on their target.
+            h, w = img.shape[:2]
+            side = int(min(h, w) * (0.6 if v == 0 else 0.8))
+            img = img[(h - side) // 2 : (h + side) // 2, (w - side) // 2 : (w + side) // 2]
             a.imshow(img[:, :, ::-1])
             what = "lifted " + ", ".join(r["lifted"]) if r.get("success") else round_class(r)
             a.set_title(f"round {r['round'] + 1}, {label} (v{v}): {what}", fontsize=8)
