@@ -276,3 +276,21 @@ def test_clutter_evaluation_writes_rounds_summary_report_and_resumes(tmp_path: P
     (b / "config.json").write_text((a / "config.json").read_text())
     evaluate(cfg, b, backend="inline", resume=True, progress=False, report=False)
     assert (b / "summary.json").read_bytes() == (a / "summary.json").read_bytes()
+
+
+def test_a_view_without_valid_depth_ends_the_round_as_no_grasp(monkeypatch: pytest.MonkeyPatch) -> None:
+    from graspalign.errors import InputError
+
+    def blind(view, camera, gripper, **kw):  # type: ignore[no-untyped-def]
+        view(np.eye(4))
+        raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
+
+    monkeypatch.setattr(clutter_trial, "grasp_loop", blind)
+    recs = [r.record for r in run_clutter(_cfg())]
+    assert len(recs) == 1
+    assert (recs[0]["outcome"], recs[0]["reason"], recs[0]["trial_end"]) == (
+        "no_grasp",
+        "view_without_depth",
+        "no_grasp",
+    )
+    assert recs[0]["views_rendered"] == 1 and not recs[0]["executed"]

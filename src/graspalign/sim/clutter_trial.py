@@ -28,6 +28,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from ..errors import InputError
 from ..gripper import Gripper
 from ..pipeline import DetectConfig, LoopResult, grasp_loop
 from . import hand as hand_mod
@@ -188,16 +189,23 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 return _workspace_mask(camera, T0 @ pose, poly, 0.0)
 
             t_det = time.perf_counter()
-            loop: LoopResult = grasp_loop(
-                view,
-                camera,
-                cfg.gripper,
-                max_reorientations=cfg.max_reorientations,
-                centre=True,
-                standoff=STANDOFF,
-                config=cfg.detect,
-                workspace=workspace,
-            )
+            view_error = None
+            try:
+                loop: LoopResult = grasp_loop(
+                    view,
+                    camera,
+                    cfg.gripper,
+                    max_reorientations=cfg.max_reorientations,
+                    centre=True,
+                    standoff=STANDOFF,
+                    config=cfg.detect,
+                    workspace=workspace,
+                )
+            except InputError as exc:
+                # A realigned camera that sees no valid depth at all (e.g. closer than the sensor's minimum
+                # range): the loop offers nothing this round; the views it took are lost with it.
+                view_error = str(exc)
+                loop = LoopResult(None, None, (), 0)
             timing = {
                 "render": round(sum(render_ms) / 1e3, 4),
                 "detect": round(time.perf_counter() - t_det - sum(render_ms) / 1e3, 4),
@@ -211,7 +219,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 }
                 for p, d in loop.views
             ]
-            images = tuple((z, d) for z, (_, d) in zip(depths, loop.views, strict=True))
+            images = tuple((z, d) for z, (_, d) in zip(depths, loop.views, strict=False))
             every = tuple(range(len(images)))
             rec: dict[str, Any] = {
                 **base,
@@ -237,7 +245,10 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     executed=False,
                     success=False,
                     outcome="no_grasp",
-                    reason="no_target" if not any(d.target for _, d in loop.views) else "no_grasp",
+                    reason="view_without_depth"
+                    if view_error
+                    else ("no_target" if not any(d.target for _, d in loop.views) else "no_grasp"),
+                    views_rendered=len(depths),
                     lifted=[],
                     wrong_object=False,
                     hit=[],
