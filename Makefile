@@ -12,11 +12,11 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(VENV)/.demo-installed: pyproject.toml setup.py $(wildcard src/graspalign/*.c) | $(BIN)/python
+$(VENV)/.demo-installed: pyproject.toml setup.py $(wildcard src/graspalign/_c/*.[ch]) | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[sim]"
 	@touch $@
 
-$(VENV)/.test-installed: pyproject.toml setup.py $(wildcard src/graspalign/*.c) | $(BIN)/python
+$(VENV)/.test-installed: pyproject.toml setup.py $(wildcard src/graspalign/_c/*.[ch]) | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[sim,test]"
 	@touch $@ $(VENV)/.demo-installed
 

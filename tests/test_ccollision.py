@@ -26,7 +26,7 @@ from graspalign.gripper import Gripper
 from graspalign.pipeline import DetectConfig, detect
 
 _HAS_CC = shutil.which(sysconfig.get_config_var("CC").split()[0] if sysconfig.get_config_var("CC") else "cc")
-needs_kernel = pytest.mark.skipif(_native.ccollision is None, reason="graspalign._ccollision is not built "
+needs_kernel = pytest.mark.skipif(_native.ccollision is None, reason="graspalign._ckernels is not built "
                                   "(no C compiler at install time): only the numpy path exists to test")
 
 
@@ -35,7 +35,7 @@ def test_kernels_are_built_where_a_compiler_exists() -> None:
         pytest.skip("no C compiler on this machine: the numpy fallbacks are the only paths")
     if _native.disabled():
         pytest.skip("GRASPALIGN_NO_C is set: the numpy paths run by request")
-    assert _native.status() == {"_ccollision": True, "_cfront": True}, "setup.py builds both (pip install -e .)"
+    assert _native.status() == {"_ckernels": True}, "setup.py builds it (pip install -e .)"
 
 
 def test_env_switch_selects_the_numpy_paths() -> None:
@@ -43,7 +43,7 @@ def test_env_switch_selects_the_numpy_paths() -> None:
     for value, on in (("1", False), ("yes", False), ("0", True), ("", True)):
         env = dict(os.environ, GRASPALIGN_NO_C=value)
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-        want = {"_ccollision": on and _HAS_CC is not None, "_cfront": on and _HAS_CC is not None}
+        want = {"_ckernels": on and _HAS_CC is not None}
         assert out.stdout.strip() == str(want), (value, out.stdout)
 
 

@@ -29,10 +29,11 @@ def _load(name: str) -> ModuleType | None:
         return None
 
 
-ccollision = _load("_ccollision")  # collision._levels_c: footprint sampling and grasp-depth checks
-cfront = _load("_cfront")  # validation, hole filling, support plane, target heights, plane windows
+kernels = _load("_ckernels")  # built from src/graspalign/_c/, one C file per module it accelerates
+ccollision = kernels  # collision._levels_c: footprint sampling and grasp-depth checks
+cfront = kernels  # validation, hole filling, support plane, target heights, plane windows
 
 
 def status() -> dict[str, bool]:
-    """Which compiled kernels run now, by module name."""
-    return {"_ccollision": ccollision is not None, "_cfront": cfront is not None}
+    """Which compiled kernels run now, by extension module name."""
+    return {"_ckernels": kernels is not None}

@@ -9,8 +9,7 @@
  * Plain CPython API with the buffer protocol: the caller (collision.py) passes C-contiguous arrays of
  * the documented dtypes; the lengths are checked here.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "kernels.h"
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -114,7 +113,7 @@ static void *borrow(Bufs *bs, PyObject *obj, Py_ssize_t count, Py_ssize_t itemsi
     if (PyObject_GetBuffer(obj, b, (writable ? PyBUF_WRITABLE : 0) | PyBUF_C_CONTIGUOUS) < 0) return NULL;
     bs->n++;
     if (b->len != count * itemsize) {
-        PyErr_Format(PyExc_ValueError, "_ccollision: %s has %zd bytes, expected %zd", name, b->len,
+        PyErr_Format(PyExc_ValueError, "levels: %s has %zd bytes, expected %zd", name, b->len,
                      count * itemsize);
         return NULL;
     }
@@ -151,7 +150,7 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
     if (W < 0 || H < 0 || C < 0 || S < 0 || J < 0 || E < 0 || S3 < 0 || P < 0) return NULL;
     Py_ssize_t L = C > 0 ? nbytes(o[17]) / 8 / C : 0;
     if (S < 3 || J < 1) {
-        PyErr_SetString(PyExc_ValueError, "_ccollision: need at least 3 samples and 1 lane");
+        PyErr_SetString(PyExc_ValueError, "levels: need at least 3 samples and 1 lane");
         return NULL;
     }
     BORROW(depth, const float, o[0], H * W, 0)
@@ -354,9 +353,4 @@ fail:
     return NULL;
 }
 
-static PyMethodDef methods[] = {{"levels", levels, METH_VARARGS, levels_doc}, {NULL, NULL, 0, NULL}};
-static struct PyModuleDef module = {
-    .m_base = PyModuleDef_HEAD_INIT, .m_name = "_ccollision",
-    .m_doc = "Compiled kernel of graspalign.collision (bit-identical to its numpy path).", .m_size = -1,
-    .m_methods = methods};
-PyMODINIT_FUNC PyInit__ccollision(void) { return PyModule_Create(&module); }
+PyMethodDef graspalign_collision_methods[] = {{"levels", levels, METH_VARARGS, levels_doc}, {NULL, NULL, 0, NULL}};
