@@ -168,24 +168,54 @@ static inline int smallest_eigvec(double a00, double a01, double a02, double a11
     return 1;
 }
 
-/* Least-squares plane of the points p[i] with sel[i] != 0 (k of them, k >= 1), as lsq_plane on those rows:
- * 1 and normal + centroid, or 0 when the eigenvector needs LAPACK. */
-static inline int lsq_plane_sel(const double *p, const unsigned char *sel, Py_ssize_t n, Py_ssize_t k, double nv[3], double c[3])
+/* _linalg.plane_lsq in two passes over the same points in the same order: plane_fit_point sums the
+ * coordinates, plane_fit_centre takes the centroid, plane_fit_scatter sums the centred scatter and
+ * plane_fit_solve gives the unit normal (unoriented) in closed form: 0 when that needs LAPACK (the Python
+ * reference then runs). Every plane fit of the kernels is these four steps, so a change of the fit is one
+ * edit here (and one in _linalg.py). */
+typedef struct {
+    Sums sum, scatter;
+    double c[3];
+} PlaneFit;
+
+static inline void plane_fit_point(PlaneFit *f, double x, double y, double z) { sum3_add(&f->sum, x, y, z); }
+
+static inline void plane_fit_centre(PlaneFit *f)
 {
-    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (sel[i])
-            sum3_add(&t, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
-    double cx = t.v[0] / (double)k, cy = t.v[1] / (double)k, cz = t.v[2] / (double)k;
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (sel[i])
-            scatter_add(&q, p[3 * i] - cx, p[3 * i + 1] - cy, p[3 * i + 2] - cz);
-    c[0] = cx;
-    c[1] = cy;
-    c[2] = cz;
-    return smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
+    const double n = (double)f->sum.n;
+    f->c[0] = f->sum.v[0] / n;
+    f->c[1] = f->sum.v[1] / n;
+    f->c[2] = f->sum.v[2] / n;
 }
 
+static inline void plane_fit_scatter(PlaneFit *f, double x, double y, double z)
+{
+    scatter_add(&f->scatter, x - f->c[0], y - f->c[1], z - f->c[2]);
+}
+
+static inline int plane_fit_solve(const PlaneFit *f, double nv[3])
+{
+    const double *q = f->scatter.v;
+    return smallest_eigvec(q[0], q[1], q[2], q[3], q[4], q[5], nv);
+}
+
+#define PLANE_FIT_INIT {{{0.0}, 0}, {{0.0}, 0}, {0.0, 0.0, 0.0}}
+
+/* Least-squares plane of the points p[i] with sel[i] != 0 (n of them >= 1), as lsq_plane on those rows:
+ * 1 and normal + centroid, or 0 when the eigenvector needs LAPACK. */
+static inline int lsq_plane_sel(const double *p, const unsigned char *sel, Py_ssize_t n, double nv[3], double c[3])
+{
+    PlaneFit f = PLANE_FIT_INIT;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sel[i])
+            plane_fit_point(&f, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    plane_fit_centre(&f);
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (sel[i])
+            plane_fit_scatter(&f, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    memcpy(c, f.c, sizeof f.c);
+    return plane_fit_solve(&f, nv);
+}
 
 /* The method tables of the module files, gathered by module.c. */
 extern PyMethodDef graspalign_depthprep_methods[], graspalign_linalg_methods[], graspalign_target_methods[],

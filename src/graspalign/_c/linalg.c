@@ -59,23 +59,21 @@ static PyObject *lsq_plane(PyObject *Py_UNUSED(self), PyObject *args)
         return NULL;
     }
     const double *p = (const double *)pb.buf;
-    double cx, cy, cz, nv[3];
+    double nv[3];
     int ok;
+    PlaneFit f = PLANE_FIT_INIT;
     Py_BEGIN_ALLOW_THREADS
-    Sums c = {{0.0}, 0}, q = {{0.0}, 0};
     for (Py_ssize_t i = 0; i < n; i++)
-        sum3_add(&c, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
-    cx = c.v[0] / (double)n;
-    cy = c.v[1] / (double)n;
-    cz = c.v[2] / (double)n;
+        plane_fit_point(&f, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    plane_fit_centre(&f);
     for (Py_ssize_t i = 0; i < n; i++)
-        scatter_add(&q, p[3 * i] - cx, p[3 * i + 1] - cy, p[3 * i + 2] - cz);
-    ok = smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], nv);
+        plane_fit_scatter(&f, p[3 * i], p[3 * i + 1], p[3 * i + 2]);
+    ok = plane_fit_solve(&f, nv);
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&pb);
     if (!ok)
         Py_RETURN_NONE;
-    return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], cx, cy, cz);
+    return Py_BuildValue("(dddddd)", nv[0], nv[1], nv[2], f.c[0], f.c[1], f.c[2]);
 }
 
 PyMethodDef graspalign_linalg_methods[] = {

@@ -3,6 +3,29 @@
  * Each kernel's comment names its numpy reference. */
 #include "kernels.h"
 
+/* The band test of segment_surface (its below(); the reference of every kernel here that tests surface
+ * membership): |(ax[j] + ay[i]) z - nc| < tol in float32 operations, ax = n0 gx, ay = n1 gy + n2, nc = n . c. */
+static inline int in_band(float axj, float ayi, float z, float nc, float tol)
+{
+    float a = axj + ayi;
+    a = a * z;
+    a = a - nc;
+    return fabsf(a) < tol;
+}
+
+/* The depth-edge cut of segment_surface (its step_cut()): over each pixel's 3x3 neighbourhood clipped to
+ * the box, mx = max of z where valid else EDGE_FILL_HI, mn = min of z where valid else EDGE_FILL_LO (the
+ * cv2.dilate / cv2.erode inputs); the pixel stays when it is valid and edge_keeps(mx, mn, edge). Max and
+ * min are exact in any order (no NaN, the zeros are +0.0). */
+#define EDGE_FILL_HI 0.0f
+#define EDGE_FILL_LO 10.0f
+
+static inline int edge_keeps(float mx, float mn, float edge)
+{
+    float step = mx - mn;
+    return step < edge;
+}
+
 /* surface_below(z, valid, h, w, ax, ay, nc, tol, out): surface.segment_surface's membership test
  * out = valid & (|(ax[j] + ay[i]) z - nc| < tol) in float32 operations, z float32 (h, w), valid and out
  * uint8 (h, w), ax float32 (w,), ay float32 (h,). */
@@ -30,12 +53,8 @@ static PyObject *surface_below(PyObject *Py_UNUSED(self), PyObject *args)
             const float *zr = z + i * w;
             const unsigned char *vr = v + i * w;
             unsigned char *orow = o + i * w;
-            for (Py_ssize_t j = 0; j < w; j++) {
-                float a = ax[j] + ayi;
-                a = a * zr[j];
-                a = a - nc;
-                orow[j] = (unsigned char)((vr[j] != 0) & (fabsf(a) < tol));
-            }
+            for (Py_ssize_t j = 0; j < w; j++)
+                orow[j] = (unsigned char)((vr[j] != 0) & in_band(ax[j], ayi, zr[j], nc, tol));
         }
         Py_END_ALLOW_THREADS
     }
@@ -54,26 +73,24 @@ done:
 static int grid_fit(const float *z, const unsigned char *m, Py_ssize_t w, const double *gx, const double *gy,
                     Py_ssize_t i0, Py_ssize_t i1, Py_ssize_t j0, Py_ssize_t j1, double out[6])
 {
-    Sums t = {{0.0}, 0}, q = {{0.0}, 0};
+    PlaneFit f = PLANE_FIT_INIT;
     for (Py_ssize_t i = i0; i < i1; i++)
         for (Py_ssize_t j = j0; j < j1; j++)
             if (m[i * w + j]) {
                 double zz = (double)z[i * w + j];
-                sum3_add(&t, zz * gx[j], zz * gy[i], zz);
+                plane_fit_point(&f, zz * gx[j], zz * gy[i], zz);
             }
-    if (t.n == 0)
+    if (f.sum.n == 0)
         return 0;
-    double cx = t.v[0] / (double)t.n, cy = t.v[1] / (double)t.n, cz = t.v[2] / (double)t.n;
+    plane_fit_centre(&f);
     for (Py_ssize_t i = i0; i < i1; i++)
         for (Py_ssize_t j = j0; j < j1; j++)
             if (m[i * w + j]) {
                 double zz = (double)z[i * w + j];
-                scatter_add(&q, zz * gx[j] - cx, zz * gy[i] - cy, zz - cz);
+                plane_fit_scatter(&f, zz * gx[j], zz * gy[i], zz);
             }
-    out[3] = cx;
-    out[4] = cy;
-    out[5] = cz;
-    return smallest_eigvec(q.v[0], q.v[1], q.v[2], q.v[3], q.v[4], q.v[5], out);
+    memcpy(out + 3, f.c, sizeof f.c);
+    return plane_fit_solve(&f, out);
 }
 
 /* grid_plane(z, mask, h, w, gx, gy[, i0, i1, j0, j1]) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of
@@ -125,8 +142,8 @@ static void edge_free(const float *z, const unsigned char *v, Py_ssize_t h, Py_s
     const Py_ssize_t n = h * w;
     float *hv = f, *lv = f + n, *hx = f + 2 * n, *lx = f + 3 * n;
     for (Py_ssize_t p = 0; p < n; p++) {
-        hv[p] = v[p] ? z[p] : 0.0f;
-        lv[p] = v[p] ? z[p] : 10.0f;
+        hv[p] = v[p] ? z[p] : EDGE_FILL_HI;
+        lv[p] = v[p] ? z[p] : EDGE_FILL_LO;
     }
     for (Py_ssize_t i = 0; i < h; i++) {
         const float *a = hv + i * w, *b = lv + i * w;
@@ -164,8 +181,7 @@ static void edge_free(const float *z, const unsigned char *v, Py_ssize_t h, Py_s
             mx = h2[j] > mx ? h2[j] : mx;
             float mn = l0[j] < l1[j] ? l0[j] : l1[j];
             mn = l2[j] < mn ? l2[j] : mn;
-            float step = mx - mn;
-            orow[j] = (unsigned char)((vr[j] != 0) & (step < edge));
+            orow[j] = (unsigned char)((vr[j] != 0) & edge_keeps(mx, mn, edge));
         }
     }
 }
@@ -249,13 +265,12 @@ static inline int g_stepped(const Grow *g, Py_ssize_t i, Py_ssize_t j)
                 const float *zr = g->z + a * g->w;
                 const unsigned char *vr = g->v + a * g->w;
                 for (Py_ssize_t b = ca; b <= cb; b++) {
-                    float hi = vr[b] ? zr[b] : 0.0f, lo = vr[b] ? zr[b] : 10.0f;
+                    float hi = vr[b] ? zr[b] : EDGE_FILL_HI, lo = vr[b] ? zr[b] : EDGE_FILL_LO;
                     mx = hi > mx ? hi : mx;
                     mn = lo < mn ? lo : mn;
                 }
             }
-            float step = mx - mn;
-            if (step < g->edge)
+            if (edge_keeps(mx, mn, g->edge))
                 s |= G_SV;
         }
         g->st[p] = s;
@@ -268,12 +283,8 @@ static inline int g_cand(const Grow *g, Py_ssize_t i, Py_ssize_t j)
     Py_ssize_t p = i * g->w + j;
     if (!(g->st[p] & G_CK)) {
         int c = 0;
-        if (g_stepped(g, i, j)) {
-            float a = g->ax[j] + g->ay[i];
-            a = a * g->z[p];
-            a = a - g->nc;
-            c = fabsf(a) < g->tol;
-        }
+        if (g_stepped(g, i, j))
+            c = in_band(g->ax[j], g->ay[i], g->z[p], g->nc, g->tol);
         g->st[p] |= (unsigned char)(G_CK | (c ? G_CV : 0));
     }
     return (g->st[p] & G_CV) != 0;
@@ -329,11 +340,8 @@ static void g_all(Grow *g, float *f, unsigned char *t)
         const unsigned char *er = dil + i * w;
         unsigned char *sr = st + i * w, *cr = cand + i * w;
         for (Py_ssize_t j = 0; j < w; j++) {
-            float d = ax[j] + ayi;
-            d = d * zr[j];
-            d = d - nc;
             int sv = er[j];
-            int cv = sv & (fabsf(d) < tol);
+            int cv = sv & in_band(ax[j], ayi, zr[j], nc, tol);
             sr[j] = (unsigned char)(G_SK | G_CK | (sv ? G_SV : 0) | (cv ? G_CV : 0));
             cr[j] = (unsigned char)cv;
         }
@@ -634,7 +642,6 @@ static PyObject *window_plane(PyObject *Py_UNUSED(self), PyObject *args)
             ok = 0;
         } else {
             int fitted = 0;  /* whether prev holds the selection of the last refit */
-            Py_ssize_t nk = k;
             for (int it = -1; it < 2 && ok; it++) {
                 if (it >= 0) {  /* the selection within tol of the current plane */
                     Py_ssize_t cnt = 0;
@@ -651,9 +658,8 @@ static PyObject *window_plane(PyObject *Py_UNUSED(self), PyObject *args)
                         break;
                     memcpy(prev, keep, (size_t)k);
                     fitted = 1;
-                    nk = cnt;
                 }
-                if (!lsq_plane_sel(pts, keep, k, nk, nv, c)) {
+                if (!lsq_plane_sel(pts, keep, k, nv, c)) {
                     ok = 0;
                     break;
                 }
@@ -716,10 +722,7 @@ static PyObject *surface_rim(PyObject *Py_UNUSED(self), PyObject *args)
                 Py_ssize_t p = i * W + j;
                 int on = sf[p] != 0;
                 if (!on && v[p]) {
-                    float a = ax[j] + ay[i];
-                    a = a * z[p];
-                    a = a - nc;
-                    if (fabsf(a) < tol) {
+                    if (in_band(ax[j], ay[i], z[p], nc, tol)) {
                         Py_ssize_t ia = i > B0 ? i - 1 : B0, ib = i + 1 < B1 ? i + 1 : i;
                         Py_ssize_t ja = j > A0 ? j - 1 : A0, jb = j + 1 < A1 ? j + 1 : j;
                         for (Py_ssize_t q = ia; q <= ib && !on; q++)

@@ -268,7 +268,7 @@ static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
             }
             for (int it = 0; it < 2; it++) {
                 double cc[3];
-                if (k == 0 || !lsq_plane_sel(p, inl, n, k, nv, cc)) {
+                if (k == 0 || !lsq_plane_sel(p, inl, n, nv, cc)) {
                     status = -1;
                     break;
                 }
