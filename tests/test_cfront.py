@@ -1,6 +1,6 @@
 """The optional C kernels (graspalign._cfront) give the same bits as the numpy reference paths.
 
-Each test runs a public or internal entry point twice, with the kernels and with ``_native.cfront = None``
+Each test runs a public or internal entry point twice, with the kernels and with ``_native.kernels = None``
 (what ``GRASPALIGN_NO_C=1`` or a missing build gives), on awkward random inputs: NaN, +-inf, -0.0, values
 at the depth limit, ties, odd sizes, image borders, all-hole and hole-free images.
 """
@@ -18,20 +18,26 @@ from graspalign import _linalg, _native, contour, pipeline, planes, surface, tar
 from graspalign.camera import Camera
 from graspalign.synthetic import DepthNoise, demo_scenes, render
 
-pytestmark = pytest.mark.skipif(_native.cfront is None, reason="graspalign._cfront is not built")
+pytestmark = pytest.mark.skipif(_native.kernels is None, reason="graspalign._ckernels is not built")
+
+
+def _set_kernels(monkeypatch: pytest.MonkeyPatch, ext: Any) -> None:
+    """Every dispatcher (and the call sites still reading the old names) to ``ext`` (None: numpy)."""
+    for name in ("kernels", "cfront", "ccollision"):
+        monkeypatch.setattr(_native, name, ext)
 
 
 def _both(monkeypatch: pytest.MonkeyPatch, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, Any]:
     """``(C result, numpy result)`` of ``fn(*args, **kwargs)`` (each given fresh copies of array args)."""
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     copy = lambda: ([a.copy() if isinstance(a, np.ndarray) else a for a in args],  # noqa: E731
                     {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kwargs.items()})
     a, k = copy()
     got = fn(*a, **k)
-    monkeypatch.setattr(_native, "cfront", None)
+    _set_kernels(monkeypatch, None)
     a, k = copy()
     want = fn(*a, **k)
-    monkeypatch.setattr(_native, "cfront", c_mod)
+    _set_kernels(monkeypatch, c_mod)
     return got, want
 
 
@@ -75,8 +81,8 @@ def test_prepare_and_fill_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int
 
 def test_prepare_rejects_all_invalid_with_both_paths(monkeypatch: pytest.MonkeyPatch) -> None:
     d = np.array([[0.0, np.nan], [-1.0, np.inf]], np.float32)
-    for c_mod in (_native.cfront, None):
-        monkeypatch.setattr(_native, "cfront", c_mod)
+    for c_mod in (_native.kernels, None):
+        _set_kernels(monkeypatch, c_mod)
         with pytest.raises(pipeline.InputError, match="no valid pixel"):
             pipeline.prepare_depth(d)
 
@@ -118,7 +124,7 @@ def test_plane_lsq_is_lapacks_plane_on_every_path(monkeypatch: pytest.MonkeyPatc
     else:
         p = np.tile([[0.1, 0.2, 0.7]], (1 if kind == "one point" else 50, 1))
     # The kernel declines (None) exactly when the eigenvector needs LAPACK.
-    assert (_native.cfront.lsq_plane(p, len(p)) is None) == (kind == "one point")
+    assert (_native.kernels.lsq_plane(p, len(p)) is None) == (kind == "one point")
     got, want = _both(monkeypatch, _linalg.plane_lsq, p)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(_bits(g), _bits(w))
@@ -202,7 +208,7 @@ def test_no_workspace_mask_is_the_all_true_mask(monkeypatch: pytest.MonkeyPatch,
     """allowed=None (no ROI, no mask: nothing to write or read) gives what an all-true mask gives, bit for
     bit, for the support points and plane, the heights and the target, with and without the kernels."""
     if not with_c:
-        monkeypatch.setattr(_native, "cfront", None)
+        _set_kernels(monkeypatch, None)
     z, cam = _scene_depth(seed)
     ones = np.ones(z.shape, bool)
     for s in (1, 3, 8):
@@ -265,7 +271,7 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
         nc, tol, edge = (float(np.float32(x)) for x in (0.5, rng.uniform(0.002, 0.01), rng.uniform(0.004, 0.03)))
         r0, c0 = int(rng.integers(0, h)), int(rng.integers(0, w))
         surf, sp = np.full((h, w), 7, np.uint8), np.full((h, w), 7, np.uint8)
-        got = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, surf, sp)
+        got = _native.kernels.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, surf, sp)
         v = valid.view(bool)
         zf = np.where(v, z, np.float32(0.0))
         stepped = v & (cv2.dilate(zf, k3) - cv2.erode(np.where(v, zf, np.float32(10.0)), k3) < np.float32(edge))
@@ -283,7 +289,7 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
         assert got == (int(want.sum()), int((want & stepped).sum()), rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
         # With the last fit's pixels and the ray tables: the comparison and grid_plane's fit of sp as well.
         gx, gy = np.linspace(-0.3, 0.3, w), np.linspace(-0.2, 0.2, h)
-        fit = _native.cfront.grid_plane(z, sp, h, w, gx, gy)
+        fit = _native.kernels.grid_plane(z, sp, h, w, gx, gy)
         other = sp.copy()
         other.flat[int(rng.integers(0, other.size))] ^= 1
         for prev, same in ((sp.copy(), True), (other, False), (b"", False)):
@@ -291,7 +297,7 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
             # the seed, 10^9 never: the same fill.
             for budget in (-1, 0, 1, 10**9):
                 s2, p2 = np.empty_like(surf), np.empty_like(sp)
-                more = _native.cfront.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev,
+                more = _native.kernels.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev,
                                                    gx, gy, budget)
                 assert more[:6] == got and more[6] == same and more[7] == (fit is not None)
                 np.testing.assert_array_equal(s2, surf)
@@ -318,19 +324,19 @@ def test_window_plane_is_the_trimmed_refit(monkeypatch: pytest.MonkeyPatch, seed
         tol = float(rng.uniform(0.002, 0.01))
         if np.count_nonzero(m[i0:i1, j0:j1]) < 6:
             continue
-        got = _native.cfront.window_plane(z, m, h, w, gx, gy, i0, i1, j0, j1, tol)
+        got = _native.kernels.window_plane(z, m, h, w, gx, gy, i0, i1, j0, j1, tol)
         rr, cc = np.nonzero(m[i0:i1, j0:j1])
         zz = z[rr + i0, cc + j0].astype(np.float64)
         wp = np.stack([zz * gx[cc + j0], zz * gy[rr + i0], zz], axis=1)
-        monkeypatch.setattr(_native, "cfront", None)
+        _set_kernels(monkeypatch, None)
         try:
-            n, c = surface._plane_lsq(wp)
+            n, c = surface._towards_camera(_linalg.plane_lsq(wp))
             fitted = None
             for _ in range(2):
                 keep = _linalg.plane_distance(wp - c, n, 0.0) < tol
                 if np.count_nonzero(keep) < 6 or (keep.all() if fitted is None else np.array_equal(keep, fitted)):
                     break
-                n, c = surface._plane_lsq(wp.compress(keep, axis=0))
+                n, c = surface._towards_camera(_linalg.plane_lsq(wp.compress(keep, axis=0)))
                 fitted = keep
                 refits += 1
         finally:
@@ -353,7 +359,7 @@ def test_step_free_matches_the_opencv_edge_cut(seed: int) -> None:
         valid = (rng.random((h, w)) < 0.9).astype(np.uint8)
         edge = float(np.float32(rng.uniform(0.004, 0.03)))
         out = np.full((h, w), 7, np.uint8)
-        _native.cfront.step_free(z, valid, h, w, edge, out)
+        _native.kernels.step_free(z, valid, h, w, edge, out)
         v = valid.view(bool)
         zf = np.where(v, z, np.float32(0.0))
         want = v & (cv2.dilate(zf, k3) - cv2.erode(np.where(v, zf, np.float32(10.0)), k3) < np.float32(edge))
@@ -377,7 +383,7 @@ def test_surface_rim_matches_numpy(seed: int) -> None:
         b0, a0 = int(rng.integers(0, h)), int(rng.integers(0, w))
         b1, a1 = int(rng.integers(b0 + 1, h + 1)), int(rng.integers(a0 + 1, w + 1))
         out = np.empty((b1 - b0, a1 - a0), np.uint8)
-        _native.cfront.surface_rim(z, valid, h, w, ax, ay, nc, tol, surf, b0, b1, a0, a1, out)
+        _native.kernels.surface_rim(z, valid, h, w, ax, ay, nc, tol, surf, b0, b1, a0, a1, out)
         sub = np.ascontiguousarray(surf[b0:b1, a0:a1])
         d = (ax[None, a0:a1] + ay[b0:b1, None]) * z[b0:b1, a0:a1] - np.float32(nc)
         rim = valid[b0:b1, a0:a1].view(bool) & (np.abs(d) < np.float32(tol))
@@ -393,14 +399,14 @@ def test_grid_plane_reads_only_the_given_rows_and_columns() -> None:
     gx, gy = np.linspace(-0.3, 0.3, 40), np.linspace(-0.2, 0.2, 30)
     m = np.zeros((30, 40), np.uint8)
     m[8:20, 5:33] = rng.random((12, 28)) < 0.7
-    whole = _native.cfront.grid_plane(z, m, 30, 40, gx, gy)
+    whole = _native.kernels.grid_plane(z, m, 30, 40, gx, gy)
     assert whole is not None
-    assert _native.cfront.grid_plane(z, m, 30, 40, gx, gy, 8, 20, 5, 33) == whole
+    assert _native.kernels.grid_plane(z, m, 30, 40, gx, gy, 8, 20, 5, 33) == whole
     m2 = m.copy()
     m2[0, 0] = m2[29, 39] = 1
-    assert _native.cfront.grid_plane(z, m2, 30, 40, gx, gy, 8, 20, 5, 33) == whole
+    assert _native.kernels.grid_plane(z, m2, 30, 40, gx, gy, 8, 20, 5, 33) == whole
     with pytest.raises(ValueError, match="bad size"):
-        _native.cfront.grid_plane(z, m, 30, 40, gx, gy, 8, 31, 5, 33)
+        _native.kernels.grid_plane(z, m, 30, 40, gx, gy, 8, 31, 5, 33)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -443,7 +449,7 @@ def test_median_kernels_are_numpys_median(seed: int) -> None:
     """The zref medians select the same order statistics from strided views: odd and even counts, ties,
     float32 halving, no valid value."""
     rng = np.random.default_rng(seed)
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     for trial in range(200):
         (h, w), s = (int(x) for x in rng.integers(1, 50, 2)), int(rng.integers(1, 10))
         if trial % 3 == 0:  # ties and exact halves
@@ -476,7 +482,7 @@ def test_support_fit_leaves_the_degenerate_cases_to_the_same_answers(monkeypatch
         cfg = target.TargetConfig(support_threshold=10.0)
     monkeypatch.setattr(target, "_support_points", lambda *a: pts)
     idx = np.random.default_rng(0).integers(0, len(pts), size=(cfg.support_iterations, 3))
-    r = _native.cfront.support_fit(pts, len(pts), idx, len(idx), np.arange(len(pts)), len(pts), 1.0)
+    r = _native.kernels.support_fit(pts, len(pts), idx, len(idx), np.arange(len(pts)), len(pts), 1.0)
     assert (r[0] == 0) if case == "collinear" else (r is None)
     got, want = _both(monkeypatch, target.fit_support_plane, z, cam, allowed, cfg)
     if case == "collinear":
@@ -587,7 +593,7 @@ def test_polygon_kernel_rejects_bad_corner_indices() -> None:
     out = (np.empty((3, 2)), np.empty((3, 2)), np.empty(3))
     for idx in ([0, 2, 1], [0, 1, 4], [-1, 1, 2]):
         with pytest.raises(ValueError, match="corner indices"):
-            _native.cfront.polygon(b, 4, np.array(idx, np.int64), 3, 1.5, *out)
+            _native.kernels.polygon(b, 4, np.array(idx, np.int64), 3, 1.5, *out)
 
 
 @pytest.mark.parametrize("name", ["box", "cylinder", "wide_box", "tilted_box", "clutter"])
@@ -657,7 +663,7 @@ def test_plane_fit_matches_python(monkeypatch: pytest.MonkeyPatch, seed: int) ->
     if win is None:  # a window without depth at (100, 100): any anchor will do for the arithmetic
         win = planes._window(np.full((240, 320), 0.7), Camera.from_fov(320, 240, 57.0), 100, 100,
                              planes.PlaneConfig(), None)
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     kinds = {"planar": 0, "elongated": 0, "fallback": 0}
     for trial in range(60):
         n = int(rng.integers(3, 400))

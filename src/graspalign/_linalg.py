@@ -2,16 +2,17 @@
 
 ``cross3``, ``centroid`` and ``centred`` repeat numpy's arithmetic with less call overhead. The least-squares
 plane sums its scatter matrix in a fixed order and solves it in closed form, so its bits do not depend on the
-CPU's BLAS/LAPACK kernels; the C kernels (graspalign._cfront) compute the same doubles.
+CPU's BLAS/LAPACK kernels; the compiled kernels (src/graspalign/_c/linalg.c) compute the same doubles.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from . import _native
+from ._native import dispatch
 
 
 def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -34,24 +35,32 @@ def centroid(points: np.ndarray) -> np.ndarray:
     return np.cumsum(points, axis=0)[-1] / len(points)
 
 
-def centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(centroid(points), points - centroid(points))`` of ``(N >= 1, K)`` points, bit for bit (the
-    centred copy in the layout of ``points``).
-
-    The C kernel sums each column down the rows in the same order as cumsum and subtracts in one pass.
-    """
-    c_mod = _native.cfront
-    if (c_mod is not None and points.ndim == 2 and points.dtype == np.float64 and points.flags.c_contiguous
-            and points.shape[0] >= 1 and 1 <= points.shape[1] <= 16):
-        c = np.empty(points.shape[1])
-        d = np.empty_like(points)
-        c_mod.center(points, points.shape[0], points.shape[1], d, c)
-        return c, d
+def _centred_numpy(*, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c = centroid(points)
     d = np.empty_like(points)
     for k in range(points.shape[1]):  # points - c, one column at a time (long inner loops, same values)
         np.subtract(points[:, k], c[k], out=d[:, k])
     return c, d
+
+
+def _centred_c(ext: Any, *, points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """linalg.c ``center``: each column summed down the rows in cumsum's order, subtracted in one pass."""
+    if not (points.ndim == 2 and points.dtype == np.float64 and points.flags.c_contiguous
+            and points.shape[0] >= 1 and 1 <= points.shape[1] <= 16):
+        return None
+    c = np.empty(points.shape[1])
+    d = np.empty_like(points)
+    ext.center(points, points.shape[0], points.shape[1], d, c)
+    return c, d
+
+
+_centred = dispatch("_linalg.centred", _centred_numpy, _centred_c)
+
+
+def centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(centroid(points), points - centroid(points))`` of ``(N >= 1, K)`` points, bit for bit (the
+    centred copy in the layout of ``points``)."""
+    return _centred(points=points)
 
 
 def dot3(a: np.ndarray, b: np.ndarray) -> float:
@@ -154,7 +163,31 @@ def _smallest_eigvec(
     return nx, ny, nz
 
 
-def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+class Plane(NamedTuple):
+    """A plane through ``point`` with unit ``normal`` (camera frame, m)."""
+
+    normal: np.ndarray
+    point: np.ndarray
+
+
+def _plane_lsq_numpy(*, points: np.ndarray) -> Plane:
+    c, d = centred(points)
+    return Plane(np.array(_smallest_eigvec(*scatter_sums(d))), c)
+
+
+def _plane_lsq_c(ext: Any, *, points: np.ndarray) -> Plane | None:
+    """linalg.c ``lsq_plane`` (None: the eigenvector needs LAPACK, the reference's fallback)."""
+    if not (points.ndim == 2 and points.shape[1] == 3 and points.shape[0] >= 1 and points.dtype == np.float64
+            and points.flags.c_contiguous):
+        return None
+    r = ext.lsq_plane(points, points.shape[0])
+    return None if r is None else Plane(np.array(r[:3]), np.array(r[3:]))
+
+
+_plane_lsq = dispatch("_linalg.plane_lsq", _plane_lsq_numpy, _plane_lsq_c)
+
+
+def plane_lsq(points: np.ndarray) -> Plane:
     """Least-squares plane of ``(N >= 1, 3)`` points: the unit normal (unoriented: callers orient it) and the
     centroid.
 
@@ -163,11 +196,4 @@ def plane_lsq(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rank one). Fixed-order sums make the plane independent of the BLAS kernel that ``d.T @ d`` would pick
     for the CPU, and the C kernel computes the same doubles in one pass.
     """
-    c_mod = _native.cfront
-    if (c_mod is not None and points.ndim == 2 and points.shape[1] == 3 and points.shape[0] >= 1
-            and points.dtype == np.float64 and points.flags.c_contiguous):
-        r = c_mod.lsq_plane(points, points.shape[0])
-        if r is not None:  # else the eigenvector needs LAPACK: the code below
-            return np.array(r[:3]), np.array(r[3:])
-    c, d = centred(points)
-    return np.array(_smallest_eigvec(*scatter_sums(d))), c
+    return _plane_lsq(points=points)

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
-from . import _native
 from ._linalg import centred, scatter_sums
+from ._native import dispatch
 
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
@@ -67,23 +68,42 @@ def _next(a: np.ndarray) -> np.ndarray:
     return np.concatenate([a[1:], a[:1]])
 
 
-def _fit_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+class Line(NamedTuple):
+    """A 2-D line through ``point`` along the unit ``direction`` (pixels)."""
+
+    point: np.ndarray
+    direction: np.ndarray
+
+
+def _fit_line_numpy(*, points: np.ndarray) -> Line:
+    c, d = centred(points)  # d == points - c
+    if len(points) < 2:
+        return Line(c, np.array([1.0, 0.0]))
+    sxx, sxy, syy = scatter_sums(d)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return Line(c, np.array([math.cos(theta), math.sin(theta)]))
+
+
+def _fit_line_c(ext: Any, *, points: np.ndarray) -> Line | None:
+    """contour.c ``lsq_line``."""
+    if not (points.ndim == 2 and points.shape[1] == 2 and len(points) >= 2 and points.dtype == np.float64
+            and points.flags.c_contiguous):
+        return None
+    cx, cy, dx, dy = ext.lsq_line(points, len(points))
+    return Line(np.array([cx, cy]), np.array([dx, dy]))
+
+
+_fit_line_dispatch = dispatch("contour.fit_line", _fit_line_numpy, _fit_line_c)
+
+
+def _fit_line(pts: np.ndarray) -> Line:
     """Total least-squares line through ``(K, 2)`` points: centroid and unit direction.
 
     The direction is the scatter matrix's major axis, at ``atan2(2 sxy, sxx - syy) / 2`` with the sums run
     over the points in order (a fixed order, and ~20x cheaper than an SVD of the points; the C kernel
     computes the same doubles).
     """
-    c_mod = _native.cfront
-    if c_mod is not None and len(pts) >= 2 and pts.dtype == np.float64 and pts.flags.c_contiguous:
-        cx, cy, dx, dy = c_mod.lsq_line(pts, len(pts))
-        return np.array([cx, cy]), np.array([dx, dy])
-    c, d = centred(pts)  # d == pts - c
-    if len(pts) < 2:
-        return c, np.array([1.0, 0.0])
-    sxx, sxy, syy = scatter_sums(d)
-    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-    return c, np.array([math.cos(theta), math.sin(theta)])
+    return _fit_line_dispatch(points=pts)
 
 
 def _edge_normals(v: np.ndarray) -> np.ndarray:
@@ -101,20 +121,7 @@ def _intersect(c1: np.ndarray, d1: np.ndarray, c2: np.ndarray, d2: np.ndarray) -
     return c1 + t * d1
 
 
-def _first_indices(boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
-    """Per ``approx`` point, the first index of its L1-nearest ``boundary`` point (``(M, 2)``, ``(K, 2)`` int).
-
-    Douglas-Peucker keeps a subset of the boundary points, whose nearest point is then the first exact
-    match (distance 0): found through the first occurrences of the sorted point codes instead of the
-    (K, M) distance table, which remains the fallback.
-    """
-    c_mod = _native.cfront
-    if (c_mod is not None and boundary.dtype == approx.dtype == np.int32 and boundary.flags.c_contiguous
-            and approx.flags.c_contiguous and boundary.ndim == approx.ndim == 2
-            and boundary.shape[1] == approx.shape[1] == 2):
-        out = np.empty(len(approx), np.int64)
-        if c_mod.first_matches(boundary, len(boundary), approx, len(approx), out):  # a scan for the first match
-            return out
+def _first_indices_numpy(*, boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
     b = boundary.astype(np.int64)
     a = approx.astype(np.int64)
     lo = min(int(b.min()), int(a.min()))
@@ -126,6 +133,89 @@ def _first_indices(boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
     if np.array_equal(uniq[pos], want):
         return first[pos]
     return np.argmin(np.abs(boundary[None, :, :] - approx[:, None, :]).sum(axis=2), axis=1)
+
+
+def _first_indices_c(ext: Any, *, boundary: np.ndarray, approx: np.ndarray) -> np.ndarray | None:
+    """contour.c ``first_matches``: a scan for the first exact match (None: some point has none)."""
+    if not (boundary.dtype == approx.dtype == np.int32 and boundary.flags.c_contiguous and approx.flags.c_contiguous
+            and boundary.ndim == approx.ndim == 2 and boundary.shape[1] == approx.shape[1] == 2):
+        return None
+    out = np.empty(len(approx), np.int64)
+    return out if ext.first_matches(boundary, len(boundary), approx, len(approx), out) else None
+
+
+_first_indices_dispatch = dispatch("contour.first_indices", _first_indices_numpy, _first_indices_c)
+
+
+def _first_indices(boundary: np.ndarray, approx: np.ndarray) -> np.ndarray:
+    """Per ``approx`` point, the first index of its L1-nearest ``boundary`` point (``(M, 2)``, ``(K, 2)`` int).
+
+    Douglas-Peucker keeps a subset of the boundary points, whose nearest point is then the first exact
+    match (distance 0): found through the first occurrences of the sorted point codes instead of the
+    (K, M) distance table, which remains the fallback.
+    """
+    return _first_indices_dispatch(boundary=boundary, approx=approx)
+
+
+class Polygon(NamedTuple):
+    """The straight-edged polygon of a contour: vertices ``(N, 2)``, outward unit normals ``(N, 2)`` of the
+    edges (vertex i to i + 1) and their lengths ``(N,)``, pixels."""
+
+    vertices: np.ndarray
+    normals: np.ndarray
+    lengths: np.ndarray
+
+
+def _polygon_numpy(*, bpts: np.ndarray, order: np.ndarray, eps: float) -> Polygon:
+    n = len(order)
+    idx = order.tolist()
+    lines = []
+    for i in range(n):
+        a, b = idx[i], idx[(i + 1) % n]
+        seg = bpts[a:b + 1] if b > a else np.vstack([bpts[a:], bpts[:b + 1]])
+        # Drop the corner neighbourhoods: rounded raster corners bias the line fit.
+        k = len(seg)
+        trim = min(k // 5, 3)
+        core = seg[trim:k - trim] if k - 2 * trim >= 2 else seg
+        lines.append(_fit_line(core))
+    verts = []
+    for i in range(n):
+        c1, d1 = lines[i - 1]
+        c2, d2 = lines[i]
+        p = _intersect(c1, d1, c2, d2)
+        b = bpts[idx[i]]
+        far = p is not None and math.sqrt((p[0] - b[0]) * (p[0] - b[0]) + (p[1] - b[1]) * (p[1] - b[1])) > 3 * eps + 2
+        verts.append(b if p is None or far else p)
+    v = np.asarray(verts, dtype=np.float64)
+    # Orientation: positive shoelace area in (u, v); the outward normal of edge direction (du, dv) is then
+    # (dv, -du).
+    area = 0.5 * np.sum(v[:, 0] * _next(v[:, 1]) - _next(v[:, 0]) * v[:, 1])
+    if area < 0:
+        v = v[::-1]
+    normals = _edge_normals(v)
+    # Move every edge half a pixel outwards: the traced boundary runs through the outermost pixel centres,
+    # the object's edge lies half a pixel further out. Each vertex moves along the bisector of its edges.
+    s = np.concatenate([normals[-1:], normals[:-1]]) + normals  # previous edge's normal + this one's
+    cos_half = np.maximum(np.linalg.norm(s, axis=1) / 2.0, 0.3)
+    v = v + 0.5 * s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12) / cos_half[:, None]
+    lengths = np.linalg.norm(_next(v) - v, axis=1)
+    return Polygon(v, normals, lengths)
+
+
+def _polygon_c(ext: Any, *, bpts: np.ndarray, order: np.ndarray, eps: float) -> Polygon | None:
+    """contour.c ``polygon``: the same float64 operations in the same order, in one pass."""
+    n = len(order)
+    if not (n >= 3 and order.dtype == np.int64 and order.flags.c_contiguous and bpts.dtype == np.float64
+            and bpts.flags.c_contiguous and bpts.ndim == 2 and bpts.shape[1] == 2):
+        return None
+    v, normals, lengths = np.empty((n, 2)), np.empty((n, 2)), np.empty(n)
+    ext.polygon(bpts, len(bpts), order, n, float(eps), v, normals, lengths)
+    return Polygon(v, normals, lengths)
+
+
+# The polygon of the boundary points bpts (M, 2) float64 through the sorted corner indices order (N >= 3):
+# a line fitted to each run between corners, corners at their intersections (unless far from the boundary).
+_polygon = dispatch("contour.polygon", _polygon_numpy, _polygon_c)
 
 
 def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *,
@@ -173,41 +263,5 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *
     n = len(order)
     if n < 3:
         return None
-    c_mod = _native.cfront
-    if c_mod is not None and order.dtype == np.int64:
-        # The code below in one pass: the same float64 operations in the same order.
-        v, normals, lengths = np.empty((n, 2)), np.empty((n, 2)), np.empty(n)
-        c_mod.polygon(bpts, len(bpts), order, n, float(eps), v, normals, lengths)
-        return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)
-    idx = order.tolist()
-    lines = []
-    for i in range(n):
-        a, b = idx[i], idx[(i + 1) % n]
-        seg = bpts[a:b + 1] if b > a else np.vstack([bpts[a:], bpts[:b + 1]])
-        # Drop the corner neighbourhoods: rounded raster corners bias the line fit.
-        k = len(seg)
-        trim = min(k // 5, 3)
-        core = seg[trim:k - trim] if k - 2 * trim >= 2 else seg
-        lines.append(_fit_line(core))
-    verts = []
-    for i in range(n):
-        c1, d1 = lines[i - 1]
-        c2, d2 = lines[i]
-        p = _intersect(c1, d1, c2, d2)
-        b = bpts[idx[i]]
-        far = p is not None and math.sqrt((p[0] - b[0]) * (p[0] - b[0]) + (p[1] - b[1]) * (p[1] - b[1])) > 3 * eps + 2
-        verts.append(b if p is None or far else p)
-    v = np.asarray(verts, dtype=np.float64)
-    # Orientation: positive shoelace area in (u, v); the outward normal of edge direction (du, dv) is then
-    # (dv, -du).
-    area = 0.5 * np.sum(v[:, 0] * _next(v[:, 1]) - _next(v[:, 0]) * v[:, 1])
-    if area < 0:
-        v = v[::-1]
-    normals = _edge_normals(v)
-    # Move every edge half a pixel outwards: the traced boundary runs through the outermost pixel centres,
-    # the object's edge lies half a pixel further out. Each vertex moves along the bisector of its edges.
-    s = np.concatenate([normals[-1:], normals[:-1]]) + normals  # previous edge's normal + this one's
-    cos_half = np.maximum(np.linalg.norm(s, axis=1) / 2.0, 0.3)
-    v = v + 0.5 * s / np.maximum(np.linalg.norm(s, axis=1, keepdims=True), 1e-12) / cos_half[:, None]
-    lengths = np.linalg.norm(_next(v) - v, axis=1)
+    v, normals, lengths = _polygon(bpts=bpts, order=order, eps=eps)
     return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)
