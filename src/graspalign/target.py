@@ -11,12 +11,13 @@ import functools
 import math
 import threading
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
-from . import _native
 from ._linalg import cross3, dot3, plane_distance, plane_lsq
+from ._native import dispatch
 from ._validate import finite_real
 from .camera import Camera, cached_rays
 from .errors import InputError
@@ -194,20 +195,13 @@ def _is_mask_of(allowed: np.ndarray | None, depth: np.ndarray) -> bool:
     return allowed is None or (allowed.dtype == bool and allowed.shape == depth.shape and allowed.flags.c_contiguous)
 
 
-def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, s: int) -> np.ndarray:
-    """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order
-    (``allowed`` ``None``: every pixel)."""
-    h, w = depth.shape
-    hs, ws = -(-h // s), -(-w // s)
-    # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
-    # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
-    gx = (np.arange(ws) * s - camera.cx) / camera.fx
-    gy = (np.arange(hs) * s - camera.cy) / camera.fy
-    c_mod = _native.cfront
-    if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous and _is_mask_of(allowed, depth):
-        buf = np.empty((hs * ws, 3))
-        al = b"" if allowed is None else allowed  # empty: every pixel allowed
-        return buf[:c_mod.support_points(depth, al, h, w, s, gx, gy, buf)]  # one pass, no index arrays
+def _is_z32(depth: np.ndarray) -> bool:
+    return depth.dtype == np.float32 and depth.ndim == 2 and depth.flags.c_contiguous
+
+
+def _support_points_numpy(*, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray,
+                          gy: np.ndarray) -> np.ndarray:
+    s = stride
     sub = np.ascontiguousarray(depth[::s, ::s])
     ok = sub > 0
     if allowed is not None:
@@ -222,40 +216,63 @@ def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | Non
     return pts
 
 
-def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None,
-                      config: TargetConfig = TargetConfig()) -> SupportPlane | None:
-    """RANSAC plane with the most inliers among subsampled allowed pixels (bool ``(H, W)``; ``None``: every
-    pixel), refined by least squares.
-
-    Returns ``None`` when no plane holds ``min_support_fraction`` of the points (e.g. a close-up view that
-    sees only an object). Deterministic for a given ``config.seed``.
-    """
-    s = max(1, config.support_stride)
-    pts = _support_points(depth, camera, allowed, s)
-    if len(pts) < 30:
+def _support_points_c(ext: Any, *, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray,
+                      gy: np.ndarray) -> np.ndarray | None:
+    """target.c ``support_points``: one pass, no index arrays."""
+    h, w = depth.shape
+    hs, ws = -(-h // stride), -(-w // stride)
+    if not (_is_z32(depth) and _is_mask_of(allowed, depth) and stride >= 1 and gx.shape == (ws,) and gy.shape == (hs,)
+            and gx.dtype == gy.dtype == np.float64):
         return None
-    rng = _seeded_rng(config.seed)
-    idx = rng.integers(0, len(pts), size=(config.support_iterations, 3))
-    # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
-    c_mod = _native.cfront
-    if c_mod is not None and pts.flags.c_contiguous:
-        zref = c_mod.strided_median(pts, -(-len(pts) // 16), 2, 48)  # pts[::16, 2]
-    else:
-        zref = _median(pts[::16, 2])
-    thr = config.support_threshold * max(1.0, zref) ** 2
-    # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
-    probe = rng.choice(len(pts), size=min(len(pts), 768), replace=False)
-    if (c_mod is not None and pts.flags.c_contiguous and type(thr) is float and idx.dtype == np.int64
-            and probe.dtype == np.int64):
-        r = c_mod.support_fit(pts, len(pts), idx, len(idx), probe, len(probe), thr)  # the same doubles
-        if r is not None:  # else a fit needs LAPACK: the code below
-            found, nx, ny, nz, off, count = r
-            if not found:
-                return None
-            frac = count / len(pts)
-            if frac < config.min_support_fraction:
-                return None
-            return SupportPlane(normal=np.array([nx, ny, nz]), offset=off, inlier_fraction=frac)
+    buf = np.empty((hs * ws, 3))
+    al = b"" if allowed is None else allowed  # empty: every pixel allowed
+    return buf[:ext.support_points(depth, al, h, w, stride, gx, gy, buf)]
+
+
+# (N, 3) points (gx[j] z, gy[i] z, z) of the valid, allowed (None: every) pixels of depth[::stride, ::stride],
+# raster order.
+_support_points_dispatch = dispatch("target.support_points", _support_points_numpy, _support_points_c)
+
+
+def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, s: int) -> np.ndarray:
+    """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order
+    (``allowed`` ``None``: every pixel)."""
+    h, w = depth.shape
+    hs, ws = -(-h // s), -(-w // s)
+    # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
+    # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
+    gx = (np.arange(ws) * s - camera.cx) / camera.fx
+    gy = (np.arange(hs) * s - camera.cy) / camera.fy
+    return _support_points_dispatch(depth=depth, allowed=allowed, stride=s, gx=gx, gy=gy)
+
+
+def _points_median_z_numpy(*, points: np.ndarray) -> float:
+    return _median(points[::16, 2])
+
+
+def _points_median_z_c(ext: Any, *, points: np.ndarray) -> float | None:
+    """target.c ``strided_median``: the order statistics of the strided view, without numpy's gather."""
+    if not (points.ndim == 2 and points.shape[1] == 3 and len(points) >= 1 and points.dtype == np.float64
+            and points.flags.c_contiguous):
+        return None
+    return ext.strided_median(points, -(-len(points) // 16), 2, 48)
+
+
+# The median depth of every 16th of the (N >= 1, 3) points: the support plane's typical distance.
+_points_median_z = dispatch("target.points_median_z", _points_median_z_numpy, _points_median_z_c)
+
+
+class SupportFit(NamedTuple):
+    """The support RANSAC's refined plane ``normal @ p + offset = 0`` (normal towards the camera) and how many
+    of the points are its inliers."""
+
+    normal: np.ndarray
+    offset: float
+    inliers: int
+
+
+def _support_fit_numpy(*, points: np.ndarray, draws: np.ndarray, probe: np.ndarray, thr: float) -> SupportFit | None:
+    pts, idx = points, draws
     a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
     normals = cross3(b - a, c - a)
     nx, ny, nz = normals[:, 0], normals[:, 1], normals[:, 2]
@@ -277,10 +294,55 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | N
         if np.array_equal(new, inl):
             break  # a fixed point: refitting the same inliers would reproduce this plane exactly
         inl = new
-    frac = float(np.count_nonzero(inl) / inl.size)  # == inl.mean(): an exact count over the same divisor
+    return SupportFit(n, off, int(np.count_nonzero(inl)))
+
+
+def _support_fit_c(ext: Any, *, points: np.ndarray, draws: np.ndarray, probe: np.ndarray,
+                   thr: float) -> SupportFit | None:
+    """target.c ``support_fit``: the same doubles (None: a fit needs LAPACK, or no hypothesis is a plane, where
+    the reference gives the same answer)."""
+    if not (points.ndim == 2 and points.shape[1] == 3 and points.dtype == np.float64 and points.flags.c_contiguous
+            and type(thr) is float and draws.dtype == probe.dtype == np.int64 and draws.ndim == 2
+            and draws.shape[1] == 3 and draws.flags.c_contiguous and probe.flags.c_contiguous and len(probe) >= 1):
+        return None
+    r = ext.support_fit(points, len(points), draws, len(draws), probe, len(probe), thr)
+    if r is None or not r[0]:
+        return None
+    _, nx, ny, nz, off, count = r
+    return SupportFit(np.array([nx, ny, nz]), off, count)
+
+
+# The support RANSAC after its random draws: the hypotheses through the points of each row of draws (K, 3),
+# scored by their inliers (distance < thr) among the probe points, the best refined twice by least squares on
+# all its inliers; None when every hypothesis is degenerate.
+_support_fit = dispatch("target.support_fit", _support_fit_numpy, _support_fit_c)
+
+
+def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None,
+                      config: TargetConfig = TargetConfig()) -> SupportPlane | None:
+    """RANSAC plane with the most inliers among subsampled allowed pixels (bool ``(H, W)``; ``None``: every
+    pixel), refined by least squares.
+
+    Returns ``None`` when no plane holds ``min_support_fraction`` of the points (e.g. a close-up view that
+    sees only an object). Deterministic for a given ``config.seed``.
+    """
+    s = max(1, config.support_stride)
+    pts = _support_points(depth, camera, allowed, s)
+    if len(pts) < 30:
+        return None
+    rng = _seeded_rng(config.seed)
+    draws = rng.integers(0, len(pts), size=(config.support_iterations, 3))
+    # Distance threshold grows with depth like the sensor noise (quadratic in z for structured light).
+    thr = config.support_threshold * max(1.0, _points_median_z(points=pts)) ** 2
+    # Score the hypotheses on a random subset (preemptive RANSAC), refine on all points.
+    probe = rng.choice(len(pts), size=min(len(pts), 768), replace=False)
+    fit = _support_fit(points=pts, draws=draws, probe=probe, thr=thr)
+    if fit is None:
+        return None
+    frac = fit.inliers / len(pts)  # == inl.mean(): an exact count over the same divisor
     if frac < config.min_support_fraction:
         return None
-    return SupportPlane(normal=n, offset=off, inlier_fraction=frac)
+    return SupportPlane(normal=fit.normal, offset=fit.offset, inlier_fraction=frac)
 
 
 def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, stride: int = 1,
@@ -311,50 +373,233 @@ def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, st
     return h
 
 
-def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
-                  min_height: float, stride: int = 1, box: tuple[int, int, int, int] | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """``(heights, above)`` on ``[y0:y1:stride, x0:x1:stride]`` of ``box`` (default: the image): the float32
-    :func:`height_map` (m) and the uint8 0/1 mask of allowed (``None``: all) pixels higher than ``min_height`` (m)."""
-    x0, y0, x1, y1 = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
-    c_mod = _native.cfront
-    # numpy compares float32 heights with a Python number in float32 (NEP 50): the kernel does the same.
-    mh = np.float32(min_height) if type(min_height) in (int, float) and abs(min_height) < 3e38 else None
-    if (c_mod is not None and plane is not None and mh is not None and depth.dtype == np.float32
-            and depth.flags.c_contiguous and _is_mask_of(allowed, depth) and x1 > x0 and y1 > y0):
-        xs, ys = cached_rays(camera)
-        n = plane.normal
-        # One pass for height_map's multiply-adds (the same float32 operations) and the comparison.
-        ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
-        ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
-        h = np.empty((len(ay), len(ax)), np.float32)
-        above = np.empty(h.shape, np.uint8)
-        al = b"" if allowed is None else allowed  # empty: every pixel allowed
-        c_mod.height_above(depth, al, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
-                           float(np.float32(plane.offset)), float(mh), h, above)
-        return h, above
+class HeightsAbove(NamedTuple):
+    """Float32 heights above the support (m, NaN where invalid) and the uint8 0/1 mask of the allowed pixels
+    higher than the minimum height, on a strided box of the image."""
+
+    heights: np.ndarray
+    above: np.ndarray
+
+
+def _height_above_numpy(*, depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
+                        allowed: np.ndarray | None, min_height: float, stride: int,
+                        box: tuple[int, int, int, int]) -> HeightsAbove:
+    x0, y0, x1, y1 = box
     h = height_map(depth, camera, plane, stride=stride, box=box)
     with np.errstate(invalid="ignore"):
         above = h > min_height
     if allowed is not None:
         above &= allowed[y0:y1:stride, x0:x1:stride]
-    return h, above.view(np.uint8)
+    return HeightsAbove(h, above.view(np.uint8))
+
+
+def _height_above_c(ext: Any, *, depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
+                    allowed: np.ndarray | None, min_height: float, stride: int,
+                    box: tuple[int, int, int, int]) -> HeightsAbove | None:
+    """target.c ``height_above``: height_map's multiply-adds (the same float32 operations) and the comparison
+    in one pass."""
+    x0, y0, x1, y1 = box
+    # numpy compares float32 heights with a Python number in float32 (NEP 50): the kernel does the same.
+    if not (plane is not None and type(min_height) in (int, float) and abs(min_height) < 3e38 and _is_z32(depth)
+            and _is_mask_of(allowed, depth) and 0 <= x0 < x1 <= depth.shape[1] and 0 <= y0 < y1 <= depth.shape[0]
+            and stride >= 1):
+        return None
+    xs, ys = cached_rays(camera)
+    n = plane.normal
+    ax = (n[0] * xs[x0:x1:stride]).astype(np.float32)
+    ay = (n[1] * ys[y0:y1:stride] + n[2]).astype(np.float32)
+    h = np.empty((len(ay), len(ax)), np.float32)
+    above = np.empty(h.shape, np.uint8)
+    al = b"" if allowed is None else allowed  # empty: every pixel allowed
+    ext.height_above(depth, al, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
+                     float(np.float32(plane.offset)), float(np.float32(min_height)), h, above)
+    return HeightsAbove(h, above)
+
+
+# height_map on depth[y0:y1:stride, x0:x1:stride] of box = (x0, y0, x1, y1) and which allowed (None: all)
+# pixels of it stand higher than min_height (m).
+_height_above_dispatch = dispatch("target.height_above", _height_above_numpy, _height_above_c)
+
+
+def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
+                  min_height: float, stride: int = 1, box: tuple[int, int, int, int] | None = None
+                  ) -> HeightsAbove:
+    """``(heights, above)`` on ``[y0:y1:stride, x0:x1:stride]`` of ``box`` (default: the image): the float32
+    :func:`height_map` (m) and the uint8 0/1 mask of allowed (``None``: all) pixels higher than ``min_height`` (m)."""
+    box = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
+    return _height_above_dispatch(depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height,
+                                  stride=stride, box=box)
+
+
+class LabelTop(NamedTuple):
+    """How many finite heights a component has and their top percentile (NaN when none)."""
+
+    count: int
+    top: float
+
+
+def _label_top_numpy(*, heights: np.ndarray, labels: np.ndarray, box: tuple[int, int, int, int], label: int,
+                     q: float, origin: tuple[int, int]) -> LabelTop:
+    x, y, w, h = box
+    ox, oy = origin
+    hv = heights[y:y + h, x:x + w][labels[y - oy:y - oy + h, x - ox:x - ox + w] == label]
+    hv = hv[np.isfinite(hv)]
+    return LabelTop(hv.size, (_percentile(hv, q) if hv.size else math.nan))
+
+
+def _label_top_c(ext: Any, *, heights: np.ndarray, labels: np.ndarray, box: tuple[int, int, int, int], label: int,
+                 q: float, origin: tuple[int, int]) -> LabelTop | None:
+    """target.c ``label_percentile``: without the gathers."""
+    if not (heights.dtype == np.float32 and heights.ndim == 2 and heights.flags.c_contiguous
+            and labels.dtype == np.int32 and labels.ndim == 2 and labels.flags.c_contiguous
+            and type(q) in (int, float)):
+        return None
+    x, y, w, h = box
+    count, top = ext.label_percentile(heights, labels, heights.shape[1], x, y, w, h, label, float(q), labels.shape[1],
+                                      *origin)
+    return LabelTop(count, top)
+
+
+# The finite heights of the component label inside its box (x, y, w, h) of heights, and their _percentile q;
+# labels covers heights from column, row origin on (and the box).
+_label_top_dispatch = dispatch("target.label_top", _label_top_numpy, _label_top_c)
 
 
 def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float,
-               origin: tuple[int, int] = (0, 0)) -> tuple[int, float]:
+               origin: tuple[int, int] = (0, 0)) -> LabelTop:
     """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
-    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none); in C, without the gathers. ``labels``
-    covers ``hs`` from column, row ``origin`` on (and the box)."""
+    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none). ``labels`` covers ``hs`` from column,
+    row ``origin`` on (and the box)."""
     x, y, w, h = (int(v) for v in stats_row[:4])
-    ox, oy = origin
-    c_mod = _native.cfront
-    if (c_mod is not None and hs.dtype == np.float32 and hs.flags.c_contiguous and labels.dtype == np.int32
-            and labels.flags.c_contiguous and type(q) in (int, float)):
-        return c_mod.label_percentile(hs, labels, hs.shape[1], x, y, w, h, lab, float(q), labels.shape[1], ox, oy)
-    hv = hs[y:y + h, x:x + w][labels[y - oy:y - oy + h, x - ox:x - ox + w] == lab]
-    hv = hv[np.isfinite(hv)]
-    return hv.size, (_percentile(hv, q) if hv.size else math.nan)
+    return _label_top_dispatch(heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=origin)
+
+
+def _typical_depth_numpy(*, depth: np.ndarray) -> float:
+    sub = depth[::8, ::8]
+    valid_z = sub[sub > 0]
+    return _median(valid_z) if valid_z.size else 1.0
+
+
+def _typical_depth_c(ext: Any, *, depth: np.ndarray) -> float | None:
+    """target.c ``valid_median``: the same order statistics."""
+    if not _is_z32(depth):
+        return None
+    zref = ext.valid_median(depth, depth.shape[0], depth.shape[1], 8)
+    return 1.0 if zref is None else zref
+
+
+# The median of the valid depths of depth[::8, ::8] (m; 1 when there is none): the scale of pixel areas.
+_typical_depth = dispatch("target.typical_depth", _typical_depth_numpy, _typical_depth_c)
+
+
+class _Components(NamedTuple):
+    """The 8-connected components of the opened above-support mask of the subsampled image, labelled in a box
+    from ``origin`` (column, row) on; ``stats`` (cv2's x, y, w, h, area rows) in the subsampled image's
+    coordinates."""
+
+    labels: np.ndarray
+    stats: np.ndarray
+    origin: tuple[int, int]
+
+
+def _components(above: np.ndarray) -> _Components | None:
+    # Open and label only the box around the pixels above the support, from an even origin and with a 2-pixel
+    # margin: the opening reaches one pixel and BBDT labels 2x2 blocks, so the components, their labels
+    # and stats (offset by the origin) are those of the whole image (tests/test_target.py checks it).
+    bx, by, bw, bh = cv2.boundingRect(above)
+    if bw == 0:
+        return None
+    ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
+    above = cv2.morphologyEx(above[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, _K3)
+    # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    if n_lab <= 1:
+        return None
+    stats[:, cv2.CC_STAT_LEFT] += ox  # the box's stats in the subsampled image's coordinates
+    stats[:, cv2.CC_STAT_TOP] += oy
+    return _Components(labels, stats, (ox, oy))
+
+
+def _highest_label(comps: _Components, hs: np.ndarray, min_px: int, q: float) -> tuple[int, float]:
+    """The label (-1: none) of the component of at least ``min_px`` pixels and finite heights whose
+    percentile ``q`` of the heights ``hs`` is highest, and that height."""
+    best_label, best_h = -1, -np.inf
+    for lab in np.nonzero(comps.stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
+        if lab == 0:
+            continue
+        count, top = _label_top(hs, comps.labels, comps.stats[lab], int(lab), q, comps.origin)
+        if count < min_px:
+            continue
+        if top > best_h:
+            best_label, best_h = int(lab), top
+    return best_label, best_h
+
+
+def _preferred_label(comps: _Components, hs: np.ndarray, min_px: int, q: float, prefer_px: tuple[int, int],
+                     shape: tuple[int, int], s: int) -> tuple[int, float] | None:
+    """The label and top height of the component under the full-resolution pixel ``prefer_px`` (u, v) of an
+    image of ``shape``, subsampled by ``s``; None when no large enough component with finite heights is there."""
+    pu, pv = int(prefer_px[0]), int(prefer_px[1])
+    if not (0 <= pv < shape[0] and 0 <= pu < shape[1]):
+        return None
+    ox, oy = comps.origin
+    li, lj = min(pv // s, hs.shape[0] - 1) - oy, min(pu // s, hs.shape[1] - 1) - ox
+    labels = comps.labels
+    lab = int(labels[li, lj]) if 0 <= li < labels.shape[0] and 0 <= lj < labels.shape[1] else 0
+    if lab > 0 and comps.stats[lab, cv2.CC_STAT_AREA] >= min_px:
+        count, top = _label_top(hs, labels, comps.stats[lab], lab, q, comps.origin)
+        if count:
+            return lab, top
+    return None
+
+
+def _plateau_seed(depth: np.ndarray, cc: np.ndarray, hs_box: np.ndarray, top: float, band: float, s: int,
+                  corner: tuple[int, int]) -> tuple[int, int]:
+    """The full-resolution pixel (u, v) at the innermost point of the top plateau (heights ``hs_box`` within
+    ``band`` of ``top``) of the component ``cc`` (bool, its box of the subsampled image from ``corner`` (x, y)
+    on)."""
+    cc8 = cc.view(np.uint8)
+    with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
+        plateau = (cc & (hs_box >= top - band)).view(np.uint8)
+    k = max(3, 5 // s * 2 - 1)
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc8
+    padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    x, y = corner
+    return int((x + ux) * s), int((y + vy) * s)
+
+
+def _valid_nearby(depth: np.ndarray, u: int, v: int) -> tuple[int, int]:
+    """``(u, v)``, or the first valid pixel of its 5x5 window when it is a dropout (and there is one)."""
+    if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
+        win = depth[max(0, v - 2):v + 3, max(0, u - 2):u + 3]
+        if (win > 0).any():
+            dv, du = np.unravel_index(int(np.argmax(win > 0)), win.shape)
+            u, v = max(0, u - 2) + int(du), max(0, v - 2) + int(dv)
+    return u, v
+
+
+def _full_resolution_component(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
+                               allowed: np.ndarray | None, min_height: float, cc: np.ndarray,
+                               box: tuple[int, int, int, int], s: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The component ``cc`` (bool, its box ``(x, y, w, h)`` of the image subsampled by ``s``) at full
+    resolution: the upsampled label grown by a pixel, cut by the full-resolution heights; the bool ``(H, W)``
+    mask and its box ``(x0, y0, x1, y1)``."""
+    x, y, w, h = box
+    H, W = depth.shape
+    x0, y0 = max(0, x * s - s), max(0, y * s - s)
+    x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
+    up = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cu = np.repeat(cc.view(np.uint8), s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
+    oy, ox = y * s - y0, x * s - x0
+    hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
+    up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
+    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
+    up &= _height_above(depth, camera, plane, allowed, min_height, 1, (x0, y0, x1, y1)).above.view(bool)
+    comp = np.zeros((H, W), dtype=bool)
+    comp[y0:y1, x0:x1] = up
+    return comp, (x0, y0, x1, y1)
 
 
 def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
@@ -372,81 +617,30 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
     """
     s = max(1, int(config.selection_stride))
     hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
-    # Open and label only the box around the pixels above the support, from an even origin and with a 2-pixel
-    # margin: the opening reaches one pixel and BBDT labels 2x2 blocks, so the components, their labels
-    # and stats (offset by the origin) are those of the whole image (tests/test_target.py checks it).
-    bx, by, bw, bh = cv2.boundingRect(above)
-    if bw == 0:
+    comps = _components(above)
+    if comps is None:
         return None
-    ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
-    above = cv2.morphologyEx(above[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, _K3)
-    # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
-    if n_lab <= 1:
-        return None
-    stats[:, cv2.CC_STAT_LEFT] += ox  # the box's stats in the subsampled image's coordinates
-    stats[:, cv2.CC_STAT_TOP] += oy
-    c_mod = _native.cfront
-    if c_mod is not None and depth.dtype == np.float32 and depth.flags.c_contiguous:
-        zref = c_mod.valid_median(depth, depth.shape[0], depth.shape[1], 8)  # the same order statistics
-        zref = 1.0 if zref is None else zref
-    else:
-        sub = depth[::8, ::8]
-        valid_z = sub[sub > 0]
-        zref = _median(valid_z) if valid_z.size else 1.0
+    zref = _typical_depth(depth=depth)
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
-    best_label, best_h = -1, -np.inf
-    for lab in np.nonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
-        if lab == 0:
-            continue
-        count, top = _label_top(hs, labels, stats[lab], int(lab), config.top_percentile, (ox, oy))
-        if count < min_px:
-            continue
-        if top > best_h:
-            best_label, best_h = int(lab), top
-    pref = None
+    label, top = _highest_label(comps, hs, min_px, config.top_percentile)
+    preferred = None
     if prefer_px is not None:
-        pu, pv = int(prefer_px[0]), int(prefer_px[1])
-        if 0 <= pv < depth.shape[0] and 0 <= pu < depth.shape[1]:
-            li, lj = min(pv // s, hs.shape[0] - 1) - oy, min(pu // s, hs.shape[1] - 1) - ox
-            lab = int(labels[li, lj]) if 0 <= li < labels.shape[0] and 0 <= lj < labels.shape[1] else 0
-            if lab > 0 and stats[lab, cv2.CC_STAT_AREA] >= min_px:
-                count, top = _label_top(hs, labels, stats[lab], lab, config.top_percentile, (ox, oy))
-                if count:
-                    best_label, best_h, pref = lab, top, (pu, pv)
-    if best_label < 0:
+        preferred = _preferred_label(comps, hs, min_px, config.top_percentile, prefer_px, depth.shape, s)
+        if preferred is not None:
+            label, top = preferred
+    if label < 0:
         return None
-    x, y, w, h = stats[best_label, :4]
-    cc = labels[y - oy:y - oy + h, x - ox:x - ox + w] == best_label
-    cc8 = cc.view(np.uint8)
-    # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
-    # single highest pixel would often sit on a noisy edge, where no plane fits.
-    band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
-    with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
-        plateau = (cc & (hs[y:y + h, x:x + w] >= best_h - band)).view(np.uint8)
-    k = max(3, 5 // s * 2 - 1)
-    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc8
-    padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    u, v = pref if pref is not None else (int((x + ux) * s), int((y + vy) * s))
-    if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
-        win = depth[max(0, v - 2):v + 3, max(0, u - 2):u + 3]
-        if (win > 0).any():
-            dv, du = np.unravel_index(int(np.argmax(win > 0)), win.shape)
-            u, v = max(0, u - 2) + int(du), max(0, v - 2) + int(dv)
-    # Full-resolution component: the upsampled label grown by a pixel, cut by the full-resolution heights.
-    H, W = depth.shape
-    x0, y0 = max(0, x * s - s), max(0, y * s - s)
-    x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
-    up = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cu = np.repeat(cc8, s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: the cheaper order)
-    oy, ox = y * s - y0, x * s - x0
-    hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
-    up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
-    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
-    up &= _height_above(depth, camera, plane, allowed, config.min_height, 1, (x0, y0, x1, y1))[1].view(bool)
-    comp = np.zeros((H, W), dtype=bool)
-    comp[y0:y1, x0:x1] = up
-    return TargetSelection(seed_px=(u, v), height=best_h, component=comp, bbox=(x0, y0, x1, y1))
+    x, y, w, h = comps.stats[label, :4]
+    ox, oy = comps.origin
+    cc = comps.labels[y - oy:y - oy + h, x - ox:x - ox + w] == label
+    if preferred is not None:
+        u, v = int(prefer_px[0]), int(prefer_px[1])  # type: ignore[index]
+    else:
+        # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
+        # single highest pixel would often sit on a noisy edge, where no plane fits.
+        band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
+        u, v = _plateau_seed(depth, cc, hs[y:y + h, x:x + w], top, band, s, (x, y))
+    u, v = _valid_nearby(depth, u, v)
+    comp, bbox = _full_resolution_component(depth, camera, plane, allowed, config.min_height, cc, (x, y, w, h), s)
+    return TargetSelection(seed_px=(u, v), height=top, component=comp, bbox=bbox)
