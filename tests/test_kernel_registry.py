@@ -1,0 +1,328 @@
+"""Every compiled kernel gives its numpy reference's bits: one generic test over ``_native.REGISTRY``.
+
+Each registered step (``_native.dispatch``) is run on seeded random inputs twice, as its numpy reference (with
+every dispatcher switched to numpy, so nested steps run their references too) and as its compiled wrapper,
+and the results are compared bit for bit (arrays by dtype, shape and bytes; floats by their bits). The inputs
+come from one generator per kernel below; a kernel registered without a generator fails the test, so a new
+kernel cannot go unchecked. The compiled wrapper must accept (not fall back on) most of its inputs, so the
+comparison cannot pass by running the reference twice.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from graspalign import _native
+from graspalign.camera import Camera
+from graspalign.surface import Band
+from graspalign.target import SupportPlane
+
+CASES = 24  # random inputs per kernel
+
+Gen = Callable[[np.random.Generator], dict[str, Any]]
+
+
+def _same(a: Any, b: Any, path: str = "result") -> None:
+    """Assert ``a`` and ``b`` are the same bits (recursively through tuples and named tuples)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), path
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), f"{path}: {a.dtype}{a.shape} != {b.dtype}{b.shape}"
+        assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes(), f"{path}: values differ"
+    elif isinstance(a, tuple):
+        assert isinstance(b, tuple) and type(a) is type(b) and len(a) == len(b), f"{path}: {a!r} != {b!r}"
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{getattr(a, '_fields', range(len(a)))[i]}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert struct.pack("<d", float(a)) == struct.pack("<d", float(b)), f"{path}: {a!r} != {b!r}"
+    else:
+        assert a == b and type(a) is type(b), f"{path}: {a!r} ({type(a)}) != {b!r} ({type(b)})"
+
+
+def _copy(kw: dict[str, Any]) -> dict[str, Any]:
+    return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kw.items()}
+
+
+# ------------------------------------------------------------------------------ scene pieces
+def _rays(rng: np.random.Generator, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    f = float(rng.uniform(300, 700))
+    x0, y0 = int(rng.integers(0, 600)), int(rng.integers(0, 440))
+    return (np.arange(x0, x0 + w) - 320.0) / f, (np.arange(y0, y0 + h) - 240.0) / f
+
+
+def _depth_box(rng: np.random.Generator, h: int | None = None, w: int | None = None,
+               holes: float | None = None) -> np.ndarray:
+    """A float32 (h, w) depth box: a tilted plane at 0.4-1.5 m with a raised block, noise and dropouts."""
+    h = int(rng.integers(3, 70)) if h is None else h
+    w = int(rng.integers(3, 70)) if w is None else w
+    yy, xx = np.mgrid[0:h, 0:w]
+    z = rng.uniform(0.4, 1.5) + rng.uniform(-3e-3, 3e-3) * xx + rng.uniform(-3e-3, 3e-3) * yy
+    r0, c0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+    block = (yy >= r0) & (yy < r0 + int(rng.integers(1, h + 1))) & (xx >= c0) & (xx < c0 + int(rng.integers(1, w + 1)))
+    z = z - block * rng.choice([0.0, 0.004, 0.02, 0.06])
+    z = z + rng.normal(0, rng.choice([0.0, 5e-4, 2e-3]), z.shape)
+    z[rng.random(z.shape) < (rng.choice([0.0, 0.02, 0.2]) if holes is None else holes)] = 0.0
+    return z.astype(np.float32)
+
+
+def _plane_of(rng: np.random.Generator, z: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A plane (unit normal, point) near the box's depth: the first quarter's pixels, tilted a little."""
+    n = np.array([rng.normal(0, 0.05), rng.normal(0, 0.05), -1.0])
+    n /= np.linalg.norm(n)
+    i, j = int(rng.integers(0, z.shape[0])), int(rng.integers(0, z.shape[1]))
+    zz = float(z[i, j]) if z[i, j] > 0 else 0.8
+    return n, np.array([zz * gx[j], zz * gy[i], zz])
+
+
+def _band(rng: np.random.Generator, z: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> Band:
+    n, c = _plane_of(rng, z, gx, gy)
+    return Band((n[0] * gx).astype(np.float32), (n[1] * gy + n[2]).astype(np.float32),
+                np.float32(n[0] * c[0] + n[1] * c[1] + n[2] * c[2]))
+
+
+def _tol(rng: np.random.Generator) -> np.float32:
+    return np.float32(rng.choice([0.002, 0.006, 0.02]))
+
+
+def _blob(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    for _ in range(int(rng.integers(1, 4))):
+        c = (int(rng.integers(0, shape[1])), int(rng.integers(0, shape[0])))
+        ax = (int(rng.integers(1, max(2, shape[1] // 2))), int(rng.integers(1, max(2, shape[0] // 2))))
+        cv2.ellipse(m, c, ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    return m.view(bool)
+
+
+def _bounds(m: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
+    rr, cc = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    return (int(rr[0]), int(rr[-1]) + 1), (int(cc[0]), int(cc[-1]) + 1)
+
+
+def _plane_points(rng: np.random.Generator, n: int) -> np.ndarray:
+    uv = rng.uniform(-0.2, 0.2, (n, 2))
+    z = 0.8 + uv @ rng.normal(0, 0.3, 2) + rng.normal(0, rng.choice([1e-4, 2e-3]), n)
+    p = np.column_stack([uv, z])
+    out = rng.random(n) < 0.2
+    p[out, 2] -= rng.uniform(0.01, 0.2, int(out.sum()))
+    return p
+
+
+# ------------------------------------------------------------------------------ one generator per kernel
+def _centred(rng: np.random.Generator) -> dict[str, Any]:
+    return {"points": rng.normal(rng.uniform(-5, 5), rng.uniform(0.01, 3), (int(rng.integers(1, 300)),
+                                                                         int(rng.integers(1, 17))))}
+
+
+def _plane_lsq(rng: np.random.Generator) -> dict[str, Any]:
+    return {"points": _plane_points(rng, int(rng.integers(3, 400)))}
+
+
+def _fit_line(rng: np.random.Generator) -> dict[str, Any]:
+    n = int(rng.integers(2, 200))
+    t = rng.uniform(-50, 50, n)
+    a = rng.uniform(0, np.pi)
+    return {"points": np.column_stack([t * np.cos(a), t * np.sin(a)]) + rng.normal(0, 0.7, (n, 2)) + 100.0}
+
+
+def _contour_of(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    m = np.zeros((120, 160), np.uint8)
+    box = cv2.boxPoints(((80.0, 60.0), (float(rng.uniform(15, 90)), float(rng.uniform(15, 70))),
+                         float(rng.uniform(0, 180))))
+    cv2.fillPoly(m, [np.round(box).astype(np.int32)], 1)
+    cnt = max(cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0], key=cv2.contourArea)
+    eps = float(rng.uniform(1.5, 4.0))
+    return cnt[:, 0, :].astype(np.int32), cv2.approxPolyDP(cnt, eps, True)[:, 0, :], eps
+
+
+def _first_indices(rng: np.random.Generator) -> dict[str, Any]:
+    boundary, approx, _ = _contour_of(rng)
+    return {"boundary": boundary, "approx": np.ascontiguousarray(approx, dtype=np.int32)}
+
+
+def _polygon(rng: np.random.Generator) -> dict[str, Any]:
+    boundary, approx, eps = _contour_of(rng)
+    order = np.sort([int(np.flatnonzero((boundary == p).all(axis=1))[0]) for p in approx]).astype(np.int64)
+    return {"bpts": boundary.astype(np.float64), "order": order, "eps": eps}
+
+
+def _below(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng)
+    gx, gy = _rays(rng, *z.shape)
+    return {"z": z, "allowed": rng.random(z.shape) < 0.8, "band": _band(rng, z, gx, gy), "tol": _tol(rng)}
+
+
+def _step_cut(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng)
+    return {"z": z, "valid": (z > 0) & (rng.random(z.shape) < 0.95), "edge": float(rng.choice([0.003, 0.006, 0.05]))}
+
+
+def _fit_pixels(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng, holes=0.0)
+    gx, gy = _rays(rng, *z.shape)
+    mask = _blob(rng, z.shape) | (rng.random(z.shape) < 0.01)
+    mask.flat[int(rng.integers(0, mask.size))] = True
+    rows, cols = _bounds(mask) if rng.random() < 0.5 else ((0, z.shape[0]), (0, z.shape[1]))
+    return {"z": z, "mask": mask, "gx": gx, "gy": gy, "rows": rows, "cols": cols}
+
+
+def _seed_plane(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng, h=int(rng.integers(8, 60)), w=int(rng.integers(8, 60)))
+    gx, gy = _rays(rng, *z.shape)
+    valid = z > 0
+    r0, c0 = int(rng.integers(0, z.shape[0] - 5)), int(rng.integers(0, z.shape[1] - 5))
+    rows = (r0, min(z.shape[0], r0 + int(rng.integers(5, 15))))
+    cols = (c0, min(z.shape[1], c0 + int(rng.integers(5, 15))))
+    valid[rows[0]:rows[0] + 3, cols[0]:cols[0] + 3] = True  # at least 9 pixels in the window
+    z[valid & (z <= 0)] = 0.9
+    tol = float(rng.choice([0.003, 0.01]))
+    return {"z": z, "mask": valid, "gx": gx, "gy": gy, "rows": rows, "cols": cols, "tol": tol}
+
+
+def _grow(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng, h=int(rng.integers(6, 70)), w=int(rng.integers(6, 70)))
+    gx, gy = _rays(rng, *z.shape)
+    seed = (int(rng.integers(0, z.shape[0])), int(rng.integers(0, z.shape[1])))
+    z[seed] = z[seed] if z[seed] > 0 else np.float32(0.9)
+    n = np.array([0.0, 0.0, -1.0])
+    zz = float(z[seed])
+    band = Band((n[0] * gx).astype(np.float32), (n[1] * gy + n[2]).astype(np.float32), np.float32(-zz))
+    region = _blob(rng, z.shape) | (rng.random() < 0.5)
+    region[seed] = True
+    valid = (z > 0) & region
+    window = (max(0, seed[0] - 3), min(z.shape[0], seed[0] + 4), max(0, seed[1] - 3), min(z.shape[1], seed[1] + 4))
+    previous = None if rng.random() < 0.5 else rng.random(z.shape) < 0.5
+    return {"z": z, "z_fit": z, "valid": valid, "region": region, "band": band, "tol": np.float32(0.01),
+            "edge": float(rng.choice([0.006, 0.05])), "seed": seed, "window": window, "previous": previous,
+            "gx": gx, "gy": gy, "budget": int(rng.choice([-1, 0, 8]))}
+
+
+def _rim(rng: np.random.Generator) -> dict[str, Any]:
+    z = _depth_box(rng)
+    gx, gy = _rays(rng, *z.shape)
+    h, w = z.shape
+    b0, a0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+    rows, cols = (b0, int(rng.integers(b0 + 1, h + 1))), (a0, int(rng.integers(a0 + 1, w + 1)))
+    return {"z": z, "valid": z > 0, "surface": _blob(rng, z.shape), "band": _band(rng, z, gx, gy), "tol": _tol(rng),
+            "rows": rows, "cols": cols}
+
+
+def _support_points(rng: np.random.Generator) -> dict[str, Any]:
+    depth = _depth_box(rng, h=int(rng.integers(1, 90)), w=int(rng.integers(1, 90)))
+    s = int(rng.integers(1, 9))
+    hs, ws = -(-depth.shape[0] // s), -(-depth.shape[1] // s)
+    allowed = None if rng.random() < 0.3 else rng.random(depth.shape) < 0.7
+    return {"depth": depth, "allowed": allowed, "stride": s, "gx": rng.normal(0, 0.5, ws), "gy": rng.normal(0, 0.5, hs)}
+
+
+def _points_median_z(rng: np.random.Generator) -> dict[str, Any]:
+    p = _plane_points(rng, int(rng.integers(1, 500)))
+    p[rng.random(len(p)) < 0.1, 2] = rng.choice([0.8, 0.9])  # ties
+    return {"points": p}
+
+
+def _support_fit(rng: np.random.Generator) -> dict[str, Any]:
+    pts = _plane_points(rng, int(rng.integers(30, 800)))
+    draws = rng.integers(0, len(pts), size=(int(rng.integers(1, 130)), 3))
+    probe = rng.choice(len(pts), size=min(len(pts), 768), replace=False)
+    return {"points": pts, "draws": draws, "probe": probe, "thr": float(rng.choice([0.002, 0.006, 0.02]))}
+
+
+def _height_above(rng: np.random.Generator) -> dict[str, Any]:
+    cam = Camera.from_fov(int(rng.integers(20, 120)), int(rng.integers(20, 100)), 57.0)
+    depth = _depth_box(rng, h=cam.height, w=cam.width)
+    n = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), -1.0])
+    n /= np.linalg.norm(n)
+    plane = SupportPlane(normal=n, offset=float(rng.uniform(0.5, 1.5)), inlier_fraction=0.5)
+    x0, y0 = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
+    box = (x0, y0, int(rng.integers(x0 + 1, cam.width + 1)), int(rng.integers(y0 + 1, cam.height + 1)))
+    allowed = None if rng.random() < 0.3 else rng.random(depth.shape) < 0.8
+    return {"depth": depth, "camera": cam, "plane": plane, "allowed": allowed,
+            "min_height": float(rng.choice([0.0, 0.006, 0.03])), "stride": int(rng.integers(1, 4)), "box": box}
+
+
+def _label_top(rng: np.random.Generator) -> dict[str, Any]:
+    h, w = int(rng.integers(4, 60)), int(rng.integers(4, 60))
+    heights = rng.uniform(-0.01, 0.1, (h, w)).astype(np.float32)
+    heights[rng.random((h, w)) < 0.1] = np.nan
+    heights[rng.random((h, w)) < 0.05] = np.float32(0.05)  # ties
+    oy, ox = int(rng.integers(0, h - 2)), int(rng.integers(0, w - 2))
+    labels = rng.integers(0, 3, (h - oy, w - ox)).astype(np.int32)
+    y, x = int(rng.integers(oy, h)), int(rng.integers(ox, w))
+    box = (x, y, int(rng.integers(1, w - x + 1)), int(rng.integers(1, h - y + 1)))
+    return {"heights": heights, "labels": labels, "box": box, "label": int(rng.integers(1, 3)),
+            "q": float(rng.choice([50.0, 95.0, 100.0, 37.5])), "origin": (ox, oy)}
+
+
+def _typical_depth(rng: np.random.Generator) -> dict[str, Any]:
+    return {"depth": _depth_box(rng, h=int(rng.integers(1, 120)), w=int(rng.integers(1, 120)),
+                                holes=float(rng.choice([0.0, 0.3, 1.0])))}
+
+
+INPUTS: dict[str, Gen] = {
+    "_linalg.centred": _centred,
+    "_linalg.plane_lsq": _plane_lsq,
+    "contour.fit_line": _fit_line,
+    "contour.first_indices": _first_indices,
+    "contour.polygon": _polygon,
+    "surface.below": _below,
+    "surface.step_cut": _step_cut,
+    "surface.fit_pixels": _fit_pixels,
+    "surface.seed_plane": _seed_plane,
+    "surface.grow": _grow,
+    "surface.rim": _rim,
+    "target.support_points": _support_points,
+    "target.points_median_z": _points_median_z,
+    "target.support_fit": _support_fit,
+    "target.height_above": _height_above,
+    "target.label_top": _label_top,
+    "target.typical_depth": _typical_depth,
+}
+
+
+def test_every_registered_kernel_has_an_input_generator() -> None:
+    registered = set(_native.registry())
+    assert registered == set(INPUTS), (f"without a generator: {sorted(registered - set(INPUTS))}; "
+                                      f"not registered: {sorted(set(INPUTS) - registered)}")
+
+
+@pytest.mark.skipif(_native.kernels is None, reason="graspalign._ckernels is not built (or GRASPALIGN_NO_C is set)")
+@pytest.mark.parametrize("name", sorted(INPUTS))
+def test_kernel_gives_its_references_bits(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    kernel = _native.registry()[name]
+    ext = _native.kernels
+    rng = np.random.default_rng(sum(map(ord, name)))  # a fixed seed per kernel
+    ran = 0
+    for case in range(CASES):
+        kw = INPUTS[name](rng)
+        for attr in ("kernels", "cfront", "ccollision"):
+            monkeypatch.setattr(_native, attr, None)
+        want = kernel.reference(**_copy(kw))
+        for attr in ("kernels", "cfront", "ccollision"):
+            monkeypatch.setattr(_native, attr, ext)
+        got = kernel.compiled(ext, **_copy(kw))
+        if got is None:  # the kernel declined (e.g. the seed off the surface): the reference would run
+            continue
+        ran += 1
+        _same(got, want, f"{name} case {case}")
+    assert ran >= CASES // 2, f"{name}: the compiled wrapper ran on only {ran} of {CASES} inputs"
+
+
+def test_dispatch_falls_back_to_the_reference(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without the extension, or where a wrapper declines, the dispatcher returns the reference's result."""
+    calls: list[str] = []
+    ref = lambda *, x: calls.append("ref") or x + 1  # noqa: E731
+    comp = lambda ext, *, x: calls.append("c") or (None if x < 0 else x + 1)  # noqa: E731
+    f = _native.dispatch("test.fallback", ref, comp)
+    try:
+        monkeypatch.setattr(_native, "kernels", object())
+        assert f(x=1) == 2 and calls == ["c"]
+        assert f(x=-1) == 0 and calls == ["c", "c", "ref"]
+        monkeypatch.setattr(_native, "kernels", None)
+        assert f(x=5) == 6 and calls[-1] == "ref"
+    finally:
+        del _native.REGISTRY["test.fallback"]
