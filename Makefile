@@ -25,9 +25,16 @@ venv: $(VENV)/.demo-installed
 demo: $(VENV)/.demo-installed
 	$(BIN)/graspalign demo --out $(OUT)
 
+# The numpy reference paths (GRASPALIGN_NO_C=1) on their own: the golden runs and the tests of the modules
+# with compiled kernels (the whole suite runs with the kernels; tests/test_kernel_registry.py compares both).
+NUMPY_TESTS := tests/test_golden.py tests/test_detect.py tests/test_target.py tests/test_contour.py \
+	tests/test_planes.py tests/test_realign.py tests/test_pipeline_realign.py tests/test_fast_paths.py \
+	tests/test_kernel_registry.py tests/test_ccollision.py
+
 test: $(VENV)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/python -m pytest -n $(WORKERS) -q
+	GRASPALIGN_NO_C=1 $(BIN)/python -m pytest -n $(WORKERS) -q -p no:cacheprovider $(NUMPY_TESTS)
 
 lint: $(VENV)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
