@@ -1,4 +1,4 @@
-"""The compiled collision kernel (``graspalign._ccollision``) gives the numpy reference path's bits.
+"""The compiled collision kernel (``graspalign._ckernels.levels``) gives the numpy reference path's bits.
 
 The kernel redoes ``collision._levels_numpy`` (footprint sampling + grasp-depth checks) per candidate in C.
 Both paths run here on the same random batches, built to hit the awkward cases: samples off the image or
@@ -26,7 +26,7 @@ from graspalign.gripper import Gripper
 from graspalign.pipeline import DetectConfig, detect
 
 _HAS_CC = shutil.which(sysconfig.get_config_var("CC").split()[0] if sysconfig.get_config_var("CC") else "cc")
-needs_kernel = pytest.mark.skipif(_native.ccollision is None, reason="graspalign._ckernels is not built "
+needs_kernel = pytest.mark.skipif(_native.kernels is None, reason="graspalign._ckernels is not built "
                                   "(no C compiler at install time): only the numpy path exists to test")
 
 
@@ -113,7 +113,7 @@ def test_kernel_levels_equal_the_numpy_path_bit_for_bit(seed: int) -> None:
         levels=int(rng.integers(1, 7)), occupancy_tol=float(rng.uniform(0.0, 0.008)),
         slope_window=float(rng.uniform(0.002, 0.008)), min_gap=float(rng.uniform(0.0, 0.008)))
     geo = _batch(rng, cam, z, gripper, config)
-    got = _levels_c(geo, gripper, config, _native.ccollision)
+    got = _levels_c(geo, gripper, config, _native.kernels)
     want = _levels_numpy(geo, gripper, config)
     _assert_same(got, want)
 
@@ -140,7 +140,7 @@ def test_every_batch_detect_evaluates_is_equal(monkeypatch: pytest.MonkeyPatch) 
     """The candidates detect really evaluates (T-beam placements on objects) on random cluttered scenes:
     both paths on every batch, and most batches accept grasps."""
     batches, accepted = [], 0
-    kernel = _native.ccollision
+    kernel = _native.kernels
 
     def both(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> collision._Levels:
         want = _levels_numpy(geo, gripper, config)
@@ -148,7 +148,7 @@ def test_every_batch_detect_evaluates_is_equal(monkeypatch: pytest.MonkeyPatch) 
         batches.append(len(geo.g0))
         return want
 
-    monkeypatch.setattr(_native, "ccollision", None)
+    monkeypatch.setattr(_native, "kernels", None)
     monkeypatch.setattr(collision, "_levels_numpy", both)
     cam = Camera(640, 480, 525.0, 525.0, 319.5, 239.5)
     for seed in range(8):
@@ -169,7 +169,7 @@ def test_detect_is_identical_with_and_without_the_kernel(name: str, monkeypatch:
 
     fr = next(f for f in _common.synthetic_frames() if f.name == name)
     got = detect(fr.depth, fr.camera, config=DetectConfig())
-    monkeypatch.setattr(_native, "ccollision", None)
+    monkeypatch.setattr(_native, "kernels", None)
     want = detect(fr.depth, fr.camera, config=DetectConfig())
     assert len(got.grasps) == len(want.grasps) > 0
     for g, h in zip(got.grasps, want.grasps, strict=True):

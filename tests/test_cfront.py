@@ -23,9 +23,8 @@ pytestmark = pytest.mark.skipif(_native.kernels is None, reason="graspalign._cke
 
 
 def _set_kernels(monkeypatch: pytest.MonkeyPatch, ext: Any) -> None:
-    """Every dispatcher (and the call sites still reading the old names) to ``ext`` (None: numpy)."""
-    for name in ("kernels", "cfront", "ccollision"):
-        monkeypatch.setattr(_native, name, ext)
+    """Every dispatcher to ``ext`` (None: the numpy references)."""
+    monkeypatch.setattr(_native, "kernels", ext)
 
 
 def _both(monkeypatch: pytest.MonkeyPatch, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, Any]:

@@ -10,6 +10,8 @@ comparison cannot pass by running the reference twice.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -18,8 +20,12 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign import _native
+from graspalign import _native, collision
 from graspalign.camera import Camera
+from graspalign.collision import CollisionConfig
+from graspalign.gripper import Gripper
+from graspalign.planes import PlaneSet
+from graspalign.results import Plane as ResultPlane
 from graspalign.surface import Band
 from graspalign.target import SupportPlane
 
@@ -38,6 +44,10 @@ def _same(a: Any, b: Any, path: str = "result") -> None:
         assert isinstance(b, tuple) and type(a) is type(b) and len(a) == len(b), f"{path}: {a!r} != {b!r}"
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
             _same(x, y, f"{path}[{getattr(a, '_fields', range(len(a)))[i]}]")
+    elif dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), path
+        for f in dataclasses.fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
     elif isinstance(a, float) or isinstance(b, float):
         assert struct.pack("<d", float(a)) == struct.pack("<d", float(b)), f"{path}: {a!r} != {b!r}"
     else:
@@ -45,7 +55,7 @@ def _same(a: Any, b: Any, path: str = "result") -> None:
 
 
 def _copy(kw: dict[str, Any]) -> dict[str, Any]:
-    return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kw.items()}
+    return {k: v.copy(order="K") if isinstance(v, np.ndarray) else v for k, v in kw.items()}  # (dataclasses: frozen)
 
 
 # ------------------------------------------------------------------------------ scene pieces
@@ -263,8 +273,68 @@ def _typical_depth(rng: np.random.Generator) -> dict[str, Any]:
                                 holes=float(rng.choice([0.0, 0.3, 1.0])))}
 
 
+def _clean(rng: np.random.Generator) -> dict[str, Any]:
+    shape = (int(rng.integers(2, 70)), int(rng.integers(2, 70)))
+    d = rng.uniform(0.2, 3.0, shape)
+    specials = np.array([0.0, -0.0, -1.0, np.nan, np.inf, -np.inf, 100.0, np.nextafter(100.0, 0.0), 1e-30, 1e30])
+    pick = rng.random(shape) < float(rng.choice([0.0, 0.01, 0.2, 0.6, 0.97]))
+    d[pick] = rng.choice(specials, size=int(pick.sum()))
+    d.flat[int(rng.integers(0, d.size))] = 1.0  # at least one valid pixel
+    kind = str(rng.choice(["f4", "f8", "f4-fortran", "u2"]))
+    if kind == "u2":
+        d = np.nan_to_num(d * 1000, nan=0, posinf=0, neginf=0).clip(0, 60000).astype(np.uint16)
+    else:
+        with np.errstate(over="ignore"):
+            d = d.astype(kind[:2])
+        d = np.asfortranarray(d) if kind.endswith("fortran") else d
+    return {"depth": d, "fill_radius": int(rng.integers(0, 4))}
+
+
+def _side_windows(rng: np.random.Generator) -> dict[str, Any]:
+    cam = Camera.from_fov(int(rng.integers(30, 120)), int(rng.integers(30, 100)), 57.0)
+    z = _depth_box(rng, h=cam.height, w=cam.width)
+    planes = []
+    for _ in range(int(rng.integers(0, 3))):
+        n = np.array([rng.normal(0, 0.2), rng.normal(0, 0.2), -1.0])
+        n /= np.linalg.norm(n)
+        planes.append(ResultPlane(n, np.array([0.0, 0.0, float(np.median(z[z > 0])) if (z > 0).any() else 0.9]), 10))
+    found = PlaneSet(tuple(planes), (), (), None, None, math.nan, float(rng.choice([0.002, 0.005, 0.02])))
+    x0, y0 = int(rng.integers(0, cam.width - 1)), int(rng.integers(0, cam.height - 1))
+    box = (x0, y0, int(rng.integers(x0 + 1, cam.width + 1)), int(rng.integers(y0 + 1, cam.height + 1)))
+    component = np.zeros(z.shape, bool)
+    component[box[1]:box[3], box[0]:box[2]] = _blob(rng, (box[3] - box[1], box[2] - box[0])) | (rng.random() < 0.3)
+    anchor = (int(rng.integers(box[0], box[2])), int(rng.integers(box[1], box[3])))
+    r = int(rng.integers(0, 12))
+    return {"z": z, "camera": cam, "component": component, "found": found, "box": box, "anchor": anchor, "r": r,
+            "near": float(rng.choice([0.0, 2.5, 7.5])), "need": int(rng.integers(1, (2 * r + 1) ** 2 + 2))}
+
+
+def _levels(rng: np.random.Generator) -> dict[str, Any]:
+    cam = Camera(160, 120, 150.0, float(rng.choice([150.0, 155.0])), 80.0 + float(rng.uniform(-5, 5)), 60.0)
+    z = _depth_box(rng, h=cam.height, w=cam.width)
+    gripper = Gripper()
+    config = CollisionConfig() if rng.random() < 0.5 else CollisionConfig(lanes=int(rng.integers(1, 6)),
+                                                                         levels=int(rng.integers(1, 6)))
+    c = int(rng.integers(1, 20))
+    tilt, az = np.radians(rng.uniform(0.0, 30.0)), rng.uniform(0, 2 * np.pi)
+    n = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+    zc = float(np.median(z[z > 0])) if (z > 0).any() else 0.7
+    p0 = np.array([0.0, 0.0, zc - rng.uniform(0.0, 0.06)])
+    cen = np.stack([rng.uniform(-20, cam.width + 20, c), rng.uniform(-20, cam.height + 20, c)], axis=1)
+    ang = rng.uniform(0, np.pi, c)
+    g0, cl, jaw = collision._frame(cam, cen, np.stack([np.cos(ang), np.sin(ang)], axis=1), n, p0)
+    lay = collision._layout(gripper, config)
+    depths, live = collision._depths(np.minimum(gripper.finger_depth, rng.uniform(-0.01, 0.08, c)), gripper, lay)
+    live |= rng.random(c) < 0.3
+    geo = collision._Geometry(z, cam, g0, cl, jaw, -n, n, p0, lay, depths, live)
+    return {"geo": geo, "gripper": gripper, "config": config}
+
+
 INPUTS: dict[str, Gen] = {
     "_linalg.centred": _centred,
+    "collision.levels": _levels,
+    "depthprep.clean": _clean,
+    "realign.side_windows": _side_windows,
     "_linalg.plane_lsq": _plane_lsq,
     "contour.fit_line": _fit_line,
     "contour.first_indices": _first_indices,
@@ -299,11 +369,9 @@ def test_kernel_gives_its_references_bits(monkeypatch: pytest.MonkeyPatch, name:
     ran = 0
     for case in range(CASES):
         kw = INPUTS[name](rng)
-        for attr in ("kernels", "cfront", "ccollision"):
-            monkeypatch.setattr(_native, attr, None)
+        monkeypatch.setattr(_native, "kernels", None)
         want = kernel.reference(**_copy(kw))
-        for attr in ("kernels", "cfront", "ccollision"):
-            monkeypatch.setattr(_native, attr, ext)
+        monkeypatch.setattr(_native, "kernels", ext)
         got = kernel.compiled(ext, **_copy(kw))
         if got is None:  # the kernel declined (e.g. the seed off the surface): the reference would run
             continue

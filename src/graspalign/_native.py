@@ -42,10 +42,6 @@ def _load(name: str) -> ModuleType | None:
 
 
 kernels = _load("_ckernels")  # the extension module, or None: the numpy references run
-# The names the modules still converting to dispatch() read (pipeline's validation and window test,
-# collision's levels); the same extension.
-ccollision = kernels
-cfront = kernels
 
 
 @dataclass(frozen=True)
@@ -67,7 +63,7 @@ class Kernel:
 REGISTRY: dict[str, Kernel] = {}
 
 # The modules that register kernels (imported by registry()).
-_MODULES = ("_linalg", "contour", "surface", "target")
+_MODULES = ("_linalg", "collision", "contour", "depthprep", "realign", "surface", "target")
 
 
 def dispatch(name: str, reference: Callable[..., T], compiled: Callable[..., T | None]) -> Callable[..., T]:

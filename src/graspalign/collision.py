@@ -29,8 +29,8 @@ from types import ModuleType
 import cv2
 import numpy as np
 
-from . import _native
 from ._linalg import cross3
+from ._native import dispatch
 from .camera import Camera, cached_rays
 from .depthprep import MAX_DEPTH
 from .gripper import Gripper
@@ -443,6 +443,18 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel:
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 
 
+def _levels_reference(*, geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels:
+    return _levels_numpy(geo, gripper, config)
+
+
+def _levels_compiled(ext: ModuleType, *, geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> _Levels | None:
+    """collision.c ``levels`` (same bits: it works on float32 depth)."""
+    return _levels_c(geo, gripper, config, ext) if geo.depth.dtype == np.float32 else None
+
+
+_levels_dispatch = dispatch("collision.levels", _levels_reference, _levels_compiled)
+
+
 def unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, int, int, int]) -> np.ndarray:
     """``z`` with every invalid (0) pixel inside the convex hull of the top surface set to the depth of
     the surface's plane along that pixel's ray (m): the depth image the collision check reads. ``box`` =
@@ -505,11 +517,7 @@ def evaluate_candidates(depth: np.ndarray, camera: Camera, cands: list[BeamCandi
     # fingertip levels are sampled on demand (``fingertip``), only where every other check passed.
     depths, ok_d = _depths(d_max, gripper, lay)
     geo = _Geometry(depth, camera, g0, cl, jaw, a, n, top_point, lay, depths, ok_d)
-    kernel = _native.ccollision  # the compiled kernel when built (same bits: it works on float32 depth), else numpy
-    if kernel is not None and depth.dtype == np.float32:
-        lv = _levels_c(geo, gripper, config, kernel)
-    else:
-        lv = _levels_numpy(geo, gripper, config)
+    lv = _levels_dispatch(geo=geo, gripper=gripper, config=config)
     rejections: list[Rejection] = []
     for ci, cand in enumerate(cands):
         if not ok_d[ci]:

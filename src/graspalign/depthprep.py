@@ -8,10 +8,12 @@ downsampled as the paper did.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import cv2
 import numpy as np
 
-from . import _native
+from ._native import dispatch
 from .camera import Camera
 from .errors import InputError
 
@@ -53,25 +55,19 @@ def check_depth(depth: np.ndarray, camera: Camera | None) -> np.ndarray:
     return d
 
 
-def clean_depth(d: np.ndarray, fill_radius: int = 0) -> tuple[np.ndarray, bool]:
-    """:func:`prepare_depth` of a checked 2-D real array (:func:`check_depth`), and whether its holes are
-    already filled as :func:`fill_holes` with ``fill_radius`` would fill them (the C kernel fills them in the
-    same pass while they are few); when the flag is false the holes are not filled."""
+class Cleaned(NamedTuple):
+    """A :func:`prepare_depth` image and whether its holes are filled (as :func:`fill_holes` with the radius
+    asked for fills them; with radius 0: whether it has none)."""
+
+    depth: np.ndarray
+    filled: bool
+
+
+def _clean_numpy(*, depth: np.ndarray, fill_radius: int) -> Cleaned:
+    d = depth
     with np.errstate(invalid="ignore", over="ignore"):
         # Validity is judged on the float32 value (a float64 just below MAX_DEPTH may round up to it).
         z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
-    c_mod = _native.cfront
-    if c_mod is not None:
-        # One pass instead of three: keep 0 < z < MAX_DEPTH (float32 comparisons, false for NaN), else +0.0;
-        # then fill the holes in the same call while they are few (see _C_FILL_MAX_VISITS).
-        out = np.empty(z.shape, np.float32) if z is d else z
-        h, w = z.shape
-        r = max(0, fill_radius)
-        max_holes = int(_C_FILL_MAX_VISITS * z.size) // (2 * r + 1) ** 2 if r else 0
-        valid, holes, filled = c_mod.clean(z, out, h, w, r, max_holes)
-        if not valid:
-            raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
-        return out, bool(filled or not holes)
     # Zero every pixel that is not in (0, MAX_DEPTH) with three in-place OpenCV passes instead of numpy's
     # masks and boolean assignment. The first pass also makes the copy when the input is already float32.
     z = cv2.threshold(z, _BELOW_MAX_DEPTH, 0.0, cv2.THRESH_TOZERO_INV, dst=None if z is d else z)[1]  # >= MAX, +inf
@@ -79,7 +75,40 @@ def clean_depth(d: np.ndarray, fill_radius: int = 0) -> tuple[np.ndarray, bool]:
     cv2.threshold(z, 0.0, 0.0, cv2.THRESH_TOZERO, dst=z)  # negative, -inf, -0.0 -> +0.0
     if not z.max() > 0:  # z >= 0 and NaN-free here, so the max is the cheapest test
         raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
-    return z, False
+    if fill_radius > 0:
+        return Cleaned(fill_holes(z, fill_radius), True)
+    return Cleaned(z, bool(z.min() > 0))
+
+
+def _clean_c(ext: Any, *, depth: np.ndarray, fill_radius: int) -> Cleaned | None:
+    """depthprep.c ``clean``: one pass instead of three (keep 0 < z < MAX_DEPTH in float32 comparisons, false
+    for NaN, else +0.0), filling the holes in the same call while they are few (see _C_FILL_MAX_VISITS)."""
+    d = depth
+    if not (d.ndim == 2 and type(fill_radius) is int):
+        return None
+    with np.errstate(invalid="ignore", over="ignore"):
+        z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
+    out = np.empty(z.shape, np.float32) if z is d else z
+    h, w = z.shape
+    r = max(0, fill_radius)
+    max_holes = int(_C_FILL_MAX_VISITS * z.size) // (2 * r + 1) ** 2 if r else 0
+    valid, holes, filled = ext.clean(z, out, h, w, r, max_holes)
+    if not valid:
+        raise InputError("depth image has no valid pixel (all zero, NaN, inf or negative)")
+    if r > 0 and holes and not filled:  # too many holes for the kernel's filler: OpenCV's dilation
+        return Cleaned(fill_holes(out, r), True)
+    return Cleaned(out, bool(r > 0 or not holes))
+
+
+# prepare_depth's validation of a checked depth array, with the holes filled within fill_radius pixels.
+_clean = dispatch("depthprep.clean", _clean_numpy, _clean_c)
+
+
+def clean_depth(d: np.ndarray, fill_radius: int = 0) -> Cleaned:
+    """:func:`prepare_depth` of a checked 2-D real array (:func:`check_depth`) with its holes filled as
+    :func:`fill_holes` with ``fill_radius`` fills them, and whether they are filled (radius 0: whether there is
+    none; the caller fills them later, e.g. after downsampling)."""
+    return _clean(depth=d, fill_radius=fill_radius)
 
 
 # The C hole filler visits (2 r + 1)^2 pixels per hole; OpenCV's dilation is cheaper beyond this many

@@ -359,7 +359,7 @@ def _window(
     grid = camera.pixel_size(za) * scale
     step = max(1, round(scale))
     lim = cfg.depth_window_grid * grid if cfg.depth_window_grid is not None else None
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if c_mod is not None and (lim is None or type(lim) is float):
         # The same float64 operations per usable pixel in one pass (two calls: count, then fill).
         usable = np.empty((h, w), np.uint8)
@@ -611,7 +611,7 @@ def _centred_triangle_planes(win: _Window, off_i: np.ndarray, off_j: np.ndarray,
     """:func:`_triangle_planes` of the triangles with vertex offsets ``(3, M)`` from their centres: window
     point ``a_pos`` (A) for the first ``M - len(k)``, then the window points ``k`` (int64)."""
     m, n_fan = off_i.shape[1], off_i.shape[1] - k.shape[0]
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if c_mod is not None:  # the same float64 operations per triangle, without ~40 small numpy calls
         hyp = np.empty((4, m))
         ax, ay, az = win.anchor.tolist()
@@ -647,7 +647,7 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     The scatter about the centroid is ``E[q q^T] - c c^T``; with ``q`` relative to A (a few cm) that
     cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
     """
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if c_mod is not None and s.dtype == np.float64 and s.flags.c_contiguous:
         # The same double operations (~3x faster than these Python floats).
         r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
@@ -683,7 +683,7 @@ def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
 def _sel_sums(mom: np.ndarray, sel: np.ndarray) -> np.ndarray:
     """Row sums ``mom @ sel`` of the selected columns of ``mom`` (K, N), each in column order from the first
     selected (a fixed order; BLAS's depends on the CPU). ``sel`` selects at least one column."""
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if (c_mod is not None and mom.dtype == np.float64 and mom.flags.c_contiguous and sel.dtype == bool
             and sel.flags.c_contiguous and 1 <= mom.shape[0] <= 16 and mom.shape[1] == sel.shape[0]):
         out = np.empty(mom.shape[0])
@@ -750,7 +750,7 @@ def _extract(
     n_sub = int(np.count_nonzero(lattice))
     sub_min = max(3, math.ceil(min_count * n_sub / win.n_points))
     thr32 = np.float32(min(thr, 1e30))  # the threshold of the float32 scores (clamped to float32)
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if c_mod is not None and mom.flags.c_contiguous and hyp.flags.c_contiguous and type(thr) is float:
         # The same float32 scores and float64 refinement in one call.
         ax, ay, az = win.anchor.tolist()
@@ -835,7 +835,7 @@ def _reassign(
     if len(planes) == 1:
         sel, fit, exact = planes[0]
         return [(sel, fit if exact else _fit(_sel_sums(mom, sel), win))]
-    c_mod = _native.cfront
+    c_mod = _native.kernels
     if c_mod is not None and mom.flags.c_contiguous and type(thr) is float:
         # The same float64 operations in one call.
         fin = np.array([[*f.h.tolist(), *f.centroid.tolist(), f.rms, f.inliers] for _, f, _ in planes])

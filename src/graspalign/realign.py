@@ -26,12 +26,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
-from . import _native
 from ._linalg import dot3
+from ._native import dispatch
 from .camera import Camera, cached_rays
 from .contour import Contour
 from .errors import InputError
@@ -161,12 +162,10 @@ def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg
     return Realignment(best, pose, tilt, candidates)
 
 
-def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
-                    box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
-    """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
-    ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
-    plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
-    Float32 ``(y1 - y0, x1 - x0)`` of exact integers (the component lies inside ``box``)."""
+def _side_mask(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet, box: tuple[int, int, int, int],
+               seen: tuple[int, int, int, int]) -> np.ndarray:
+    """Bool ``(y1 - y0, x1 - x0)``: the valid ``component`` pixels of ``box`` farther than ``found.threshold``
+    from every plane found, outside the window ``seen = (u0, v0, u1, v1)``."""
     x0, y0, x1, y1 = box
     xs, ys = cached_rays(cam)
     u0, v0, u1, v1 = seen
@@ -177,6 +176,16 @@ def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: Pl
         ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
         side &= np.abs(zb * ray - nc) >= found.threshold
     side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    return side
+
+
+def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
+                    box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
+    """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
+    ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
+    plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
+    Float32 ``(y1 - y0, x1 - x0)`` of exact integers (the component lies inside ``box``)."""
+    side = _side_mask(z, cam, component, found, box, seen)
     k = 2 * r + 1  # window sums by an unnormalised box filter; outside the box there is no side pixel
     return cv2.boxFilter(side.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
@@ -186,40 +195,85 @@ def _plane_rows(found: PlaneSet) -> np.ndarray:
     return np.array([[*p.normal.tolist(), dot3(p.normal, p.point)] for p in found.planes]).reshape(-1, 4)
 
 
+class SideWindows(NamedTuple):
+    """Whether some edge window can qualify, and the int32 ``(bh + 1, bw + 1)`` summed-area table of the new
+    side pixels of the box (``sat[i, j]``: those in box rows < i and columns < j)."""
+
+    qualifies: bool
+    sat: np.ndarray
+
+
+def _window_sums(sat: np.ndarray, r: int) -> np.ndarray:
+    """Every box pixel's ``(2 r + 1)^2`` window sum (clipped to the box) of a summed-area table."""
+    bh, bw = sat.shape[0] - 1, sat.shape[1] - 1
+    i, j = np.arange(bh), np.arange(bw)
+    ia, ib = np.maximum(0, i - r), np.minimum(bh, i + r + 1)
+    ja, jb = np.maximum(0, j - r), np.minimum(bw, j + r + 1)
+    return sat[np.ix_(ib, jb)] - sat[np.ix_(ia, jb)] - sat[np.ix_(ib, ja)] + sat[np.ix_(ia, ja)]
+
+
+def _side_windows_numpy(*, z: np.ndarray, camera: Camera, component: np.ndarray, found: PlaneSet,
+                        box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float,
+                        need: int) -> SideWindows:
+    x0, y0, x1, y1 = box
+    au, av = anchor
+    side = _side_mask(z, camera, component, found, box, (au - r, av - r, au + r + 1, av + r + 1))
+    sat = cv2.integral(side.view(np.uint8), sdepth=cv2.CV_32S)
+    # The most any edge window could see: around a target pixel not too close to the seed.
+    far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
+    far &= component[y0:y1, x0:x1]
+    return SideWindows(bool(far.any() and _window_sums(sat, r)[far].max() >= need), sat)
+
+
+def _side_windows_c(ext: Any, *, z: np.ndarray, camera: Camera, component: np.ndarray, found: PlaneSet,
+                    box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float,
+                    need: int) -> SideWindows | None:
+    """realign.c ``side_windows``: the summed-area table and the decision in one pass, no count image."""
+    x0, y0, x1, y1 = box
+    au, av = anchor
+    if not (z.dtype == np.float32 and z.ndim == 2 and z.flags.c_contiguous and component.dtype == bool
+            and component.shape == z.shape and component.flags.c_contiguous and 0 <= x0 < x1 <= z.shape[1]
+            and 0 <= y0 < y1 <= z.shape[0] and type(need) is int and r >= 0):
+        return None
+    xs, ys = cached_rays(camera)
+    pl = _plane_rows(found)
+    bw, bh = x1 - x0, y1 - y0
+    sat = np.empty((bh + 1, bw + 1), np.int32)
+    qualifies = ext.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
+                                 np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
+                                 float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
+                                 float(near), need, sat)
+    return SideWindows(bool(qualifies), sat)
+
+
+# The new side pixels of box (new_side_counts, the seed window around anchor seen) as a summed-area table, and
+# whether some component pixel at least near from anchor along a row or a column has need of them in its
+# (2 r + 1)^2 window.
+_side_windows = dispatch("realign.side_windows", _side_windows_numpy, _side_windows_c)
+
+
 def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
                        box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float, need: int
                        ) -> Callable[[int, int], float] | None:
     """The new side pixels (:func:`new_side_counts`, the seed window around ``anchor`` seen) in the window of
     a pixel ``(u, v)`` of ``box``, as a function; ``None`` when no ``component`` pixel at least ``near`` from
-    ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. The C kernel
-    decides from a summed-area table of the side pixels without forming the count image."""
+    ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. Decided from a
+    summed-area table of the side pixels without forming the count image."""
     x0, y0, x1, y1 = box
-    au, av = anchor
-    c_mod = _native.cfront
-    if (c_mod is not None and z.dtype == np.float32 and z.flags.c_contiguous and component.dtype == bool
-            and component.flags.c_contiguous and x1 > x0 and y1 > y0):
-        xs, ys = cached_rays(cam)
-        pl = _plane_rows(found)
-        bw, bh = x1 - x0, y1 - y0
-        sat = np.empty((bh + 1, bw + 1), np.int32)
-        if not c_mod.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
-                                  np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
-                                  float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
-                                  float(near), int(need), sat):
-            return None
-
-        def window_sum(u: int, v: int) -> float:
-            i, j = v - y0, u - x0
-            ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
-            return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
-        return window_sum
-    counts = new_side_counts(z, cam, component, found, box, (au - r, av - r, au + r + 1, av + r + 1), r)
-    # The most any edge window could see: around a target pixel not too close to the seed.
-    far = (np.abs(np.arange(x0, x1) - au) >= near)[None, :] | (np.abs(np.arange(y0, y1) - av) >= near)[:, None]
-    far &= component[y0:y1, x0:x1]
-    if not far.any() or float(counts[far].max()) < need:
+    if x1 <= x0 or y1 <= y0:
         return None
-    return lambda u, v: float(counts[v - y0, u - x0])
+    found_windows = _side_windows(z=z, camera=cam, component=component, found=found, box=box, anchor=anchor, r=r,
+                                  near=near, need=need)
+    if not found_windows.qualifies:
+        return None
+    sat = found_windows.sat
+    bw, bh = x1 - x0, y1 - y0
+
+    def window_sum(u: int, v: int) -> float:
+        i, j = v - y0, u - x0
+        ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
+        return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
+    return window_sum
 
 
 def realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
