@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign import _native, collision
+from graspalign import _native, collision, planes
 from graspalign.camera import Camera
 from graspalign.collision import CollisionConfig
 from graspalign.gripper import Gripper
@@ -40,6 +40,10 @@ def _same(a: Any, b: Any, path: str = "result") -> None:
         assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), path
         assert (a.dtype, a.shape) == (b.dtype, b.shape), f"{path}: {a.dtype}{a.shape} != {b.dtype}{b.shape}"
         assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes(), f"{path}: values differ"
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), f"{path}: {len(a)} != {len(b) if isinstance(b, list) else b}"
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{path}[{i}]")
     elif isinstance(a, tuple):
         assert isinstance(b, tuple) and type(a) is type(b) and len(a) == len(b), f"{path}: {a!r} != {b!r}"
         for i, (x, y) in enumerate(zip(a, b, strict=True)):
@@ -330,6 +334,76 @@ def _levels(rng: np.random.Generator) -> dict[str, Any]:
     return {"geo": geo, "gripper": gripper, "config": config}
 
 
+
+def _plane_window(rng: np.random.Generator) -> tuple[Any, Any]:
+    """A plane window (planes._window) around a pixel of a random box scene, and its config."""
+    while True:
+        cam = Camera.from_fov(int(rng.integers(60, 200)), int(rng.integers(50, 150)), 57.0)
+        depth = _depth_box(rng, h=cam.height, w=cam.width).astype(rng.choice([np.float32, np.float64]))
+        cfg = planes.PlaneConfig(depth_window_grid=rng.choice([None, 40.0]), seed=int(rng.integers(0, 1000)))
+        mask = None if rng.random() < 0.5 else rng.random(depth.shape) < 0.9
+        win = planes._window(depth, cam, int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height)), cfg, mask)
+        if win is not None and win.n_points >= 12:
+            return win, cfg
+
+
+def _window_points(rng: np.random.Generator) -> dict[str, Any]:
+    h, w = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+    z = _depth_box(rng, h=h, w=w).astype(np.float64)
+    valid = z > 0
+    ai, aj = int(rng.integers(0, h)), int(rng.integers(0, w))
+    za = float(z[ai, aj]) if valid[ai, aj] else 0.9
+    xs, ys = _rays(rng, h, w)
+    unit = float(2.0 ** np.frexp(za)[1])
+    return {"z": z, "valid": valid, "xs": xs, "ys": ys, "anchor": (za * float(xs[aj]), za * float(ys[ai]), za),
+            "inv": 1.0 / unit, "a_idx": (ai, aj), "step": int(rng.integers(1, 4)),
+            "lim": None if rng.random() < 0.4 else float(rng.choice([0.005, 0.02, 0.3]))}
+
+
+def _triangle_planes(rng: np.random.Generator) -> dict[str, Any]:
+    win, _ = _plane_window(rng)
+    k = rng.integers(0, win.n_points, int(rng.integers(0, 40)))
+    m = int(rng.integers(0, 9)) + len(k)
+    off = rng.integers(-6, 7, (2, 3, m))
+    return {"win": win, "off_i": np.ascontiguousarray(off[0]), "off_j": np.ascontiguousarray(off[1]), "draws": k}
+
+
+def _selection(rng: np.random.Generator, n: int) -> np.ndarray:
+    sel = rng.random(n) < float(rng.uniform(0.05, 1.0))
+    sel[rng.integers(0, n, 3)] = True
+    return sel
+
+
+def _planes_fit(rng: np.random.Generator) -> dict[str, Any]:
+    win, _ = _plane_window(rng)
+    return {"sums": np.cumsum(win.moments.compress(_selection(rng, win.n_points), axis=1), axis=1)[:, -1].copy(),
+            "win": win}
+
+
+def _selected_sums(rng: np.random.Generator) -> dict[str, Any]:
+    win, _ = _plane_window(rng)
+    rows = int(rng.choice([4, 10]))
+    return {"moments": np.ascontiguousarray(win.moments[:rows]), "selected": _selection(rng, win.n_points)}
+
+
+def _ransac_inputs(rng: np.random.Generator) -> dict[str, Any]:
+    win, cfg = _plane_window(rng)
+    thr = max(cfg.inlier_sigmas * float(planes.kinect_sigma(win.anchor[2], cfg)), cfg.min_inlier_m) / win.unit
+    return {"win": win, "cfg": cfg, "thr": float(thr * rng.choice([0.5, 1.0, 3.0])),
+            "min_count": int(rng.integers(3, max(4, win.n_points // 4)))}
+
+
+def _reassign(rng: np.random.Generator) -> dict[str, Any]:
+    """Greedy planes to polish: two or more (what the kernel takes) but for one input in ten."""
+    single = rng.random() < 0.1
+    for _ in range(200):
+        kw = _ransac_inputs(rng)
+        greedy = planes._extract_numpy(**kw)
+        if len(greedy) >= 2 or (single and greedy):
+            return {**kw, "planes": greedy}
+    raise AssertionError("no window with two planes in 200 draws")
+
+
 INPUTS: dict[str, Gen] = {
     "_linalg.centred": _centred,
     "collision.levels": _levels,
@@ -339,6 +413,12 @@ INPUTS: dict[str, Gen] = {
     "contour.fit_line": _fit_line,
     "contour.first_indices": _first_indices,
     "contour.polygon": _polygon,
+    "planes.centred_triangle_planes": _triangle_planes,
+    "planes.extract": _ransac_inputs,
+    "planes.fit": _planes_fit,
+    "planes.reassign": _reassign,
+    "planes.selected_sums": _selected_sums,
+    "planes.window_points": _window_points,
     "surface.below": _below,
     "surface.step_cut": _step_cut,
     "surface.fit_pixels": _fit_pixels,

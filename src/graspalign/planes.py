@@ -48,12 +48,12 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
-from . import _native
 from ._linalg import _smallest_eigvec, dot3
+from ._native import dispatch
 from .camera import Camera, cached_rays
 from .errors import InputError
 from .results import Plane
@@ -316,6 +316,76 @@ def _check_inputs(
     return d, u, v, m
 
 
+class _WindowPoints(NamedTuple):
+    """The usable points of a plane window: their moments ``(10, N)`` (see ``_Window.moments``), rows and
+    columns ``(N,)`` in the window, whether each is on the reference-resolution lattice, and A's index."""
+
+    moments: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    lattice: np.ndarray
+    a_pos: int
+
+
+def _window_points_numpy(*, z: np.ndarray, valid: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                         anchor: tuple[float, float, float], inv: float, a_idx: tuple[int, int], step: int,
+                         lim: float | None) -> _WindowPoints:
+    ax, ay, za = anchor
+    ai, aj = a_idx
+    h, w = z.shape
+    if lim is not None:
+        usable = np.abs(z - za) < lim
+        usable &= valid
+    else:
+        usable = valid
+    flat = usable.ravel().nonzero()[0]  # row-major
+    row_of, col_of = _grid_index(h, w)
+    rows, cols = row_of.take(flat), col_of.take(flat)
+    mom = np.empty((10, flat.shape[0]))
+    zu = z.take(flat)
+    np.multiply(zu, xs.take(cols), out=mom[0])
+    mom[0] -= ax
+    np.multiply(zu, ys.take(rows), out=mom[1])
+    mom[1] -= ay
+    np.subtract(zu, za, out=mom[2])
+    mom[:3] *= inv
+    mom[3] = 1.0
+    np.multiply(mom[0], mom[0:3], out=mom[4:7])  # broadcast row products: no (6, N) temporaries
+    np.multiply(mom[1], mom[1:3], out=mom[7:9])
+    np.multiply(mom[2], mom[2], out=mom[9])
+    on_lattice = np.zeros(h * w, dtype=bool)
+    on_lattice.reshape(h, w)[ai % step :: step, aj % step :: step] = True
+    lattice = on_lattice.take(flat)
+    a_pos = int(np.count_nonzero(usable.ravel()[: ai * w + aj]))
+    return _WindowPoints(mom, rows, cols, lattice, a_pos)
+
+
+def _window_points_c(ext: Any, *, z: np.ndarray, valid: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                     anchor: tuple[float, float, float], inv: float, a_idx: tuple[int, int], step: int,
+                     lim: float | None) -> _WindowPoints | None:
+    """planes.c ``window_usable`` and ``window_moments``: the same float64 operations per usable pixel in one
+    pass (two calls: count, then fill)."""
+    h, w = z.shape
+    if not ((lim is None or type(lim) is float) and z.dtype == np.float64 and z.flags.c_contiguous
+            and valid.dtype == bool and valid.shape == z.shape and valid.flags.c_contiguous
+            and xs.shape == (w,) and ys.shape == (h,) and step >= 1):
+        return None
+    ax, ay, za = anchor
+    ai, aj = a_idx
+    usable = np.empty((h, w), np.uint8)
+    n = ext.window_usable(z, valid, h, w, za, math.inf if lim is None else lim, usable)
+    rows, cols = np.empty(n, np.int64), np.empty(n, np.int64)
+    mom = np.empty((10, n))
+    lattice = np.empty(n, bool)
+    a_pos = ext.window_moments(z, usable, h, w, xs, ys, ax, ay, za, inv, ai, aj, step, rows, cols, mom, lattice)
+    return _WindowPoints(mom, rows, cols, lattice, a_pos)
+
+
+# The usable pixels of a window (valid, and within lim of A's depth za unless lim is None) as moments relative
+# to A = anchor (ax, ay, za) in units of 1 / inv, row-major.
+_window_points = dispatch("planes.window_points", _window_points_numpy, _window_points_c)
+
+
 def _window(
     depth: np.ndarray,
     camera: Camera,
@@ -349,7 +419,6 @@ def _window(
         else:
             k = int(np.argmin(d2))
         return _window(depth, camera, int(cc[k] + u0), int(rr[k] + v0), cfg, mask, recentre=False)
-    h, w = z.shape
     xs_all, ys_all = cached_rays(camera)
     xs, ys = xs_all[u0:u1], ys_all[v0:v1]
     za = float(z[ai, aj])
@@ -359,41 +428,9 @@ def _window(
     grid = camera.pixel_size(za) * scale
     step = max(1, round(scale))
     lim = cfg.depth_window_grid * grid if cfg.depth_window_grid is not None else None
-    c_mod = _native.kernels
-    if c_mod is not None and (lim is None or type(lim) is float):
-        # The same float64 operations per usable pixel in one pass (two calls: count, then fill).
-        usable = np.empty((h, w), np.uint8)
-        n = c_mod.window_usable(z, valid, h, w, za, math.inf if lim is None else lim, usable)
-        rows, cols = np.empty(n, np.int64), np.empty(n, np.int64)
-        mom = np.empty((10, n))
-        lattice = np.empty(n, bool)
-        a_pos = c_mod.window_moments(z, usable, h, w, xs, ys, ax, ay, za, inv, ai, aj, step, rows, cols, mom,
-                                     lattice)
-    else:
-        if lim is not None:
-            usable = np.abs(z - za) < lim
-            usable &= valid
-        else:
-            usable = valid
-        flat = usable.ravel().nonzero()[0]  # row-major
-        row_of, col_of = _grid_index(h, w)
-        rows, cols = row_of.take(flat), col_of.take(flat)
-        mom = np.empty((10, flat.shape[0]))
-        zu = z.take(flat)
-        np.multiply(zu, xs.take(cols), out=mom[0])
-        mom[0] -= ax
-        np.multiply(zu, ys.take(rows), out=mom[1])
-        mom[1] -= ay
-        np.subtract(zu, za, out=mom[2])
-        mom[:3] *= inv
-        mom[3] = 1.0
-        np.multiply(mom[0], mom[0:3], out=mom[4:7])  # broadcast row products: no (6, N) temporaries
-        np.multiply(mom[1], mom[1:3], out=mom[7:9])
-        np.multiply(mom[2], mom[2], out=mom[9])
-        on_lattice = np.zeros(h * w, dtype=bool)
-        on_lattice.reshape(h, w)[ai % step :: step, aj % step :: step] = True
-        lattice = on_lattice.take(flat)
-        a_pos = int(np.count_nonzero(usable.ravel()[: ai * w + aj]))
+    pts = _window_points(z=z, valid=valid, xs=xs, ys=ys, anchor=(ax, ay, za), inv=inv, a_idx=(ai, aj), step=step,
+                         lim=lim)
+    mom, rows, cols, lattice, a_pos = pts
     return _Window(
         z,
         valid,
@@ -607,22 +644,39 @@ _NO_DRAWS = np.empty(0, dtype=np.int64)
 _NO_DRAWS.flags.writeable = False
 
 
+def _centred_triangle_planes_numpy(*, win: _Window, off_i: np.ndarray, off_j: np.ndarray,
+                                   draws: np.ndarray) -> np.ndarray:
+    m, n_fan = off_i.shape[1], off_i.shape[1] - draws.shape[0]
+    centre = np.empty(m, dtype=np.int64)
+    centre[:n_fan] = win.a_pos
+    centre[n_fan:] = draws
+    return _triangle_planes(win, off_i + win.rows.take(centre), off_j + win.cols.take(centre))
+
+
+def _centred_triangle_planes_c(ext: Any, *, win: _Window, off_i: np.ndarray, off_j: np.ndarray,
+                               draws: np.ndarray) -> np.ndarray | None:
+    """planes.c ``triangle_planes``: the same float64 operations per triangle, without ~40 small numpy calls."""
+    m = off_i.shape[1]
+    if not (off_i.dtype == off_j.dtype == draws.dtype == np.int64 and off_i.shape == off_j.shape == (3, m)
+            and off_i.flags.c_contiguous and off_j.flags.c_contiguous and draws.flags.c_contiguous
+            and draws.ndim == 1 and draws.shape[0] <= m):
+        return None
+    hyp = np.empty((4, m))
+    ax, ay, az = win.anchor.tolist()
+    h, w = win.z.shape
+    ext.triangle_planes(win.z, win.valid, h, w, win.xs, win.ys, ax, ay, az, 1.0 / win.unit, off_i, off_j, m,
+                        m - draws.shape[0], win.a_pos, draws, win.rows, win.cols, hyp)
+    return hyp
+
+
+_centred_triangle_planes_dispatch = dispatch("planes.centred_triangle_planes", _centred_triangle_planes_numpy,
+                                             _centred_triangle_planes_c)
+
+
 def _centred_triangle_planes(win: _Window, off_i: np.ndarray, off_j: np.ndarray, k: np.ndarray) -> np.ndarray:
     """:func:`_triangle_planes` of the triangles with vertex offsets ``(3, M)`` from their centres: window
     point ``a_pos`` (A) for the first ``M - len(k)``, then the window points ``k`` (int64)."""
-    m, n_fan = off_i.shape[1], off_i.shape[1] - k.shape[0]
-    c_mod = _native.kernels
-    if c_mod is not None:  # the same float64 operations per triangle, without ~40 small numpy calls
-        hyp = np.empty((4, m))
-        ax, ay, az = win.anchor.tolist()
-        h, w = win.z.shape
-        c_mod.triangle_planes(win.z, win.valid, h, w, win.xs, win.ys, ax, ay, az, 1.0 / win.unit, off_i, off_j, m,
-                              n_fan, win.a_pos, k, win.rows, win.cols, hyp)
-        return hyp
-    centre = np.empty(m, dtype=np.int64)
-    centre[:n_fan] = win.a_pos
-    centre[n_fan:] = k
-    return _triangle_planes(win, off_i + win.rows.take(centre), off_j + win.cols.take(centre))
+    return _centred_triangle_planes_dispatch(win=win, off_i=off_i, off_j=off_j, draws=k)
 
 
 # ---------------------------------------------------------------------------------------------- fitting
@@ -640,20 +694,8 @@ def _fit_of(f: tuple[float, ...]) -> _Fit:
     return _Fit(np.array(f[:4]), np.array(f[4:7]), f[7], round(f[8]))
 
 
-def _fit(s: np.ndarray, win: _Window) -> _Fit:
-    """Least-squares plane of a subset of the window points from its moments ``s`` (10,) (a sum of
-    ``win.moments`` columns, count >= 3).
-
-    The scatter about the centroid is ``E[q q^T] - c c^T``; with ``q`` relative to A (a few cm) that
-    cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
-    """
-    c_mod = _native.kernels
-    if c_mod is not None and s.dtype == np.float64 and s.flags.c_contiguous:
-        # The same double operations (~3x faster than these Python floats).
-        r = c_mod.fit(s, *win.anchor.tolist(), win.unit)
-        if r is not None:  # else the eigenvector needs LAPACK: the Python code below
-            return _fit_of(r)
-    x, y, z, k, xx, xy, xz, yy, yz, zz = s.tolist()
+def _fit_numpy(*, sums: np.ndarray, win: _Window) -> _Fit:
+    x, y, z, k, xx, xy, xz, yy, yz, zz = sums.tolist()
     cx, cy, cz = x / k, y / k, z / k
     a00, a01, a02 = xx / k - cx * cx, xy / k - cx * cy, xz / k - cx * cz
     a11, a12, a22 = yy / k - cy * cy, yz / k - cy * cz, zz / k - cz * cz
@@ -676,20 +718,54 @@ def _fit(s: np.ndarray, win: _Window) -> _Fit:
     )
 
 
+def _fit_c(ext: Any, *, sums: np.ndarray, win: _Window) -> _Fit | None:
+    """planes.c ``fit``: the same double operations, ~3x faster than Python floats (None: the eigenvector
+    needs LAPACK)."""
+    if not (sums.dtype == np.float64 and sums.shape == (10,) and sums.flags.c_contiguous):
+        return None
+    r = ext.fit(sums, *win.anchor.tolist(), win.unit)
+    return None if r is None else _fit_of(r)
+
+
+_fit_dispatch = dispatch("planes.fit", _fit_numpy, _fit_c)
+
+
+def _fit(s: np.ndarray, win: _Window) -> _Fit:
+    """Least-squares plane of a subset of the window points from its moments ``s`` (10,) (a sum of
+    ``win.moments`` columns, count >= 3).
+
+    The scatter about the centroid is ``E[q q^T] - c c^T``; with ``q`` relative to A (a few cm) that
+    cancels ~3 of 16 digits, far below the depth noise. The RMS is the Rayleigh quotient of the normal.
+    """
+    return _fit_dispatch(sums=s, win=win)
+
+
 def _angle_deg(n1: np.ndarray, n2: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, abs(dot3(n1, n2)))))
 
 
-def _sel_sums(mom: np.ndarray, sel: np.ndarray) -> np.ndarray:
-    """Row sums ``mom @ sel`` of the selected columns of ``mom`` (K, N), each in column order from the first
-    selected (a fixed order; BLAS's depends on the CPU). ``sel`` selects at least one column."""
-    c_mod = _native.kernels
-    if (c_mod is not None and mom.dtype == np.float64 and mom.flags.c_contiguous and sel.dtype == bool
-            and sel.flags.c_contiguous and 1 <= mom.shape[0] <= 16 and mom.shape[1] == sel.shape[0]):
-        out = np.empty(mom.shape[0])
-        c_mod.column_sums(mom, mom.shape[0], mom.shape[1], sel.view(np.uint8), out)  # the same sums, no copy
-        return out
-    return np.cumsum(mom.compress(sel, axis=1), axis=1)[:, -1]
+def _selected_sums_numpy(*, moments: np.ndarray, selected: np.ndarray) -> np.ndarray:
+    return np.cumsum(moments.compress(selected, axis=1), axis=1)[:, -1]
+
+
+def _selected_sums_c(ext: Any, *, moments: np.ndarray, selected: np.ndarray) -> np.ndarray | None:
+    """planes.c ``column_sums``: the same sums, without the copy."""
+    if not (moments.dtype == np.float64 and moments.ndim == 2 and moments.flags.c_contiguous
+            and selected.dtype == bool and selected.flags.c_contiguous and 1 <= moments.shape[0] <= 16
+            and selected.shape == (moments.shape[1],)):
+        return None
+    out = np.empty(moments.shape[0])
+    ext.column_sums(moments, moments.shape[0], moments.shape[1], selected.view(np.uint8), out)
+    return out
+
+
+_selected_sums_dispatch = dispatch("planes.selected_sums", _selected_sums_numpy, _selected_sums_c)
+
+
+def _selected_sums(mom: np.ndarray, selected: np.ndarray) -> np.ndarray:
+    """Row sums ``mom @ selected`` of the selected columns of ``mom`` (K, N), each in column order from the first
+    selected (a fixed order; BLAS's depends on the CPU). ``selected`` selects at least one column."""
+    return _selected_sums_dispatch(moments=mom, selected=selected)
 
 
 def _tilt_deg(normal: np.ndarray) -> float:
@@ -734,31 +810,40 @@ def _min_count(win: _Window, cfg: PlaneConfig) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ ransac
-def _extract(
-    win: _Window, cfg: PlaneConfig, thr: float, min_count: int
-) -> list[tuple[np.ndarray, _Fit, bool]]:
-    """Greedy RANSAC extraction of at most ``max_planes`` planes with disjoint inliers within ``thr``
-    (window units) of their plane.
+class _Extracted(NamedTuple):
+    """A plane of the greedy extraction: its inlier mask ``(N,)`` bool, its last least-squares fit, and whether
+    that fit is of exactly ``mask`` (else of the previous selection)."""
 
-    Returns:
-        Per plane in extraction order ``(mask, fit, exact)``: the inlier mask ``(N,)`` bool, its last
-        least-squares fit, and whether that fit is of exactly ``mask`` (else of the previous selection).
-    """
+    mask: np.ndarray
+    fit: _Fit
+    exact: bool
+
+
+def _extract_c(ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_count: int) -> list[_Extracted] | None:
+    """planes.c ``extract``: the same float32 scores and float64 refinement in one call (None: a fit needs
+    LAPACK)."""
+    mom = win.moments
+    hyp = _hypotheses(win, cfg)  # (4, M)
+    if not (mom.flags.c_contiguous and hyp.flags.c_contiguous and type(thr) is float):
+        return None
+    lattice = win.lattice
+    sub_min = max(3, math.ceil(min_count * int(np.count_nonzero(lattice)) / win.n_points))
+    thr32 = np.float32(min(thr, 1e30))  # the threshold of the float32 scores (clamped to float32)
+    ax, ay, az = win.anchor.tolist()
+    r = ext.extract(mom, win.n_points, lattice.view(np.uint8), hyp, hyp.shape[1], thr, float(thr32), sub_min,
+                    min_count, cfg.max_planes, cfg.refine_iterations, float(cfg.merge_angle_deg), ax, ay, az, win.unit)
+    if r is None:
+        return None
+    return [_Extracted(np.frombuffer(m, dtype=bool).copy(), _fit_of(f), bool(e)) for m, f, e in r]
+
+
+def _extract_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int) -> list[_Extracted]:
     mom = win.moments
     hyp = _hypotheses(win, cfg)  # (4, M)
     lattice = win.lattice
     n_sub = int(np.count_nonzero(lattice))
     sub_min = max(3, math.ceil(min_count * n_sub / win.n_points))
     thr32 = np.float32(min(thr, 1e30))  # the threshold of the float32 scores (clamped to float32)
-    c_mod = _native.kernels
-    if c_mod is not None and mom.flags.c_contiguous and hyp.flags.c_contiguous and type(thr) is float:
-        # The same float32 scores and float64 refinement in one call.
-        ax, ay, az = win.anchor.tolist()
-        r = c_mod.extract(mom, win.n_points, lattice.view(np.uint8), hyp, hyp.shape[1], thr, float(thr32),
-                          sub_min, min_count, cfg.max_planes, cfg.refine_iterations, float(cfg.merge_angle_deg),
-                          ax, ay, az, win.unit)
-        if r is not None:  # else a fit needs LAPACK: the code below
-            return [(np.frombuffer(m, dtype=bool).copy(), _fit_of(f), bool(e)) for m, f, e in r]
     # Score every hypothesis once on the window subsampled to the reference resolution. float32: the
     # (M, S) matrix is half the size, and its relative rounding (6e-8 of distances of at most a few
     # units) cannot matter against the threshold. Degenerate (NaN) hypotheses have no inliers.
@@ -770,7 +855,7 @@ def _extract(
     hits = np.abs(score, out=score) < thr32
     free_sub = np.ones(n_sub, dtype=bool)  # while a lattice point is not taken
     q_free = mom[:4].copy()  # homogeneous points; w = NaN once taken by a plane: no distance < thr
-    planes: list[tuple[np.ndarray, _Fit, bool]] = []
+    planes: list[_Extracted] = []
 
     def dist(h: np.ndarray) -> np.ndarray:
         return np.abs(h[0] * q_free[0] + h[1] * q_free[1] + h[2] * q_free[2] + h[3] * q_free[3])
@@ -795,7 +880,7 @@ def _extract(
             if np.count_nonzero(sel) < 3:
                 break
             prev = sel
-            fit = _fit(_sel_sums(mom, sel), win)
+            fit = _fit(_selected_sums(mom, sel), win)
             h = fit.h
         else:
             sel = dist(h) < thr  # what the last fit selects
@@ -806,47 +891,59 @@ def _extract(
         # The same face split by a poor first fit: merge with the earlier plane and refit.
         for j, (mj, fj, _) in enumerate(planes):
             if _angle_deg(n, fj.h[:3]) < cfg.merge_angle_deg:
-                sj = _sel_sums(mom[:4], mj)  # the earlier plane's centroid must lie on this one
+                sj = _selected_sums(mom[:4], mj)  # the earlier plane's centroid must lie on this one
                 if abs(dot3(sj, n) / float(sj[3]) + off) < thr:
                     sel = sel | mj
-                    planes[j] = (sel, _fit(_sel_sums(mom, sel), win), True)
+                    planes[j] = _Extracted(sel, _fit(_selected_sums(mom, sel), win), True)
                     break
         else:
-            planes.append((sel, fit, exact))
+            planes.append(_Extracted(sel, fit, exact))
         np.putmask(q_free[3], sel, np.nan)  # (boolean-mask assignment is ~10x slower)
         free_sub &= ~sel.compress(lattice)
     return planes
 
 
-def _reassign(
-    win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[tuple[np.ndarray, _Fit, bool]]
-) -> list[tuple[np.ndarray, _Fit]]:
-    """k-planes polish of the greedy planes: assign every point within ``thr`` (window units) to its
-    nearest plane, refit, until the assignment is stable (at most ``refine_iterations`` rounds); sets
-    that shrink below ``min_count`` are dropped.
+# Greedy RANSAC extraction of at most max_planes planes with disjoint inliers within thr (window units) of
+# their plane, per plane in extraction order.
+_extract_dispatch = dispatch("planes.extract", _extract_numpy, _extract_c)
 
-    Greedy extraction gives the first plane every point within the threshold, including a band of its
-    neighbour along their common edge, which biases its fit (~2 deg at a ridge); this removes that bias.
 
-    Returns:
-        ``(mask (N,) bool, fit of exactly that mask)`` per plane.
-    """
+def _extract(win: _Window, cfg: PlaneConfig, thr: float, min_count: int) -> list[_Extracted]:
+    """Greedy RANSAC extraction of at most ``max_planes`` planes with disjoint inliers within ``thr``
+    (window units) of their plane: per plane in extraction order, its inlier mask, last fit and whether that
+    fit is of exactly the mask."""
+    return _extract_dispatch(win=win, cfg=cfg, thr=thr, min_count=min_count)
+
+
+class _Reassigned(NamedTuple):
+    """A plane of the k-planes polish: its inlier mask ``(N,)`` bool and the fit of exactly that mask."""
+
+    mask: np.ndarray
+    fit: _Fit
+
+
+def _reassign_c(ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
+                planes: list[_Extracted]) -> list[_Reassigned] | None:
+    """planes.c ``reassign``: the same float64 operations in one call (None: a fit needs LAPACK)."""
+    mom = win.moments
+    if not (len(planes) >= 2 and mom.flags.c_contiguous and type(thr) is float):
+        return None
+    fin = np.array([[*f.h.tolist(), *f.centroid.tolist(), f.rms, f.inliers] for _, f, _ in planes])
+    ax, ay, az = win.anchor.tolist()
+    r = ext.reassign(mom, win.n_points, np.array([s for s, _, _ in planes]).view(np.uint8), len(planes), fin,
+                     np.array([e for _, _, e in planes], np.int32), thr, min_count, cfg.refine_iterations,
+                     ax, ay, az, win.unit)
+    return None if r is None else [_Reassigned(np.frombuffer(m, dtype=bool).copy(), _fit_of(f)) for m, f in r]
+
+
+def _reassign_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
+                    planes: list[_Extracted]) -> list[_Reassigned]:
     mom = win.moments
     if len(planes) == 1:
         sel, fit, exact = planes[0]
-        return [(sel, fit if exact else _fit(_sel_sums(mom, sel), win))]
-    c_mod = _native.kernels
-    if c_mod is not None and mom.flags.c_contiguous and type(thr) is float:
-        # The same float64 operations in one call.
-        fin = np.array([[*f.h.tolist(), *f.centroid.tolist(), f.rms, f.inliers] for _, f, _ in planes])
-        ax, ay, az = win.anchor.tolist()
-        r = c_mod.reassign(mom, win.n_points, np.array([s for s, _, _ in planes]).view(np.uint8), len(planes), fin,
-                           np.array([e for _, _, e in planes], np.int32), thr, min_count, cfg.refine_iterations,
-                           ax, ay, az, win.unit)
-        if r is not None:  # else a fit needs LAPACK: the code below
-            return [(np.frombuffer(m, dtype=bool).copy(), _fit_of(f)) for m, f in r]
+        return [_Reassigned(sel, fit if exact else _fit(_selected_sums(mom, sel), win))]
     sets = np.array([sel for sel, _, _ in planes])  # (K, N)
-    sums = np.array([_sel_sums(mom, s) for s in sets])  # (K, 10) moments of each set
+    sums = np.array([_selected_sums(mom, s) for s in sets])  # (K, 10) moments of each set
     fits: list[_Fit | None] = [f if exact else None for _, f, exact in planes]
     # Each plane with its last normal, through its set's centroid (a fit's own offset when exact).
     ph = np.array([f.h for _, f, _ in planes])
@@ -873,12 +970,26 @@ def _reassign(
             break
         counts = np.add.reduce(new, axis=1)
         sets = new if counts.min() >= min_count else new.compress(counts >= min_count, axis=0)
-        sums = np.array([_sel_sums(mom, s) for s in sets])
+        sums = np.array([_selected_sums(mom, s) for s in sets])
         refit = [_fit(s, win) for s in sums]
         fits = list(refit)
         if refit:
             ph = np.array([f.h for f in refit])
-    return [(sets[i], f if f is not None else _fit(sums[i], win)) for i, f in enumerate(fits)]
+    return [_Reassigned(sets[i], f if f is not None else _fit(sums[i], win)) for i, f in enumerate(fits)]
+
+
+# The k-planes polish of the greedy planes: every point within thr (window units) assigned to its nearest
+# plane and the planes refitted until the assignment is stable (at most refine_iterations rounds); sets that
+# shrink below min_count are dropped. Greedy extraction gives the first plane every point within the
+# threshold, including a band of its neighbour along their common edge, which biases its fit (~2 deg at a
+# ridge); this removes that bias.
+_reassign_dispatch = dispatch("planes.reassign", _reassign_numpy, _reassign_c)
+
+
+def _reassign(win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
+              planes: list[_Extracted]) -> list[_Reassigned]:
+    """k-planes polish of the greedy ``planes``: per plane, its mask and the fit of exactly that mask."""
+    return _reassign_dispatch(win=win, cfg=cfg, thr=thr, min_count=min_count, planes=planes)
 
 
 # ------------------------------------------------------------------------------------------------ public
