@@ -1,0 +1,148 @@
+"""Interleaved A/B latency of ``detect`` and ``realign`` in one process, on the benchmark frames.
+
+Two comparisons (one core, as the other benchmarks):
+
+* ``--against SRC``: this checkout against another one's package (``SRC`` = its ``src`` directory with the
+  extension built in place, e.g. ``git worktree add /tmp/old <commit>`` and ``python setup.py build_ext
+  --inplace`` there), loaded as ``graspalign_old``. Every result is first compared bit for bit.
+* ``--numpy``: the compiled kernels against the numpy reference paths (``_native.kernels = None``, what
+  ``GRASPALIGN_NO_C=1`` selects), alternately in the same process.
+
+The two variants alternate call by call (and swap order every round), so a slow spell of a shared machine
+lands on both alike. Prints per-scene medians (ms) and the median per-call ratio B/A with its quartiles.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_ab.py --numpy [--rounds 40]
+    .venv/bin/python benchmarks/bench_ab.py --against /tmp/old/src [--rounds 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import importlib.util
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import _common as C  # first: sets the single-thread environment before numpy loads
+import numpy as np
+
+from graspalign import _native
+from graspalign import pipeline as new_pipeline
+
+
+def _load_old(src: str) -> Any:
+    spec = importlib.util.spec_from_file_location(
+        "graspalign_old", f"{src}/graspalign/__init__.py", submodule_search_locations=[f"{src}/graspalign"]
+    )
+    assert spec is not None and spec.loader is not None
+    old = importlib.util.module_from_spec(spec)
+    sys.modules["graspalign_old"] = old
+    spec.loader.exec_module(old)
+    native = importlib.import_module("graspalign_old._native")
+    if not _native.disabled():  # its loader imports by the installed package's name: point it at its own build
+        for attr, ext in (("cfront", "_cfront"), ("ccollision", "_ccollision"), ("kernels", "_ckernels")):
+            if hasattr(native, attr):
+                try:
+                    setattr(native, attr, importlib.import_module(f"graspalign_old.{ext}"))
+                except ImportError:
+                    pass
+    return importlib.import_module("graspalign_old.pipeline"), importlib.import_module("graspalign_old.camera")
+
+
+def _bits(x: Any) -> Any:
+    """A hashable bit-exact form of a result (timings left out)."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return tuple((f.name, _bits(getattr(x, f.name))) for f in dataclasses.fields(x) if f.name != "timing_ms")
+    if isinstance(x, np.ndarray):
+        return (x.dtype.str, x.shape, x.tobytes())
+    if isinstance(x, (list, tuple)):
+        return tuple(_bits(v) for v in x)
+    if isinstance(x, dict):
+        return tuple((k, _bits(v)) for k, v in sorted(x.items()) if k != "timing_ms")
+    if isinstance(x, float):
+        return x.hex()
+    return repr(x)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    group = ap.add_mutually_exclusive_group(required=True)
+    group.add_argument("--against", metavar="SRC", help="the other checkout's src directory (A)")
+    group.add_argument("--numpy", action="store_true", help="A: the compiled kernels, B: the numpy references")
+    ap.add_argument("--rounds", type=int, default=40)
+    args = ap.parse_args()
+    frames = C.synthetic_frames() + C.real_frames()[0]
+    ext = _native.kernels
+    variants: dict[str, Callable[[], None]]
+    if args.numpy:
+        if ext is None:
+            sys.exit("the compiled kernels are not loaded (not built, or GRASPALIGN_NO_C is set)")
+
+        def compiled() -> None:
+            _native.kernels = ext
+
+        def numpy_only() -> None:
+            _native.kernels = None
+
+        variants = {"compiled": compiled, "numpy": numpy_only}
+        mods = {"compiled": new_pipeline, "numpy": new_pipeline}
+        cams = {name: [f.camera for f in frames] for name in variants}
+    else:
+        old_pipeline, old_camera = _load_old(args.against)
+        variants = {"old": lambda: None, "new": lambda: None}
+        mods = {"old": old_pipeline, "new": new_pipeline}
+
+        def old_cam(c: Any) -> Any:
+            return old_camera.Camera(**{f.name: getattr(c, f.name) for f in dataclasses.fields(c) if f.init})
+
+        cams = {"old": [old_cam(f.camera) for f in frames], "new": [f.camera for f in frames]}
+        mismatches = 0
+        for i, f in enumerate(frames):
+            for fn in ("detect", "realign"):
+                kw = {"roi": f.roi} if fn == "detect" else {}
+                a = getattr(old_pipeline, fn)(f.depth, cams["old"][i], **kw)
+                b = getattr(new_pipeline, fn)(f.depth, cams["new"][i], **kw)
+                if _bits(a) != _bits(b):
+                    mismatches += 1
+                    print(f"DIFFERENT: {fn} on {f.name}")
+        print(f"bit-identical: {2 * len(frames) - mismatches}/{2 * len(frames)} detect/realign results")
+    names = list(variants)
+    ms: dict[tuple[str, str], list[tuple[str, float]]] = {(s, v): [] for s in ("detect", "realign") for v in names}
+    pc = time.perf_counter
+    for r in range(args.rounds):
+        for i, f in enumerate(frames):
+            for v in names if r % 2 == 0 else names[::-1]:
+                variants[v]()
+                cam, mod = cams[v][i], mods[v]
+                t = pc()
+                mod.detect(f.depth, cam, roi=f.roi)
+                ms[("detect", v)].append((f.name, (pc() - t) * 1e3))
+                t = pc()
+                mod.realign(f.depth, cam)
+                ms[("realign", v)].append((f.name, (pc() - t) * 1e3))
+    if ext is not None:
+        _native.kernels = ext
+    a, b = names
+    info = C.machine_info()
+    print(f"{info['cpu_model']}, load average {info['load_average_1_5_15']}; {args.rounds} rounds over "
+          f"{len(frames)} frames; median ms")
+    for stage in ("detect", "realign"):
+        print(f"\n{stage}: scene  {a}  {b}  ({b}/{a})")
+        for scene in dict.fromkeys(f.name for f in frames):
+            ta = np.median([t for n, t in ms[(stage, a)] if n == scene])
+            tb = np.median([t for n, t in ms[(stage, b)] if n == scene])
+            print(f"  {scene:24s} {ta:7.2f} {tb:7.2f}  {tb / ta:5.2f}")
+        ra = np.array([t for _, t in ms[(stage, a)]])
+        rb = np.array([t for _, t in ms[(stage, b)]])
+        q = np.percentile(rb / ra, [25, 50, 75])
+        print(f"  all: median {np.median(ra):.2f} vs {np.median(rb):.2f} ms; per-call ratio {b}/{a} "
+              f"{q[1]:.3f} (quartiles {q[0]:.3f}-{q[2]:.3f}), n = {len(ra)}")
+
+
+if __name__ == "__main__":
+    main()
