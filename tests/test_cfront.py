@@ -1,4 +1,4 @@
-"""The optional C kernels (graspalign._cfront) give the same bits as the numpy reference paths.
+"""The optional C kernels (graspalign._ckernels) give the same bits as the numpy reference paths.
 
 Each test runs a public or internal entry point twice, with the kernels and with ``_native.kernels = None``
 (what ``GRASPALIGN_NO_C=1`` or a missing build gives), on awkward random inputs: NaN, +-inf, -0.0, values

@@ -2,8 +2,8 @@
  *
  * This is the numpy reference path of collision.py (_sample + _levels), one candidate at a time, with
  * the same floating point operations in the same order: float32 where numpy works in float32, float64
- * where it works in float64, no fused multiply-adds (-ffp-contract=off). tests/test_fast_paths.py pins
- * it bit for bit against the numpy path. Geometry: camera optical frame, metres; heights relative to the
+ * where it works in float64, no fused multiply-adds (-ffp-contract=off). tests/test_kernel_registry.py and
+ * tests/test_ccollision.py pin it bit for bit against the numpy path. Geometry: camera optical frame, metres; heights relative to the
  * target's top plane; samples along the closing axis s (m from the beam centre).
  *
  * Plain CPython API with the buffer protocol: the caller (collision.py) passes C-contiguous arrays of
@@ -135,7 +135,8 @@ static Py_ssize_t nbytes(PyObject *obj) {
 PyDoc_STRVAR(levels_doc,
 "levels(depth, tx, ty, xs, ys, cam, g0, cl, jaw, gcl, a, s, pad, ext, palm_in, sp3, pl, depths, palm_k, live,\n"
 "       par, code, first, sp, sm, width, mid, gap, contact)\n\n"
-"collision._sample + collision._levels for C candidates at L grasp depths (see collision.py).");
+"collision._sample + collision._levels for C candidates at L grasp depths (see collision.py).\n"
+"Reference: collision._levels_numpy; the wrapper collision._levels_c.");
 
 static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
     PyObject *o[29];

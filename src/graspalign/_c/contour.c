@@ -5,7 +5,8 @@
 
 /* lsq_line(points, n) -> (cx, cy, dx, dy): contour._fit_line of the C-ordered float64 (n >= 2, 2) points:
  * the centroid as center(), the centred scatter sums in row order, and the major axis at
- * theta = atan2(2 sxy, sxx - syy) / 2. */
+ * theta = atan2(2 sxy, sxx - syy) / 2.
+ * Reference: contour._fit_line_numpy; the wrapper contour._fit_line_c. */
 static PyObject *lsq_line(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer pb;
@@ -36,7 +37,8 @@ static PyObject *lsq_line(PyObject *Py_UNUSED(self), PyObject *args)
 }
 
 /* first_matches(boundary, m, approx, k, out) -> bool: per approx point (int32 (k, 2)), the first index of the
- * equal point of the int32 (m, 2) boundary into the int64 (k,) out; False when some point has none. */
+ * equal point of the int32 (m, 2) boundary into the int64 (k,) out; False when some point has none.
+ * Reference: contour._first_indices_numpy; the wrapper contour._first_indices_c. */
 static PyObject *first_matches(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer bb, ab, ob;
@@ -134,7 +136,8 @@ static double max_1e12(double x) { return x < 1e-12 ? 1e-12 : x; } /* np.maximum
  * corner itself when they are nearly parallel or the intersection lies far from it), the polygon turned to
  * positive shoelace area, the outward normals, the vertices moved half a pixel outwards, and the edge
  * lengths: the same float64 operations in the same order as the Python, into verts (n, 2), normals (n, 2)
- * and lengths (n,). */
+ * and lengths (n,).
+ * Reference: contour._polygon_numpy; the wrapper contour._polygon_c. */
 static PyObject *polygon(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer bb, ib, vb, nb, lb;

@@ -1,5 +1,4 @@
-/* Kernels of depth validation and hole filling (pipeline.prepare_depth / _fill_holes; their own module
- * once the pipeline is split).
+/* Kernels of graspalign.depthprep: depth validation and hole filling (prepare_depth, fill_holes).
  * Each kernel's comment names its numpy reference. */
 #include "kernels.h"
 
@@ -37,7 +36,8 @@ static float window_max(const float *z, Py_ssize_t w, Py_ssize_t ya, Py_ssize_t 
  * three OpenCV passes. Then, when r > 0 and 0 < holes <= max_holes, every 0 pixel becomes the largest
  * cleaned value within its (2r + 1)^2 window clipped to the image (cv2.dilate with a box kernel and the
  * default border, which ignores outside pixels, then the valid pixels copied back: _fill_holes), and
- * filled = 1. src and dst may alias (h, w) float32 buffers. */
+ * filled = 1. src and dst may alias (h, w) float32 buffers.
+ * Reference: depthprep._clean_numpy (with depthprep.fill_holes); the wrapper depthprep._clean_c. */
 static PyObject *clean(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer sb, db;

@@ -3,7 +3,8 @@
 #include "kernels.h"
 
 /* center(src, n, k, dst, c) : c = column means of the C-ordered float64 (n, k) src, each the running sum
- * down the column (np.cumsum(src, axis=0)[-1]) divided by n; dst = src - c. n >= 1, k <= 16. */
+ * down the column (np.cumsum(src, axis=0)[-1]) divided by n; dst = src - c. n >= 1, k <= 16.
+ * Reference: _linalg._centred_numpy; the wrapper _linalg._centred_c. */
 static PyObject *center(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer sb, db, cb;
@@ -45,7 +46,8 @@ done:
 
 /* lsq_plane(points, n) -> (nx, ny, nz, cx, cy, cz) | None: _linalg.plane_lsq of the C-ordered float64
  * (n, 3) points (n >= 1): the centroid as center(), the centred scatter sums in row order, and the smallest
- * eigenvector in closed form; None when that needs LAPACK (then the Python code runs). */
+ * eigenvector in closed form; None when that needs LAPACK (then the Python code runs).
+ * Reference: _linalg._plane_lsq_numpy; the wrapper _linalg._plane_lsq_c. */
 static PyObject *lsq_plane(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer pb;

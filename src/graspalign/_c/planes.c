@@ -4,7 +4,8 @@
 #include "kernels.h"
 
 /* window_usable(z, valid, h, w, za, lim, usable) -> count: usable = valid and |z - za| < lim (float64,
- * as planes._window; lim = inf keeps every valid pixel), uint8 0/1 of the (h, w) window. */
+ * as planes._window; lim = inf keeps every valid pixel), uint8 0/1 of the (h, w) window.
+ * Reference: planes._window_points_numpy (with window_moments); the wrapper planes._window_points_c. */
 static PyObject *window_usable(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, ub;
@@ -42,7 +43,8 @@ done:
  * -> a_pos: for the N usable pixels of the (h, w) float64 window in raster order, their rows and
  * columns (int64), the (10, N) moment rows of planes._window (q = ((z xs - ax) inv, (z ys - ay) inv,
  * (z - za) inv), 1, then the products qx qx, qx qy, qx qz, qy qy, qy qz, qz qz), whether they lie on
- * the step lattice through (ai, aj) (uint8), and the number of usable pixels before (ai, aj). */
+ * the step lattice through (ai, aj) (uint8), and the number of usable pixels before (ai, aj).
+ * Reference: planes._window_points_numpy (with window_usable); the wrapper planes._window_points_c. */
 static PyObject *window_moments(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, ub, xb, yb, rb, cb, mb, lb;
@@ -127,7 +129,8 @@ done:
  * hyp): planes._triangle_planes of the m triangles whose vertex r has slice row off_i[r, t] + rows[c]
  * and column off_j[r, t] + cols[c] (int64 (3, m) and (N,)), c = a_pos for t < n_fan, else k[t - n_fan]
  * (int64): the (4, m) float64 hyp columns [unit normal, offset] in window units, all NaN for a
- * degenerate triangle. z float64 and valid uint8 are the (h, w) slice, xs (w,) and ys (h,) its rays. */
+ * degenerate triangle. z float64 and valid uint8 are the (h, w) slice, xs (w,) and ys (h,) its rays.
+ * Reference: planes._centred_triangle_planes_numpy; the wrapper planes._centred_triangle_planes_c. */
 static PyObject *triangle_planes(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, xb, yb, oib, ojb, kb, rb, cb, hb;
@@ -260,7 +263,8 @@ static int fit_core(const double *s, double ax, double ay, double az, double uni
 
 /* fit(s, ax, ay, az, unit) -> (nx, ny, nz, offset, px, py, pz, rms, count) | None: planes._fit of the
  * moment sums s (10 float64) of a window's point subset, anchor (ax, ay, az) and unit; None when its
- * eigenvector needs LAPACK (then the Python code runs). */
+ * eigenvector needs LAPACK (then the Python code runs).
+ * Reference: planes._fit_numpy; the wrapper planes._fit_c. */
 static PyObject *fit(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer sb;
@@ -348,7 +352,8 @@ static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const uns
 }
 
 /* column_sums(mom, rows, n, sel, out): planes._sel_sums of the C-ordered float64 (rows <= 16, n) mom and the
- * uint8 (n,) sel (at least one set) into the float64 (rows,) out. */
+ * uint8 (n,) sel (at least one set) into the float64 (rows,) out.
+ * Reference: planes._selected_sums_numpy; the wrapper planes._selected_sums_c. */
 static PyObject *column_sums(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer mb, sb, ob;
@@ -376,7 +381,8 @@ static const double RAD_TO_DEG = 180.0 / 3.141592653589793;  /* CPython's math.d
 
 /* extract(mom, n, lattice, hyp, m, thr, thr32, sub_min, min_count, max_planes, refine, merge_deg, ax, ay, az,
  * unit) -> [(mask bytes, fit 9-tuple, exact)] | None: planes._extract on the window moments (10, n), the
- * lattice flags (n,) uint8 and the hypotheses (4, m); None when a fit needs LAPACK (the Python runs). */
+ * lattice flags (n,) uint8 and the hypotheses (4, m); None when a fit needs LAPACK (the Python runs).
+ * Reference: planes._extract_numpy; the wrapper planes._extract_c. */
 static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer mb, lb, hb;
@@ -619,7 +625,8 @@ done:
 
 /* reassign(mom, n, sets, k, fits, exact, thr, min_count, refine, ax, ay, az, unit) -> [(mask bytes, fit 9-tuple)]
  * | None: planes._reassign of k >= 2 greedy planes: their (k, n) uint8 inlier sets, (k, 9) float64 fits
- * (h, centroid, rms, count) and int32 exact flags; None when a fit needs LAPACK (the Python runs). */
+ * (h, centroid, rms, count) and int32 exact flags; None when a fit needs LAPACK (the Python runs).
+ * Reference: planes._reassign_numpy; the wrapper planes._reassign_c. */
 static PyObject *reassign(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer mb, sb, fb, eb;

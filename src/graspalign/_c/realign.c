@@ -1,15 +1,16 @@
-/* Kernels of the flat-top edge-window realignment (pipeline._realign_target's window test).
+/* Kernels of graspalign.realign: the flat-top edge-window realignment's window test (edge_window_counts).
  * Each kernel's comment names its numpy reference. */
 #include "kernels.h"
 
 /* side_windows(z, comp, w, x0, y0, bw, bh, xs, ys, planes, k, thr, u0, v0, u1, v1, r, au, av, near, need, sat)
- * -> bool: pipeline._realign_target's test of its edge windows, without the (bh, bw) count image. The side mask
+ * -> bool: realign.edge_window_counts' test of its edge windows, without the (bh, bw) count image. The side mask
  * of _new_side_counts (z > 0, comp, |z (n0 xs[j] + (n1 ys[i] + n2)) - nc| >= thr for each of the k planes,
  * float64 (k, 4) rows n0, n1, n2, nc; none inside the image window [v0, v1) x [u0, u1)) goes into the int32
  * (bh + 1, bw + 1) summed-area table sat (sat[i][j]: the side pixels in box rows < i and columns < j), whose
  * window sums are _new_side_counts' counts (windows clipped to the box).
  * True when some comp pixel of the box at least near from (au, av) along a row or a column has at least need
- * side pixels in its (2 r + 1)^2 window. */
+ * side pixels in its (2 r + 1)^2 window.
+ * Reference: realign._side_windows_numpy; the wrapper realign._side_windows_c. */
 static PyObject *side_windows(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, cb, xb, yb, pb, sb;

@@ -28,7 +28,8 @@ static inline int edge_keeps(float mx, float mn, float edge)
 
 /* surface_below(z, valid, h, w, ax, ay, nc, tol, out): surface.segment_surface's membership test
  * out = valid & (|(ax[j] + ay[i]) z - nc| < tol) in float32 operations, z float32 (h, w), valid and out
- * uint8 (h, w), ax float32 (w,), ay float32 (h,). */
+ * uint8 (h, w), ax float32 (w,), ay float32 (h,).
+ * Reference: surface._below_numpy; the wrapper surface._below_c. */
 static PyObject *surface_below(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, axb, ayb, ob;
@@ -97,7 +98,8 @@ static int grid_fit(const float *z, const unsigned char *m, Py_ssize_t w, const 
  * the points (z gx[j], z gy[i], z) of the float32 (h, w) z (in float64) where the uint8 mask is set, in raster order (as
  * segment_surface gathers them); None when no pixel is set or the eigenvector needs LAPACK. Only rows
  * i0..i1 and columns j0..j1 (inclusive-exclusive, default all) are read: the same result when they hold
- * every set pixel. */
+ * every set pixel.
+ * Reference: surface._fit_pixels_numpy; the wrapper surface._fit_pixels_c. */
 static PyObject *grid_plane(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, mb, gxb, gyb;
@@ -189,7 +191,8 @@ static void edge_free(const float *z, const unsigned char *v, Py_ssize_t h, Py_s
 /* step_free(z, valid, h, w, edge, out): surface.segment_surface's depth-edge cut: out = valid & (max - min <
  * edge) per pixel of the float32 (h, w) z, with max over its 3x3 neighbourhood (clipped to the box) of z
  * where valid else 0, and min of z where valid else 10 (cv2.dilate / cv2.erode with their default border,
- * which ignores outside pixels); float32 arithmetic. valid, out uint8 (h, w). */
+ * which ignores outside pixels); float32 arithmetic. valid, out uint8 (h, w).
+ * Reference: surface._step_cut_numpy; the wrapper surface._step_cut_c. */
 static PyObject *step_free(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, ob;
@@ -238,7 +241,8 @@ done:
  * whether sp equals prev, and grid_plane's fit of sp: (..., same, ok, (nx, ny, nz, cx, cy, cz)), ok = 0
  * when grid_plane would give None. Once the fill passes budget pixels (default a sixteenth of the box; 0: at
  * once) every pixel's bits are computed by whole-box passes instead (g_all) and the fill restarts: the
- * same result at the lower cost for large surfaces. */
+ * same result at the lower cost for large surfaces.
+ * Reference: surface._grow_numpy; the wrapper surface._grow_c. */
 enum { G_SK = 1, G_SV = 2, G_CK = 4, G_CV = 8, G_DK = 16, G_DV = 32, G_EK = 64, G_EV = 128 };
 
 typedef struct {
@@ -595,7 +599,8 @@ done:
  * (in float64) where the uint8 mask is set in rows i0..i1 and columns j0..j1 (inclusive-exclusive), in raster
  * order, are fitted (lsq_plane, the normal turned towards the camera), then refitted at most twice to the
  * points within tol of the plane (|((dx nx + dy ny) + dz nz) + 0|, d = p - c) while those are at least 6
- * and change. None when a fit needs LAPACK or the window holds fewer than 6 points (the Python then runs). */
+ * and change. None when a fit needs LAPACK or the window holds fewer than 6 points (the Python then runs).
+ * Reference: surface._seed_plane_numpy; the wrapper surface._seed_plane_c. */
 static PyObject *window_plane(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, mb, gxb, gyb;
@@ -693,7 +698,8 @@ done:
 /* surface_rim(z, valid, h, w, ax, ay, nc, tol, surf, b0, b1, a0, a1, out): segment_surface's rim step on the
  * rows b0..b1 and columns a0..a1 (inclusive-exclusive) of the (h, w) box: out (uint8, (b1 - b0, a1 - a0)) =
  * surf | (3x3 dilation of surf within those rows and columns & valid & |(ax[j] + ay[i]) z - nc| < tol), the
- * membership test in float32 as surface_below. z float32, valid and surf uint8, all (h, w). */
+ * membership test in float32 as surface_below. z float32, valid and surf uint8, all (h, w).
+ * Reference: surface._rim_numpy; the wrapper surface._rim_c. */
 static PyObject *surface_rim(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, vb, axb, ayb, sb, ob;

@@ -6,7 +6,8 @@
 /* support_points(z, allowed, h, w, s, gx, gy, out) -> count: the points (gx[j] zz, gy[i] zz, zz),
  * zz = double(z[i s, j s]), of the stride-s pixels with z > 0 and allowed, in raster order, into the
  * float64 (count, 3) out (room for every subsampled pixel). z float32 (h, w), allowed uint8 (h, w) or
- * empty (every pixel allowed). */
+ * empty (every pixel allowed).
+ * Reference: target._support_points_numpy; the wrapper target._support_points_c. */
 static PyObject *support_points(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, ab, gxb, gyb, ob;
@@ -59,7 +60,8 @@ done:
 /* height_above(z, allowed, w, x0, y0, hs, ws, s, ax, ay, off, min_h, heights, above): for the (hs, ws)
  * pixels (y0 + i s, x0 + j s) of the float32 image z (row length w) and its uint8 allowed mask:
  * heights = ((ax[j] + ay[i]) * z + off) in float32 (NaN where z <= 0), above = heights > min_h and
- * allowed (0/1 uint8); an empty allowed buffer allows every pixel. */
+ * allowed (0/1 uint8); an empty allowed buffer allows every pixel.
+ * Reference: target._height_above_numpy; the wrapper target._height_above_c. */
 static PyObject *height_above(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb, ab, axb, ayb, hb, ub;
@@ -158,7 +160,8 @@ static double plane_dist(const double *p, double nx, double ny, double nz, doubl
  * target.fit_support_plane after its random draws: the nh hypotheses through the C-ordered float64 (n, 3)
  * points idx[3 h .. 3 h + 2] (int64), scored on the nprobe points probe[] (int64 indices), the best one
  * (first maximum of the inlier count) refined by least squares twice at most. found = 0 when no hypothesis
- * has a normal (the Python returns None); None when a fit needs LAPACK or has no inlier (the Python runs). */
+ * has a normal (the Python returns None); None when a fit needs LAPACK or has no inlier (the Python runs).
+ * Reference: target._support_fit_numpy; the wrapper target._support_fit_c. */
 static PyObject *support_fit(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer pb, ib, qb;
@@ -365,7 +368,8 @@ static double median_of(double *v, Py_ssize_t n, int f32)
 }
 
 /* valid_median(z, h, w, s) -> float | None: target._median of the positive values of the float32 (h, w)
- * z[::s, ::s] (float32 arithmetic), None when there is none. */
+ * z[::s, ::s] (float32 arithmetic), None when there is none.
+ * Reference: target._typical_depth_numpy; the wrapper target._typical_depth_c. */
 static PyObject *valid_median(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer zb;
@@ -404,7 +408,8 @@ static PyObject *valid_median(PyObject *Py_UNUSED(self), PyObject *args)
 }
 
 /* strided_median(x, n, start, step) -> float: target._median of the float64 x[start::step] (n values,
- * NaN-free, n >= 1). */
+ * NaN-free, n >= 1).
+ * Reference: target._points_median_z_numpy; the wrapper target._points_median_z_c. */
 static PyObject *strided_median(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer xb;
@@ -438,7 +443,8 @@ static PyObject *strided_median(PyObject *Py_UNUSED(self), PyObject *args)
  * of the finite float32 heights hs[i, j] with labels[i - ly, j - lx] == lab in the box [y, y + bh) x
  * [x, x + bw) of the (., w) hs (labels int32, rows of lw, its origin at column lx, row ly of hs; default
  * w, 0, 0), and how many there are; value is NaN when there is none. The same order statistics and float32
- * lerp as the Python. */
+ * lerp as the Python.
+ * Reference: target._label_top_numpy; the wrapper target._label_top_c. */
 static PyObject *label_percentile(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer hb, lb;
