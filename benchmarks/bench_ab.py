@@ -13,8 +13,8 @@ lands on both alike. Prints per-scene medians (ms) and the median per-call ratio
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_ab.py --numpy [--rounds 40]
-    .venv/bin/python benchmarks/bench_ab.py --against /tmp/old/src [--rounds 40]
+    .venv/bin/python benchmarks/bench_ab.py --numpy [--rounds 40] [--cpu]
+    .venv/bin/python benchmarks/bench_ab.py --against /tmp/old/src [--rounds 40] [--cpu]
 """
 
 from __future__ import annotations
@@ -75,6 +75,7 @@ def main() -> None:
     group.add_argument("--against", metavar="SRC", help="the other checkout's src directory (A)")
     group.add_argument("--numpy", action="store_true", help="A: the compiled kernels, B: the numpy references")
     ap.add_argument("--rounds", type=int, default=40)
+    ap.add_argument("--cpu", action="store_true", help="time by the process's CPU time instead of wall time")
     args = ap.parse_args()
     frames = C.synthetic_frames() + C.real_frames()[0]
     ext = _native.kernels
@@ -112,8 +113,10 @@ def main() -> None:
                     print(f"DIFFERENT: {fn} on {f.name}")
         print(f"bit-identical: {2 * len(frames) - mismatches}/{2 * len(frames)} detect/realign results")
     names = list(variants)
+    # Wall time, and this process's CPU time: on a loaded machine the latter leaves out the waits for a core.
+    clock = time.process_time if args.cpu else time.perf_counter
     ms: dict[tuple[str, str], list[tuple[str, float]]] = {(s, v): [] for s in ("detect", "realign") for v in names}
-    pc = time.perf_counter
+    pc = clock
     for r in range(args.rounds):
         for i, f in enumerate(frames):
             for v in names if r % 2 == 0 else names[::-1]:
@@ -130,7 +133,7 @@ def main() -> None:
     a, b = names
     info = C.machine_info()
     print(f"{info['cpu_model']}, load average {info['load_average_1_5_15']}; {args.rounds} rounds over "
-          f"{len(frames)} frames; median ms")
+          f"{len(frames)} frames; median {'CPU' if args.cpu else 'wall'} ms")
     for stage in ("detect", "realign"):
         print(f"\n{stage}: scene  {a}  {b}  ({b}/{a})")
         for scene in dict.fromkeys(f.name for f in frames):
