@@ -15,7 +15,12 @@ _SOURCES = sorted(str(p.as_posix()) for p in Path("src/graspalign/_c").glob("*.c
 
 setup(
     ext_modules=[
-        Extension("graspalign._ckernels", _SOURCES, depends=["src/graspalign/_c/kernels.h"],
-                  extra_compile_args=_FLAGS, optional=True)
+        Extension(
+            "graspalign._ckernels",
+            _SOURCES,
+            depends=["src/graspalign/_c/kernels.h"],
+            extra_compile_args=_FLAGS,
+            optional=True,
+        )
     ],
 )

@@ -132,8 +132,10 @@ def main() -> None:
         _native.kernels = ext
     a, b = names
     info = C.machine_info()
-    print(f"{info['cpu_model']}, load average {info['load_average_1_5_15']}; {args.rounds} rounds over "
-          f"{len(frames)} frames; median {'CPU' if args.cpu else 'wall'} ms")
+    print(
+        f"{info['cpu_model']}, load average {info['load_average_1_5_15']}; {args.rounds} rounds over "
+        f"{len(frames)} frames; median {'CPU' if args.cpu else 'wall'} ms"
+    )
     for stage in ("detect", "realign"):
         print(f"\n{stage}: scene  {a}  {b}  ({b}/{a})")
         for scene in dict.fromkeys(f.name for f in frames):
@@ -143,8 +145,10 @@ def main() -> None:
         ra = np.array([t for _, t in ms[(stage, a)]])
         rb = np.array([t for _, t in ms[(stage, b)]])
         q = np.percentile(rb / ra, [25, 50, 75])
-        print(f"  all: median {np.median(ra):.2f} vs {np.median(rb):.2f} ms; per-call ratio {b}/{a} "
-              f"{q[1]:.3f} (quartiles {q[0]:.3f}-{q[2]:.3f}), n = {len(ra)}")
+        print(
+            f"  all: median {np.median(ra):.2f} vs {np.median(rb):.2f} ms; per-call ratio {b}/{a} "
+            f"{q[1]:.3f} (quartiles {q[0]:.3f}-{q[2]:.3f}), n = {len(ra)}"
+        )
 
 
 if __name__ == "__main__":

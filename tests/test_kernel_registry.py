@@ -69,8 +69,9 @@ def _rays(rng: np.random.Generator, h: int, w: int) -> tuple[np.ndarray, np.ndar
     return (np.arange(x0, x0 + w) - 320.0) / f, (np.arange(y0, y0 + h) - 240.0) / f
 
 
-def _depth_box(rng: np.random.Generator, h: int | None = None, w: int | None = None,
-               holes: float | None = None) -> np.ndarray:
+def _depth_box(
+    rng: np.random.Generator, h: int | None = None, w: int | None = None, holes: float | None = None
+) -> np.ndarray:
     """A float32 (h, w) depth box: a tilted plane at 0.4-1.5 m with a raised block, noise and dropouts."""
     h = int(rng.integers(3, 70)) if h is None else h
     w = int(rng.integers(3, 70)) if w is None else w
@@ -95,8 +96,11 @@ def _plane_of(rng: np.random.Generator, z: np.ndarray, gx: np.ndarray, gy: np.nd
 
 def _band(rng: np.random.Generator, z: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> Band:
     n, c = _plane_of(rng, z, gx, gy)
-    return Band((n[0] * gx).astype(np.float32), (n[1] * gy + n[2]).astype(np.float32),
-                np.float32(n[0] * c[0] + n[1] * c[1] + n[2] * c[2]))
+    return Band(
+        (n[0] * gx).astype(np.float32),
+        (n[1] * gy + n[2]).astype(np.float32),
+        np.float32(n[0] * c[0] + n[1] * c[1] + n[2] * c[2]),
+    )
 
 
 def _tol(rng: np.random.Generator) -> np.float32:
@@ -128,8 +132,11 @@ def _plane_points(rng: np.random.Generator, n: int) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ one generator per kernel
 def _centred(rng: np.random.Generator) -> dict[str, Any]:
-    return {"points": rng.normal(rng.uniform(-5, 5), rng.uniform(0.01, 3), (int(rng.integers(1, 300)),
-                                                                         int(rng.integers(1, 17))))}
+    return {
+        "points": rng.normal(
+            rng.uniform(-5, 5), rng.uniform(0.01, 3), (int(rng.integers(1, 300)), int(rng.integers(1, 17)))
+        )
+    }
 
 
 def _plane_lsq(rng: np.random.Generator) -> dict[str, Any]:
@@ -145,8 +152,9 @@ def _fit_line(rng: np.random.Generator) -> dict[str, Any]:
 
 def _contour_of(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
     m = np.zeros((120, 160), np.uint8)
-    box = cv2.boxPoints(((80.0, 60.0), (float(rng.uniform(15, 90)), float(rng.uniform(15, 70))),
-                         float(rng.uniform(0, 180))))
+    box = cv2.boxPoints(
+        ((80.0, 60.0), (float(rng.uniform(15, 90)), float(rng.uniform(15, 70))), float(rng.uniform(0, 180)))
+    )
     cv2.fillPoly(m, [np.round(box).astype(np.int32)], 1)
     cnt = max(cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)[0], key=cv2.contourArea)
     eps = float(rng.uniform(1.5, 4.0))
@@ -191,7 +199,7 @@ def _seed_plane(rng: np.random.Generator) -> dict[str, Any]:
     r0, c0 = int(rng.integers(0, z.shape[0] - 5)), int(rng.integers(0, z.shape[1] - 5))
     rows = (r0, min(z.shape[0], r0 + int(rng.integers(5, 15))))
     cols = (c0, min(z.shape[1], c0 + int(rng.integers(5, 15))))
-    valid[rows[0]:rows[0] + 3, cols[0]:cols[0] + 3] = True  # at least 9 pixels in the window
+    valid[rows[0] : rows[0] + 3, cols[0] : cols[0] + 3] = True  # at least 9 pixels in the window
     z[valid & (z <= 0)] = 0.9
     tol = float(rng.choice([0.003, 0.01]))
     return {"z": z, "mask": valid, "gx": gx, "gy": gy, "rows": rows, "cols": cols, "tol": tol}
@@ -210,9 +218,21 @@ def _grow(rng: np.random.Generator) -> dict[str, Any]:
     valid = (z > 0) & region
     window = (max(0, seed[0] - 3), min(z.shape[0], seed[0] + 4), max(0, seed[1] - 3), min(z.shape[1], seed[1] + 4))
     previous = None if rng.random() < 0.5 else rng.random(z.shape) < 0.5
-    return {"z": z, "z_fit": z, "valid": valid, "region": region, "band": band, "tol": np.float32(0.01),
-            "edge": float(rng.choice([0.006, 0.05])), "seed": seed, "window": window, "previous": previous,
-            "gx": gx, "gy": gy, "budget": int(rng.choice([-1, 0, 8]))}
+    return {
+        "z": z,
+        "z_fit": z,
+        "valid": valid,
+        "region": region,
+        "band": band,
+        "tol": np.float32(0.01),
+        "edge": float(rng.choice([0.006, 0.05])),
+        "seed": seed,
+        "window": window,
+        "previous": previous,
+        "gx": gx,
+        "gy": gy,
+        "budget": int(rng.choice([-1, 0, 8])),
+    }
 
 
 def _rim(rng: np.random.Generator) -> dict[str, Any]:
@@ -221,8 +241,15 @@ def _rim(rng: np.random.Generator) -> dict[str, Any]:
     h, w = z.shape
     b0, a0 = int(rng.integers(0, h)), int(rng.integers(0, w))
     rows, cols = (b0, int(rng.integers(b0 + 1, h + 1))), (a0, int(rng.integers(a0 + 1, w + 1)))
-    return {"z": z, "valid": z > 0, "surface": _blob(rng, z.shape), "band": _band(rng, z, gx, gy), "tol": _tol(rng),
-            "rows": rows, "cols": cols}
+    return {
+        "z": z,
+        "valid": z > 0,
+        "surface": _blob(rng, z.shape),
+        "band": _band(rng, z, gx, gy),
+        "tol": _tol(rng),
+        "rows": rows,
+        "cols": cols,
+    }
 
 
 def _support_points(rng: np.random.Generator) -> dict[str, Any]:
@@ -255,8 +282,15 @@ def _height_above(rng: np.random.Generator) -> dict[str, Any]:
     x0, y0 = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
     box = (x0, y0, int(rng.integers(x0 + 1, cam.width + 1)), int(rng.integers(y0 + 1, cam.height + 1)))
     allowed = None if rng.random() < 0.3 else rng.random(depth.shape) < 0.8
-    return {"depth": depth, "camera": cam, "plane": plane, "allowed": allowed,
-            "min_height": float(rng.choice([0.0, 0.006, 0.03])), "stride": int(rng.integers(1, 4)), "box": box}
+    return {
+        "depth": depth,
+        "camera": cam,
+        "plane": plane,
+        "allowed": allowed,
+        "min_height": float(rng.choice([0.0, 0.006, 0.03])),
+        "stride": int(rng.integers(1, 4)),
+        "box": box,
+    }
 
 
 def _label_top(rng: np.random.Generator) -> dict[str, Any]:
@@ -268,13 +302,22 @@ def _label_top(rng: np.random.Generator) -> dict[str, Any]:
     labels = rng.integers(0, 3, (h - oy, w - ox)).astype(np.int32)
     y, x = int(rng.integers(oy, h)), int(rng.integers(ox, w))
     box = (x, y, int(rng.integers(1, w - x + 1)), int(rng.integers(1, h - y + 1)))
-    return {"heights": heights, "labels": labels, "box": box, "label": int(rng.integers(1, 3)),
-            "q": float(rng.choice([50.0, 95.0, 100.0, 37.5])), "origin": (ox, oy)}
+    return {
+        "heights": heights,
+        "labels": labels,
+        "box": box,
+        "label": int(rng.integers(1, 3)),
+        "q": float(rng.choice([50.0, 95.0, 100.0, 37.5])),
+        "origin": (ox, oy),
+    }
 
 
 def _typical_depth(rng: np.random.Generator) -> dict[str, Any]:
-    return {"depth": _depth_box(rng, h=int(rng.integers(1, 120)), w=int(rng.integers(1, 120)),
-                                holes=float(rng.choice([0.0, 0.3, 1.0])))}
+    return {
+        "depth": _depth_box(
+            rng, h=int(rng.integers(1, 120)), w=int(rng.integers(1, 120)), holes=float(rng.choice([0.0, 0.3, 1.0]))
+        )
+    }
 
 
 def _clean(rng: np.random.Generator) -> dict[str, Any]:
@@ -306,19 +349,31 @@ def _side_windows(rng: np.random.Generator) -> dict[str, Any]:
     x0, y0 = int(rng.integers(0, cam.width - 1)), int(rng.integers(0, cam.height - 1))
     box = (x0, y0, int(rng.integers(x0 + 1, cam.width + 1)), int(rng.integers(y0 + 1, cam.height + 1)))
     component = np.zeros(z.shape, bool)
-    component[box[1]:box[3], box[0]:box[2]] = _blob(rng, (box[3] - box[1], box[2] - box[0])) | (rng.random() < 0.3)
+    component[box[1] : box[3], box[0] : box[2]] = _blob(rng, (box[3] - box[1], box[2] - box[0])) | (rng.random() < 0.3)
     anchor = (int(rng.integers(box[0], box[2])), int(rng.integers(box[1], box[3])))
     r = int(rng.integers(0, 12))
-    return {"z": z, "camera": cam, "component": component, "found": found, "box": box, "anchor": anchor, "r": r,
-            "near": float(rng.choice([0.0, 2.5, 7.5])), "need": int(rng.integers(1, (2 * r + 1) ** 2 + 2))}
+    return {
+        "z": z,
+        "camera": cam,
+        "component": component,
+        "found": found,
+        "box": box,
+        "anchor": anchor,
+        "r": r,
+        "near": float(rng.choice([0.0, 2.5, 7.5])),
+        "need": int(rng.integers(1, (2 * r + 1) ** 2 + 2)),
+    }
 
 
 def _levels(rng: np.random.Generator) -> dict[str, Any]:
     cam = Camera(160, 120, 150.0, float(rng.choice([150.0, 155.0])), 80.0 + float(rng.uniform(-5, 5)), 60.0)
     z = _depth_box(rng, h=cam.height, w=cam.width)
     gripper = Gripper()
-    config = CollisionConfig() if rng.random() < 0.5 else CollisionConfig(lanes=int(rng.integers(1, 6)),
-                                                                         levels=int(rng.integers(1, 6)))
+    config = (
+        CollisionConfig()
+        if rng.random() < 0.5
+        else CollisionConfig(lanes=int(rng.integers(1, 6)), levels=int(rng.integers(1, 6)))
+    )
     c = int(rng.integers(1, 20))
     tilt, az = np.radians(rng.uniform(0.0, 30.0)), rng.uniform(0, 2 * np.pi)
     n = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
@@ -332,7 +387,6 @@ def _levels(rng: np.random.Generator) -> dict[str, Any]:
     live |= rng.random(c) < 0.3
     geo = collision._Geometry(z, cam, g0, cl, jaw, -n, n, p0, lay, depths, live)
     return {"geo": geo, "gripper": gripper, "config": config}
-
 
 
 def _plane_window(rng: np.random.Generator) -> tuple[Any, Any]:
@@ -355,9 +409,17 @@ def _window_points(rng: np.random.Generator) -> dict[str, Any]:
     za = float(z[ai, aj]) if valid[ai, aj] else 0.9
     xs, ys = _rays(rng, h, w)
     unit = float(2.0 ** np.frexp(za)[1])
-    return {"z": z, "valid": valid, "xs": xs, "ys": ys, "anchor": (za * float(xs[aj]), za * float(ys[ai]), za),
-            "inv": 1.0 / unit, "a_idx": (ai, aj), "step": int(rng.integers(1, 4)),
-            "lim": None if rng.random() < 0.4 else float(rng.choice([0.005, 0.02, 0.3]))}
+    return {
+        "z": z,
+        "valid": valid,
+        "xs": xs,
+        "ys": ys,
+        "anchor": (za * float(xs[aj]), za * float(ys[ai]), za),
+        "inv": 1.0 / unit,
+        "a_idx": (ai, aj),
+        "step": int(rng.integers(1, 4)),
+        "lim": None if rng.random() < 0.4 else float(rng.choice([0.005, 0.02, 0.3])),
+    }
 
 
 def _triangle_planes(rng: np.random.Generator) -> dict[str, Any]:
@@ -376,8 +438,10 @@ def _selection(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def _planes_fit(rng: np.random.Generator) -> dict[str, Any]:
     win, _ = _plane_window(rng)
-    return {"sums": np.cumsum(win.moments.compress(_selection(rng, win.n_points), axis=1), axis=1)[:, -1].copy(),
-            "win": win}
+    return {
+        "sums": np.cumsum(win.moments.compress(_selection(rng, win.n_points), axis=1), axis=1)[:, -1].copy(),
+        "win": win,
+    }
 
 
 def _selected_sums(rng: np.random.Generator) -> dict[str, Any]:
@@ -389,8 +453,12 @@ def _selected_sums(rng: np.random.Generator) -> dict[str, Any]:
 def _ransac_inputs(rng: np.random.Generator) -> dict[str, Any]:
     win, cfg = _plane_window(rng)
     thr = max(cfg.inlier_sigmas * float(planes.kinect_sigma(win.anchor[2], cfg)), cfg.min_inlier_m) / win.unit
-    return {"win": win, "cfg": cfg, "thr": float(thr * rng.choice([0.5, 1.0, 3.0])),
-            "min_count": int(rng.integers(3, max(4, win.n_points // 4)))}
+    return {
+        "win": win,
+        "cfg": cfg,
+        "thr": float(thr * rng.choice([0.5, 1.0, 3.0])),
+        "min_count": int(rng.integers(3, max(4, win.n_points // 4))),
+    }
 
 
 def _reassign(rng: np.random.Generator) -> dict[str, Any]:
@@ -436,8 +504,9 @@ INPUTS: dict[str, Gen] = {
 
 def test_every_registered_kernel_has_an_input_generator() -> None:
     registered = set(_native.registry())
-    assert registered == set(INPUTS), (f"without a generator: {sorted(registered - set(INPUTS))}; "
-                                      f"not registered: {sorted(set(INPUTS) - registered)}")
+    assert registered == set(INPUTS), (
+        f"without a generator: {sorted(registered - set(INPUTS))}; not registered: {sorted(set(INPUTS) - registered)}"
+    )
 
 
 @pytest.mark.skipif(_native.kernels is None, reason="graspalign._ckernels is not built (or GRASPALIGN_NO_C is set)")

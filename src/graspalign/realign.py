@@ -162,8 +162,14 @@ def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg
     return Realignment(best, pose, tilt, candidates)
 
 
-def _side_mask(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet, box: tuple[int, int, int, int],
-               seen: tuple[int, int, int, int]) -> np.ndarray:
+def _side_mask(
+    z: np.ndarray,
+    cam: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    seen: tuple[int, int, int, int],
+) -> np.ndarray:
     """Bool ``(y1 - y0, x1 - x0)``: the valid ``component`` pixels of ``box`` farther than ``found.threshold``
     from every plane found, outside the window ``seen = (u0, v0, u1, v1)``."""
     x0, y0, x1, y1 = box
@@ -175,12 +181,19 @@ def _side_mask(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSe
     for n0, n1, n2, nc in _plane_rows(found).tolist():
         ray = (n0 * xs[x0:x1])[None, :] + (n1 * ys[y0:y1] + n2)[:, None]
         side &= np.abs(zb * ray - nc) >= found.threshold
-    side[max(0, v0 - y0):max(0, v1 - y0), max(0, u0 - x0):max(0, u1 - x0)] = False
+    side[max(0, v0 - y0) : max(0, v1 - y0), max(0, u0 - x0) : max(0, u1 - x0)] = False
     return side
 
 
-def new_side_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
-                    box: tuple[int, int, int, int], seen: tuple[int, int, int, int], r: int) -> np.ndarray:
+def new_side_counts(
+    z: np.ndarray,
+    cam: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    seen: tuple[int, int, int, int],
+    r: int,
+) -> np.ndarray:
     """Per pixel of ``box = (x0, y0, x1, y1)``, the number of the target's new "side" pixels in the
     ``(2 r + 1)^2`` window around it: valid ``component`` pixels farther than ``found.threshold`` from every
     plane found, outside the already searched window ``seen = (u0, v0, u1, v1)`` (inclusive-exclusive).
@@ -212,9 +225,18 @@ def _window_sums(sat: np.ndarray, r: int) -> np.ndarray:
     return sat[np.ix_(ib, jb)] - sat[np.ix_(ia, jb)] - sat[np.ix_(ib, ja)] + sat[np.ix_(ia, ja)]
 
 
-def _side_windows_numpy(*, z: np.ndarray, camera: Camera, component: np.ndarray, found: PlaneSet,
-                        box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float,
-                        need: int) -> SideWindows:
+def _side_windows_numpy(
+    *,
+    z: np.ndarray,
+    camera: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    anchor: tuple[int, int],
+    r: int,
+    near: float,
+    need: int,
+) -> SideWindows:
     x0, y0, x1, y1 = box
     au, av = anchor
     side = _side_mask(z, camera, component, found, box, (au - r, av - r, au + r + 1, av + r + 1))
@@ -225,24 +247,63 @@ def _side_windows_numpy(*, z: np.ndarray, camera: Camera, component: np.ndarray,
     return SideWindows(bool(far.any() and _window_sums(sat, r)[far].max() >= need), sat)
 
 
-def _side_windows_c(ext: Any, *, z: np.ndarray, camera: Camera, component: np.ndarray, found: PlaneSet,
-                    box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float,
-                    need: int) -> SideWindows | None:
+def _side_windows_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    camera: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    anchor: tuple[int, int],
+    r: int,
+    near: float,
+    need: int,
+) -> SideWindows | None:
     """realign.c ``side_windows``: the summed-area table and the decision in one pass, no count image."""
     x0, y0, x1, y1 = box
     au, av = anchor
-    if not (z.dtype == np.float32 and z.ndim == 2 and z.flags.c_contiguous and component.dtype == bool
-            and component.shape == z.shape and component.flags.c_contiguous and 0 <= x0 < x1 <= z.shape[1]
-            and 0 <= y0 < y1 <= z.shape[0] and type(need) is int and r >= 0):
+    if not (
+        z.dtype == np.float32
+        and z.ndim == 2
+        and z.flags.c_contiguous
+        and component.dtype == bool
+        and component.shape == z.shape
+        and component.flags.c_contiguous
+        and 0 <= x0 < x1 <= z.shape[1]
+        and 0 <= y0 < y1 <= z.shape[0]
+        and type(need) is int
+        and r >= 0
+    ):
         return None
     xs, ys = cached_rays(camera)
     pl = _plane_rows(found)
     bw, bh = x1 - x0, y1 - y0
     sat = np.empty((bh + 1, bw + 1), np.int32)
-    qualifies = ext.side_windows(z, component.view(np.uint8), z.shape[1], x0, y0, bw, bh,
-                                 np.ascontiguousarray(xs[x0:x1]), np.ascontiguousarray(ys[y0:y1]), pl, len(pl),
-                                 float(found.threshold), au - r, av - r, au + r + 1, av + r + 1, r, au, av,
-                                 float(near), need, sat)
+    qualifies = ext.side_windows(
+        z,
+        component.view(np.uint8),
+        z.shape[1],
+        x0,
+        y0,
+        bw,
+        bh,
+        np.ascontiguousarray(xs[x0:x1]),
+        np.ascontiguousarray(ys[y0:y1]),
+        pl,
+        len(pl),
+        float(found.threshold),
+        au - r,
+        av - r,
+        au + r + 1,
+        av + r + 1,
+        r,
+        au,
+        av,
+        float(near),
+        need,
+        sat,
+    )
     return SideWindows(bool(qualifies), sat)
 
 
@@ -252,9 +313,17 @@ def _side_windows_c(ext: Any, *, z: np.ndarray, camera: Camera, component: np.nd
 _side_windows = dispatch("realign.side_windows", _side_windows_numpy, _side_windows_c)
 
 
-def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found: PlaneSet,
-                       box: tuple[int, int, int, int], anchor: tuple[int, int], r: int, near: float, need: int
-                       ) -> Callable[[int, int], float] | None:
+def edge_window_counts(
+    z: np.ndarray,
+    cam: Camera,
+    component: np.ndarray,
+    found: PlaneSet,
+    box: tuple[int, int, int, int],
+    anchor: tuple[int, int],
+    r: int,
+    near: float,
+    need: int,
+) -> Callable[[int, int], float] | None:
     """The new side pixels (:func:`new_side_counts`, the seed window around ``anchor`` seen) in the window of
     a pixel ``(u, v)`` of ``box``, as a function; ``None`` when no ``component`` pixel at least ``near`` from
     ``anchor`` along a row or a column has ``need`` of them, so that no edge window can qualify. Decided from a
@@ -262,8 +331,9 @@ def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found:
     x0, y0, x1, y1 = box
     if x1 <= x0 or y1 <= y0:
         return None
-    found_windows = _side_windows(z=z, camera=cam, component=component, found=found, box=box, anchor=anchor, r=r,
-                                  near=near, need=need)
+    found_windows = _side_windows(
+        z=z, camera=cam, component=component, found=found, box=box, anchor=anchor, r=r, near=near, need=need
+    )
     if not found_windows.qualifies:
         return None
     sat = found_windows.sat
@@ -273,12 +343,19 @@ def edge_window_counts(z: np.ndarray, cam: Camera, component: np.ndarray, found:
         i, j = v - y0, u - x0
         ia, ib, ja, jb = max(0, i - r), min(bh, i + r + 1), max(0, j - r), min(bw, j + r + 1)
         return float(sat[ib, jb] - sat[ia, jb] - sat[ib, ja] + sat[ia, ja])
+
     return window_sum
 
 
-def realign_target(z: np.ndarray, cam: Camera, seed: tuple[int, int], component: np.ndarray,
-                   contour_of: Callable[[], Contour | None], planes: PlaneConfig,
-                   bbox: tuple[int, int, int, int] | None = None) -> Realignment | None:
+def realign_target(
+    z: np.ndarray,
+    cam: Camera,
+    seed: tuple[int, int],
+    component: np.ndarray,
+    contour_of: Callable[[], Contour | None],
+    planes: PlaneConfig,
+    bbox: tuple[int, int, int, int] | None = None,
+) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
