@@ -242,7 +242,7 @@ class _Window(NamedTuple):
     without changing a single rounding. They are transposed, so that every hot loop runs along contiguous
     rows: ``moments`` rows are ``qx, qy, qz, 1, qx qx, qx qy, qx qz, qy qy, qy qz, qz qz`` of the N usable
     points, ``[n, off] @ moments[:4]`` the signed distances (in units) to the plane ``n @ q + off = 0``, and
-    the row sums of a subset's columns (:func:`_sel_sums`, in a fixed order) its coordinate sums, count and
+    the row sums of a subset's columns (:func:`_selected_sums`, in a fixed order) its coordinate sums, count and
     second-moment sums.
     """
 
@@ -272,11 +272,11 @@ class _Window(NamedTuple):
         """``(N, 3)`` usable points in the camera frame (m)."""
         return self.moments[:3].T * self.unit + self.anchor
 
-    def pixels(self, sel: np.ndarray) -> np.ndarray:
-        """Image pixels ``(K, 2)`` int64 ``(u, v)`` of the points selected by the ``(N,)`` bool ``sel``."""
-        out = np.empty((int(np.count_nonzero(sel)), 2), dtype=np.int64)
-        np.add(self.cols.compress(sel), self.origin[0], out=out[:, 0])
-        np.add(self.rows.compress(sel), self.origin[1], out=out[:, 1])
+    def pixels(self, inlier_mask: np.ndarray) -> np.ndarray:
+        """Image pixels ``(K, 2)`` int64 ``(u, v)`` of the points selected by the ``(N,)`` bool ``inlier_mask``."""
+        out = np.empty((int(np.count_nonzero(inlier_mask)), 2), dtype=np.int64)
+        np.add(self.cols.compress(inlier_mask), self.origin[0], out=out[:, 0])
+        np.add(self.rows.compress(inlier_mask), self.origin[1], out=out[:, 1])
         return out
 
 
@@ -780,19 +780,19 @@ def _finish(
     off: none); each plane comes with its ``(N,)`` bool inlier mask over the window points."""
     accepted: list[tuple[Plane, np.ndarray]] = []
     rejected: list[tuple[Plane, str]] = []
-    for plane, sel in found:
+    for plane, inlier_mask in found:
         if plane.normal[2] >= 0.0:
             rejected.append((plane, "faces_away"))
         elif _tilt_deg(plane.normal) > cfg.max_tilt_deg:
             rejected.append((plane, "too_tilted"))
         else:
-            accepted.append((plane, sel))
+            accepted.append((plane, inlier_mask))
     accepted.sort(key=lambda ps: (-ps[0].inliers, ps[0].rms))
     ai, aj = win.a_idx
     u0, v0 = win.origin
     return PlaneSet(
         tuple(p for p, _ in accepted),
-        tuple(win.pixels(sel) for _, sel in accepted) if pixels else (),
+        tuple(win.pixels(inlier_mask) for _, inlier_mask in accepted) if pixels else (),
         tuple(rejected),
         (aj + u0, ai + v0),
         win.anchor,
@@ -871,20 +871,20 @@ def _extract_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int
         # same plane (a fixed point), so stopping there gives what further rounds would.
         h = hyp[:, k]
         fit = prev = None
-        exact = False  # whether `fit` is of exactly `sel`
+        exact = False  # whether `fit` is of exactly `inlier_mask`
         for _ in range(cfg.refine_iterations):
-            sel = dist(h) < thr
-            if prev is not None and np.array_equal(sel, prev):
+            inlier_mask = dist(h) < thr
+            if prev is not None and np.array_equal(inlier_mask, prev):
                 exact = True
                 break
-            if np.count_nonzero(sel) < 3:
+            if np.count_nonzero(inlier_mask) < 3:
                 break
-            prev = sel
-            fit = _fit(_selected_sums(mom, sel), win)
+            prev = inlier_mask
+            fit = _fit(_selected_sums(mom, inlier_mask), win)
             h = fit.h
         else:
-            sel = dist(h) < thr  # what the last fit selects
-        if fit is None or np.count_nonzero(sel) < min_count:
+            inlier_mask = dist(h) < thr  # what the last fit selects
+        if fit is None or np.count_nonzero(inlier_mask) < min_count:
             hits[k] = False
             continue
         n, off = h[:3], float(h[3])
@@ -893,13 +893,13 @@ def _extract_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int
             if _angle_deg(n, fj.h[:3]) < cfg.merge_angle_deg:
                 sj = _selected_sums(mom[:4], mj)  # the earlier plane's centroid must lie on this one
                 if abs(dot3(sj, n) / float(sj[3]) + off) < thr:
-                    sel = sel | mj
-                    planes[j] = _Extracted(sel, _fit(_selected_sums(mom, sel), win), True)
+                    inlier_mask = inlier_mask | mj
+                    planes[j] = _Extracted(inlier_mask, _fit(_selected_sums(mom, inlier_mask), win), True)
                     break
         else:
-            planes.append(_Extracted(sel, fit, exact))
-        np.putmask(q_free[3], sel, np.nan)  # (boolean-mask assignment is ~10x slower)
-        free_sub &= ~sel.compress(lattice)
+            planes.append(_Extracted(inlier_mask, fit, exact))
+        np.putmask(q_free[3], inlier_mask, np.nan)  # (boolean-mask assignment is ~10x slower)
+        free_sub &= ~inlier_mask.compress(lattice)
     return planes
 
 
@@ -940,9 +940,9 @@ def _reassign_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: in
                     planes: list[_Extracted]) -> list[_Reassigned]:
     mom = win.moments
     if len(planes) == 1:
-        sel, fit, exact = planes[0]
-        return [_Reassigned(sel, fit if exact else _fit(_selected_sums(mom, sel), win))]
-    sets = np.array([sel for sel, _, _ in planes])  # (K, N)
+        inlier_mask, fit, exact = planes[0]
+        return [_Reassigned(inlier_mask, fit if exact else _fit(_selected_sums(mom, inlier_mask), win))]
+    sets = np.array([inlier_mask for inlier_mask, _, _ in planes])  # (K, N)
     sums = np.array([_selected_sums(mom, s) for s in sets])  # (K, 10) moments of each set
     fits: list[_Fit | None] = [f if exact else None for _, f, exact in planes]
     # Each plane with its last normal, through its set's centroid (a fit's own offset when exact).
@@ -1107,8 +1107,8 @@ def ransac_planes(
     thr_u = thr / win.unit
     greedy = _extract(win, config, thr_u, min_count)
     found = [
-        (Plane(f.h[:3].copy(), f.centroid, f.inliers, f.rms), sel)
-        for sel, f in (_reassign(win, config, thr_u, min_count, greedy) if greedy else ())
+        (Plane(f.h[:3].copy(), f.centroid, f.inliers, f.rms), inlier_mask)
+        for inlier_mask, f in (_reassign(win, config, thr_u, min_count, greedy) if greedy else ())
     ]
     return _finish(found, win, config, thr, pixels)
 

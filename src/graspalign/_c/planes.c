@@ -332,8 +332,8 @@ static Py_ssize_t select_within(const double h[4], const double *q0, const doubl
 }
 
 /* The moment sums of the selected columns of the C-ordered (rows, n) mom (rows <= 16), each row's in column
- * order from the first selected (planes._sel_sums); at least one column selected. */
-static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const unsigned char *sel, double *out)
+ * order from the first selected (planes._selected_sums); at least one column selected. */
+static void selected_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const unsigned char *sel, double *out)
 {
     Py_ssize_t i = 0;
     while (i < n && !sel[i])
@@ -351,7 +351,7 @@ static void sel_sums(const double *mom, Py_ssize_t rows, Py_ssize_t n, const uns
         out[r] = acc[r];
 }
 
-/* column_sums(mom, rows, n, sel, out): planes._sel_sums of the C-ordered float64 (rows <= 16, n) mom and the
+/* column_sums(mom, rows, n, sel, out): planes._selected_sums of the C-ordered float64 (rows <= 16, n) mom and the
  * uint8 (n,) sel (at least one set) into the float64 (rows,) out.
  * Reference: planes._selected_sums_numpy; the wrapper planes._selected_sums_c. */
 static PyObject *column_sums(PyObject *Py_UNUSED(self), PyObject *args)
@@ -367,7 +367,7 @@ static PyObject *column_sums(PyObject *Py_UNUSED(self), PyObject *args)
             PyErr_SetString(PyExc_ValueError, "column_sums: bad size");
         goto done;
     }
-    sel_sums((const double *)mb.buf, rows, n, (const unsigned char *)sb.buf, (double *)ob.buf);
+    selected_sums((const double *)mb.buf, rows, n, (const unsigned char *)sb.buf, (double *)ob.buf);
     ret = Py_None;
     Py_INCREF(ret);
 done:
@@ -511,7 +511,7 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
             }
             memcpy(prev, sel, (size_t)n);
             have_prev = 1;
-            sel_sums(mom, 10, n, sel, sums);
+            selected_sums(mom, 10, n, sel, sums);
             if (!fit_core(sums, ax, ay, az, unit, fv)) {
                 fallback = 1;
                 break;
@@ -540,14 +540,14 @@ static PyObject *extract(PyObject *Py_UNUSED(self), PyObject *args)
             if (ang < merge_deg) {
                 unsigned char *mj = masks + j * n;
                 double sj[10];
-                sel_sums(mom, 4, n, mj, sj);
+                selected_sums(mom, 4, n, mj, sj);
                 double t = sj[0] * h[0] + sj[1] * h[1];
                 t = t + sj[2] * h[2];
                 if (fabs(t / sj[3] + h[3]) < thr) {
                     for (Py_ssize_t i = 0; i < n; i++)
                         mj[i] = (unsigned char)(sel[i] | mj[i]);
                     memcpy(sel, mj, (size_t)n);
-                    sel_sums(mom, 10, n, sel, sums);
+                    selected_sums(mom, 10, n, sel, sums);
                     if (!fit_core(sums, ax, ay, az, unit, fits + 9 * j)) {
                         fallback = 1;
                         break;
@@ -667,7 +667,7 @@ static PyObject *reassign(PyObject *Py_UNUSED(self), PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     const double *q0 = mom, *q1 = mom + n, *q2 = mom + 2 * n, *q3 = mom + 3 * n;
     for (Py_ssize_t j = 0; j < k; j++) {
-        sel_sums(mom, 10, n, sets + j * n, sums + 10 * j);
+        selected_sums(mom, 10, n, sets + j * n, sums + 10 * j);
         valid[j] = ex[j] != 0;
         for (int c = 0; c < 4; c++)
             ph[4 * j + c] = fin[9 * j + c];
@@ -718,7 +718,7 @@ static PyObject *reassign(PyObject *Py_UNUSED(self), PyObject *args)
             }
         k = kk;
         for (Py_ssize_t j = 0; j < k; j++) {
-            sel_sums(mom, 10, n, sets + j * n, sums + 10 * j);
+            selected_sums(mom, 10, n, sets + j * n, sums + 10 * j);
             if (!fit_core(sums + 10 * j, ax, ay, az, unit, fv + 9 * j)) {
                 fallback = 1;
                 break;
@@ -778,7 +778,7 @@ PyMethodDef graspalign_planes_methods[] = {
     {"window_moments", window_moments, METH_VARARGS, "window_moments(...) -> a_pos: planes._window's moments."},
     {"triangle_planes", triangle_planes, METH_VARARGS, "triangle_planes(...): planes._triangle_planes."},
     {"fit", fit, METH_VARARGS, "fit(s, ax, ay, az, unit) -> fit tuple | None: planes._fit."},
-    {"column_sums", column_sums, METH_VARARGS, "column_sums(mom, rows, n, sel, out): planes._sel_sums."},
+    {"column_sums", column_sums, METH_VARARGS, "column_sums(mom, rows, n, sel, out): planes._selected_sums."},
     {"reassign", reassign, METH_VARARGS, "reassign(...) -> [(mask, fit)] | None: planes._reassign."},
     {"extract", extract, METH_VARARGS, "extract(...) -> [(mask, fit, exact)] | None: planes._extract."},
     {NULL, NULL, 0, NULL},

@@ -240,7 +240,7 @@ done:
  * With (prev, gx, gy) (prev uint8 (h, w) or empty, gx, gy float64 (w,), (h,)) the result also holds
  * whether sp equals prev, and grid_plane's fit of sp: (..., same, ok, (nx, ny, nz, cx, cy, cz)), ok = 0
  * when grid_plane would give None. Once the fill passes budget pixels (default a sixteenth of the box; 0: at
- * once) every pixel's bits are computed by whole-box passes instead (g_all) and the fill restarts: the
+ * once) every pixel's bits are computed by whole-box passes instead (whole_box_bits) and the fill restarts: the
  * same result at the lower cost for large surfaces.
  * Reference: surface._grow_numpy; the wrapper surface._grow_c. */
 enum { G_SK = 1, G_SV = 2, G_CK = 4, G_CV = 8, G_DK = 16, G_DV = 32, G_EK = 64, G_EV = 128 };
@@ -330,7 +330,7 @@ static inline int g_closed(const Grow *g, Py_ssize_t i, Py_ssize_t j)
  * per-pixel evaluation costs more than whole-box passes): the edge cut (edge_free), the band test, the 3x3 dilation and erosion by separable
  * ORs and ANDs over the neighbours inside the box (what the clipped 3x3 windows of g_dilated and g_closed
  * see). f: 4 h w floats, t: 3 h w bytes of scratch. */
-static void g_all(Grow *g, float *f, unsigned char *t)
+static void whole_box_bits(Grow *g, float *f, unsigned char *t)
 {
     const Py_ssize_t h = g->h, w = g->w, n = h * w;
     const float *z = g->z;
@@ -393,7 +393,7 @@ static void g_all(Grow *g, float *f, unsigned char *t)
     }
 }
 
-/* The 4-connected component through (r0, c0) of the pixels whose closed bit g_all set, by spans along the
+/* The 4-connected component through (r0, c0) of the pixels whose closed bit whole_box_bits set, by spans along the
  * rows (the same set as grow_surface's fill): into o, sp (with the edge-cut bit) and the bounds; returns its
  * size. stack: room for 3 h w + 4 pixel indices. */
 static Py_ssize_t span_fill(const Grow *g, Py_ssize_t r0, Py_ssize_t c0, unsigned char *o, unsigned char *op,
@@ -489,7 +489,7 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
         Py_BEGIN_ALLOW_THREADS
         memset(o, 0, (size_t)(h * w));
         memset(op, 0, (size_t)(h * w));
-        /* Past budget pixels the surface is large: every pixel's bits by whole-box passes (g_all), then the
+        /* Past budget pixels the surface is large: every pixel's bits by whole-box passes (whole_box_bits), then the
          * fill again by spans (the same bits, so the same result). */
         budget = budget < 0 ? h * w / 16 : budget;
         int eager = 0;
@@ -501,7 +501,7 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
             ts = (unsigned char *)PyMem_RawMalloc((size_t)(h * w) * 3);
             stack = (int32_t *)PyMem_RawMalloc((size_t)(3 * h * w + 4) * sizeof(int32_t));
             if (fs && ts && stack) {
-                g_all(&g, fs, ts);
+                whole_box_bits(&g, fs, ts);
                 eager = 1;
             }
         }
@@ -520,7 +520,7 @@ static PyObject *grow_surface(PyObject *Py_UNUSED(self), PyObject *args)
                     stack = (int32_t *)PyMem_RawMalloc((size_t)(3 * h * w + 4) * sizeof(int32_t));
                     budget = 0;  /* no second switch */
                     if (fs && ts && stack) {
-                        g_all(&g, fs, ts);
+                        whole_box_bits(&g, fs, ts);
                         memset(o, 0, (size_t)(h * w));
                         memset(op, 0, (size_t)(h * w));
                         tail = nsp = 0;
