@@ -249,3 +249,66 @@ def test_load_transform_json_and_tf(tmp_path):
     (tmp_path / "bad.json").write_text("[[1, 2], [3, 4]]")
     with pytest.raises(InputError):
         load_transform(tmp_path / "bad.json")
+
+
+# ------------------------------------------------------------------------------------------------ the CLI
+def _box_scene():
+    from graspalign.synthetic import Box, DepthNoise, Scene, render, top_down_pose
+
+    cam = Camera.from_fov(640, 480, 57)
+    pose = top_down_pose(0.65)  # T_world_cam, the box at the world origin
+    box = Box.on_table((0.06, 0.04, 0.05), x=0.02, y=-0.01, yaw_deg=20.0)
+    return render(Scene((box,)), cam, pose, noise=DepthNoise(), rng=0).depth, pose
+
+
+@pytest.mark.parametrize("form", ["json", "tf"])
+def test_cli_detect_with_ur5e_marks_each_grasp_reachable_with_a_reason(tmp_path, capsys, form):
+    from graspalign.cli import main
+
+    depth, T_world_cam = _box_scene()
+    np.save(tmp_path / "box.npy", depth)
+
+    def write(name: str, base_xy: tuple[float, float]) -> str:
+        T_world_base = np.eye(4)
+        T_world_base[:2, 3] = base_xy
+        T = np.linalg.inv(T_world_base) @ T_world_cam  # base_from_camera
+        if form == "json":
+            (tmp_path / f"{name}.json").write_text(json.dumps(T.tolist()))
+            return str(tmp_path / f"{name}.json")
+        rows = ["camera", "base", " ".join(f"{x!r}" for x in T[:3, 3].tolist())]
+        rows += [" ".join(f"{x!r}" for x in r) for r in T[:3, :3].tolist()]
+        (tmp_path / f"{name}.tf").write_text("\n".join(rows) + "\n")
+        return str(tmp_path / f"{name}.tf")
+
+    # the base 0.5 m beside the box on the table: the box's grasps are within reach
+    near = write("near", (0.0, 0.5))
+    assert main(["detect", str(tmp_path / "box.npy"), "--robot", "ur5e", "--base-from-camera", near]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["grasps"] and doc["robot"]["model"] == "ur5e"
+    for g in doc["grasps"]:
+        assert g["reachability"]["reachable"] and g["reachability"]["reason"] == "ok"
+        q = np.array(g["reachability"]["q"]["grasp"])
+        # the joint angles put the TCP where the grasp is (world frame built by the test)
+        T_world_base = np.eye(4)
+        T_world_base[:2, 3] = (0.0, 0.5)
+        tcp = T_world_base @ dh_product(q)[-1] @ Tool().flange_grasp
+        assert np.allclose(tcp[:3, 3], (T_world_cam @ np.r_[g["position"], 1.0])[:3], atol=2e-6)
+    # 2 m away: nothing is reachable, and the JSON says why
+    far = write("far", (0.0, 2.0))
+    assert main(["detect", str(tmp_path / "box.npy"), "--robot", "ur5e", "--base-from-camera", far]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["grasps"]
+    assert all(
+        g["reachability"]
+        == {"reachable": False, "reason": "pregrasp:no_ik", "q": {"pregrasp": None, "grasp": None, "lift": None}}
+        for g in doc["grasps"]
+    )
+
+
+def test_cli_robot_needs_the_base_transform(tmp_path, capsys):
+    from graspalign.cli import main
+
+    np.save(tmp_path / "box.npy", _box_scene()[0])
+    assert main(["detect", str(tmp_path / "box.npy"), "--robot", "ur5e"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "--base-from-camera" in err[0]

@@ -141,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
                              "input then gives byte-identical output (for diffs, caches and regression tests)")
     common.add_argument("-q", "--quiet", action="store_true", help="no per-input summary on stderr")
+    common.add_argument("--robot", choices=("none", "ur5e"), default="none",
+                        help="mark each grasp (and the realignment) reachable or not by this arm, with the reason")
+    common.add_argument("--base-from-camera", metavar="FILE",
+                        help="the camera's pose in the arm's base frame: 4x4 JSON or gqcnn .tf (with --robot)")
 
     sub.add_parser("detect", parents=[common], formatter_class=fmt, epilog=_EPILOG,
                    help="find grasps (and a realignment when there is none)",
@@ -214,6 +218,7 @@ class _Options:
     overlay: bool
     quiet: bool
     no_timing: bool = False
+    base_from_camera: np.ndarray | None = None  # (4, 4) with --robot ur5e
 
 
 def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) -> tuple[Camera, str | None]:
@@ -267,6 +272,10 @@ def _process(src: str, stem: str, opts: _Options, jsonl: bool) -> bool:
         _error(_prefixed(src, exc))
         return False
     doc = det.to_dict(source=src)
+    if opts.base_from_camera is not None:
+        from .robot import annotate
+
+        annotate(doc, det.grasps, det.realignment, img.depth, cam, opts.base_from_camera, opts.gripper)
     if opts.no_timing:  # wall-clock times are the only part of the document that varies between runs
         del doc["timing_ms"]
     written: list[str] = []
@@ -307,8 +316,15 @@ def _options(args: argparse.Namespace) -> _Options:
     camera = load_camera(args.intrinsics) if args.intrinsics is not None else None
     gripper = load_gripper(args.gripper)
     out = Path(args.out) if args.out is not None else None
+    if (args.robot == "ur5e") != (args.base_from_camera is not None):
+        raise InputError("--robot ur5e and --base-from-camera FILE go together")
+    base = None
+    if args.base_from_camera is not None:
+        from .robot import load_transform
+
+        base = load_transform(args.base_from_camera)
     return _Options(args.command, camera, args.intrinsics, args.fov, args.depth_scale, gripper, args.roi,
-                    args.mask, args.top_k, out, args.overlay, args.quiet, args.no_timing)
+                    args.mask, args.top_k, out, args.overlay, args.quiet, args.no_timing, base)
 
 
 def _make_dir(d: Path) -> bool:

@@ -43,6 +43,7 @@ __all__ = [
     "Reachability",
     "Tool",
     "UR5e",
+    "annotate",
     "check_poses",
     "load_transform",
     "reachable",
@@ -885,3 +886,30 @@ def load_transform(path: str | Path) -> np.ndarray:
     if not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
         raise InputError(f"{p}: not a rigid transform (rotation must be orthonormal, bottom row 0 0 0 1)")
     return T
+
+
+def annotate(
+    doc: dict[str, Any],
+    grasps: Sequence[Grasp],
+    realignment: Realignment | None,
+    depth: np.ndarray,
+    camera: Camera,
+    base_from_camera: np.ndarray,
+    gripper: Gripper,
+) -> dict[str, Any]:
+    """Add the UR5e's reachability to a detection JSON document (``Detection.to_dict``), in place.
+
+    Every grasp gets ``"reachability": {"reachable", "reason", "q"}`` (``q``: the pre-grasp, grasp and lift
+    joint angles, rad, or null), the realignment (when there is one) gets the same for its camera pose, and
+    the document gets ``"robot": {"model": "ur5e", "base_from_camera", "tool"}``. Obstacles: the image's own
+    depth points. Returns ``doc``.
+    """
+    tool = tool_for(gripper)
+    views = [realignment.camera_pose] if realignment is not None else []
+    r = reachable(grasps, base_from_camera, tool=tool, depth=depth, camera=camera, views=views)
+    for g_doc, g in zip(doc.get("grasps", []), r.grasps, strict=False):
+        g_doc["reachability"] = g.to_json()
+    if realignment is not None and doc.get("realignment") is not None:
+        doc["realignment"]["reachability"] = r.views[0].to_json()
+    doc["robot"] = {"model": "ur5e", "base_from_camera": np.round(base_from_camera, 6).tolist(), "tool": tool.to_json()}
+    return doc
