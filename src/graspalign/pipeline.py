@@ -26,6 +26,7 @@ from .planes import PlaneConfig, PlaneSet, find_planes
 from .realign import choose_plane
 from .realign import realign as _realign_plane
 from .results import Detection, Grasp, Realignment, Rejection, Target
+from .robot import reachable_realignment
 from .surface import Surface, SurfaceConfig, segment_surface
 from .target import SupportPlane, TargetConfig, TargetSelection, fit_support_plane, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
@@ -601,14 +602,19 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
                centre: bool = True, standoff: float | None = None, config: DetectConfig | None = None,
                roi: tuple[int, int, int, int] | None = None,
                workspace: Callable[[np.ndarray], np.ndarray | None] | None = None,
-               risky_depth: float = 0.010, risky_tilt_deg: float = 15.0) -> LoopResult:
+               risky_depth: float = 0.010, risky_tilt_deg: float = 15.0,
+               view_ok: Callable[[np.ndarray], bool] | None = None,
+               grasp_ok: Callable[[np.ndarray], bool] | None = None) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
     ``view(pose)`` must return a depth image taken from ``pose``, a 4x4 camera pose in the initial camera
     frame. With ``centre`` the camera first moves to put the nearest object on its optical axis at
     ``standoff`` metres (default: its current distance), as in the paper's Fig. 1b. ``roi`` applies to the
     first view only; ``workspace(pose)``, when given, returns the allowed-pixel mask of every view (e.g. the
-    inside of a bin, whose walls must never be the target).
+    inside of a bin, whose walls must never be the target). For an arm (see :mod:`graspalign.robot`),
+    ``view_ok(pose)`` says whether a camera pose can be reached (the centring is skipped and the realignment
+    takes the best candidate plane whose view passes) and ``grasp_ok(grasp pose)`` whether a grasp can (only
+    those are kept); both poses are 4x4 in the initial camera frame.
 
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
@@ -629,7 +635,10 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
         depth = view(pose)
         # A risky grasp also gets a realignment, on the same target (the aimed one after a realignment).
         d = detect(depth, camera, gripper, roi=roi if first else None, mask=mask, config=config, seed_px=seed,
-                   realign_if=lambda g: on_failure if g is None else _risky(g, risky_depth, risky_tilt_deg))
+                   realign_if=lambda g: on_failure if g is None else _risky(g, risky_depth, risky_tilt_deg)
+                   or (grasp_ok is not None and not grasp_ok(pose @ g.pose())))
+        if grasp_ok is not None:
+            d = replace(d, grasps=tuple(g for g in d.grasps if grasp_ok(pose @ g.pose())))
         views.append((pose, d))
         risky = d.best is not None and _risky(d.best, risky_depth, risky_tilt_deg)
         if d.best is not None:
@@ -640,12 +649,17 @@ def grasp_loop(view: View, camera: Camera, gripper: Gripper | None = None, *, ma
 
     pose = np.eye(4)
     det, risky = look(pose, first=True)
-    if det.target is not None and centre:
+    if det.target is not None and centre and (view_ok is None or view_ok(pose @ centre_pose(det.target.point,
+                                                                                            standoff))):
         pose = pose @ centre_pose(det.target.point, standoff)
         det, risky = look(pose)
     k = 0
     while (det.best is None or risky) and det.realignment is not None and k < max_reorientations:
-        pose = pose @ det.realignment.camera_pose
+        real = det.realignment if view_ok is None else reachable_realignment(
+            det.realignment, lambda p, _pose=pose: view_ok(_pose @ p))
+        if real is None:
+            break
+        pose = pose @ real.camera_pose
         det, risky = look(pose, seed=aim)
         k += 1
     pick = safe or latest

@@ -45,7 +45,9 @@ __all__ = [
     "UR5e",
     "annotate",
     "check_poses",
+    "depth_points",
     "load_transform",
+    "obstacles",
     "reachable",
     "reachable_realignment",
     "tool_for",
@@ -437,15 +439,16 @@ class UR5e:
     def self_collision(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """(...) bool: two non-adjacent capsules of the arm at ``q`` (..., 6) come closer than ``margin`` (m)."""
         a, b, r = self.segments(q)
-        hit = np.zeros(a.shape[:-2], dtype=bool)
         names = [c.name for c in self.capsules]
-        for i in range(len(names)):
-            for j in range(i + 1, len(names)):
-                if frozenset((names[i], names[j])) in _ADJACENT:
-                    continue
-                d = segment_distance(a[..., i, :], b[..., i, :], a[..., j, :], b[..., j, :])
-                hit |= d < r[i] + r[j] + margin
-        return hit
+        pairs = [
+            (i, j)
+            for i in range(len(names))
+            for j in range(i + 1, len(names))
+            if frozenset((names[i], names[j])) not in _ADJACENT
+        ]
+        i, j = (np.array(x) for x in zip(*pairs, strict=True))
+        d = segment_distance(a[..., i, :], b[..., i, :], a[..., j, :], b[..., j, :])
+        return np.any(d < r[i] + r[j] + margin, axis=-1)
 
 
 def _unique_rows(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -577,13 +580,13 @@ class Bin:
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Distance (n,) of points (n, 3) in the base frame to the nearest slab (0 inside one)."""
-        inv = np.linalg.inv(self.pose)
-        p = points @ inv[:3, :3].T + inv[:3, 3]
-        out = np.full(len(p), np.inf)
-        for c, h in self.boxes():
-            q = np.maximum(np.abs(p - c) - h, 0.0)
-            out = np.minimum(out, np.linalg.norm(q, axis=1))
-        return out
+        R, t = self.pose[:3, :3], self.pose[:3, 3]
+        p = (np.asarray(points, dtype=np.float64) - t) @ R  # into the bin frame
+        boxes = self.boxes()
+        c = np.array([bx[0] for bx in boxes])
+        h = np.array([bx[1] for bx in boxes])
+        q = np.maximum(np.abs(p[:, None, :] - c) - h, 0.0)
+        return np.sqrt(np.min(np.sum(q * q, axis=-1), axis=1))
 
 
 def _samples(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
@@ -612,7 +615,8 @@ class _Scene:
         return any(np.any(b_.distance(flat) < rad) for b_ in self.bins)
 
 
-def _scene(base_points: np.ndarray | None, bins: Sequence[Bin]) -> _Scene:
+def obstacles(base_points: np.ndarray | None, bins: Sequence[Bin] = ()) -> _Scene:
+    """Obstacles for :func:`check_poses`: points (n, 3) in the base frame (a KD-tree) and known bins."""
     tree = None
     if base_points is not None and len(base_points):
         from scipy.spatial import cKDTree
@@ -783,7 +787,7 @@ def reachable(
         if camera is None:
             raise InputError("reachable: a depth image needs its camera intrinsics")
         pts = depth_points(depth, camera, B)
-    scene = _scene(pts, bins)
+    scene = obstacles(pts, bins)
     inv_grasp = _inv(tool.flange_grasp)
     inv_cam = _inv(tool.flange_camera)
     view_checks = []

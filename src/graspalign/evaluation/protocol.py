@@ -90,6 +90,8 @@ class EvalConfig:
         pose_error_deg, pose_error_mm: hand-eye calibration fault: the camera really sits rotated by this angle
             (degrees, about a random axis) and shifted by this distance (millimetres, random direction) from
             where the robot believes, drawn once per run from its seed; grasps execute in the believed frame.
+        robot: "none" (a free hand and camera, every pose reachable) or "ur5e" (the arm of
+            :mod:`graspalign.sim.arm` carries the camera and the hand; unreachable views and grasps are skipped).
     """
 
     setup: int
@@ -108,6 +110,7 @@ class EvalConfig:
     focal_error: float = 0.0
     pose_error_deg: float = 0.0
     pose_error_mm: float = 0.0
+    robot: str = "none"
 
     def __post_init__(self) -> None:
         from ..sim.objects import parse_object_keys  # lazy: mujoco
@@ -122,6 +125,8 @@ class EvalConfig:
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
                 raise InputError(f"evaluation {name} must be an integer, got {val!r}")
             object.__setattr__(self, name, int(val))
+        if self.robot not in ("none", "ur5e"):
+            raise InputError(f"robot must be 'none' or 'ur5e', got {self.robot!r}")
         if self.setup not in (1, 2, 3):
             raise InputError(f"setup must be 1, 2 or 3, got {self.setup}")
         if self.trials < 1:
@@ -179,6 +184,8 @@ class EvalConfig:
         for k, v in FAULT_DEFAULTS.items():
             if d[k] == v:
                 del d[k]
+        if d["robot"] == "none":  # configurations made before the arm existed stay unchanged
+            del d["robot"]
         return d
 
     @classmethod
@@ -291,6 +298,7 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
         focal_error=cfg.focal_error,
         pose_error_deg=cfg.pose_error_deg,
         pose_error_m=cfg.pose_error_mm / 1000.0,
+        robot=cfg.robot,
     )
 
 

@@ -128,7 +128,21 @@ def summarize(
         "successes_by_reorientations": {str(k): int(reor_ok[k]) for k in sorted(reor)},
         "failures_per_run": _int_keyed(Counter(run_fail.values())),
         "render_backends": sorted(backends),
+        **_reachability(cfg, recs),
     }
+
+
+def _reachability(cfg: Any, recs: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """With an arm: attempts' counts of unreachable realignment views and grasps and of arm collisions."""
+    if getattr(cfg, "robot", "none") == "none":
+        return {}
+    keys = ("views_unreachable", "realignments_unreachable", "realignments_substituted", "grasps_unreachable",
+            "arm_collisions")
+    tot = {k: sum(int((r.get("arm") or {}).get(k, 0)) for r in recs) for k in keys}
+    why: Counter = Counter()
+    for r in recs:
+        why.update((r.get("arm") or {}).get("reasons", {}))
+    return {"robot": cfg.robot, "reachability": {**tot, "reasons": dict(sorted(why.items()))}}
 
 
 def _stats(values: list[float]) -> dict[str, float]:

@@ -51,6 +51,7 @@ class RunConfig:
         pose_error_deg, pose_error_m: hand-eye calibration error: the camera really sits at
             ``T_believed @ E`` with E a rotation of this angle about a random axis and a translation of
             this length in a random direction, drawn once per run; grasps are executed in the believed frame.
+        robot: "none" (free camera and hand) or "ur5e" (:mod:`graspalign.sim.arm` carries both).
     """
 
     setup: int
@@ -65,6 +66,7 @@ class RunConfig:
     focal_error: float = 0.0
     pose_error_deg: float = 0.0
     pose_error_m: float = 0.0
+    robot: str = "none"
 
 
 @dataclass(frozen=True)
@@ -157,9 +159,17 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     E = _pose_error(np.random.default_rng([cfg.seed, 7]), cfg.pose_error_deg, cfg.pose_error_m)
     wall0 = time.perf_counter()
 
+    mount = None
+    if cfg.robot == "ur5e":
+        from . import arm as arm_mod
+
+        mount = arm_mod.ArmMount.for_gripper(cfg.gripper)
+
     def extra(spec: mujoco.MjSpec) -> None:
         hand_mod.add_hand(spec, cfg.gripper)
         add_camera(spec)
+        if mount is not None:
+            arm_mod.add_arm(spec, mount)
 
     scene = scenes.build_scene(cfg.setup, cfg.objects, rng, extra=extra)
     model, data = scene.model, scene.data
@@ -169,6 +179,10 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     body_to_instance = {b: inst for inst, b in scene.object_bodies.items()}
     key_of = {p.instance: p.key for p in scene.placements}
     poly, rim = workspace_polygon(cfg.setup)
+    robot = None
+    if mount is not None:
+        robot = arm_mod.ArmRun(model, data, arm_mod.arm_handles(model, mount, cfg.setup), seen,
+                               _top_down(0.0, 0.0, INITIAL_HEIGHT))
     build_s = time.perf_counter() - wall0
     remaining = list(scene.object_bodies)
     attempts: list[Attempt] = []
@@ -185,7 +199,11 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                 # Each (attempt, view) draws its own sensor noise: an extra view (a realignment) leaves every
                 # later view of the run unchanged, so K=0 and K=1 runs are paired comparisons.
                 noise_rng = np.random.default_rng([cfg.seed, _attempt, len(_render_ms)])
+                if robot is not None:  # the camera rides on the flange: the arm moves it there
+                    robot.go_to_view(_T0 @ pose)
                 depth = sensor.render(data, _T0 @ pose @ E, rng=noise_rng)
+                if robot is not None:
+                    robot.note_view(depth, _T0 @ pose)
                 _render_ms.append((time.perf_counter() - t) * 1e3)
                 if cfg.keep_images:
                     _images.append((depth, None))
@@ -195,8 +213,12 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                 return _workspace_mask(camera, _T0 @ pose, poly, rim)
 
             t_det = time.perf_counter()
+            if robot is not None:
+                robot.reset()
             loop: LoopResult = grasp_loop(view, seen, cfg.gripper, max_reorientations=cfg.max_reorientations,
-                                          centre=True, standoff=STANDOFF, config=cfg.detect, workspace=workspace)
+                                          centre=True, standoff=STANDOFF, config=cfg.detect, workspace=workspace,
+                                          **({} if robot is None else {"view_ok": robot.view_ok,
+                                                                       "grasp_ok": robot.grasp_ok}))
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3
             views = []
             for pose, det in loop.views:
@@ -227,6 +249,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                                       "max_reorientations": cfg.max_reorientations,
                                       "reorientations": loop.reorientations, "grasp_view": loop.grasp_view,
                                       "views": views}
+            if robot is not None:
+                record["arm"] = robot.record(loop, cfg.max_reorientations, STANDOFF)
             if ref is None or target_inst is None or target_inst not in remaining:
                 # Nothing (or nothing left) is seen as a target: every remaining object fails.
                 for inst in remaining:
@@ -243,12 +267,21 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             else:
                 T_world_grasp = (T0 @ loop.grasp_pose) if loop.grasp_pose is not None else None
                 t_ex = time.perf_counter()
-                out = hand_mod.execute_grasp(model, data, handles, T_world_grasp, loop.grasp.opening,
-                                             scene.object_bodies[target_inst])
+                blocked = None
+                if robot is not None:
+                    blocked = robot.to_pregrasp(T_world_grasp, scene.object_bodies[target_inst], loop.grasp_view)
+                    record["arm"] = {**robot.record(loop, cfg.max_reorientations, STANDOFF), "execute": blocked or "ok"}
+                if blocked is not None:
+                    success, outcome_reason = False, blocked
+                    grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp)}
+                else:
+                    out = hand_mod.execute_grasp(model, data, handles, T_world_grasp, loop.grasp.opening,
+                                                 scene.object_bodies[target_inst])
+                    success, outcome_reason = out.success, out.reason
+                    grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp),
+                                 "lift_height": round(out.lift_height, 4),
+                                 "approach_contacts": list(out.approach_contacts)}
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
-                success, outcome_reason = out.success, out.reason
-                grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp), "lift_height": round(out.lift_height, 4),
-                             "approach_contacts": list(out.approach_contacts)}
                 hand_mod.park_hand(model, data, handles)
             scenes.remove_object(model, data, target_inst)
             remaining.remove(target_inst)
