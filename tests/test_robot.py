@@ -312,3 +312,37 @@ def test_cli_robot_needs_the_base_transform(tmp_path, capsys):
     assert main(["detect", str(tmp_path / "box.npy"), "--robot", "ur5e"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "--base-from-camera" in err[0]
+
+
+# ------------------------------------------------------------------------------------- the loop's hooks
+def test_grasp_loop_keeps_only_reachable_grasps_and_views():
+    from graspalign.pipeline import grasp_loop
+    from graspalign.synthetic import Box, Scene, render, top_down_pose
+
+    cam = Camera.from_fov(640, 480, 57)
+    T_world_cam0 = top_down_pose(0.65)
+    scene = Scene((Box.on_table((0.06, 0.04, 0.05), x=0.05, y=-0.03, yaw_deg=20.0),))
+
+    def view(pose: np.ndarray) -> np.ndarray:
+        return render(scene, cam, T_world_cam0 @ pose).depth
+
+    free = grasp_loop(view, cam, max_reorientations=1)
+    assert free.grasp is not None and len(free.views) == 2  # overview + centred view
+    # every view but the first is out of reach: no centring, the grasp comes from the overview
+    only_first = grasp_loop(view, cam, max_reorientations=1, view_ok=lambda p: bool(np.allclose(p, np.eye(4))))
+    assert len(only_first.views) == 1 and only_first.grasp is not None
+    # no grasp is reachable: none is chosen
+    none = grasp_loop(view, cam, max_reorientations=1, grasp_ok=lambda p: False)
+    assert none.grasp is None
+
+    # grasps closing along the box's long side's direction only (the world x axis within 45 deg)
+    def along_x(p: np.ndarray) -> bool:
+        closing = (T_world_cam0 @ p)[:3, 0]
+        return abs(closing[0]) > math.cos(math.radians(45))
+
+    picky = grasp_loop(view, cam, max_reorientations=1, grasp_ok=along_x)
+    # the free loop closes across the box's 40 mm side, 20 deg from the world y axis: filtered out here
+    assert abs((T_world_cam0 @ free.grasp_pose)[0, 0]) < math.cos(math.radians(45))
+    assert picky.grasp is None or along_x(picky.grasp_pose)
+    for pose, det in picky.views:
+        assert all(along_x(pose @ g.pose()) for g in det.grasps)
