@@ -373,3 +373,92 @@ class ArmRun:
             "q": np.round(self.h.q, 5).tolist(),
         }
         return out
+
+
+def render_cell(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    size: tuple[int, int] = (960, 720),
+    lookat: tuple[float, float, float] = (0.0, 0.15, 0.25),
+    distance: float = 1.9,
+    azimuth: float = 215.0,
+    elevation: float = -22.0,
+) -> np.ndarray:
+    """An RGB picture (H, W, 3) uint8 of the cell with the arm and the hand (all geom groups shown)."""
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = 1
+    cam = mujoco.MjvCamera()
+    cam.lookat[:], cam.distance, cam.azimuth, cam.elevation = lookat, distance, azimuth, elevation
+    with mujoco.Renderer(model, size[1], size[0]) as r:
+        r.update_scene(data, cam, scene_option=opt)
+        return r.render().copy()
+
+
+def picture_realigned(setup: int, objects: tuple[str, ...], seed: int, path: str, view_index: int = 2) -> dict:
+    """Run the first attempt of a scene with the arm and write a PNG of the cell when the camera reaches view
+    ``view_index`` (0 overview, 1 centred, 2 the first realignment); returns what the loop did.
+
+    ``python -c "from graspalign.sim.arm import picture_realigned as p; print(p(1, ('c',), 5, 'docs/ur5e.png'))"``
+    """
+    import cv2
+
+    from ..pipeline import grasp_loop
+    from . import hand as hand_mod
+    from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
+    from .trial import INITIAL_HEIGHT, STANDOFF, _top_down, _workspace_mask, workspace_polygon
+
+    mount = ArmMount()
+    rng = np.random.default_rng(seed)
+
+    def extra(spec: mujoco.MjSpec) -> None:
+        hand_mod.add_hand(spec, Gripper())
+        add_camera(spec)
+        add_arm(spec, mount)
+
+    sc = scenes.build_scene(setup, objects, rng, extra=extra)
+    model, data = sc.model, sc.data
+    T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
+    run = ArmRun(model, data, arm_handles(model, mount, setup), KINECT_V1, T0)
+    sensor = DepthSensor(model, KINECT_V1, noise=KinectNoise())
+    poly, rim = workspace_polygon(setup)
+    shots: list[np.ndarray] = []
+    hh = hand_mod.hand_handles(model)
+    model.vis.headlight.ambient[:] = 0.45
+    model.vis.headlight.diffuse[:] = 0.6
+
+    def view(pose: np.ndarray) -> np.ndarray:
+        run.go_to_view(T0 @ pose)
+        depth = sensor.render(data, T0 @ pose, rng=np.random.default_rng([seed, 0, len(shots)]))
+        run.note_view(depth, T0 @ pose)
+        # for the picture only: the hand (parked out of the sensor's way in the trials) shown on the flange
+        T = mount.base @ mount.arm.fk(run.h.q) @ mount.tool.flange_grasp
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).ravel())
+        data.qpos[hh.qpos : hh.qpos + 3], data.qpos[hh.qpos + 3 : hh.qpos + 7] = T[:3, 3], quat
+        mujoco.mj_forward(model, data)
+        shots.append(render_cell(model, data))
+        hand_mod.park_hand(model, data, hh)
+        return depth
+
+    try:
+        loop = grasp_loop(
+            view,
+            KINECT_V1,
+            Gripper(),
+            max_reorientations=1,
+            standoff=STANDOFF,
+            workspace=lambda p: _workspace_mask(KINECT_V1, T0 @ p, poly, rim),
+            view_ok=run.view_ok,
+            grasp_ok=run.grasp_ok,
+        )
+    finally:
+        sensor.close()
+    shot = shots[min(view_index, len(shots) - 1)]
+    cv2.imwrite(str(path), cv2.cvtColor(shot, cv2.COLOR_RGB2BGR))
+    return {
+        "views": len(loop.views),
+        "reorientations": loop.reorientations,
+        "shown": min(view_index, len(shots) - 1),
+        "tilt_deg": [round(d.realignment.tilt_deg, 1) for _, d in loop.views if d.realignment is not None],
+        "arm": run.record(loop, 1, STANDOFF),
+    }
