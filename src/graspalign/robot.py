@@ -204,7 +204,7 @@ class UR5e:
         self._check_structure()
         q1, q2, q3, q4, q5, q6 = np.moveaxis(q, -1, 0)
         q23 = q2 + q3
-        return self._fk_trig(
+        rows = self._fk_trig(
             np.cos(q1),
             np.sin(q1),
             np.cos(q2),
@@ -218,6 +218,12 @@ class UR5e:
             np.cos(q6),
             np.sin(q6),
         )
+        out = np.zeros((*q.shape[:-1], 4, 4))
+        for i in range(3):
+            for j in range(4):
+                out[..., i, j] = rows[i][j]
+        out[..., 3, 3] = 1.0
+        return out
 
     def _fk_trig(
         self,
@@ -234,11 +240,9 @@ class UR5e:
         c6: Any,
         s6: Any,
     ) -> np.ndarray:
-        """:meth:`fk` from the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6 (broadcastable arrays)."""
+        """The top three rows of :meth:`fk` (``rows[i][j]``, arrays broadcastable to the inputs' common shape) from
+        the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6."""
         (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = self.dh
-        c1, s1, c2, s2, c23, s23, c234, s234, c5, s5, c6, s6 = np.broadcast_arrays(
-            c1, s1, c2, s2, c23, s23, c234, s234, c5, s5, c6, s6
-        )
         # Frame 4 in frame 1: rotation Rz(q234) Rx(pi/2), origin (x, y, d4); frame 6 in frame 4: R46, p46.
         x = a2 * c2 + a3 * c23
         y = a2 * s2 + a3 * s23
@@ -253,16 +257,15 @@ class UR5e:
         p46x, p46y = -d6 * s5, d6 * c5
         p16 = (x + c234 * p46x + s234 * d5, y + s234 * p46x - c234 * d5, d4 + p46y)
         # Frame 1 in the base: R01 = [[c1, 0, s1], [s1, 0, -c1], [0, 1, 0]], origin (0, 0, d1).
-        out = np.zeros((*c1.shape, 4, 4))
-        for j in range(3):
-            out[..., 0, j] = c1 * r16[0][j] + s1 * r16[2][j]
-            out[..., 1, j] = s1 * r16[0][j] - c1 * r16[2][j]
-            out[..., 2, j] = r16[1][j]
-        out[..., 0, 3] = c1 * p16[0] + s1 * p16[2]
-        out[..., 1, 3] = s1 * p16[0] - c1 * p16[2]
-        out[..., 2, 3] = d1 + p16[1]
-        out[..., 3, 3] = 1.0
-        return out
+        rows = [
+            [c1 * r16[0][j] + s1 * r16[2][j] for j in range(3)],
+            [s1 * r16[0][j] - c1 * r16[2][j] for j in range(3)],
+            r16[1],
+        ]
+        rows[0].append(c1 * p16[0] + s1 * p16[2])
+        rows[1].append(s1 * p16[0] - c1 * p16[2])
+        rows[2] = [*rows[2], d1 + p16[1]]
+        return rows
 
     def _check_structure(self) -> None:
         """The closed forms assume the UR's structure: only d1, a2, a3, d4, d5, d6 and these alphas."""
@@ -337,7 +340,10 @@ class UR5e:
             exists3 = np.abs(c3) <= 1.0 + 1e-12
             a3c = np.arccos(np.clip(c3, -1.0, 1.0))
         q3 = np.stack([a3c, -a3c], axis=3)  # (n, 2, 2, 2)
-        q2 = _wrap1(np.arctan2(y, x)[..., None] - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3)))
+        sa3 = np.sin(a3c)
+        s3 = np.stack([sa3, -sa3], axis=3)
+        cc3 = np.cos(a3c)[..., None]
+        q2 = _wrap1(np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * cc3))
         # q4: the planar links turn about z1 by q2 + q3 + q4, and frame 4's x axis is at angle q2 + q3 + q4.
         ang = _wrap1(_wrap1(np.arctan2(col0y, col0x) - q2 - q3))
         shape = (n, 2, 2, 2)
@@ -360,14 +366,14 @@ class UR5e:
         # through q2 + q3 + q4, whose direction is (col0x, col0y)).
         h = np.hypot(col0x, col0y)
         with np.errstate(invalid="ignore", divide="ignore"):
-            q23 = q2 + q3
-            Tq = self._fk_trig(
+            c2, s2 = np.cos(q2), np.sin(q2)
+            rows = self._fk_trig(
                 c1b[..., None],
                 s1b[..., None],
-                np.cos(q2),
-                np.sin(q2),
-                np.cos(q23),
-                np.sin(q23),
+                c2,
+                s2,
+                c2 * cc3 - s2 * s3,  # cos(q2 + q3)
+                s2 * cc3 + c2 * s3,  # sin(q2 + q3)
                 col0x / h,
                 col0y / h,
                 cq5[..., None],
@@ -375,7 +381,11 @@ class UR5e:
                 c6[..., None],
                 s6[..., None],
             )
-            err = np.max(np.abs(Tq[..., :3, :] - T[:, None, None, None, :3, :]), axis=(-1, -2)).reshape(n, 8)
+            err = np.zeros(shape)
+            for i in range(3):
+                for j in range(4):
+                    np.maximum(err, np.abs(rows[i][j] - T[:, i, j, None, None, None]), out=err)
+        err = err.reshape(n, 8)
         ok = exists & (err <= tol)
         return q, ok
 
