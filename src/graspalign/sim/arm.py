@@ -4,8 +4,8 @@ The paper's cell (Vogt et al. 2022, Fig. 7): the arm stands beside the table, an
 wrist. Here the arm is kinematic: each link (a :class:`graspalign.robot.Capsule`) is a mocap body placed by
 the forward kinematics, so the arm follows its joint-space paths exactly, pushes whatever it meets, and its
 contacts are visible. The hand keeps its own grasp physics (:mod:`graspalign.sim.hand`: a free body welded to
-a mocap target); the arm puts it at the pre-grasp pose, and the approach and the lift are checked for the
-arm's links at the grasp and lift configurations before they run.
+a mocap target); the arm puts it at the pre-grasp pose, and the straight approach and lift are checked for
+the arm's links every centimetre before they run.
 
 Every motion (start -> view -> realigned view -> pre-grasp, and on to the next attempt's first view) is a
 straight line in joint space sampled every ``PATH_STEP`` rad of the largest joint move; at each sample the
@@ -34,6 +34,7 @@ BASE_YAW = -np.pi / 2  # base x axis towards the table
 HOME_Q = (np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0)  # elbow up, tool down (rad)
 PATH_STEP = np.radians(2.0)  # rad between collision samples of a joint-space move
 CLEARANCE = 0.005  # m added to the link radii against the environment
+CARTESIAN_STEP = 0.01  # m between collision samples of the approach and the lift
 
 
 @dataclass(frozen=True)
@@ -323,18 +324,34 @@ class ArmRun:
 
     # ------------------------------------------------------------------------------------- execution
     def to_pregrasp(self, T_world_grasp: np.ndarray, target_body: int, view: int | None) -> str | None:
-        """Move to the grasp's pre-grasp configuration and check the grasp and lift configurations; the links
-        wait at the lift configuration while the hand runs the grasp. Returns ``None`` when clear, else the
-        failure reason ("unreachable", "arm_collision"). ``view``: the index of the view the grasp came from
-        (its depth image is the obstacle set, as in the loop's check)."""
+        """Move to the grasp's pre-grasp configuration and check the straight approach (pre-grasp -> grasp) and
+        lift (grasp -> 10 cm up) at ``CARTESIAN_STEP`` intervals, the joint angles following the IK branch of the
+        pre-grasp; the links wait at the lift configuration while the hand runs the grasp. Returns ``None`` when
+        clear, else the failure reason ("unreachable", "arm_collision"). ``view``: the index of the view the
+        grasp came from (its depth image is the obstacle set, as in the loop's check)."""
         pre, g, up = self.grasp_checks(T_world_grasp, -1 if view is None else view)
         if not (pre.reachable and g.reachable and up.reachable):
             self._why("execute:unreachable")
             return "unreachable"
         hit = self.h.move(self.model, self.data, pre.q)
         ignore = frozenset({target_body})
-        hit |= self.h.contacts(self.model, self.data, g.q, ignore)
-        hit |= self.h.contacts(self.model, self.data, up.q, ignore)
+        T_pre, T_up = T_world_grasp.copy(), T_world_grasp.copy()
+        T_pre[:3, 3] -= 0.10 * T_world_grasp[:3, 2]
+        T_up[2, 3] += 0.10
+        q = pre.q
+        for T_a, T_b in ((T_pre, T_world_grasp), (T_world_grasp, T_up)):
+            n = max(1, int(np.ceil(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]) / CARTESIAN_STEP)))
+            for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+                T = T_a.copy()
+                T[:3, 3] = T_a[:3, 3] + s * (T_b[:3, 3] - T_a[:3, 3])
+                sol = self.h.mount.arm.ik(self.h.flange_of_grasp(T))
+                near = self.h.mount.arm.nearest(sol, q) if len(sol) else sol
+                if not len(near) or np.max(np.abs(near[0] - q)) > 0.5:  # lost the branch: a real arm stops
+                    self._why("execute:unreachable")
+                    return "unreachable"
+                q = near[0]
+                hit |= self.h.contacts(self.model, self.data, q, ignore)
+        up = PoseCheck(True, "ok", q)
         self.h.q = up.q.copy()
         self.h.place(self.data, up.q)
         mujoco.mj_forward(self.model, self.data)
