@@ -152,19 +152,71 @@ class ArmHandles:
     def grasp_checks(
         self, T_world_grasp: np.ndarray, scene: object, pregrasp: float = 0.10, lift: float = 0.10
     ) -> tuple[PoseCheck, PoseCheck, PoseCheck]:
-        """Pre-grasp, grasp and lift configurations of a grasp (each nearest the previous) against ``scene``
-        (:meth:`view_obstacles`)."""
+        """Pre-grasp, grasp and lift configurations of a grasp against ``scene`` (:meth:`view_obstacles`): the
+        pre-grasp solutions nearest the current angles first, each followed along the straight approach and lift
+        (every ``CARTESIAN_STEP``, on its own IK branch); the first branch whose whole path is clear is taken.
+        A failure is reported at the first stage (pre-grasp, grasp = the approach, lift) where every branch
+        failed."""
         arm = self.mount.arm
         pre = T_world_grasp.copy()
         pre[:3, 3] -= pregrasp * T_world_grasp[:3, 2]
         up = T_world_grasp.copy()
         up[2, 3] += lift
         c_pre = check_poses(arm, self.flange_of_grasp(pre), scene, self.q, CLEARANCE)[0]
-        ref = c_pre.q if c_pre.q is not None else self.q
-        c_g = check_poses(arm, self.flange_of_grasp(T_world_grasp), scene, ref, CLEARANCE, 2)[0]
-        ref = c_g.q if c_g.q is not None else ref
-        c_up = check_poses(arm, self.flange_of_grasp(up), scene, ref, CLEARANCE, 2)[0]
-        return c_pre, c_g, c_up
+        if not c_pre.reachable:
+            return c_pre, PoseCheck(False, c_pre.reason), PoseCheck(False, c_pre.reason)
+        sols, fits = arm.within_limits(arm.ik(self.flange_of_grasp(pre)))
+        sols = arm.nearest(sols[fits], self.q)
+        fail = ("grasp", "no_ik")
+        for q0 in sols:
+            if arm.self_collision(q0) or not self._clear(q0, scene, 0):
+                continue
+            q_g, why = self._follow(q0, pre, T_world_grasp, scene)
+            if q_g is None:
+                if fail[0] == "grasp":
+                    fail = ("grasp", why)
+                continue
+            q_up, why = self._follow(q_g, T_world_grasp, up, scene)
+            if q_up is None:
+                fail = ("lift", why)  # this branch got past the approach
+                continue
+            return PoseCheck(True, "ok", q0), PoseCheck(True, "ok", q_g), PoseCheck(True, "ok", q_up)
+        bad = PoseCheck(False, fail[1])
+        return (c_pre, bad, PoseCheck(False, fail[1])) if fail[0] == "grasp" else (c_pre, PoseCheck(True, "ok"), bad)
+
+    def _clear(self, q: np.ndarray, scene: object, skip_links: int) -> bool:
+        a, b, r = self.mount.arm.segments(q)
+        env = np.array([c.frame_a > 0 or c.frame_b > 0 for c in self.mount.arm.capsules])
+        env[len(env) - skip_links :] = False
+        return not scene.hits(a[env], b[env], r[env], CLEARANCE)  # type: ignore[attr-defined]
+
+    def path(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> list[np.ndarray] | None:
+        """Joint angles every ``CARTESIAN_STEP`` along the straight TCP line ``T_a -> T_b`` (same orientation)
+        on the IK branch of ``q0``; ``None`` when the branch is lost (no solution near the previous one)."""
+        arm = self.mount.arm
+        n = max(1, int(np.ceil(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]) / CARTESIAN_STEP)))
+        T = np.repeat(T_a[None], n, axis=0)
+        T[:, :3, 3] = T_a[:3, 3] + np.linspace(0.0, 1.0, n + 1)[1:, None] * (T_b[:3, 3] - T_a[:3, 3])
+        out, q = [], q0
+        for sol in arm.ik(np.stack([self.flange_of_grasp(t) for t in T])):
+            sol, fits = arm.within_limits(sol)
+            near = arm.nearest(sol[fits], q) if np.any(fits) else sol[:0]
+            if not len(near) or np.max(np.abs(near[0] - q)) > 0.5:  # a real arm would stop: the branch is lost
+                return None
+            q = near[0]
+            out.append(q)
+        return out
+
+    def _follow(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, scene: object) -> tuple[np.ndarray | None, str]:
+        qs = self.path(q0, T_a, T_b)
+        if qs is None:
+            return None, "no_ik"
+        for q in qs:
+            if self.mount.arm.self_collision(q):
+                return None, "self_collision"
+            if not self._clear(q, scene, 2):  # the last two wrist links sit just above the grasped object
+                return None, "collision"
+        return qs[-1], "ok"
 
     # ------------------------------------------------------------------------------------------ motion
     def contacts(
@@ -340,16 +392,11 @@ class ArmRun:
         T_up[2, 3] += 0.10
         q = pre.q
         for T_a, T_b in ((T_pre, T_world_grasp), (T_world_grasp, T_up)):
-            n = max(1, int(np.ceil(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]) / CARTESIAN_STEP)))
-            for s in np.linspace(0.0, 1.0, n + 1)[1:]:
-                T = T_a.copy()
-                T[:3, 3] = T_a[:3, 3] + s * (T_b[:3, 3] - T_a[:3, 3])
-                sol = self.h.mount.arm.ik(self.h.flange_of_grasp(T))
-                near = self.h.mount.arm.nearest(sol, q) if len(sol) else sol
-                if not len(near) or np.max(np.abs(near[0] - q)) > 0.5:  # lost the branch: a real arm stops
-                    self._why("execute:unreachable")
-                    return "unreachable"
-                q = near[0]
+            qs = self.h.path(q, T_a, T_b)
+            if qs is None:
+                self._why("execute:unreachable")
+                return "unreachable"
+            for q in qs:
                 hit |= self.h.contacts(self.model, self.data, q, ignore)
         up = PoseCheck(True, "ok", q)
         self.h.q = up.q.copy()
