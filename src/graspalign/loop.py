@@ -18,6 +18,7 @@ from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
 from .results import Detection, Grasp
+from .robot import reachable_realignment
 
 __all__ = ["LoopResult", "View", "centre_pose", "grasp_loop"]
 
@@ -82,6 +83,8 @@ def grasp_loop(
     workspace: Callable[[np.ndarray], np.ndarray | None] | None = None,
     risky_depth: float = 0.010,
     risky_tilt_deg: float = 15.0,
+    view_ok: Callable[[np.ndarray], bool] | None = None,
+    grasp_ok: Callable[[np.ndarray], bool] | None = None,
 ) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
@@ -89,7 +92,10 @@ def grasp_loop(
     frame. With ``centre`` the camera first moves to put the nearest object on its optical axis at
     ``standoff`` metres (default: its current distance), as in the paper's Fig. 1b. ``roi`` applies to the
     first view only; ``workspace(pose)``, when given, returns the allowed-pixel mask of every view (e.g. the
-    inside of a bin, whose walls must never be the target).
+    inside of a bin, whose walls must never be the target). For an arm (see :mod:`graspalign.robot`),
+    ``view_ok(pose)`` says whether a camera pose can be reached (the centring is skipped and the realignment
+    takes the best candidate plane whose view passes) and ``grasp_ok(grasp pose)`` whether a grasp can (only
+    those are kept); both poses are 4x4 in the initial camera frame.
 
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
@@ -106,8 +112,13 @@ def grasp_loop(
 
     def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> Detection:
         mask = workspace(pose) if workspace is not None else None
-        # A risky grasp also gets a realignment, on the same target (the aimed one after a realignment).
-        return detect(
+
+        def unreachable(g: Grasp) -> bool:
+            return grasp_ok is not None and not grasp_ok(pose @ g.pose())
+
+        # A risky (or, for an arm, unreachable) grasp also gets a realignment, on the same target (the aimed
+        # one after a realignment).
+        d = detect(
             view(pose),
             camera,
             gripper,
@@ -115,14 +126,19 @@ def grasp_loop(
             mask=mask,
             config=config,
             seed_px=seed,
-            realign_if=lambda g: on_failure if g is None else risky(g),
+            realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
         )
+        if grasp_ok is not None:
+            d = replace(d, grasps=tuple(g for g in d.grasps if not unreachable(g)))
+        return d
 
     pose = np.eye(4)
     views = [(pose, look(pose, first=True))]
     if views[-1][1].target is not None and centre:
-        pose = pose @ centre_pose(views[-1][1].target.point, standoff)
-        views.append((pose, look(pose)))
+        centred = pose @ centre_pose(views[-1][1].target.point, standoff)
+        if view_ok is None or view_ok(centred):
+            pose = centred
+            views.append((pose, look(pose)))
     aim = (round(camera.cx), round(camera.cy))
     k = 0
     while (
@@ -130,7 +146,12 @@ def grasp_loop(
         and views[-1][1].realignment is not None
         and k < max_reorientations
     ):
-        pose = pose @ views[-1][1].realignment.camera_pose
+        real = views[-1][1].realignment
+        if view_ok is not None:
+            real = reachable_realignment(real, lambda p, _pose=pose: view_ok(_pose @ p))
+            if real is None:  # no candidate plane's view can be reached
+                break
+        pose = pose @ real.camera_pose
         views.append((pose, look(pose, seed=aim)))
         k += 1
     with_grasp = [i for i, (_, d) in enumerate(views) if d.best is not None]

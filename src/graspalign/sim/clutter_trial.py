@@ -28,9 +28,10 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from ..config import DetectConfig
 from ..errors import InputError
 from ..gripper import Gripper
-from ..pipeline import DetectConfig, LoopResult, grasp_loop
+from ..loop import LoopResult, grasp_loop
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_outside
 from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
