@@ -346,3 +346,14 @@ def test_grasp_loop_keeps_only_reachable_grasps_and_views():
     assert picky.grasp is None or along_x(picky.grasp_pose)
     for pose, det in picky.views:
         assert all(along_x(pose @ g.pose()) for g in det.grasps)
+
+
+def test_load_transform_refuses_a_pipe_and_a_device_without_blocking(tmp_path):
+    """A named pipe with no writer would block a plain read forever; /dev/zero never ends."""
+    import os
+
+    fifo = tmp_path / "pose.json"
+    os.mkfifo(fifo)
+    for path in (fifo, "/dev/zero"):
+        with pytest.raises(InputError, match="not a regular file|regular"):
+            load_transform(path)
