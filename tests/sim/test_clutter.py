@@ -294,3 +294,21 @@ def test_a_view_without_valid_depth_ends_the_round_as_no_grasp(monkeypatch: pyte
         "no_grasp",
     )
     assert recs[0]["views_rendered"] == 1 and not recs[0]["executed"]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--protocol", "clutter-removal", "--objects", "a-l"], "needs --scene"),
+        (["--protocol", "clutter-removal", "--scene", "pile", "--setup", "3", "--objects", "a-l"], "--setup"),
+        (["--protocol", "clutter-removal", "--scene", "pile", "--objects", "/no/such/folder"], "does not exist"),
+        (["--objects", "a-f"], "--setup is required"),
+    ],
+)
+def test_evaluate_cli_rejects_mixed_or_missing_protocol_options(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from graspalign.evaluation.cli import main
+
+    assert main(["evaluate", *argv, "--trials", "1", "--out", str(tmp_path / "o")]) == 2
+    assert message in capsys.readouterr().err
