@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from ..errors import InputError
-from .object_sets import SceneItem, add_item, item_lowest, item_name, item_radius
+from .object_sets import SceneItem, add_item, item_lowest, item_name
 from .objects import quat_from_axis_angle, quat_multiply
 from .physics import GROUP_SCENE, new_spec
 from .scenes import _free_adr, add_table, object_pose, remove_object, settle
@@ -203,7 +203,3 @@ def build_clutter_scene(
     return ClutterScene(
         spec, model, data, scene, dict(zip(names, items, strict=True)), bodies, tuple(placed), bool(settled)
     )
-
-
-def object_radius(scene: ClutterScene, instance: str) -> float:
-    return item_radius(scene.items[instance])

@@ -54,7 +54,8 @@ KINECT_V1 = Camera.from_fov(640, 480, 57.0)
 KINECT_BASELINE = 0.075  # m, IR projector to IR camera (Khoshelham & Elberink 2012)
 BACKENDS = ("egl", "osmesa", "raycast")
 
-# Geom groups the sensor sees: every group but the hand's (same mask for the GL and ray-cast backends).
+# Geom groups the sensor sees: every group but the hand's and the mesh objects' hidden collision parts (same
+# mask for the GL and ray-cast backends).
 _VISIBLE_GROUPS = np.array(
     [0 if g in (GROUP_HAND, GROUP_COLLISION) else 1 for g in range(mujoco.mjNGROUP)], dtype=np.uint8
 )
