@@ -1,0 +1,287 @@
+"""The workspace found from the image: where targets may lie when no ROI and no mask is given.
+
+An eye-in-hand camera sees more than the objects on the support: its own fingers and arm, cables, a bin's
+walls and rim. Those stand above the support plane, and the highest of them would win the z_min selection.
+:func:`find_workspace` keeps the pixels that can hold an object resting on the support:
+
+1. the support plane (table or bin floor) fitted on the whole image (:func:`target.fit_support_plane`);
+2. containers: along each image side, a RANSAC plane among the pixels standing above the support, accepted
+   as a *wall* when it is steep to the support, spans at least half of that side and reaches down to the
+   support (a floating robot part does not). Everything on a wall or beyond it (rim, outside) is excluded,
+   so the bin floor is the support and its walls bound the workspace;
+3. every region above the support that touches the image border is excluded: the robot, its fingers and
+   cables enter the view from outside, and an object cut by the frame cannot be measured across anyway.
+
+The result is an allowed-pixel mask for :func:`pipeline.detect`'s ``mask`` argument, plus what was found
+(walls, excluded regions) for the result JSON and the overlay. Camera optical frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ._linalg import plane_lsq
+from .camera import Camera, cached_rays
+from .target import SupportPlane, TargetConfig, fit_support_plane, height_map
+
+__all__ = ["Wall", "Workspace", "WorkspaceConfig", "find_walls", "find_workspace"]
+
+SIDES = ("top", "bottom", "left", "right")
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    """Parameters of the automatic workspace.
+
+    Attributes:
+        stride: pixel subsampling of the height map the regions are found on (speed).
+        border_px: a region closer than this to the image border (pixels) touches it.
+        exclude_margin_px: excluded regions are grown by this many pixels (their edges and shadows).
+        wall_strip: depth of the band along each image side searched for a wall, as a fraction of the
+            image's width (left/right) or height (top/bottom).
+        wall_stride: pixel subsampling of the wall fit.
+        wall_iterations: RANSAC hypotheses per side.
+        wall_threshold: inlier distance of a wall plane (m).
+        wall_min_tilt_deg: a wall is at least this steep to the support (deg).
+        wall_min_span: its inliers span at least this fraction of the side's length.
+        wall_max_foot: its lowest inliers (5th percentile) stand at most this high above the support (m).
+        wall_min_points: smallest number of inliers of a wall.
+        wall_min_view_deg: the camera's lines of sight meet a wall at least this steeply (deg).
+        wall_margin: pixels closer than this to a wall's plane (m), or beyond it, are outside.
+        seed: RNG seed of the wall RANSAC.
+    """
+
+    stride: int = 2
+    border_px: int = 3
+    exclude_margin_px: int = 4
+    wall_strip: float = 0.2
+    wall_stride: int = 4
+    wall_iterations: int = 96
+    wall_threshold: float = 0.006
+    wall_min_tilt_deg: float = 50.0
+    wall_min_span: float = 0.5
+    wall_max_foot: float = 0.025
+    wall_min_points: int = 40
+    wall_min_view_deg: float = 10.0
+    wall_margin: float = 0.02
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A container wall ``normal @ p + offset = 0`` (camera frame, m), ``normal`` pointing into the container.
+
+    Attributes:
+        side: the image side it was found along ("top", "bottom", "left", "right").
+        tilt_deg: its angle to the support plane (deg).
+        inliers: number of subsampled pixels on it.
+    """
+
+    side: str
+    normal: np.ndarray
+    offset: float
+    tilt_deg: float
+    inliers: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"side": self.side, "normal": np.round(self.normal, 6).tolist(), "offset": round(float(self.offset), 6),
+                "tilt_deg": round(float(self.tilt_deg), 2), "inliers": int(self.inliers)}
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where targets may lie.
+
+    Attributes:
+        source: "auto" (found by :func:`find_workspace`), "roi" or "mask" (given by the caller).
+        mask: bool ``(H, W)`` allowed pixels, or ``None`` for every pixel.
+        support: the support plane it was found with (auto only).
+        walls: container walls found (auto only).
+        excluded_regions: regions above the support touching the image border that were excluded (auto only).
+        roi: the ROI ``(x0, y0, x1, y1)`` when given.
+    """
+
+    source: str
+    mask: np.ndarray | None = field(default=None, repr=False)
+    support: SupportPlane | None = None
+    walls: tuple[Wall, ...] = ()
+    excluded_regions: int = 0
+    roi: tuple[int, int, int, int] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"source": self.source}
+        if self.roi is not None:
+            out["roi"] = [int(r) for r in self.roi]
+        if self.mask is not None:
+            out["allowed_pixels"] = int(np.count_nonzero(self.mask))
+        if self.source == "auto":
+            out["walls"] = [w.to_json() for w in self.walls]
+            out["excluded_regions"] = int(self.excluded_regions)
+        return out
+
+
+def _points(z: np.ndarray, cam: Camera, vs: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` camera-frame points (m) of pixels ``(us, vs)`` with valid depth ``z[vs, us]``."""
+    xs, ys = cached_rays(cam)
+    zz = z[vs, us].astype(np.float64)
+    return np.stack([xs[us] * zz, ys[vs] * zz, zz], axis=1)
+
+
+def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
+    bh, bw = max(2, int(round(frac * h))), max(2, int(round(frac * w)))
+    return {"top": (slice(0, bh), slice(0, w)), "bottom": (slice(h - bh, h), slice(0, w)),
+            "left": (slice(0, h), slice(0, bw)), "right": (slice(0, h), slice(w - bw, w))}[side]
+
+
+def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndarray,
+               config: WorkspaceConfig = WorkspaceConfig()) -> tuple[Wall, ...]:
+    """Container walls along the image sides (see the module docstring).
+
+    Args:
+        z: float32 ``(H, W)`` depth (m), 0 invalid.
+        cam: its camera.
+        support: the support plane (the container's floor).
+        above: bool ``(H, W)``: pixels standing above the support.
+        config: the wall parameters.
+    Returns:
+        At most one wall per side, each oriented so that the support point on the optical axis (or, when the
+        axis misses the support, the support point nearest to the camera) lies on its positive side.
+    """
+    h, w = z.shape
+    s = max(1, config.wall_stride)
+    rng = np.random.default_rng(config.seed)
+    ns = support.normal
+    max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
+    # The container's inside: the support point on the optical axis.
+    t = -support.offset / ns[2] if abs(ns[2]) > 1e-9 else float("nan")
+    inside_pt = np.array([0.0, 0.0, t]) if t > 0 else -support.offset * ns
+    walls = []
+    for side in SIDES:
+        rows, cols = _side_band(side, h, w, config.wall_strip)
+        sub = above[rows, cols][::s, ::s]
+        vv, uu = np.nonzero(sub)
+        if vv.size < config.wall_min_points:
+            continue
+        vv = vv * s + rows.start
+        uu = uu * s + cols.start
+        pts = _points(z, cam, vv, uu)
+        idx = rng.integers(0, len(pts), size=(config.wall_iterations, 3))
+        a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+        nrm = np.cross(b - a, c - a)
+        ln = np.linalg.norm(nrm, axis=1)
+        ok = ln > 1e-12
+        nrm = nrm[ok] / ln[ok, None]
+        a = a[ok]
+        steep = np.abs(nrm @ ns) <= max_dot
+        if not steep.any():
+            continue
+        nrm, a = nrm[steep], a[steep]
+        off = -np.einsum("ij,ij->i", nrm, a)
+        counts = (np.abs(pts @ nrm.T + off) < config.wall_threshold).sum(axis=0)
+        k = int(np.argmax(counts))
+        n, d = nrm[k], float(off[k])
+        inl = np.abs(pts @ n + d) < config.wall_threshold
+        if np.count_nonzero(inl) >= 3:  # one least-squares refinement
+            n2, c2 = plane_lsq(np.ascontiguousarray(pts[inl]))
+            if abs(float(n2 @ ns)) <= max_dot:
+                n, d = n2, -float(n2 @ c2)
+                inl = np.abs(pts @ n + d) < config.wall_threshold
+        count = int(np.count_nonzero(inl))
+        if count < config.wall_min_points:
+            continue
+        # The camera looks into the container: its centre lies on the wall's inner side, clearly off the
+        # plane (points of a few image rows or columns lie near a plane through the camera centre).
+        p_mean = pts[inl].mean(axis=0)
+        if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(p_mean)):
+            continue
+        # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
+        along = (uu if side in ("top", "bottom") else vv)[inl]
+        length = w if side in ("top", "bottom") else h
+        if np.unique(along * 16 // length).size < config.wall_min_span * 16:
+            continue
+        foot = float(np.percentile(support.height(pts[inl]), 5))
+        if foot > config.wall_max_foot:
+            continue  # floating above the support: a robot part, not a container's wall
+        if float(n @ inside_pt) + d < 0:
+            n, d = -n, -d
+        if d <= 0:
+            continue  # the camera is outside it: not a container the camera looks into
+        tilt = math.degrees(math.acos(min(1.0, abs(float(n @ ns)))))
+        walls.append(Wall(side, n, d, tilt, count))
+    return tuple(walls)
+
+
+def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...],
+                  margin: float) -> np.ndarray:
+    """Bool ``(H, W)``: pixels on the inner side of every wall by more than ``margin`` (m). A pixel without
+    valid depth is judged by the point where its ray meets the support."""
+    xs, ys = cached_rays(cam)
+    ns = support.normal
+    ray_s = (ns[0] * xs)[None, :] + (ns[1] * ys + ns[2])[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_floor = np.where(np.abs(ray_s) > 1e-9, -support.offset / ray_s, 0.0)
+    zz = np.where(z > 0, z, z_floor)
+    inside = np.ones(z.shape, bool)
+    for wl in walls:
+        n = wl.normal
+        ray = (n[0] * xs)[None, :] + (n[1] * ys + n[2])[:, None]
+        inside &= zz * ray + wl.offset > margin
+    return inside
+
+
+def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig = TargetConfig(),
+                   config: WorkspaceConfig = WorkspaceConfig(), keep_px: tuple[int, int] | None = None) -> Workspace:
+    """The automatic workspace of a prepared depth image (see the module docstring).
+
+    Args:
+        z: float32 ``(H, W)`` depth (m), 0 invalid (as :func:`pipeline.prepare_depth` returns it).
+        cam: its camera.
+        target: the support fit's and target selection's parameters (``min_height``, the RANSAC).
+        config: the workspace parameters.
+        keep_px: ``(u, v)``: the region under this pixel is kept even if it touches the border (a realigned
+            view aimed at its target).
+    Returns:
+        A :class:`Workspace` with ``source="auto"``; its ``mask`` is ``None`` (every pixel) when no support
+        plane is found or nothing is to be excluded.
+    """
+    plane = fit_support_plane(z, cam, None, target)
+    if plane is None:
+        return Workspace("auto")
+    h, w = z.shape
+    s = max(1, config.stride)
+    hs = height_map(z, cam, plane, stride=s)
+    with np.errstate(invalid="ignore"):
+        above_s = hs > target.min_height
+    # Nearest up-sampling: each pixel of the subsampled map stands for its s x s block.
+    above = cv2.resize(above_s.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
+    walls = find_walls(z, cam, plane, above, config)
+    inside = _inside_walls(z, cam, plane, walls, config.wall_margin) if walls else None
+    if inside is not None:
+        above_s &= inside[::s, ::s]
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
+    b = max(1, -(-config.border_px // s))
+    hs_h, hs_w = labels.shape
+    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
+    touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
+    touches[0] = False
+    if keep_px is not None:
+        ku, kv = keep_px
+        if 0 <= kv < h and 0 <= ku < w:
+            touches[labels[min(kv // s, hs_h - 1), min(ku // s, hs_w - 1)]] = False
+    n_excl = int(np.count_nonzero(touches))
+    if n_excl == 0 and inside is None:
+        return Workspace("auto", None, plane, walls, 0)
+    allowed = np.ones((h, w), bool) if inside is None else inside
+    if n_excl:
+        excl = touches[labels].view(np.uint8)
+        r = config.exclude_margin_px // s + 1
+        excl = cv2.dilate(excl, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        full = cv2.resize(excl, (w, h), interpolation=cv2.INTER_NEAREST)  # nearest: each s x s block
+        allowed &= full == 0
+    return Workspace("auto", allowed, plane, walls, n_excl)
