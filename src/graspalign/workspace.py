@@ -133,7 +133,7 @@ def _points(z: np.ndarray, cam: Camera, vs: np.ndarray, us: np.ndarray) -> np.nd
 
 
 def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
-    bh, bw = max(2, int(round(frac * h))), max(2, int(round(frac * w)))
+    bh, bw = max(2, round(frac * h)), max(2, round(frac * w))
     return {"top": (slice(0, bh), slice(0, w)), "bottom": (slice(h - bh, h), slice(0, w)),
             "left": (slice(0, h), slice(0, bw)), "right": (slice(0, h), slice(w - bw, w))}[side]
 
@@ -234,8 +234,8 @@ def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tupl
     return inside
 
 
-def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig = TargetConfig(),
-                   config: WorkspaceConfig = WorkspaceConfig(), keep_px: tuple[int, int] | None = None) -> Workspace:
+def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = None,
+                   config: WorkspaceConfig | None = None, keep_px: tuple[int, int] | None = None) -> Workspace:
     """The automatic workspace of a prepared depth image (see the module docstring).
 
     Args:
@@ -249,6 +249,8 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig = TargetConf
         A :class:`Workspace` with ``source="auto"``; its ``mask`` is ``None`` (every pixel) when no support
         plane is found or nothing is to be excluded.
     """
+    target = target or TargetConfig()
+    config = config or WorkspaceConfig()
     plane = fit_support_plane(z, cam, None, target)
     if plane is None:
         return Workspace("auto")
@@ -264,7 +266,7 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig = TargetConf
     if inside is not None:
         above_s &= inside[::s, ::s]
     lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
     b = max(1, -(-config.border_px // s))
     hs_h, hs_w = labels.shape
     x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
