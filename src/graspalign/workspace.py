@@ -25,9 +25,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ._linalg import plane_lsq
+from ._linalg import cross3, plane_lsq
 from .camera import Camera, cached_rays
-from .target import SupportPlane, TargetConfig, fit_support_plane, height_map
+from .target import SupportPlane, TargetConfig, _seeded_rng, fit_support_plane, height_map
 
 __all__ = ["Wall", "Workspace", "WorkspaceConfig", "find_walls", "find_workspace"]
 
@@ -44,7 +44,7 @@ class WorkspaceConfig:
         exclude_margin_px: excluded regions are grown by this many pixels (their edges and shadows).
         wall_strip: depth of the band along each image side searched for a wall, as a fraction of the
             image's width (left/right) or height (top/bottom).
-        wall_stride: pixel subsampling of the wall fit.
+        wall_probe: hypotheses are scored on at most this many of a side's points (preemptive RANSAC).
         wall_iterations: RANSAC hypotheses per side.
         wall_threshold: inlier distance of a wall plane (m).
         wall_min_tilt_deg: a wall is at least this steep to the support (deg).
@@ -56,11 +56,11 @@ class WorkspaceConfig:
         seed: RNG seed of the wall RANSAC.
     """
 
-    stride: int = 2
+    stride: int = 4
     border_px: int = 3
     exclude_margin_px: int = 4
     wall_strip: float = 0.2
-    wall_stride: int = 4
+    wall_probe: int = 384
     wall_iterations: int = 96
     wall_threshold: float = 0.006
     wall_min_tilt_deg: float = 50.0
@@ -132,29 +132,37 @@ def _points(z: np.ndarray, cam: Camera, vs: np.ndarray, us: np.ndarray) -> np.nd
     return np.stack([xs[us] * zz, ys[vs] * zz, zz], axis=1)
 
 
+def _bins(along: np.ndarray, length: int) -> int:
+    """How many of 16 equal bins of ``[0, length)`` hold a coordinate of ``along``."""
+    return int(np.count_nonzero(np.bincount(along * 16 // length, minlength=16)))
+
+
 def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
     bh, bw = max(2, round(frac * h)), max(2, round(frac * w))
     return {"top": (slice(0, bh), slice(0, w)), "bottom": (slice(h - bh, h), slice(0, w)),
             "left": (slice(0, h), slice(0, bw)), "right": (slice(0, h), slice(w - bw, w))}[side]
 
 
-def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndarray,
-               config: WorkspaceConfig = WorkspaceConfig()) -> tuple[Wall, ...]:
+def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, heights: np.ndarray, above: np.ndarray,
+               stride: int, config: WorkspaceConfig | None = None) -> tuple[Wall, ...]:
     """Container walls along the image sides (see the module docstring).
 
     Args:
         z: float32 ``(H, W)`` depth (m), 0 invalid.
         cam: its camera.
         support: the support plane (the container's floor).
-        above: bool ``(H, W)``: pixels standing above the support.
+        heights: float ``z[::stride, ::stride]``-shaped heights above the support (m), NaN invalid.
+        above: bool, the same shape: pixels standing above the support.
+        stride: the subsampling of ``above``.
         config: the wall parameters.
     Returns:
         At most one wall per side, each oriented so that the support point on the optical axis (or, when the
         axis misses the support, the support point nearest to the camera) lies on its positive side.
     """
-    h, w = z.shape
-    s = max(1, config.wall_stride)
-    rng = np.random.default_rng(config.seed)
+    config = config or WorkspaceConfig()
+    s = stride
+    hs, ws = above.shape
+    rng = _seeded_rng(config.seed)
     ns = support.normal
     max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
     # The container's inside: the support point on the optical axis.
@@ -162,18 +170,25 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndar
     inside_pt = np.array([0.0, 0.0, t]) if t > 0 else -support.offset * ns
     walls = []
     for side in SIDES:
-        rows, cols = _side_band(side, h, w, config.wall_strip)
-        sub = above[rows, cols][::s, ::s]
-        vv, uu = np.nonzero(sub)
+        rows, cols = _side_band(side, hs, ws, config.wall_strip)
+        band = above[rows, cols]
+        vv, uu = np.nonzero(band)
         if vv.size < config.wall_min_points:
             continue
-        vv = vv * s + rows.start
-        uu = uu * s + cols.start
+        vv = vv + rows.start
+        uu = uu + cols.start
+        # Cheap necessary conditions first: a band along the side that reaches down to the support.
+        along = uu if side in ("top", "bottom") else vv
+        if _bins(along, ws if side in ("top", "bottom") else hs) < config.wall_min_span * 16:
+            continue
+        if float(heights[vv, uu].min()) > config.wall_max_foot:
+            continue
+        vv, uu = vv * s, uu * s
         pts = _points(z, cam, vv, uu)
         idx = rng.integers(0, len(pts), size=(config.wall_iterations, 3))
         a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
-        nrm = np.cross(b - a, c - a)
-        ln = np.linalg.norm(nrm, axis=1)
+        nrm = cross3(b - a, c - a)
+        ln = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
         ok = ln > 1e-12
         nrm = nrm[ok] / ln[ok, None]
         a = a[ok]
@@ -182,7 +197,8 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndar
             continue
         nrm, a = nrm[steep], a[steep]
         off = -np.einsum("ij,ij->i", nrm, a)
-        counts = (np.abs(pts @ nrm.T + off) < config.wall_threshold).sum(axis=0)
+        probe = pts[rng.integers(0, len(pts), size=config.wall_probe)] if len(pts) > config.wall_probe else pts
+        counts = (np.abs(probe @ nrm.T + off) < config.wall_threshold).sum(axis=0)
         k = int(np.argmax(counts))
         n, d = nrm[k], float(off[k])
         inl = np.abs(pts @ n + d) < config.wall_threshold
@@ -201,10 +217,11 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndar
             continue
         # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
         along = (uu if side in ("top", "bottom") else vv)[inl]
-        length = w if side in ("top", "bottom") else h
-        if np.unique(along * 16 // length).size < config.wall_min_span * 16:
+        length = z.shape[1] if side in ("top", "bottom") else z.shape[0]
+        if _bins(along, length) < config.wall_min_span * 16:
             continue
-        foot = float(np.percentile(support.height(pts[inl]), 5))
+        hi = support.height(pts[inl])
+        foot = float(np.partition(hi, len(hi) // 20)[len(hi) // 20])  # the 5th percentile
         if foot > config.wall_max_foot:
             continue  # floating above the support: a robot part, not a container's wall
         if float(n @ inside_pt) + d < 0:
@@ -216,22 +233,47 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, above: np.ndar
     return tuple(walls)
 
 
-def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...],
-                  margin: float) -> np.ndarray:
-    """Bool ``(H, W)``: pixels on the inner side of every wall by more than ``margin`` (m). A pixel without
-    valid depth is judged by the point where its ray meets the support."""
+def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...], margin: float,
+                  stride: int) -> np.ndarray:
+    """Bool ``z[::stride, ::stride]``-shaped: pixels on the inner side of every wall by more than ``margin``
+    (m). A pixel without valid depth is judged by the point where its ray meets the support."""
     xs, ys = cached_rays(cam)
+    xs, ys = xs[::stride], ys[::stride]
+    zs = z[::stride, ::stride]
     ns = support.normal
     ray_s = (ns[0] * xs)[None, :] + (ns[1] * ys + ns[2])[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         z_floor = np.where(np.abs(ray_s) > 1e-9, -support.offset / ray_s, 0.0)
-    zz = np.where(z > 0, z, z_floor)
-    inside = np.ones(z.shape, bool)
+    zz = np.where(zs > 0, zs, z_floor)
+    inside = np.ones(zs.shape, bool)
     for wl in walls:
         n = wl.normal
         ray = (n[0] * xs)[None, :] + (n[1] * ys + n[2])[:, None]
         inside &= zz * ray + wl.offset > margin
     return inside
+
+
+def lowest_support(z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig,
+                   min_below: float = 0.15) -> SupportPlane:
+    """The support beneath ``plane``: while at least ``min_below`` of the valid (subsampled) pixels lie
+    farther than 3 RANSAC thresholds below it, the plane fitted among those pixels (at most twice). In a
+    full bin the largest plane can be a big object's top; the floor is the lowest large plane."""
+    s = max(1, target.support_stride)
+    for _ in range(2):
+        h = height_map(z, cam, plane, stride=s)
+        valid = np.isfinite(h)
+        n_valid = int(np.count_nonzero(valid))
+        with np.errstate(invalid="ignore"):
+            below_s = h < -3.0 * target.support_threshold
+        if n_valid == 0 or np.count_nonzero(below_s) < min_below * n_valid:
+            break
+        below = np.zeros(z.shape, bool)
+        below[::s, ::s] = below_s
+        lower = fit_support_plane(z, cam, below, target)
+        if lower is None:
+            break
+        plane = lower
+    return plane
 
 
 def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = None,
@@ -254,17 +296,16 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
     plane = fit_support_plane(z, cam, None, target)
     if plane is None:
         return Workspace("auto")
+    plane = lowest_support(z, cam, plane, target)
     h, w = z.shape
     s = max(1, config.stride)
     hs = height_map(z, cam, plane, stride=s)
     with np.errstate(invalid="ignore"):
         above_s = hs > target.min_height
-    # Nearest up-sampling: each pixel of the subsampled map stands for its s x s block.
-    above = cv2.resize(above_s.view(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).view(bool)
-    walls = find_walls(z, cam, plane, above, config)
-    inside = _inside_walls(z, cam, plane, walls, config.wall_margin) if walls else None
+    walls = find_walls(z, cam, plane, hs, above_s, s, config)
+    inside = _inside_walls(z, cam, plane, walls, config.wall_margin, s) if walls else None
     if inside is not None:
-        above_s &= inside[::s, ::s]
+        above_s &= inside
     lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
     b = max(1, -(-config.border_px // s))
@@ -279,11 +320,12 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
     n_excl = int(np.count_nonzero(touches))
     if n_excl == 0 and inside is None:
         return Workspace("auto", None, plane, walls, 0)
-    allowed = np.ones((h, w), bool) if inside is None else inside
+    allowed_s = np.ones(labels.shape, np.uint8) if inside is None else inside.view(np.uint8)
     if n_excl:
-        excl = touches[labels].view(np.uint8)
-        r = config.exclude_margin_px // s + 1
-        excl = cv2.dilate(excl, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
-        full = cv2.resize(excl, (w, h), interpolation=cv2.INTER_NEAREST)  # nearest: each s x s block
-        allowed &= full == 0
-    return Workspace("auto", allowed, plane, walls, n_excl)
+        # Excluded regions grown by the margin (their edges and shadows), on the subsampled grid.
+        r = -(-config.exclude_margin_px // s)
+        excl = cv2.dilate(touches[labels].view(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        allowed_s = allowed_s & (excl == 0)
+    # Each subsampled pixel stands for its s x s block.
+    allowed = np.repeat(np.repeat(allowed_s.view(bool), s, axis=0), s, axis=1)[:h, :w]
+    return Workspace("auto", np.ascontiguousarray(allowed), plane, walls, n_excl)
