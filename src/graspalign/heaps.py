@@ -14,6 +14,8 @@ its top surface overlaps, grown by a few pixels. Camera optical frame, metres.
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -21,8 +23,8 @@ import cv2
 import numpy as np
 
 from .camera import Camera
-from .results import Detection, Grasp
-from .target import SupportPlane, TargetConfig, fit_support_plane, height_map
+from .results import Detection, Grasp, Realignment
+from .target import SupportPlane, TargetConfig, height_map
 
 __all__ = ["HeapConfig", "depth_edges", "detect_heap", "interleave", "object_segments", "tried_region"]
 
@@ -39,6 +41,7 @@ class HeapConfig:
         edge_threshold: a depth jump of this much between neighbouring pixels separates objects (m at 1 m
             distance; scaled by ``max(1, z)^2`` like the sensor noise).
         grow_px: an object tried is masked out grown by this many pixels.
+        same_object_radius: and with a disc of this radius (m) around its seed and grasp centres.
     """
 
     objects: int = 1
@@ -46,6 +49,7 @@ class HeapConfig:
     extra_top_k: int = 2
     edge_threshold: float = 0.005
     grow_px: int = 3
+    same_object_radius: float = 0.015
 
 
 def depth_edges(z: np.ndarray, threshold: float) -> np.ndarray:
@@ -72,10 +76,11 @@ def object_segments(z: np.ndarray, cam: Camera, plane: SupportPlane | None, allo
     return labels
 
 
-def tried_region(det: Detection, segments: np.ndarray, grow_px: int) -> np.ndarray:
+def tried_region(det: Detection, segments: np.ndarray, grow_px: int, radius_px: int = 0) -> np.ndarray:
     """Bool ``(H, W)``: the object a detection targeted, to be masked out: the segments under its seed pixel
     and under its grasps' centres (each looked up in a 5x5 window: a centre may sit on a depth edge), grown
-    by ``grow_px``. Without any such segment, its top surface (``det.surface_mask``) or the seed's window.
+    by ``grow_px``, with a disc of ``radius_px`` around each of those pixels (a thin object broken into several
+    segments). Without any such segment, its top surface (``det.surface_mask``) or the seed's window.
     The whole silhouette that a fallback grasp may report as ``surface_mask`` is not used: in a heap it is
     the pile."""
     shape = segments.shape
@@ -96,6 +101,11 @@ def tried_region(det: Detection, segments: np.ndarray, grow_px: int) -> np.ndarr
         region = np.zeros(shape, bool)
     for u, v in pts[:1]:  # the seed itself, whatever the segments
         region[max(0, v - 2):v + 3, max(0, u - 2):u + 3] = True
+    if radius_px > 0:
+        discs = np.zeros(shape, np.uint8)
+        for u, v in pts:
+            cv2.circle(discs, (int(u), int(v)), int(radius_px), 1, -1)
+        region |= discs.view(bool)
     if grow_px > 0:
         k = np.ones((2 * grow_px + 1, 2 * grow_px + 1), np.uint8)
         region = cv2.dilate(region.view(np.uint8), k).view(bool)
@@ -114,56 +124,66 @@ def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, 
     return tuple(out[:top_k])
 
 
-DetectOne = Callable[..., Detection]
+DetectOne = Callable[[np.ndarray, int, bool], Detection]
 
 
 def detect_heap(detect_one: DetectOne, z: np.ndarray, camera: Camera, allowed: np.ndarray | None,
-                heap: HeapConfig, target: TargetConfig, top_k: int,
-                first: Detection | None = None, **kwargs: object) -> Detection:
+                plane: SupportPlane | None, heap: HeapConfig, target: TargetConfig, top_k: int, first: Detection,
+                realign_first: Callable[[], Realignment | None] | None = None) -> Detection:
     """Grasps on up to ``heap.objects`` objects of a heap (see the module docstring).
 
     Args:
-        detect_one: ``detect_one(z, mask=..., top_k=..., realign=bool, **kwargs) -> Detection``, the detection
-            of the highest object inside ``mask`` (the pipeline's single-target detection).
+        detect_one: ``detect_one(mask, top_k, realign) -> Detection``: the detection of the highest object
+            inside the bool ``(H, W)`` ``mask`` (the pipeline's single-target detection, same support plane),
+            with its realignment when ``realign`` and it offers no grasp.
         z: float32 ``(H, W)`` prepared depth (m), 0 invalid.
         camera: its camera.
         allowed: bool ``(H, W)`` workspace, or ``None`` for every pixel.
+        plane: the support plane of the view.
         heap: how many objects to try.
-        target: the target selection's parameters (``min_height``, the support RANSAC).
+        target: the target selection's parameters (``min_height``).
         top_k: grasps returned.
-        first: the detection of the z_min object when already computed (with its realignment, if wanted).
-        kwargs: passed to every ``detect_one`` call.
+        first: the detection of the z_min object.
+        realign_first: the realignment of the z_min object, called when no object tried offers a grasp and
+            ``first`` has none (``None``: keep ``first.realignment``).
     Returns:
-        The first detection when it is the only object or ``heap.objects <= 1``; else a :class:`Detection`
-        whose grasps come from several objects (:func:`interleave`), whose target, surface and contour are
-        those of the best grasp's object, and whose realignment is the first object's, kept only when that
-        object had a grasp (then the caller asked for it) or when no object offers one.
+        ``first`` when it is the only object or ``heap.objects <= 1``; else a :class:`Detection` whose grasps
+        come from several objects (:func:`interleave`), whose target, surface and contour are those of the
+        best grasp's object, and whose realignment is the first object's when it had a grasp (the caller
+        asked for it then) or when no object offers one.
     """
-    if first is None:
-        first = detect_one(z, mask=allowed, top_k=top_k, realign=True, **kwargs)
     if heap.objects <= 1 or first.target is None:
         return first
-    plane = fit_support_plane(z, camera, allowed, target)
+    t0 = time.perf_counter()
     segments = object_segments(z, camera, plane, allowed, target, heap.edge_threshold)
-    tried = tried_region(first, segments, heap.grow_px)
+    # The disc: heap.same_object_radius (m) in pixels at the first target's depth.
+    zt = float(first.target.point[2])
+    radius = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) if zt > 0 else 0
+    tried = tried_region(first, segments, heap.grow_px, radius)
     dets = [first]
     with_grasps = 1 if first.grasps else 0
-    while with_grasps < heap.objects and len(dets) < heap.max_targets:
+    # When the z_min object offers grasps, alternatives come from the next objects-1 targets; when it offers
+    # none, targets are tried until one does (at most max_targets), then alternatives as above.
+    while with_grasps < heap.objects and len(dets) < (heap.max_targets if not with_grasps else
+                                                      len([d for d in dets if not d.grasps]) + heap.objects):
         mask = ~tried if allowed is None else allowed & ~tried
-        d = detect_one(z, mask=mask, top_k=heap.extra_top_k, realign=False, **kwargs)
+        d = detect_one(mask, heap.extra_top_k, False)
         if d.target is None:
             break
         dets.append(d)
         with_grasps += bool(d.grasps)
-        tried |= tried_region(d, segments, heap.grow_px)
-    if len(dets) == 1:
-        return first
+        tried |= tried_region(d, segments, heap.grow_px, radius)
     grasps = interleave([d.grasps for d in dets if d.grasps], top_k)
+    realignment = first.realignment
+    if not grasps and realign_first is not None:
+        realignment = realign_first()
+    elif not first.grasps and grasps:
+        realignment = None  # another object offers a grasp: no realignment
     best_det = next((d for d in dets if grasps and d.grasps and d.grasps[0] is grasps[0]), first)
     timing = dict(first.timing_ms)
-    timing["heap"] = sum(d.timing_ms.get("total", 0.0) for d in dets[1:])
+    timing["heap"] = (time.perf_counter() - t0) * 1e3
+    timing["heap_targets"] = float(len(dets))
     timing["total"] = first.timing_ms.get("total", 0.0) + timing["heap"]
-    realignment = first.realignment if (first.grasps or not grasps) else None
     rejections = tuple(r for d in dets for r in d.rejections)
     return replace(best_det, grasps=grasps, realignment=realignment, rejections=rejections, timing_ms=timing,
                    support_normal=first.support_normal)

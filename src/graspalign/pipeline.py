@@ -22,6 +22,7 @@ from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
+from .heaps import HeapConfig, detect_heap
 from .planes import PlaneConfig, PlaneSet, find_planes
 from .realign import choose_plane
 from .realign import realign as _realign_plane
@@ -29,6 +30,7 @@ from .results import Detection, Grasp, Realignment, Rejection, Target
 from .surface import Surface, SurfaceConfig, segment_surface
 from .target import SupportPlane, TargetConfig, TargetSelection, fit_support_plane, select_target, workspace_mask
 from .tbeam import TBeamConfig, place_tbeams
+from .workspace import Workspace, WorkspaceConfig, find_workspace
 
 __all__ = [
     "DetectConfig",
@@ -62,6 +64,12 @@ class DetectConfig:
             for the projector shadows that border every object; but a patch of lost depth that bites into
             an object (specular, dark or IR-absorbing material) would then look like room for a finger
             beside a narrower object. Off = every invalid pixel is free space, for ablations.
+        auto_workspace: with no ROI and no mask, find the workspace in the image (:mod:`workspace`: the
+            support, container walls, robot parts and other regions entering from the image border excluded);
+            off = the whole image, as before.
+        workspace: the automatic workspace's parameters.
+        heap: how many objects of a heap are tried (:mod:`heaps`): grasps from the next-highest objects
+            when the z_min object offers none, before a realignment, and alternatives on other objects.
     """
 
     top_k: int = 5
@@ -71,6 +79,9 @@ class DetectConfig:
     realign_on_failure: bool = True
     silhouette_fallback: bool = True
     unknown_inside_top: bool = True
+    auto_workspace: bool = True
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    heap: HeapConfig = field(default_factory=HeapConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     contour: ContourConfig = field(default_factory=ContourConfig)
@@ -214,12 +225,24 @@ class _Front:
     surf: Surface | None
     timing: dict[str, float]
     t0: float
+    workspace: Workspace | None = None
+    allowed: np.ndarray | None = None
 
     def no_target(self, camera: Camera) -> Detection:
         """The result when no object stands above the support: no target, only the support's normal."""
         self.timing["total"] = (time.perf_counter() - self.t0) * 1e3
-        return Detection(camera.width, camera.height, None, (), None,
-                         support_normal=None if self.plane is None else self.plane.normal, timing_ms=self.timing)
+        return _with_workspace(Detection(camera.width, camera.height, None, (), None,
+                                         support_normal=None if self.plane is None else self.plane.normal,
+                                         timing_ms=self.timing), self)
+
+
+def _with_workspace(det: Detection, fr: _Front) -> Detection:
+    """``det`` saying what its workspace was (the overlay draws a found one's outline at full resolution)."""
+    ws = fr.workspace
+    if ws is None:
+        return det
+    mask = ws.mask if ws.source == "auto" and fr.scale == 1.0 else None
+    return replace(det, workspace=ws.to_json(), workspace_mask=mask)
 
 
 def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | None, mask: np.ndarray | None,
@@ -232,8 +255,10 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     # At full resolution the C kernel fills the holes while it validates (else _fill_holes after resizing).
     full = type(downsample) in (int, float) and downsample == 1.0 and type(r) is int
     z, filled = _prepare(_check_depth(depth, camera), r if full else 0)
-    # No ROI and no mask: None, which the kernels read as "every pixel" (no all-true image to write and read).
+    # No ROI and no mask: None, which the kernels read as "every pixel" (no all-true image to write and read),
+    # or the workspace found in the image (below, after the resizing and hole filling).
     allowed = None if roi is None and mask is None else workspace_mask(z.shape, roi, mask)
+    source = "mask" if mask is not None else "roi" if roi is not None else "auto" if cfg.auto_workspace else None
     f = float(downsample)
     if not (0.0 < f <= 1.0):
         raise InputError(f"downsample must be in (0, 1], got {f}")
@@ -250,7 +275,17 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
         z = _fill_holes(z, r)
     t1 = time.perf_counter()
     timing["prepare"] = (t1 - t0) * 1e3
-    plane = fit_support_plane(z, cam, allowed, cfg.target)
+    ws = None
+    if source == "auto":
+        ws = find_workspace(z, cam, cfg.target, cfg.workspace, keep_px=seed_px)
+        allowed, plane = ws.mask, ws.support
+        t_ws = time.perf_counter()
+        timing["workspace"] = (t_ws - t1) * 1e3
+        t1 = t_ws
+    else:
+        if source is not None:
+            ws = Workspace(source, None, roi=roi)
+        plane = fit_support_plane(z, cam, allowed, cfg.target)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
     sel = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
@@ -260,7 +295,22 @@ def _front(depth: np.ndarray, camera: Camera, roi: tuple[int, int, int, int] | N
     if sel is not None and surface:
         surf = segment_surface(z, cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
         timing["surface"] = (time.perf_counter() - t3) * 1e3
-    return _Front(z, cam, f, plane, sel, surf, timing, t0)
+    return _Front(z, cam, f, plane, sel, surf, timing, t0, ws, allowed)
+
+
+def _front_on(fr: _Front, mask: np.ndarray, cfg: DetectConfig) -> _Front:
+    """The front end of another target of the same view: the highest object inside ``mask`` (bool ``(H, W)``),
+    with the same depth and support plane (a heap's next object, :mod:`heaps`)."""
+    t0 = time.perf_counter()
+    timing: dict[str, float] = {}
+    sel = select_target(fr.z, fr.cam, fr.plane, mask, cfg.target)
+    t1 = time.perf_counter()
+    timing["target"] = (t1 - t0) * 1e3
+    surf = None
+    if sel is not None:
+        surf = segment_surface(fr.z, fr.cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
+        timing["surface"] = (time.perf_counter() - t1) * 1e3
+    return _Front(fr.z, fr.cam, fr.scale, fr.plane, sel, surf, timing, t0, fr.workspace, mask)
 
 
 def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
@@ -287,11 +337,48 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     cfg = config or _DEFAULT_CONFIG
     grip = gripper or Gripper()
     fr = _front(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
+    if fr.sel is None:
+        return fr.no_target(camera)
+    heap = cfg.heap.objects > 1 and fr.scale == 1.0
+    want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
+    # In a heap the realignment waits until no object offers a grasp.
+    det = _detect_on(fr, camera, grip, cfg, (lambda g: g is not None and want(g)) if heap else realign_if)
+    if heap:
+        def detect_one(mask: np.ndarray, top_k: int, realign: bool) -> Detection:
+            c = cfg if top_k == cfg.top_k else replace(cfg, top_k=top_k)
+            fo = _front_on(fr, mask, cfg)
+            if fo.sel is None:
+                return fo.no_target(camera)
+            return _detect_on(fo, camera, grip, c, None if realign else _never)
+
+        def realign_first() -> Realignment | None:
+            if not want(None):
+                return None
+            t = time.perf_counter()
+            sel = fr.sel
+            assert sel is not None
+            got = _realign_target(fr.z, fr.cam, sel.seed_px, sel.component,
+                                  lambda: None if fr.surf is None else extract_contour(fr.surf.mask),
+                                  cfg.planes, sel.bbox)
+            fr.timing["realign"] = (time.perf_counter() - t) * 1e3
+            return got
+
+        det = detect_heap(detect_one, fr.z, camera, fr.allowed, fr.plane, cfg.heap, cfg.target, cfg.top_k, det,
+                          realign_first)
+    return _with_workspace(det, fr)
+
+
+def _never(_: Grasp | None) -> bool:
+    return False
+
+
+def _detect_on(fr: _Front, camera: Camera, grip: Gripper, cfg: DetectConfig,
+               realign_if: Callable[[Grasp | None], bool] | None) -> Detection:
+    """:func:`detect` on the target of a front end (``fr.sel`` not ``None``)."""
     z, cam, f, plane, sel, surf, timing = fr.z, fr.cam, fr.scale, fr.plane, fr.sel, fr.surf, fr.timing
     t0 = fr.t0
     support_n = None if plane is None else plane.normal
-    if sel is None:
-        return fr.no_target(camera)
+    assert sel is not None
     u, v = sel.seed_px
     seed_point = cam.backproject_pixel(u, v, z[v, u])
     grasps: list[Grasp] = []

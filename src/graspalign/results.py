@@ -164,6 +164,9 @@ class Detection:
         contour: ``(N, 2)`` float pixel polygon of the target surface (not serialised), or ``None``.
         support_normal: unit normal of the fitted support plane in the camera frame, or ``None``.
         timing_ms: wall time per stage in milliseconds.
+        workspace: what the workspace was, JSON-ready: ``{"source": "roi"|"mask"|"auto", ...}`` (``None``:
+            the whole image).
+        workspace_mask: bool ``(H, W)`` allowed pixels of an automatic workspace (not serialised), or ``None``.
     """
 
     width: int
@@ -176,6 +179,8 @@ class Detection:
     surface_mask: np.ndarray | None = field(default=None, repr=False)
     support_normal: np.ndarray | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
+    workspace: dict[str, Any] | None = None
+    workspace_mask: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def best(self) -> Grasp | None:
@@ -189,6 +194,8 @@ class Detection:
         d["target"] = self.target.to_json() if self.target else None
         d["grasps"] = [g.to_json() for g in self.grasps]
         d["realignment"] = self.realignment.to_json() if self.realignment else None
+        if self.workspace is not None:
+            d["workspace"] = self.workspace
         d["timing_ms"] = {k: round(v, 3) for k, v in self.timing_ms.items()}
         return d
 

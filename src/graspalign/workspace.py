@@ -51,8 +51,11 @@ class WorkspaceConfig:
         wall_min_span: its inliers span at least this fraction of the side's length.
         wall_max_foot: its lowest inliers (5th percentile) stand at most this high above the support (m).
         wall_min_points: smallest number of inliers of a wall.
+        wall_candidates: the best this many hypotheses of a side are tested in turn.
         wall_min_view_deg: the camera's lines of sight meet a wall at least this steeply (deg).
         wall_margin: pixels closer than this to a wall's plane (m), or beyond it, are outside.
+        wall_band, wall_region_fraction: a region with this fraction of its pixels closer than ``wall_band`` (m)
+            to a wall is taken as part of the wall (curved walls, corners) and excluded.
         seed: RNG seed of the wall RANSAC.
     """
 
@@ -67,8 +70,11 @@ class WorkspaceConfig:
     wall_min_span: float = 0.5
     wall_max_foot: float = 0.025
     wall_min_points: int = 40
+    wall_candidates: int = 6
     wall_min_view_deg: float = 10.0
-    wall_margin: float = 0.02
+    wall_margin: float = 0.03
+    wall_band: float = 0.05
+    wall_region_fraction: float = 0.6
     seed: int = 0
 
 
@@ -199,44 +205,57 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, heights: np.nd
         off = -np.einsum("ij,ij->i", nrm, a)
         probe = pts[rng.integers(0, len(pts), size=config.wall_probe)] if len(pts) > config.wall_probe else pts
         counts = (np.abs(probe @ nrm.T + off) < config.wall_threshold).sum(axis=0)
-        k = int(np.argmax(counts))
-        n, d = nrm[k], float(off[k])
-        inl = np.abs(pts @ n + d) < config.wall_threshold
-        if np.count_nonzero(inl) >= 3:  # one least-squares refinement
-            n2, c2 = plane_lsq(np.ascontiguousarray(pts[inl]))
-            if abs(float(n2 @ ns)) <= max_dot:
-                n, d = n2, -float(n2 @ c2)
-                inl = np.abs(pts @ n + d) < config.wall_threshold
-        count = int(np.count_nonzero(inl))
-        if count < config.wall_min_points:
-            continue
-        # The camera looks into the container: its centre lies on the wall's inner side, clearly off the
-        # plane (points of a few image rows or columns lie near a plane through the camera centre).
-        p_mean = pts[inl].mean(axis=0)
-        if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(p_mean)):
-            continue
-        # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
-        along = (uu if side in ("top", "bottom") else vv)[inl]
-        length = z.shape[1] if side in ("top", "bottom") else z.shape[0]
-        if _bins(along, length) < config.wall_min_span * 16:
-            continue
-        hi = support.height(pts[inl])
-        foot = float(np.partition(hi, len(hi) // 20)[len(hi) // 20])  # the 5th percentile
-        if foot > config.wall_max_foot:
-            continue  # floating above the support: a robot part, not a container's wall
-        if float(n @ inside_pt) + d < 0:
-            n, d = -n, -d
-        if d <= 0:
-            continue  # the camera is outside it: not a container the camera looks into
-        tilt = math.degrees(math.acos(min(1.0, abs(float(n @ ns)))))
-        walls.append(Wall(side, n, d, tilt, count))
+        # The best hypotheses in turn (a curved wall or a pile beside it can win the count with a plane
+        # that fails the tests below): the first that passes is the wall.
+        for k in np.argsort(-counts, kind="stable")[: config.wall_candidates]:
+            wall = _check_wall(pts, uu, vv, side, z.shape, support, nrm[k], float(off[k]), inside_pt, config)
+            if wall is not None:
+                walls.append(wall)
+                break
     return tuple(walls)
 
 
-def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...], margin: float,
-                  stride: int) -> np.ndarray:
-    """Bool ``z[::stride, ::stride]``-shaped: pixels on the inner side of every wall by more than ``margin``
-    (m). A pixel without valid depth is judged by the point where its ray meets the support."""
+def _check_wall(pts: np.ndarray, uu: np.ndarray, vv: np.ndarray, side: str, shape: tuple[int, int],
+                support: SupportPlane, n: np.ndarray, d: float, inside_pt: np.ndarray,
+                config: WorkspaceConfig) -> Wall | None:
+    """The wall of a plane hypothesis ``n @ p + d = 0`` among a side's points ``pts`` (pixels ``uu, vv``),
+    refined by least squares, or ``None`` when it fails a wall's tests (module docstring)."""
+    ns = support.normal
+    max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
+    inl = np.abs(pts @ n + d) < config.wall_threshold
+    if np.count_nonzero(inl) >= 3:  # one least-squares refinement
+        n2, c2 = plane_lsq(np.ascontiguousarray(pts[inl]))
+        if abs(float(n2 @ ns)) <= max_dot:
+            n, d = n2, -float(n2 @ c2)
+            inl = np.abs(pts @ n + d) < config.wall_threshold
+    count = int(np.count_nonzero(inl))
+    if count < config.wall_min_points:
+        return None
+    # The camera looks into the container: its centre lies on the wall's inner side, clearly off the plane
+    # (points of a few image rows or columns lie near a plane through the camera centre).
+    p_mean = pts[inl].mean(axis=0)
+    if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(p_mean)):
+        return None
+    # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
+    along = (uu if side in ("top", "bottom") else vv)[inl]
+    if _bins(along, shape[1] if side in ("top", "bottom") else shape[0]) < config.wall_min_span * 16:
+        return None
+    hi = support.height(pts[inl])
+    if float(np.partition(hi, len(hi) // 20)[len(hi) // 20]) > config.wall_max_foot:  # the 5th percentile
+        return None  # floating above the support: a robot part, not a container's wall
+    if float(n @ inside_pt) + d < 0:
+        n, d = -n, -d
+    if d <= 0:
+        return None  # the camera is outside it: not a container the camera looks into
+    tilt = math.degrees(math.acos(min(1.0, abs(float(n @ ns)))))
+    return Wall(side, n, d, tilt, count)
+
+
+def _wall_distance(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...],
+                   stride: int) -> np.ndarray:
+    """Float ``z[::stride, ::stride]``-shaped: the signed distance (m) of each pixel's point to the nearest
+    wall, positive inside the container. A pixel without valid depth is judged by the point where its ray
+    meets the support."""
     xs, ys = cached_rays(cam)
     xs, ys = xs[::stride], ys[::stride]
     zs = z[::stride, ::stride]
@@ -245,12 +264,12 @@ def _inside_walls(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tupl
     with np.errstate(divide="ignore", invalid="ignore"):
         z_floor = np.where(np.abs(ray_s) > 1e-9, -support.offset / ray_s, 0.0)
     zz = np.where(zs > 0, zs, z_floor)
-    inside = np.ones(zs.shape, bool)
+    dist = np.full(zs.shape, np.inf)
     for wl in walls:
         n = wl.normal
         ray = (n[0] * xs)[None, :] + (n[1] * ys + n[2])[:, None]
-        inside &= zz * ray + wl.offset > margin
-    return inside
+        np.minimum(dist, zz * ray + wl.offset, out=dist)
+    return dist
 
 
 def lowest_support(z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig,
@@ -303,16 +322,27 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
     with np.errstate(invalid="ignore"):
         above_s = hs > target.min_height
     walls = find_walls(z, cam, plane, hs, above_s, s, config)
-    inside = _inside_walls(z, cam, plane, walls, config.wall_margin, s) if walls else None
-    if inside is not None:
+    inside = None
+    if walls:
+        wall_dist = _wall_distance(z, cam, plane, walls, s)
+        inside = wall_dist > config.wall_margin
         above_s &= inside
-    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    # A closing, not an opening: the fragments of a robot part (split by lost depth or thin links) belong
+    # to the region that enters from the border.
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
     b = max(1, -(-config.border_px // s))
     hs_h, hs_w = labels.shape
     x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
     touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
     touches[0] = False
+    if walls:
+        # A region lying mostly close to a wall is part of it (a curved wall's foot, a corner, the rim).
+        near = (wall_dist < config.wall_band).ravel()
+        lab = labels.ravel()
+        n_near = np.bincount(lab, weights=near, minlength=len(stats))
+        touches |= n_near >= config.wall_region_fraction * np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
+        touches[0] = False
     if keep_px is not None:
         ku, kv = keep_px
         if 0 <= kv < h and 0 <= ku < w:
