@@ -37,7 +37,7 @@ POSE = top_down_pose(HEIGHT)
 # The box: 60 x 40 x 50 mm, yaw 20 deg, slightly off the optical axis; its narrow side is 40 mm.
 BOX = Box.on_table((0.06, 0.04, 0.05), x=0.02, y=-0.01, yaw_deg=20.0)
 BOX_TOP_DEPTH = HEIGHT - 0.05
-SCHEMA_KEYS = ["schema", "source", "image", "target", "grasps", "realignment", "timing_ms"]
+SCHEMA_KEYS = ["schema", "source", "image", "target", "grasps", "realignment", "workspace", "timing_ms"]
 GRASP_KEYS = {"position", "rotation", "width", "opening", "depth", "score", "pixel", "contacts"}
 ERR = "graspalign: error: "
 

@@ -414,7 +414,7 @@ def test_detection_json_has_schema_and_documented_keys(render_scene, kinect, gri
     det = detect(render_scene([box], seed=0).depth, kinect, gripper)
     d = _strict_json(det.to_json(source="box.npy"))
     assert d["schema"] == SCHEMA == "graspalign/detection-v1"
-    assert set(d) == {"schema", "source", "image", "target", "grasps", "realignment", "timing_ms"}
+    assert set(d) == {"schema", "source", "image", "target", "grasps", "realignment", "workspace", "timing_ms"}
     assert d["source"] == "box.npy"
     assert d["image"] == {"width": 640, "height": 480}
     assert set(d["target"]) == {"pixel", "point", "surface_pixels", "height"}

@@ -68,7 +68,7 @@ def test_without_no_timing_documents_differ_only_in_timing(
     assert timed["timing_ms"]["total"] > 0
     del timed["timing_ms"]
     assert timed == quiet
-    assert list(quiet) == ["schema", "source", "image", "target", "grasps", "realignment"]
+    assert list(quiet) == ["schema", "source", "image", "target", "grasps", "realignment", "workspace"]
 
 
 def test_no_timing_out_files_and_overlays_are_byte_identical(

@@ -512,8 +512,9 @@ def _realign_detection(depth: np.ndarray, camera: Camera, roi: tuple[int, int, i
     realignment = _realign_target(z, camera, (u, v), sel.component, contour_of, cfg.planes, sel.bbox)
     timing["realign"] = (time.perf_counter() - t3) * 1e3
     timing["total"] = (time.perf_counter() - t0) * 1e3
-    return Detection(camera.width, camera.height, target, (), realignment,
-                     surface_mask=None if surf is None else surf.mask, support_normal=support_n, timing_ms=timing)
+    return _with_workspace(Detection(camera.width, camera.height, target, (), realignment,
+                                     surface_mask=None if surf is None else surf.mask, support_normal=support_n,
+                                     timing_ms=timing), fr)
 
 
 def realign(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,

@@ -110,6 +110,7 @@ class Workspace:
         walls: container walls found (auto only).
         excluded_regions: regions above the support touching the image border that were excluded (auto only).
         roi: the ROI ``(x0, y0, x1, y1)`` when given.
+        border_regions_kept: every region above the support touched the border, so none was excluded.
     """
 
     source: str
@@ -118,6 +119,7 @@ class Workspace:
     walls: tuple[Wall, ...] = ()
     excluded_regions: int = 0
     roi: tuple[int, int, int, int] | None = None
+    border_regions_kept: bool = False
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"source": self.source}
@@ -128,6 +130,8 @@ class Workspace:
         if self.source == "auto":
             out["walls"] = [w.to_json() for w in self.walls]
             out["excluded_regions"] = int(self.excluded_regions)
+            if self.border_regions_kept:
+                out["border_regions_kept"] = True
         return out
 
 
@@ -336,6 +340,7 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
     x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
     touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
     touches[0] = False
+    kept = False
     if walls:
         # A region lying mostly close to a wall is part of it (a curved wall's foot, a corner, the rim).
         near = (wall_dist < config.wall_band).ravel()
@@ -347,9 +352,14 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
         ku, kv = keep_px
         if 0 <= kv < h and 0 <= ku < w:
             touches[labels[min(kv // s, hs_h - 1), min(ku // s, hs_w - 1)]] = False
+    if touches.any() and not np.isin(labels, np.flatnonzero(~touches)[1:]).any():
+        # Every region above the support enters from the border (a close-up view, a tiny image): nothing
+        # else could be a target, so they are kept rather than leave no target at all.
+        touches[:] = False
+        kept = True
     n_excl = int(np.count_nonzero(touches))
     if n_excl == 0 and inside is None:
-        return Workspace("auto", None, plane, walls, 0)
+        return Workspace("auto", None, plane, walls, 0, border_regions_kept=kept)
     allowed_s = np.ones(labels.shape, np.uint8) if inside is None else inside.view(np.uint8)
     if n_excl:
         # Excluded regions grown by the margin (their edges and shadows), on the subsampled grid.
@@ -358,4 +368,4 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
         allowed_s = allowed_s & (excl == 0)
     # Each subsampled pixel stands for its s x s block.
     allowed = np.repeat(np.repeat(allowed_s.view(bool), s, axis=0), s, axis=1)[:h, :w]
-    return Workspace("auto", np.ascontiguousarray(allowed), plane, walls, n_excl)
+    return Workspace("auto", np.ascontiguousarray(allowed), plane, walls, n_excl, border_regions_kept=kept)
