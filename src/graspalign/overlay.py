@@ -241,9 +241,25 @@ def _header(det: Detection, gripper: Gripper) -> list[str]:
         head = "0 grasps | no plane to realign to"
     total = det.timing_ms.get("total")
     tail = f"{len(det.rejections)} rejected"
+    ws = det.workspace
+    if ws is not None and ws.get("source") == "auto":
+        tail += f" | workspace auto: {len(ws.get('walls', []))} walls, {ws.get('excluded_regions', 0)} excluded"
     if total is not None:
         tail += f" | {total:.0f} ms"
     return [head, tail]
+
+
+def _draw_workspace(img: np.ndarray, det: Detection, s: int) -> None:
+    """An automatic workspace: outside dimmed, its outline in the ROI's colour."""
+    m = det.workspace_mask
+    if m is None or m.shape != (det.height, det.width):
+        return
+    m8 = m.view(np.uint8) if m.dtype == bool else (m != 0).view(np.uint8)
+    big = cv2.resize(m8, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST) if s > 1 else m8
+    out = big == 0
+    img[out] = (img[out] * 0.45).astype(np.uint8)
+    cnts, _ = cv2.findContours(big, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(img, cnts, -1, (0, 200, 255), 1, cv2.LINE_AA)
 
 
 def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | None = None,
@@ -285,6 +301,7 @@ def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | Non
     if roi is not None:
         x0, y0, x1, y1 = roi
         cv2.rectangle(img, (x0 * s, y0 * s), (x1 * s - 1, y1 * s - 1), (0, 200, 255), 1, cv2.LINE_AA)
+    _draw_workspace(img, detection, s)
     _draw_rejections(img, detection, s)
     if detection.contour is not None and len(detection.contour) >= 2:
         cv2.polylines(img, [_to_out(detection.contour, s)], True, CONTOUR_COLOR, _thick(s), cv2.LINE_AA,
