@@ -1,0 +1,160 @@
+"""The automatic workspace (no ROI, no mask): ray-cast scenes whose ground truth the test builds.
+
+Failure classes: a robot's fingers entering the view from the image border, floating above the table (the
+eye-in-hand camera sees them; they are the highest thing in view); a bin whose walls and rim stand above its
+floor at the image border. In each scene the test first shows that without the automatic workspace the
+target is the wrong thing, then that with it the best grasp closes across the object.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graspalign.camera import Camera
+from graspalign.pipeline import DetectConfig, detect, prepare_depth
+from graspalign.results import Grasp
+from graspalign.synthetic import Box, DepthNoise, Scene, render, top_down_pose
+from graspalign.workspace import find_workspace
+
+KINECT = Camera.from_fov(640, 480, 57)
+OFF = DetectConfig(auto_workspace=False)
+
+
+def _label_at(r, px) -> int:
+    return int(r.labels[round(px[1]), round(px[0])])
+
+
+def _closing_across(g: Grasp, pose: np.ndarray, box: Box, side_axis: int) -> float:
+    """Angle (deg) between the grasp's closing axis in the world and the box's shape axis ``side_axis``."""
+    closing = pose[:3, :3] @ g.rotation[:, 0]
+    return math.degrees(math.acos(min(1.0, abs(float(closing @ box.R[:, side_axis])))))
+
+
+# ------------------------------------------------------------------------------------ robot at the border
+OBJ = Box.on_table((0.04, 0.07, 0.05), 0.02, 0.03, 20.0)
+# Two finger-like parts 140 mm above the table, entering the view through the image's bottom edge.
+FINGERS = (Box((0.05, 0.25, 0.04), (-0.12, -0.30, 0.16)), Box((0.05, 0.25, 0.04), (0.12, -0.30, 0.16)))
+TILTED = top_down_pose(0.7, tilt_deg=12.0)
+
+
+@pytest.fixture(scope="module")
+def finger_scene():
+    return render(Scene((OBJ, *FINGERS)), KINECT, TILTED, noise=DepthNoise(), rng=0)
+
+
+def test_scene_fingers_enter_through_the_border_and_win_without_the_workspace(finger_scene):
+    r = finger_scene
+    h, w = r.labels.shape
+    assert set(np.unique(r.labels[h - 1])) >= {1, 2}  # both fingers cross the bottom row
+    det = detect(r.depth, KINECT, config=OFF)
+    assert det.target is not None and _label_at(r, det.target.pixel) in (1, 2)
+
+
+def test_robot_fingers_at_the_border_are_never_the_target(finger_scene):
+    r = finger_scene
+    det = detect(r.depth, KINECT)
+    assert det.workspace is not None and det.workspace["source"] == "auto"
+    assert det.workspace["excluded_regions"] >= 2
+    assert det.target is not None and _label_at(r, det.target.pixel) == 0
+    assert det.grasps and all(_label_at(r, g.pixel) == 0 for g in det.grasps)
+    assert _closing_across(det.best, TILTED, OBJ, 0) < 10.0  # across the 40 mm side
+    assert det.best.width == pytest.approx(0.04, abs=0.004)
+    # Every finger pixel is outside the workspace; the object and the table around it inside.
+    assert not det.workspace_mask[(r.labels == 1) | (r.labels == 2)].any()
+    assert det.workspace_mask[r.labels == 0].all()
+
+
+def test_explicit_roi_and_mask_win_over_the_automatic_workspace(finger_scene):
+    r = finger_scene
+    roi = (0, 300, 640, 480)  # around the fingers only
+    det = detect(r.depth, KINECT, roi=roi)
+    ref = detect(r.depth, KINECT, roi=roi, config=OFF)
+    assert det.workspace == {"source": "roi", "roi": list(roi)}
+    assert det.target is not None and _label_at(r, det.target.pixel) in (1, 2)
+    assert det.target.pixel == ref.target.pixel and len(det.grasps) == len(ref.grasps)
+    mask = np.zeros(r.depth.shape, bool)
+    mask[300:, :] = True
+    dm = detect(r.depth, KINECT, mask=mask)
+    assert dm.workspace["source"] == "mask" and _label_at(r, dm.target.pixel) in (1, 2)
+
+
+def test_an_object_cut_by_the_frame_is_kept_when_nothing_else_stands_on_the_support():
+    # A close-up: the only object runs out of the image on the right.
+    box = Box.on_table((0.30, 0.05, 0.04), 0.12, 0.0, 0.0)
+    r = render(Scene((box,)), KINECT, top_down_pose(0.5), noise=DepthNoise(), rng=1)
+    assert (r.labels[:, -1] == 0).any()
+    det = detect(r.depth, KINECT)
+    assert det.workspace["border_regions_kept"] is True
+    assert det.target is not None and _label_at(r, det.target.pixel) == 0
+
+
+# ------------------------------------------------------------------------------------------------- a bin
+BIN_W, BIN_L, BIN_H, WALL_T = 0.44, 0.32, 0.12, 0.012
+WALLS = (Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, BIN_L / 2 + WALL_T / 2, BIN_H / 2)),
+         Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, -BIN_L / 2 - WALL_T / 2, BIN_H / 2)),
+         Box((WALL_T, BIN_L, BIN_H), (BIN_W / 2 + WALL_T / 2, 0.0, BIN_H / 2)),
+         Box((WALL_T, BIN_L, BIN_H), (-BIN_W / 2 - WALL_T / 2, 0.0, BIN_H / 2)))
+# Inner faces: world point and inward normal, in the order of WALLS.
+INNER = ((np.array([0.0, BIN_L / 2, 0.0]), np.array([0.0, -1.0, 0.0])),
+         (np.array([0.0, -BIN_L / 2, 0.0]), np.array([0.0, 1.0, 0.0])),
+         (np.array([BIN_W / 2, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])),
+         (np.array([-BIN_W / 2, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])))
+IN_BIN = Box.on_table((0.045, 0.07, 0.04), 0.05, -0.02, 30.0)
+BIN_POSE = top_down_pose(0.62)
+
+
+@pytest.fixture(scope="module")
+def bin_scene():
+    return render(Scene((IN_BIN, *WALLS)), KINECT, BIN_POSE, noise=DepthNoise(), rng=2)
+
+
+def test_scene_bin_walls_win_without_the_workspace(bin_scene):
+    r = bin_scene
+    assert all((r.labels == k).any() for k in range(1, 5))
+    det = detect(r.depth, KINECT, config=OFF)
+    assert det.target is not None and _label_at(r, det.target.pixel) >= 1
+
+
+def test_bin_walls_are_fitted_and_bound_the_workspace(bin_scene):
+    r = bin_scene
+    z = prepare_depth(r.depth, KINECT)
+    ws = find_workspace(z, KINECT)
+    # The floor is the support: its normal is world up, seen from the camera.
+    up_cam = BIN_POSE[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    assert float(ws.support.normal @ up_cam) > math.cos(math.radians(2.0))
+    assert sorted(w.side for w in ws.walls) == ["bottom", "left", "right", "top"]
+    R, t = BIN_POSE[:3, :3], BIN_POSE[:3, 3]
+    for wall in ws.walls:
+        # Match each fitted wall to the inner face it lies on: normal within 5 deg, offset within 1 cm.
+        n_world = R @ wall.normal
+        errs = []
+        for p, n in INNER:
+            p_cam = R.T @ (p - t)
+            errs.append((math.degrees(math.acos(min(1.0, float(n_world @ n)))), abs(wall.normal @ p_cam + wall.offset)))
+        ang, dist = min(errs)
+        assert ang < 5.0 and dist < 0.01, (wall.side, errs)
+    # No wall or rim pixel is allowed; the floor more than 4 cm from every wall is.
+    assert not ws.mask[r.labels >= 1].any()
+    xs, ys = KINECT.rays()
+    pts = np.stack([xs[None, :] * r.exact_depth, ys[:, None] * r.exact_depth, r.exact_depth], -1)
+    world = pts @ R.T + t
+    inner = ((np.abs(world[..., 0]) < BIN_W / 2 - 0.04) & (np.abs(world[..., 1]) < BIN_L / 2 - 0.04)
+             & (r.labels == -1))
+    assert ws.mask[inner].mean() > 0.99
+
+
+def test_bin_best_grasp_is_on_the_object_inside(bin_scene):
+    r = bin_scene
+    det = detect(r.depth, KINECT)
+    assert len(det.workspace["walls"]) == 4
+    assert det.grasps and _label_at(r, det.target.pixel) == 0
+    assert all(_label_at(r, g.pixel) == 0 for g in det.grasps)
+    assert _closing_across(det.best, BIN_POSE, IN_BIN, 0) < 10.0 and det.best.width == pytest.approx(0.045, abs=0.004)
+
+
+def test_a_table_without_walls_finds_no_wall(finger_scene):
+    z = prepare_depth(finger_scene.depth, KINECT)
+    assert find_workspace(z, KINECT).walls == ()
