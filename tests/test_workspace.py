@@ -47,7 +47,7 @@ def finger_scene():
 
 def test_scene_fingers_enter_through_the_border_and_win_without_the_workspace(finger_scene):
     r = finger_scene
-    h, w = r.labels.shape
+    h = r.labels.shape[0]
     assert set(np.unique(r.labels[h - 1])) >= {1, 2}  # both fingers cross the bottom row
     det = detect(r.depth, KINECT, config=OFF)
     assert det.target is not None and _label_at(r, det.target.pixel) in (1, 2)
