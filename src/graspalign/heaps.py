@@ -44,7 +44,7 @@ class HeapConfig:
         same_object_radius: and with a disc of this radius (m) around its seed and grasp centres.
     """
 
-    objects: int = 1
+    objects: int = 3
     max_targets: int = 6
     extra_top_k: int = 2
     edge_threshold: float = 0.005

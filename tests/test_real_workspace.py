@@ -1,0 +1,121 @@
+"""Real frames without an ROI or mask: the automatic workspace and heaps on the shared gqcnn frames.
+
+PrimeSense (640x480): single objects and clutter on a tilted table, the robot's own parts at the image
+bottom 140 mm above it. PhoXi (516x386): two heaps in a bin whose walls run along the image border.
+Ground truth: the hand-made segmasks shipped with the frames, split into objects where the depth jumps by
+more than 1 cm between neighbouring pixels (touching objects of a heap; parts under 40 pixels dropped),
+built here from the depth and the segmask alone.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from graspalign import load_camera
+from graspalign.gripper import Gripper
+from graspalign.pipeline import detect
+from graspalign.results import Detection
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+PRIME, PHOXI = REAL / "gqcnn-primesense", REAL / "gqcnn-phoxi"
+FRAMES = sorted(p for sub in ("single_object", "clutter") for p in (PRIME / sub).glob("depth_*.npy"))
+FRAMES += sorted(PHOXI.glob("depth_*.npy"))
+PARAMS = [pytest.param(p, id=f"{p.parent.name}-{p.stem}") for p in FRAMES] or [
+    pytest.param(None, marks=pytest.mark.skip(reason=f"gqcnn real frames not found under {REAL}"))]
+HEAPS = [p for p in PARAMS if p.values[0] is not None and p.values[0].parent.name in ("clutter", "gqcnn-phoxi")]
+
+
+def _intrinsics(frame: Path) -> Path:
+    return PHOXI / "phoxi.intr" if frame.parent == PHOXI else PRIME / "primesense.intr"
+
+
+def _depth(frame: Path) -> np.ndarray:
+    d = np.load(frame).astype(np.float32)
+    return d[..., 0] if d.ndim == 3 else d
+
+
+def segmask(frame: Path) -> np.ndarray:
+    i = frame.stem.split("_")[1]
+    m = cv2.imread(str(frame.with_name(f"segmask_{i}.png")), cv2.IMREAD_UNCHANGED)
+    assert m is not None
+    return (m if m.ndim == 2 else m[..., 0]) > 0
+
+
+def objects(frame: Path, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
+    """Int ``(H, W)`` object labels (0: none): the segmask cut where neighbouring depths differ by > ``jump``."""
+    d = _depth(frame)
+    cut = ~(d > 0)
+    dv, dh = np.abs(np.diff(d, axis=0)) > jump, np.abs(np.diff(d, axis=1)) > jump
+    cut[:-1] |= dv
+    cut[1:] |= dv
+    cut[:, :-1] |= dh
+    cut[:, 1:] |= dh
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((segmask(frame) & ~cut).view(np.uint8), connectivity=4)
+    keep = np.zeros(n, np.int32)
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)
+    big = big[big > 0]
+    keep[big] = np.arange(1, len(big) + 1)
+    return keep[lab]
+
+
+@cache
+def detect_frame(frame: Path) -> Detection:
+    return detect(_depth(frame), load_camera(_intrinsics(frame)))
+
+
+def _object_at(labels: np.ndarray, px: tuple[float, float]) -> int:
+    u, v = round(px[0]), round(px[1])
+    win = labels[max(0, v - 4):v + 5, max(0, u - 4):u + 5]  # within 4 px, as the dilated segmask
+    vals = win[win > 0]
+    return int(np.bincount(vals).argmax()) if vals.size else 0
+
+
+def _chord_px(mask: np.ndarray, p: np.ndarray, d: np.ndarray) -> float:
+    """Length (pixels) of ``mask`` along direction ``d`` through pixel ``p``."""
+    d = d / np.linalg.norm(d)
+    total = 0.0
+    for sign in (1.0, -1.0):
+        s = 0.0
+        while True:
+            u, v = (round(c) for c in p + sign * (s + 0.5) * d)
+            if not (0 <= v < mask.shape[0] and 0 <= u < mask.shape[1]) or not mask[v, u]:
+                break
+            s += 0.5
+        total += s
+    return total
+
+
+@pytest.mark.parametrize("frame", PARAMS)
+def test_no_roi_best_grasp_closes_across_a_segmask_object(frame):
+    det = detect_frame(frame)
+    cam = load_camera(_intrinsics(frame))
+    assert det.workspace is not None and det.workspace["source"] == "auto"
+    g = det.best
+    assert g is not None, "no grasp"
+    sm = cv2.dilate(segmask(frame).view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)  # 4 px
+    u, v = round(g.pixel[0]), round(g.pixel[1])
+    assert sm[v, u], f"best grasp at {(u, v)} is off the segmask"
+    assert g.opening <= Gripper().max_opening + 1e-9
+    # The grasped object's segment, and the width against its extent along the closing axis: never wider
+    # than the object there (2 px tolerance of the hand-made mask, 6 mm), and across it, not along it.
+    labels = objects(frame)
+    k = _object_at(labels, g.pixel)
+    assert k > 0, "best grasp on no object segment"
+    inst = cv2.dilate((labels == k).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    c = cam.project(g.contacts)
+    chord = _chord_px(inst, np.asarray(g.pixel, float), c[1] - c[0]) * float(g.position[2]) / np.sqrt(cam.fx * cam.fy)
+    assert g.width <= chord + 0.006, (g.width, chord)
+    assert g.width >= 0.6 * chord, (g.width, chord)
+
+
+@pytest.mark.parametrize("frame", HEAPS or [pytest.param(None, marks=pytest.mark.skip(reason="no real frames"))])
+def test_clutter_and_heaps_top_five_on_three_distinct_objects(frame):
+    det = detect_frame(frame)
+    labels = objects(frame)
+    objs = {_object_at(labels, g.pixel) for g in det.grasps[:5]} - {0}
+    assert len(objs) >= 3, [_object_at(labels, g.pixel) for g in det.grasps]
