@@ -80,9 +80,9 @@ def test_heap_grasps_the_next_highest_objects_instead_of_realigning(wide_scene):
     assert det.realignment is None and det.grasps
     labels = [_label(r, g) for g in det.grasps]
     assert 0 not in labels and len(set(labels)) == 3
-    # The best grasp is on the highest graspable neighbour (the 50 mm box), across a side that fits.
-    tops = {1: 0.05, 2: 0.045, 3: 0.06}
-    assert labels[0] == max(tops, key=tops.get) or labels[0] == 3
+    # The z_min box offers none: the neighbours rank by their best grasp, each one's best first.
+    assert det.grasps[0].score == max(g.score for g in det.grasps)
+    assert len(set(labels[:3])) == 3
     for g, lab in zip(det.grasps, labels, strict=True):
         shape = BESIDE[lab - 1]
         if isinstance(shape, Box):

@@ -4,7 +4,9 @@ The paper's protocol detects on the nearest object (z_min) only and realigns the
 grasp. In a heap the z_min object is often the one that cannot be grasped (a box wider than the gripper
 every way, a sphere, a part wedged between others) while its neighbours can. :func:`detect_heap` detects on
 the z_min object, then on the next-highest objects with every object already tried masked out, and ranks
-the grasps by height and score; the realignment is kept only when no object tried offers a grasp.
+the grasps by height and score (the z_min object's first when it offers any, else the objects by their best
+score; each object's best before any second best); the realignment is kept only when no object tried offers
+a grasp.
 
 Objects of a heap touch, so the pixels above the support form one connected pile. An object tried is
 masked out as its *segment*: the parts of the pile cut apart by depth edges (:func:`depth_edges`: a jump
@@ -26,7 +28,7 @@ from .camera import Camera
 from .results import Detection, Grasp, Realignment
 from .target import SupportPlane, TargetConfig, height_map
 
-__all__ = ["HeapConfig", "depth_edges", "detect_heap", "interleave", "object_segments", "tried_region"]
+__all__ = ["HeapConfig", "depth_edges", "detect_heap", "interleave", "object_region", "object_segments"]
 
 
 @dataclass(frozen=True)
@@ -76,40 +78,52 @@ def object_segments(z: np.ndarray, cam: Camera, plane: SupportPlane | None, allo
     return labels
 
 
-def tried_region(det: Detection, segments: np.ndarray, grow_px: int, radius_px: int = 0) -> np.ndarray:
-    """Bool ``(H, W)``: the object a detection targeted, to be masked out: the segments under its seed pixel
-    and under its grasps' centres (each looked up in a 5x5 window: a centre may sit on a depth edge), grown
-    by ``grow_px``, with a disc of ``radius_px`` around each of those pixels (a thin object broken into several
-    segments). Without any such segment, its top surface (``det.surface_mask``) or the seed's window.
-    The whole silhouette that a fallback grasp may report as ``surface_mask`` is not used: in a heap it is
-    the pile."""
-    shape = segments.shape
-    h, w = shape
-    pts = [det.target.pixel] if det.target is not None else []
-    pts += [(round(g.pixel[0]), round(g.pixel[1])) for g in det.grasps]
-    labs: set[int] = set()
-    for u, v in pts:
-        win = segments[max(0, v - 2):min(h, v + 3), max(0, u - 2):min(w, u + 3)]
+def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tuple[int, int, int, int] | None,
+                  surface: np.ndarray | None, pixels: list[tuple[int, int]], heap: HeapConfig) -> np.ndarray:
+    """Bool ``(H, W)``: the object a target belongs to, to be masked out once tried.
+
+    The target's above-support ``component`` (in a heap: the whole pile) is cut by :func:`depth_edges` into
+    segments; the object is the segments holding at least a tenth of its top ``surface`` or lying under one
+    of ``pixels`` (the seed and the grasp centres, each looked up in a 5x5 window: a centre may sit on an
+    edge), with the surface itself and a disc of ``heap.same_object_radius`` around each pixel (a thin
+    object broken into several segments), grown by ``heap.grow_px``. Computed inside ``bbox`` ``(x0, y0, x1,
+    y1)`` (which holds the component) and its margin only.
+    """
+    H, W = z.shape
+    u0, v0 = pixels[0] if pixels else (W // 2, H // 2)
+    zt = float(z[v0, u0]) if z[v0, u0] > 0 else 1.0
+    radius = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) if pixels else 0
+    m = radius + heap.grow_px + 2
+    bx0, by0, bx1, by1 = bbox if bbox is not None else (0, 0, W, H)
+    x0, y0, x1, y1 = max(0, bx0 - m), max(0, by0 - m), min(W, bx1 + m), min(H, by1 + m)
+    zb = z[y0:y1, x0:x1]
+    comp = component[y0:y1, x0:x1] & ~depth_edges(zb, heap.edge_threshold)
+    n, lab = cv2.connectedComponents(comp.view(np.uint8), connectivity=8)
+    keep = np.zeros(n, bool)
+    surf = None
+    if surface is not None:
+        surf = surface[y0:y1, x0:x1]
+        counts = np.bincount(lab[surf], minlength=n)
+        keep |= counts >= 0.1 * max(1, int(counts.sum()))
+    for u, v in pixels:
+        win = lab[max(0, v - y0 - 2):max(0, v - y0 + 3), max(0, u - x0 - 2):max(0, u - x0 + 3)]
         vals = win[win > 0]
         if vals.size:
-            labs.add(int(np.bincount(vals).argmax()))
-    if labs:
-        region = np.isin(segments, np.fromiter(labs, np.int32))
-    elif det.surface_mask is not None and det.surface_mask.shape == shape and det.surface_mask.any():
-        region = det.surface_mask.copy()
-    else:
-        region = np.zeros(shape, bool)
-    for u, v in pts[:1]:  # the seed itself, whatever the segments
-        region[max(0, v - 2):v + 3, max(0, u - 2):u + 3] = True
-    if radius_px > 0:
-        discs = np.zeros(shape, np.uint8)
-        for u, v in pts:
-            cv2.circle(discs, (int(u), int(v)), int(radius_px), 1, -1)
-        region |= discs.view(bool)
-    if grow_px > 0:
-        k = np.ones((2 * grow_px + 1, 2 * grow_px + 1), np.uint8)
+            keep[int(np.bincount(vals).argmax())] = True
+    keep[0] = False
+    region = keep[lab]
+    if surf is not None:
+        region |= surf
+    if radius > 0:
+        discs = region.view(np.uint8)
+        for u, v in pixels:
+            cv2.circle(discs, (int(u - x0), int(v - y0)), int(radius), 1, -1)
+    if heap.grow_px > 0:
+        k = np.ones((2 * heap.grow_px + 1, 2 * heap.grow_px + 1), np.uint8)
         region = cv2.dilate(region.view(np.uint8), k).view(bool)
-    return region
+    out = np.zeros((H, W), bool)
+    out[y0:y1, x0:x1] = region
+    return out
 
 
 def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, ...]:
@@ -124,26 +138,23 @@ def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, 
     return tuple(out[:top_k])
 
 
-DetectOne = Callable[[np.ndarray, int, bool], Detection]
+DetectOne = Callable[[np.ndarray, int, bool], tuple[Detection, np.ndarray | None]]
 
 
-def detect_heap(detect_one: DetectOne, z: np.ndarray, camera: Camera, allowed: np.ndarray | None,
-                plane: SupportPlane | None, heap: HeapConfig, target: TargetConfig, top_k: int, first: Detection,
-                realign_first: Callable[[], Realignment | None] | None = None) -> Detection:
+def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapConfig, top_k: int, first: Detection,
+                first_region: np.ndarray, realign_first: Callable[[], Realignment | None] | None = None
+                ) -> Detection:
     """Grasps on up to ``heap.objects`` objects of a heap (see the module docstring).
 
     Args:
-        detect_one: ``detect_one(mask, top_k, realign) -> Detection``: the detection of the highest object
-            inside the bool ``(H, W)`` ``mask`` (the pipeline's single-target detection, same support plane),
-            with its realignment when ``realign`` and it offers no grasp.
-        z: float32 ``(H, W)`` prepared depth (m), 0 invalid.
-        camera: its camera.
+        detect_one: ``detect_one(mask, top_k, realign) -> (Detection, region)``: the detection of the highest
+            object inside the bool ``(H, W)`` ``mask`` (the pipeline's single-target detection, same support
+            plane), with its realignment when ``realign`` and it offers no grasp, and that object's
+            :func:`object_region` (``None`` when there is no target).
         allowed: bool ``(H, W)`` workspace, or ``None`` for every pixel.
-        plane: the support plane of the view.
         heap: how many objects to try.
-        target: the target selection's parameters (``min_height``).
         top_k: grasps returned.
-        first: the detection of the z_min object.
+        first: the detection of the z_min object; ``first_region`` its :func:`object_region`.
         realign_first: the realignment of the z_min object, called when no object tried offers a grasp and
             ``first`` has none (``None``: keep ``first.realignment``).
     Returns:
@@ -155,11 +166,7 @@ def detect_heap(detect_one: DetectOne, z: np.ndarray, camera: Camera, allowed: n
     if heap.objects <= 1 or first.target is None:
         return first
     t0 = time.perf_counter()
-    segments = object_segments(z, camera, plane, allowed, target, heap.edge_threshold)
-    # The disc: heap.same_object_radius (m) in pixels at the first target's depth.
-    zt = float(first.target.point[2])
-    radius = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) if zt > 0 else 0
-    tried = tried_region(first, segments, heap.grow_px, radius)
+    tried = first_region
     dets = [first]
     with_grasps = 1 if first.grasps else 0
     # When the z_min object offers grasps, alternatives come from the next objects-1 targets; when it offers
@@ -167,13 +174,17 @@ def detect_heap(detect_one: DetectOne, z: np.ndarray, camera: Camera, allowed: n
     while with_grasps < heap.objects and len(dets) < (heap.max_targets if not with_grasps else
                                                       len([d for d in dets if not d.grasps]) + heap.objects):
         mask = ~tried if allowed is None else allowed & ~tried
-        d = detect_one(mask, heap.extra_top_k, False)
-        if d.target is None:
+        d, region = detect_one(mask, heap.extra_top_k, False)
+        if d.target is None or region is None:
             break
         dets.append(d)
         with_grasps += bool(d.grasps)
-        tried |= tried_region(d, segments, heap.grow_px, radius)
-    grasps = interleave([d.grasps for d in dets if d.grasps], top_k)
+        tried = tried | region
+    per_object = [d.grasps for d in dets if d.grasps]
+    if not first.grasps:
+        # The z_min object offers none: the others by their best grasp's score (they were found by height).
+        per_object.sort(key=lambda gs: -max(g.score for g in gs))
+    grasps = interleave(per_object, top_k)
     realignment = first.realignment
     if not grasps and realign_first is not None:
         realignment = realign_first()

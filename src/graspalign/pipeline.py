@@ -22,7 +22,7 @@ from .collision import CollisionConfig, evaluate_candidates
 from .contour import Contour, ContourConfig, extract_contour
 from .errors import InputError
 from .gripper import Gripper
-from .heaps import HeapConfig, detect_heap
+from .heaps import HeapConfig, detect_heap, object_region
 from .planes import PlaneConfig, PlaneSet, find_planes
 from .realign import choose_plane
 from .realign import realign as _realign_plane
@@ -344,12 +344,21 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
     # In a heap the realignment waits until no object offers a grasp.
     det = _detect_on(fr, camera, grip, cfg, (lambda g: g is not None and want(g)) if heap else realign_if)
     if heap:
-        def detect_one(mask: np.ndarray, top_k: int, realign: bool) -> Detection:
+        def region_of(f: _Front, grasps: tuple[Grasp, ...] = ()) -> np.ndarray:
+            assert f.sel is not None
+            pts = [f.sel.seed_px] + [(round(g.pixel[0]), round(g.pixel[1])) for g in grasps]
+            return object_region(f.z, f.cam, f.sel.component, f.sel.bbox, None if f.surf is None else f.surf.mask,
+                                 pts, cfg.heap)
+
+        def detect_one(mask: np.ndarray, top_k: int, realign: bool) -> tuple[Detection, np.ndarray | None]:
             c = cfg if top_k == cfg.top_k else replace(cfg, top_k=top_k)
             fo = _front_on(fr, mask, cfg)
             if fo.sel is None:
-                return fo.no_target(camera)
-            return _detect_on(fo, camera, grip, c, None if realign else _never)
+                return fo.no_target(camera), None
+            # The silhouette fallback on this object's segments, not on the whole pile it touches.
+            obj = region_of(fo)
+            d = _detect_on(fo, camera, grip, c, None if realign else _never, silhouette=obj & fo.sel.component)
+            return d, (region_of(fo, d.grasps) if d.grasps else obj)
 
         def realign_first() -> Realignment | None:
             if not want(None):
@@ -363,8 +372,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None,
             fr.timing["realign"] = (time.perf_counter() - t) * 1e3
             return got
 
-        det = detect_heap(detect_one, fr.z, camera, fr.allowed, fr.plane, cfg.heap, cfg.target, cfg.top_k, det,
-                          realign_first)
+        det = detect_heap(detect_one, fr.allowed, cfg.heap, cfg.top_k, det, region_of(fr, det.grasps), realign_first)
     return _with_workspace(det, fr)
 
 
@@ -373,8 +381,9 @@ def _never(_: Grasp | None) -> bool:
 
 
 def _detect_on(fr: _Front, camera: Camera, grip: Gripper, cfg: DetectConfig,
-               realign_if: Callable[[Grasp | None], bool] | None) -> Detection:
-    """:func:`detect` on the target of a front end (``fr.sel`` not ``None``)."""
+               realign_if: Callable[[Grasp | None], bool] | None, silhouette: np.ndarray | None = None) -> Detection:
+    """:func:`detect` on the target of a front end (``fr.sel`` not ``None``); ``silhouette`` (bool ``(H, W)``
+    inside the target's box) replaces the target's component in the silhouette fallback (a heap's object)."""
     z, cam, f, plane, sel, surf, timing = fr.z, fr.cam, fr.scale, fr.plane, fr.sel, fr.surf, fr.timing
     t0 = fr.t0
     support_n = None if plane is None else plane.normal
@@ -446,7 +455,8 @@ def _detect_on(fr: _Front, camera: Camera, grip: Gripper, cfg: DetectConfig,
         # Beyond the paper: when the top surface offers no grasp (a small knob, a curved or uneven top),
         # grasp the object's whole silhouette, measured from a support-parallel plane at its top.
         comp = np.zeros_like(sel.component)  # labelled inside the target's box: same part, less image
-        comp[y0:y1, x0:x1] = _component_at(sel.component[y0:y1, x0:x1], (u - x0, v - y0))
+        part = sel.component if silhouette is None else silhouette
+        comp[y0:y1, x0:x1] = _component_at(part[y0:y1, x0:x1], (u - x0, v - y0))
         found, cpx = search(comp, plane.normal, seed_point)
         if found:
             grasps, contour_px, surface_mask, n_surface = found, cpx, comp, int(np.count_nonzero(comp))
