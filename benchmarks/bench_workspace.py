@@ -78,7 +78,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(table(res))
     a.out.mkdir(parents=True, exist_ok=True)
     C.write_json(a.out / "bench_workspace.json", res)
-    print(f"probe {C.speed_probe():.2f} ms; median ratio {np.median([d['default']['median'] / d['plain']['median'] for d in res['frames'].values()]):.2f}x")
+    ratios = [d["default"]["median"] / d["plain"]["median"] for d in res["frames"].values()]
+    print(f"probe {C.speed_probe():.2f} ms; median ratio {np.median(ratios):.2f}x")
     return res
 
 
