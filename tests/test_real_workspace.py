@@ -112,7 +112,9 @@ def _object_check(frame: Path) -> tuple[float, float] | None:
     k = _object_at(labels, g.pixel)
     if k == 0:
         return None
-    inst = cv2.dilate((labels == k).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    # Closed (lost-depth pixels inside an object are no boundary of it) and grown by the mask's 2 px tolerance.
+    inst = cv2.morphologyEx((labels == k).view(np.uint8), cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+    inst = cv2.dilate(inst, np.ones((5, 5), np.uint8)).view(bool)
     c = cam.project(g.contacts)
     px = _chord_px(inst, np.asarray(g.pixel, float), c[1] - c[0])
     return g.width, px * float(g.position[2]) / np.sqrt(cam.fx * cam.fy)

@@ -28,7 +28,7 @@ from .camera import Camera
 from .results import Detection, Grasp, Realignment
 from .target import SupportPlane, TargetConfig, height_map
 
-__all__ = ["HeapConfig", "depth_edges", "detect_heap", "interleave", "object_region", "object_segments"]
+__all__ = ["HeapConfig", "add_discs", "depth_edges", "detect_heap", "interleave", "object_region", "object_segments"]
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,8 @@ class HeapConfig:
         objects: grasps are collected from up to this many objects (the z_min object first, then the
             next-highest); 1 = the paper's single target.
         max_targets: at most this many targets are tried (objects without a grasp count too).
-        extra_top_k: grasps kept per object after the first.
+        extra_top_k: grasps kept per object after the first (at least ``ceil(top_k / objects)`` when the first
+            offers none).
         edge_threshold: a depth jump of this much between neighbouring pixels separates objects (m at 1 m
             distance; scaled by ``max(1, z)^2`` like the sensor noise).
         grow_px: an object tried is masked out grown by this many pixels.
@@ -48,7 +49,7 @@ class HeapConfig:
 
     objects: int = 3
     max_targets: int = 6
-    extra_top_k: int = 2
+    extra_top_k: int = 1
     edge_threshold: float = 0.005
     grow_px: int = 3
     same_object_radius: float = 0.015
@@ -126,6 +127,21 @@ def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tu
     return out
 
 
+def add_discs(region: np.ndarray, camera: Camera, z: np.ndarray, pixels: list[tuple[int, int]],
+              heap: HeapConfig) -> np.ndarray:
+    """``region`` (bool ``(H, W)``, modified in place and returned) with a disc of ``heap.same_object_radius``
+    (at the depth of the first pixel) around each pixel: further grasp centres on an object already masked."""
+    if not pixels:
+        return region
+    u0, v0 = pixels[0]
+    zt = float(z[v0, u0]) if z[v0, u0] > 0 else 1.0
+    r = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) + heap.grow_px
+    discs = region.view(np.uint8)
+    for u, v in pixels:
+        cv2.circle(discs, (int(u), int(v)), int(r), 1, -1)
+    return region
+
+
 def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, ...]:
     """The ``top_k`` grasps of several objects: each object's best (objects in the order given: by height,
     the z_min object first) before any object's second best, and so on; within an object by score."""
@@ -169,12 +185,14 @@ def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapCon
     tried = first_region
     dets = [first]
     with_grasps = 1 if first.grasps else 0
-    # When the z_min object offers grasps, alternatives come from the next objects-1 targets; when it offers
-    # none, targets are tried until one does (at most max_targets), then alternatives as above.
-    while with_grasps < heap.objects and len(dets) < (heap.max_targets if not with_grasps else
-                                                      len([d for d in dets if not d.grasps]) + heap.objects):
+    # When the z_min object offers grasps, alternatives come from the next targets (objects in all, one more
+    # when one of them offers none); when it offers none, up to max_targets are tried.
+    budget = min(heap.max_targets, heap.objects + 1) if first.grasps else heap.max_targets
+    while with_grasps < heap.objects and len(dets) < budget:
         mask = ~tried if allowed is None else allowed & ~tried
-        d, region = detect_one(mask, heap.extra_top_k, False)
+        # Alternatives beside the z_min object's grasps need one each; without those, the top_k come from these.
+        k = heap.extra_top_k if first.grasps else max(heap.extra_top_k, -(-top_k // heap.objects))
+        d, region = detect_one(mask, k, False)
         if d.target is None or region is None:
             break
         dets.append(d)

@@ -24,7 +24,7 @@ from .contour import Contour, ContourConfig, extract_contour
 from .depthprep import MAX_DEPTH, check_depth, clean_depth, downsample, fill_holes, prepare_depth
 from .errors import InputError
 from .gripper import Gripper
-from .heaps import detect_heap, object_region
+from .heaps import add_discs, detect_heap, object_region
 from .realign import realign_target
 from .results import Detection, Grasp, Realignment, Rejection, Target
 from .surface import Surface, segment_surface
@@ -265,7 +265,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None, ro
         obj = region_of(tv)
         c = cfg if top_k == cfg.top_k else replace(cfg, top_k=top_k)
         d = _detect_on(tv, camera, grip, c, None if realign else _never, silhouette=obj & tv.target.component)
-        return d, (region_of(tv, d.grasps) if d.grasps else obj)
+        return d, add_discs(obj, tv.cam, tv.z, [(round(g.pixel[0]), round(g.pixel[1])) for g in d.grasps], cfg.heap)
 
     def realign_first() -> Realignment | None:
         sel, surf = view.target, view.surf
