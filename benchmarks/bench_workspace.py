@@ -4,9 +4,11 @@ On the frames of ``bench_detect.py`` (synthetic scenes; the real PrimeSense fram
 table ROI and without any ROI, where the workspace is found in the image), each call of one configuration is
 followed by a call of every other, so that the machine's speed drift lands on all of them alike:
 
-* ``plain``: ``DetectConfig(auto_workspace=False, heap=HeapConfig(objects=1))``, detection as before;
-* ``default``: the defaults (automatic workspace when there is no ROI, heap detection over up to three
-  objects).
+* ``plain``: ``DetectConfig(auto_workspace=False, heap=HeapConfig(rescue=False, objects=1))``, detection as
+  before;
+* ``default``: the defaults (automatic workspace when there is no ROI; in a heap, the next-highest objects
+  when the z_min object offers no grasp);
+* ``objects3``: the defaults with ``HeapConfig(objects=3)``: alternatives from up to three objects.
 
 Usage::
 
@@ -28,7 +30,8 @@ import numpy as np
 from graspalign.heaps import HeapConfig
 from graspalign.pipeline import DetectConfig, detect
 
-CONFIGS = {"plain": DetectConfig(auto_workspace=False, heap=HeapConfig(objects=1)), "default": DetectConfig()}
+CONFIGS = {"plain": DetectConfig(auto_workspace=False, heap=HeapConfig(rescue=False, objects=1)),
+           "default": DetectConfig(), "objects3": DetectConfig(heap=HeapConfig(objects=3))}
 
 
 def frames() -> list[tuple[str, C.Frame, tuple[int, int, int, int] | None]]:
@@ -61,11 +64,12 @@ def run(repeats: int) -> dict[str, Any]:
 def table(res: dict[str, Any]) -> str:
     rows = []
     for name, d in res["frames"].items():
-        p, q = d["plain"]["median"], d["default"]["median"]
-        rows.append([name, f"{p:.2f}", f"{q:.2f}", f"{q / p:.2f}x", res["results"][name]["default"]["heap_targets"]])
+        p, q, o = d["plain"]["median"], d["default"]["median"], d["objects3"]["median"]
+        rows.append([name, f"{p:.2f}", f"{q:.2f}", f"{q / p:.2f}x", res["results"][name]["default"]["heap_targets"],
+                     f"{o:.2f}", f"{o / p:.2f}x", res["results"][name]["objects3"]["heap_targets"]])
     worst = max(d["default"]["median"] for d in res["frames"].values())
-    return C.format_table(["frame", "plain ms", "default ms", "ratio", "targets tried"], rows,
-                          title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms")
+    return C.format_table(["frame", "plain ms", "default ms", "ratio", "targets", "objects=3 ms", "ratio", "targets"],
+                          rows, title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms")
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

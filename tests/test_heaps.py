@@ -19,7 +19,7 @@ from graspalign.target import TargetConfig, fit_support_plane
 
 KINECT = Camera.from_fov(640, 480, 57)
 POSE = top_down_pose(0.65)
-PAPER = DetectConfig(heap=HeapConfig(objects=1))
+PAPER = DetectConfig(heap=HeapConfig(rescue=False, objects=1))
 HEAP = DetectConfig(heap=HeapConfig(objects=3))
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -27,6 +27,7 @@ import numpy as np
 from .camera import Camera
 from .results import Detection, Grasp, Realignment
 from .target import SupportPlane, TargetConfig, height_map
+from .tbeam import TBeamConfig
 
 __all__ = ["HeapConfig", "add_discs", "depth_edges", "detect_heap", "interleave", "object_region", "object_segments"]
 
@@ -36,8 +37,11 @@ class HeapConfig:
     """How many objects of a heap are tried.
 
     Attributes:
-        objects: grasps are collected from up to this many objects (the z_min object first, then the
-            next-highest); 1 = the paper's single target.
+        rescue: when the z_min object offers no grasp, the next-highest objects are tried (up to
+            ``max_targets``) before a realignment; off = the paper's protocol (realign on the z_min object).
+        objects: grasps are collected from up to this many objects even when the z_min object offers some
+            (alternatives on other objects among the top_k; the z_min object's best stays first); 1 = only
+            the z_min object's when it offers any. Each further object costs about one more detection.
         max_targets: at most this many targets are tried (objects without a grasp count too).
         extra_top_k: grasps kept per object after the first (at least ``ceil(top_k / objects)`` when the first
             offers none).
@@ -45,14 +49,18 @@ class HeapConfig:
             distance; scaled by ``max(1, z)^2`` like the sensor noise).
         grow_px: an object tried is masked out grown by this many pixels.
         same_object_radius: and with a disc of this radius (m) around its seed and grasp centres.
+        tbeam: the T-beam placements on the further objects (fewer than on the z_min object: they offer
+            alternatives, and each object's search costs as much as the first).
     """
 
-    objects: int = 3
+    rescue: bool = True
+    objects: int = 1
     max_targets: int = 6
     extra_top_k: int = 1
     edge_threshold: float = 0.005
     grow_px: int = 3
     same_object_radius: float = 0.015
+    tbeam: TBeamConfig = field(default_factory=lambda: TBeamConfig(fractions=(0.5, 0.25, 0.75), sweep_directions=6))
 
 
 def depth_edges(z: np.ndarray, threshold: float) -> np.ndarray:
@@ -158,7 +166,7 @@ DetectOne = Callable[[np.ndarray, int, bool], tuple[Detection, np.ndarray | None
 
 
 def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapConfig, top_k: int, first: Detection,
-                first_region: np.ndarray, realign_first: Callable[[], Realignment | None] | None = None
+                first_region: Callable[[], np.ndarray], realign_first: Callable[[], Realignment | None] | None = None
                 ) -> Detection:
     """Grasps on up to ``heap.objects`` objects of a heap (see the module docstring).
 
@@ -170,25 +178,26 @@ def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapCon
         allowed: bool ``(H, W)`` workspace, or ``None`` for every pixel.
         heap: how many objects to try.
         top_k: grasps returned.
-        first: the detection of the z_min object; ``first_region`` its :func:`object_region`.
+        first: the detection of the z_min object; ``first_region()`` its :func:`object_region`.
         realign_first: the realignment of the z_min object, called when no object tried offers a grasp and
             ``first`` has none (``None``: keep ``first.realignment``).
     Returns:
-        ``first`` when it is the only object or ``heap.objects <= 1``; else a :class:`Detection` whose grasps
+        ``first`` when it is the only object, when it offers grasps and ``heap.objects <= 1``, or when it offers
+        none and ``heap.rescue`` is off; else a :class:`Detection` whose grasps
         come from several objects (:func:`interleave`), whose target, surface and contour are those of the
         best grasp's object, and whose realignment is the first object's when it had a grasp (the caller
         asked for it then) or when no object offers one.
     """
-    if heap.objects <= 1 or first.target is None:
+    if first.target is None or (heap.objects <= 1 if first.grasps else not heap.rescue):
         return first
     t0 = time.perf_counter()
-    tried = first_region
+    tried = first_region()
     dets = [first]
     with_grasps = 1 if first.grasps else 0
     # When the z_min object offers grasps, alternatives come from the next targets (objects in all, one more
     # when one of them offers none); when it offers none, up to max_targets are tried.
     budget = min(heap.max_targets, heap.objects + 1) if first.grasps else heap.max_targets
-    while with_grasps < heap.objects and len(dets) < budget:
+    while with_grasps < max(1, heap.objects) and len(dets) < budget:
         mask = ~tried if allowed is None else allowed & ~tried
         # Alternatives beside the z_min object's grasps need one each; without those, the top_k come from these.
         k = heap.extra_top_k if first.grasps else max(heap.extra_top_k, -(-top_k // heap.objects))

@@ -243,7 +243,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None, ro
     view = _target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
     if view.target is None:
         return view.no_target(camera)
-    heap = cfg.heap.objects > 1 and view.scale == 1.0
+    heap = (cfg.heap.objects > 1 or cfg.heap.rescue) and view.scale == 1.0
     if not heap:
         return _with_workspace(_detect_on(view, camera, grip, cfg, realign_if), view)
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
@@ -263,7 +263,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None, ro
             return tv.no_target(camera), None
         # The silhouette fallback on this object's segments, not on the whole pile it touches.
         obj = region_of(tv)
-        c = cfg if top_k == cfg.top_k else replace(cfg, top_k=top_k)
+        c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
         d = _detect_on(tv, camera, grip, c, None if realign else _never, silhouette=obj & tv.target.component)
         return d, add_discs(obj, tv.cam, tv.z, [(round(g.pixel[0]), round(g.pixel[1])) for g in d.grasps], cfg.heap)
 
@@ -277,7 +277,7 @@ def detect(depth: np.ndarray, camera: Camera, gripper: Gripper | None = None, ro
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
-    det = detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, region_of(view, first.grasps),
+    det = detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, lambda: region_of(view, first.grasps),
                       realign_first)
     return _with_workspace(det, view)
 
