@@ -10,9 +10,14 @@ followed by a call of every other, so that the machine's speed drift lands on al
   when the z_min object offers no grasp);
 * ``objects3``: the defaults with ``HeapConfig(objects=3)``: alternatives from up to three objects.
 
+With ``--accuracy`` it prints instead, for the shared real frames without ROI (PrimeSense and PhoXi), where
+the best grasp lies (on the segmask dilated 4 px, on which object: the segmask cut where neighbouring depths
+differ by more than 1 cm), its width against that object's extent on the closing line, and the number of
+distinct objects among the top five, for the defaults and for ``objects=3``.
+
 Usage::
 
-    .venv/bin/python benchmarks/bench_workspace.py [--repeats N] [--out DIR]
+    .venv/bin/python benchmarks/bench_workspace.py [--repeats N] [--out DIR] [--accuracy]
 
 prints a table of medians per frame and writes ``DIR/bench_workspace.json`` (default ``out/bench/``).
 """
@@ -72,12 +77,66 @@ def table(res: dict[str, Any]) -> str:
                           rows, title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms")
 
 
+def _objects(d: np.ndarray, seg: np.ndarray, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
+    import cv2
+
+    cut = ~(d > 0)
+    dv, dh = np.abs(np.diff(d, axis=0)) > jump, np.abs(np.diff(d, axis=1)) > jump
+    cut[:-1] |= dv
+    cut[1:] |= dv
+    cut[:, :-1] |= dh
+    cut[:, 1:] |= dh
+    n, lab, st, _ = cv2.connectedComponentsWithStats((seg & ~cut).view(np.uint8), connectivity=4)
+    keep = np.zeros(n, np.int32)
+    big = [i for i in range(1, n) if st[i, cv2.CC_STAT_AREA] >= min_px]
+    keep[big] = np.arange(1, len(big) + 1)
+    return keep[lab]
+
+
+def accuracy() -> str:
+    import cv2
+
+    from graspalign import load_camera
+
+    root = C.REAL_DIR.parent
+    items = [(p, root / "gqcnn-primesense" / "primesense.intr") for sub in ("single_object", "clutter")
+             for p in sorted((root / "gqcnn-primesense" / sub).glob("depth_*.npy"))]
+    items += [(p, root / "gqcnn-phoxi" / "phoxi.intr") for p in sorted((root / "gqcnn-phoxi").glob("depth_*.npy"))]
+    rows = []
+    for p, intr in items:
+        cam = load_camera(intr)
+        d = np.load(p).astype(np.float32)
+        d = d[..., 0] if d.ndim == 3 else d
+        m = cv2.imread(str(p.with_name(p.name.replace("depth", "segmask").replace(".npy", ".png"))), 0) > 0
+        lab = cv2.dilate(_objects(d, m).astype(np.float32), np.ones((9, 9), np.uint8)).astype(int)  # 4 px
+        near = cv2.dilate(m.view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
+        row: list[object] = [f"{p.parent.name}/{p.stem}"]
+        for cfg in (CONFIGS["default"], CONFIGS["objects3"]):
+            det = detect(d, cam, config=cfg)
+            px = [(round(g.pixel[0]), round(g.pixel[1])) for g in det.grasps]
+            g = det.best
+            if g is None:
+                row += ["no grasp", "", ""]
+                continue
+            u, v = px[0]
+            on = f"{'yes' if near[v, u] else 'NO'} (object {lab[v, u]})"
+            row += [on, f"{1e3 * g.width:.0f} / {1e3 * g.opening:.0f}", len({lab[b, a] for a, b in px[:5]} - {0})]
+        rows.append(row)
+    return C.format_table(["frame", "best on segmask", "width / opening mm", "objects in top 5",
+                           "objects=3: best on segmask", "width / opening", "objects in top 5"], rows,
+                          title="no ROI, no mask: the automatic workspace on the shared real frames")
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
+    ap.add_argument("--accuracy", action="store_true", help="the real-frame accuracy table instead of timing")
     a = ap.parse_args(argv)
     C.single_thread()
+    if a.accuracy:
+        print(accuracy())
+        return {}
     res = run(a.repeats)
     print(table(res))
     a.out.mkdir(parents=True, exist_ok=True)
