@@ -13,7 +13,7 @@ followed by a call of every other, so that the machine's speed drift lands on al
 With ``--accuracy`` it prints instead, for the shared real frames without ROI (PrimeSense and PhoXi), where
 the best grasp lies (on the segmask dilated 4 px, on which object: the segmask cut where neighbouring depths
 differ by more than 1 cm), its width against that object's extent on the closing line, and the number of
-distinct objects among the top five, for the defaults and for ``objects=3``.
+distinct objects among the top five, for ``plain`` (no workspace, no heaps), the defaults and ``objects=3``.
 
 Usage::
 
@@ -111,7 +111,7 @@ def accuracy() -> str:
         lab = cv2.dilate(_objects(d, m).astype(np.float32), np.ones((9, 9), np.uint8)).astype(int)  # 4 px
         near = cv2.dilate(m.view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
         row: list[object] = [f"{p.parent.name}/{p.stem}"]
-        for cfg in (CONFIGS["default"], CONFIGS["objects3"]):
+        for cfg in (CONFIGS["plain"], CONFIGS["default"], CONFIGS["objects3"]):
             det = detect(d, cam, config=cfg)
             px = [(round(g.pixel[0]), round(g.pixel[1])) for g in det.grasps]
             g = det.best
@@ -122,7 +122,8 @@ def accuracy() -> str:
             on = f"{'yes' if near[v, u] else 'NO'} (object {lab[v, u]})"
             row += [on, f"{1e3 * g.width:.0f} / {1e3 * g.opening:.0f}", len({lab[b, a] for a, b in px[:5]} - {0})]
         rows.append(row)
-    return C.format_table(["frame", "best on segmask", "width / opening mm", "objects in top 5",
+    return C.format_table(["frame", "plain: best on segmask", "width / opening mm", "objects in top 5",
+                           "default: best on segmask", "width / opening", "objects in top 5",
                            "objects=3: best on segmask", "width / opening", "objects in top 5"], rows,
                           title="no ROI, no mask: the automatic workspace on the shared real frames")
 
