@@ -101,9 +101,9 @@ def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tu
     H, W = z.shape
     u0, v0 = pixels[0] if pixels else (W // 2, H // 2)
     zt = float(z[v0, u0]) if z[v0, u0] > 0 else 1.0
-    radius = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) if pixels else 0
+    radius = _radius_px(heap.same_object_radius, camera, zt, H, W) if pixels else 0
     m = radius + heap.grow_px + 2
-    bx0, by0, bx1, by1 = bbox if bbox is not None else (0, 0, W, H)
+    bx0, by0, bx1, by1 = (int(b) for b in bbox) if bbox is not None else (0, 0, W, H)
     x0, y0, x1, y1 = max(0, bx0 - m), max(0, by0 - m), min(W, bx1 + m), min(H, by1 + m)
     zb = z[y0:y1, x0:x1]
     comp = component[y0:y1, x0:x1] & ~depth_edges(zb, heap.edge_threshold)
@@ -135,6 +135,12 @@ def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tu
     return out
 
 
+def _radius_px(radius: float, camera: Camera, z: float, h: int, w: int) -> int:
+    """``radius`` (m) at depth ``z`` (m) in pixels, at most the image's size (absurd focal lengths)."""
+    r = radius * math.sqrt(camera.fx * camera.fy) / z
+    return int(min(max(r, 0.0), float(max(h, w)))) if math.isfinite(r) else max(h, w)
+
+
 def add_discs(region: np.ndarray, camera: Camera, z: np.ndarray, pixels: list[tuple[int, int]],
               heap: HeapConfig) -> np.ndarray:
     """``region`` (bool ``(H, W)``, modified in place and returned) with a disc of ``heap.same_object_radius``
@@ -143,7 +149,7 @@ def add_discs(region: np.ndarray, camera: Camera, z: np.ndarray, pixels: list[tu
         return region
     u0, v0 = pixels[0]
     zt = float(z[v0, u0]) if z[v0, u0] > 0 else 1.0
-    r = round(heap.same_object_radius * math.sqrt(camera.fx * camera.fy) / zt) + heap.grow_px
+    r = _radius_px(heap.same_object_radius, camera, zt, *region.shape) + heap.grow_px
     discs = region.view(np.uint8)
     for u, v in pixels:
         cv2.circle(discs, (int(u), int(v)), int(r), 1, -1)
