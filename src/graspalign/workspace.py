@@ -70,7 +70,7 @@ class WorkspaceConfig:
     wall_min_span: float = 0.5
     wall_max_foot: float = 0.025
     wall_min_points: int = 40
-    wall_candidates: int = 6
+    wall_candidates: int = 4
     wall_min_view_deg: float = 10.0
     wall_margin: float = 0.03
     wall_band: float = 0.05
@@ -226,27 +226,26 @@ def _check_wall(pts: np.ndarray, uu: np.ndarray, vv: np.ndarray, side: str, shap
     refined by least squares, or ``None`` when it fails a wall's tests (module docstring)."""
     ns = support.normal
     max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
+    # The cheap tests first (a side's hypotheses mostly fail them), the least-squares refinement last.
     inl = np.abs(pts @ n + d) < config.wall_threshold
-    if np.count_nonzero(inl) >= 3:  # one least-squares refinement
-        n2, c2 = plane_lsq(np.ascontiguousarray(pts[inl]))
-        if abs(float(n2 @ ns)) <= max_dot:
-            n, d = n2, -float(n2 @ c2)
-            inl = np.abs(pts @ n + d) < config.wall_threshold
     count = int(np.count_nonzero(inl))
     if count < config.wall_min_points:
-        return None
-    # The camera looks into the container: its centre lies on the wall's inner side, clearly off the plane
-    # (points of a few image rows or columns lie near a plane through the camera centre).
-    p_mean = pts[inl].mean(axis=0)
-    if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(p_mean)):
         return None
     # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
     along = (uu if side in ("top", "bottom") else vv)[inl]
     if _bins(along, shape[1] if side in ("top", "bottom") else shape[0]) < config.wall_min_span * 16:
         return None
-    hi = support.height(pts[inl])
+    q = pts[inl]
+    hi = support.height(q)
     if float(np.partition(hi, len(hi) // 20)[len(hi) // 20]) > config.wall_max_foot:  # the 5th percentile
         return None  # floating above the support: a robot part, not a container's wall
+    n2, c2 = plane_lsq(np.ascontiguousarray(q))  # one least-squares refinement
+    if abs(float(n2 @ ns)) <= max_dot:
+        n, d = n2, -float(n2 @ c2)
+    # The camera looks into the container: its centre lies on the wall's inner side, clearly off the plane
+    # (points of a few image rows or columns lie near a plane through the camera centre).
+    if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(c2)):
+        return None
     if float(n @ inside_pt) + d < 0:
         n, d = -n, -d
     if d <= 0:
@@ -352,7 +351,7 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
         ku, kv = keep_px
         if 0 <= kv < h and 0 <= ku < w:
             touches[labels[min(kv // s, hs_h - 1), min(ku // s, hs_w - 1)]] = False
-    if touches.any() and not np.isin(labels, np.flatnonzero(~touches)[1:]).any():
+    if touches.any() and not (~touches[1:]).any():
         # Every region above the support enters from the border (a close-up view, a tiny image): nothing
         # else could be a target, so they are kept rather than leave no target at all.
         touches[:] = False
@@ -367,5 +366,7 @@ def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = Non
         excl = cv2.dilate(touches[labels].view(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8))
         allowed_s = allowed_s & (excl == 0)
     # Each subsampled pixel stands for its s x s block.
-    allowed = np.repeat(np.repeat(allowed_s.view(bool), s, axis=0), s, axis=1)[:h, :w]
-    return Workspace("auto", np.ascontiguousarray(allowed), plane, walls, n_excl, border_regions_kept=kept)
+    hs_, ws_ = allowed_s.shape  # an integer factor: nearest resizing copies each pixel into its s x s block
+    big = cv2.resize(allowed_s.view(np.uint8), (ws_ * s, hs_ * s), interpolation=cv2.INTER_NEAREST)
+    allowed = np.ascontiguousarray(big[:h, :w]).view(bool)
+    return Workspace("auto", allowed, plane, walls, n_excl, border_regions_kept=kept)
