@@ -71,10 +71,13 @@ def table(res: dict[str, Any]) -> str:
     for name, d in res["frames"].items():
         p, q, o = d["plain"]["median"], d["default"]["median"], d["objects3"]["median"]
         rows.append([name, f"{p:.2f}", f"{q:.2f}", f"{q / p:.2f}x", res["results"][name]["default"]["heap_targets"],
-                     f"{o:.2f}", f"{o / p:.2f}x", res["results"][name]["objects3"]["heap_targets"]])
+                     f"{o:.2f}", f"{o / p:.2f}x", res["results"][name]["objects3"]["heap_targets"],
+                     f"{d['plain']['min']:.2f}", f"{d['default']['min']:.2f}"])
     worst = max(d["default"]["median"] for d in res["frames"].values())
-    return C.format_table(["frame", "plain ms", "default ms", "ratio", "targets", "objects=3 ms", "ratio", "targets"],
-                          rows, title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms")
+    return C.format_table(["frame", "plain ms", "default ms", "ratio", "targets", "objects=3 ms", "ratio", "targets",
+                           "plain min", "default min"],
+                          rows, title=f"detect medians (and minima), {res['repeats']} calls each; "
+                                      f"slowest default median {worst:.2f} ms")
 
 
 def _objects(d: np.ndarray, seg: np.ndarray, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
