@@ -128,6 +128,12 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="realignments allowed per attempt (paper: 1; 0 = single view); default 1",
     )
     p.add_argument(
+        "--workspace",
+        choices=("given", "auto"),
+        default="given",
+        help="given: the simulator masks the table/bin area it built (default); auto: the detector finds it",
+    )
+    p.add_argument(
         "--gripper",
         default="robotiq-2f85",
         metavar="FILE|PRESET",
@@ -219,6 +225,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             focal_error=args.focal_error,
             pose_error_deg=args.pose_error_deg,
             pose_error_mm=args.pose_error_mm,
+            workspace=args.workspace,
         )
         summary = evaluate(
             cfg,

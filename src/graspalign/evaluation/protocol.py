@@ -90,6 +90,8 @@ class EvalConfig:
         pose_error_deg, pose_error_mm: hand-eye calibration fault: the camera really sits rotated by this angle
             (degrees, about a random axis) and shifted by this distance (millimetres, random direction) from
             where the robot believes, drawn once per run from its seed; grasps execute in the believed frame.
+        workspace: "given" (the simulator's workspace polygon as the detector's mask) or "auto" (no mask: the
+            detector finds the table or bin itself, :mod:`graspalign.workspace`).
     """
 
     setup: int
@@ -108,6 +110,7 @@ class EvalConfig:
     focal_error: float = 0.0
     pose_error_deg: float = 0.0
     pose_error_mm: float = 0.0
+    workspace: str = "given"
 
     def __post_init__(self) -> None:
         from ..sim.objects import parse_object_keys  # lazy: mujoco
@@ -140,6 +143,8 @@ class EvalConfig:
             )
         object.__setattr__(self, "noise", bool(self.noise))
         self._check_faults()
+        if self.workspace not in ("given", "auto"):
+            raise InputError(f"workspace must be 'given' or 'auto', got {self.workspace!r}")
 
     def _check_faults(self) -> None:
         for name in FAULT_DEFAULTS:
@@ -179,6 +184,8 @@ class EvalConfig:
         for k, v in FAULT_DEFAULTS.items():
             if d[k] == v:
                 del d[k]
+        if d["workspace"] == "given":  # left out: configurations made before the field existed are unchanged
+            del d["workspace"]
         return d
 
     @classmethod
@@ -291,6 +298,7 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
         focal_error=cfg.focal_error,
         pose_error_deg=cfg.pose_error_deg,
         pose_error_m=cfg.pose_error_mm / 1000.0,
+        auto_workspace=cfg.workspace == "auto",
     )
 
 

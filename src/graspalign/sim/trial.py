@@ -51,6 +51,7 @@ class RunConfig:
         pose_error_deg, pose_error_m: hand-eye calibration error: the camera really sits at
             ``T_believed @ E`` with E a rotation of this angle about a random axis and a translation of
             this length in a random direction, drawn once per run; grasps are executed in the believed frame.
+        auto_workspace: give the detector no workspace mask (it finds the table or bin itself).
     """
 
     setup: int
@@ -65,6 +66,7 @@ class RunConfig:
     focal_error: float = 0.0
     pose_error_deg: float = 0.0
     pose_error_m: float = 0.0
+    auto_workspace: bool = False
 
 
 @dataclass(frozen=True)
@@ -196,7 +198,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
 
             t_det = time.perf_counter()
             loop: LoopResult = grasp_loop(view, seen, cfg.gripper, max_reorientations=cfg.max_reorientations,
-                                          centre=True, standoff=STANDOFF, config=cfg.detect, workspace=workspace)
+                                          centre=True, standoff=STANDOFF, config=cfg.detect,
+                                          workspace=None if cfg.auto_workspace else workspace)
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3
             views = []
             for pose, det in loop.views:
