@@ -6,10 +6,12 @@ from dataclasses import dataclass, field
 
 from .collision import CollisionConfig
 from .contour import ContourConfig
+from .heaps import HeapConfig
 from .planes import PlaneConfig
 from .surface import SurfaceConfig
 from .target import TargetConfig
 from .tbeam import TBeamConfig
+from .workspace import WorkspaceConfig
 
 __all__ = ["DetectConfig"]
 
@@ -33,6 +35,13 @@ class DetectConfig:
             for the projector shadows that border every object; but a patch of lost depth that bites into
             an object (specular, dark or IR-absorbing material) would then look like room for a finger
             beside a narrower object. Off = every invalid pixel is free space, for ablations.
+        auto_workspace: with no ROI and no mask, find the workspace in the image (:mod:`graspalign.workspace`:
+            the support, container walls, robot parts and other regions entering from the image border
+            excluded); off = the whole image, as before.
+        workspace: the automatic workspace's parameters.
+        heap: how many objects of a heap are tried (:mod:`graspalign.heaps`): grasps from the next-highest
+            objects when the z_min object offers none, before a realignment, and alternatives on other
+            objects; ``HeapConfig(objects=1)`` = the paper's single target.
     """
 
     top_k: int = 5
@@ -42,6 +51,9 @@ class DetectConfig:
     realign_on_failure: bool = True
     silhouette_fallback: bool = True
     unknown_inside_top: bool = True
+    auto_workspace: bool = True
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    heap: HeapConfig = field(default_factory=HeapConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     contour: ContourConfig = field(default_factory=ContourConfig)

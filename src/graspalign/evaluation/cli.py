@@ -151,6 +151,12 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="none: a free hand and camera (default); ur5e: the arm carries them (reachability, arm collisions)",
     )
     p.add_argument(
+        "--workspace",
+        choices=("given", "auto"),
+        default="given",
+        help="given: the simulator masks the table/bin area it built (default); auto: the detector finds it",
+    )
+    p.add_argument(
         "--gripper",
         default="robotiq-2f85",
         metavar="FILE|PRESET",
@@ -249,6 +255,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             pose_error_deg=args.pose_error_deg,
             pose_error_mm=args.pose_error_mm,
             robot=args.robot,
+            workspace=args.workspace,
         )
         summary = evaluate(
             cfg,

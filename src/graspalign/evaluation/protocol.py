@@ -92,6 +92,8 @@ class EvalConfig:
             where the robot believes, drawn once per run from its seed; grasps execute in the believed frame.
         robot: "none" (a free hand and camera, every pose reachable) or "ur5e" (the arm of
             :mod:`graspalign.sim.arm` carries the camera and the hand; unreachable views and grasps are skipped).
+        workspace: "given" (the simulator's workspace polygon as the detector's mask) or "auto" (no mask: the
+            detector finds the table or bin itself, :mod:`graspalign.workspace`).
     """
 
     setup: int
@@ -111,6 +113,7 @@ class EvalConfig:
     pose_error_deg: float = 0.0
     pose_error_mm: float = 0.0
     robot: str = "none"
+    workspace: str = "given"
 
     def __post_init__(self) -> None:
         from ..sim.objects import parse_object_keys  # lazy: mujoco
@@ -145,6 +148,8 @@ class EvalConfig:
             )
         object.__setattr__(self, "noise", bool(self.noise))
         self._check_faults()
+        if self.workspace not in ("given", "auto"):
+            raise InputError(f"workspace must be 'given' or 'auto', got {self.workspace!r}")
 
     def _check_faults(self) -> None:
         for name in FAULT_DEFAULTS:
@@ -186,6 +191,8 @@ class EvalConfig:
                 del d[k]
         if d["robot"] == "none":  # configurations made before the arm existed stay unchanged
             del d["robot"]
+        if d["workspace"] == "given":  # left out: configurations made before the field existed are unchanged
+            del d["workspace"]
         return d
 
     @classmethod
@@ -304,6 +311,7 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
         pose_error_deg=cfg.pose_error_deg,
         pose_error_m=cfg.pose_error_mm / 1000.0,
         robot=cfg.robot,
+        auto_workspace=cfg.workspace == "auto",
     )
 
 

@@ -53,6 +53,7 @@ class RunConfig:
             ``T_believed @ E`` with E a rotation of this angle about a random axis and a translation of
             this length in a random direction, drawn once per run; grasps are executed in the believed frame.
         robot: "none" (free camera and hand) or "ur5e" (:mod:`graspalign.sim.arm` carries both).
+        auto_workspace: give the detector no workspace mask (it finds the table or bin itself).
     """
 
     setup: int
@@ -68,6 +69,7 @@ class RunConfig:
     pose_error_deg: float = 0.0
     pose_error_m: float = 0.0
     robot: str = "none"
+    auto_workspace: bool = False
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             if robot is not None:
                 robot.reset()
             loop: LoopResult = grasp_loop(view, seen, cfg.gripper, max_reorientations=cfg.max_reorientations,
-                                          centre=True, standoff=STANDOFF, config=cfg.detect, workspace=workspace,
+                                          centre=True, standoff=STANDOFF, config=cfg.detect,
+                                          workspace=None if cfg.auto_workspace else workspace,
                                           **({} if robot is None else {"view_ok": robot.view_ok,
                                                                        "grasp_ok": robot.grasp_ok}))
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3

@@ -1,0 +1,372 @@
+"""The workspace found from the image: where targets may lie when no ROI and no mask is given.
+
+An eye-in-hand camera sees more than the objects on the support: its own fingers and arm, cables, a bin's
+walls and rim. Those stand above the support plane, and the highest of them would win the z_min selection.
+:func:`find_workspace` keeps the pixels that can hold an object resting on the support:
+
+1. the support plane (table or bin floor) fitted on the whole image (:func:`target.fit_support_plane`);
+2. containers: along each image side, a RANSAC plane among the pixels standing above the support, accepted
+   as a *wall* when it is steep to the support, spans at least half of that side and reaches down to the
+   support (a floating robot part does not). Everything on a wall or beyond it (rim, outside) is excluded,
+   so the bin floor is the support and its walls bound the workspace;
+3. every region above the support that touches the image border is excluded: the robot, its fingers and
+   cables enter the view from outside, and an object cut by the frame cannot be measured across anyway.
+
+The result is an allowed-pixel mask for :func:`pipeline.detect`'s ``mask`` argument, plus what was found
+(walls, excluded regions) for the result JSON and the overlay. Camera optical frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from ._linalg import cross3, plane_lsq
+from .camera import Camera, cached_rays
+from .target import SupportPlane, TargetConfig, _seeded_rng, fit_support_plane, height_map
+
+__all__ = ["Wall", "Workspace", "WorkspaceConfig", "find_walls", "find_workspace"]
+
+SIDES = ("top", "bottom", "left", "right")
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    """Parameters of the automatic workspace.
+
+    Attributes:
+        stride: pixel subsampling of the height map the regions are found on (speed).
+        border_px: a region closer than this to the image border (pixels) touches it.
+        exclude_margin_px: excluded regions are grown by this many pixels (their edges and shadows).
+        wall_strip: depth of the band along each image side searched for a wall, as a fraction of the
+            image's width (left/right) or height (top/bottom).
+        wall_probe: hypotheses are scored on at most this many of a side's points (preemptive RANSAC).
+        wall_iterations: RANSAC hypotheses per side.
+        wall_threshold: inlier distance of a wall plane (m).
+        wall_min_tilt_deg: a wall is at least this steep to the support (deg).
+        wall_min_span: its inliers span at least this fraction of the side's length.
+        wall_max_foot: its lowest inliers (5th percentile) stand at most this high above the support (m).
+        wall_min_points: smallest number of inliers of a wall.
+        wall_candidates: the best this many hypotheses of a side are tested in turn.
+        wall_min_view_deg: the camera's lines of sight meet a wall at least this steeply (deg).
+        wall_margin: pixels closer than this to a wall's plane (m), or beyond it, are outside.
+        wall_band, wall_region_fraction: a region with this fraction of its pixels closer than ``wall_band`` (m)
+            to a wall is taken as part of the wall (curved walls, corners) and excluded.
+        seed: RNG seed of the wall RANSAC.
+    """
+
+    stride: int = 4
+    border_px: int = 3
+    exclude_margin_px: int = 4
+    wall_strip: float = 0.2
+    wall_probe: int = 384
+    wall_iterations: int = 96
+    wall_threshold: float = 0.006
+    wall_min_tilt_deg: float = 50.0
+    wall_min_span: float = 0.5
+    wall_max_foot: float = 0.025
+    wall_min_points: int = 40
+    wall_candidates: int = 4
+    wall_min_view_deg: float = 10.0
+    wall_margin: float = 0.03
+    wall_band: float = 0.05
+    wall_region_fraction: float = 0.6
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A container wall ``normal @ p + offset = 0`` (camera frame, m), ``normal`` pointing into the container.
+
+    Attributes:
+        side: the image side it was found along ("top", "bottom", "left", "right").
+        tilt_deg: its angle to the support plane (deg).
+        inliers: number of subsampled pixels on it.
+    """
+
+    side: str
+    normal: np.ndarray
+    offset: float
+    tilt_deg: float
+    inliers: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"side": self.side, "normal": np.round(self.normal, 6).tolist(), "offset": round(float(self.offset), 6),
+                "tilt_deg": round(float(self.tilt_deg), 2), "inliers": int(self.inliers)}
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where targets may lie.
+
+    Attributes:
+        source: "auto" (found by :func:`find_workspace`), "roi" or "mask" (given by the caller).
+        mask: bool ``(H, W)`` allowed pixels, or ``None`` for every pixel.
+        support: the support plane it was found with (auto only).
+        walls: container walls found (auto only).
+        excluded_regions: regions above the support touching the image border that were excluded (auto only).
+        roi: the ROI ``(x0, y0, x1, y1)`` when given.
+        border_regions_kept: every region above the support touched the border, so none was excluded.
+    """
+
+    source: str
+    mask: np.ndarray | None = field(default=None, repr=False)
+    support: SupportPlane | None = None
+    walls: tuple[Wall, ...] = ()
+    excluded_regions: int = 0
+    roi: tuple[int, int, int, int] | None = None
+    border_regions_kept: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"source": self.source}
+        if self.roi is not None:
+            out["roi"] = [int(r) for r in self.roi]
+        if self.mask is not None:
+            out["allowed_pixels"] = int(np.count_nonzero(self.mask))
+        if self.source == "auto":
+            out["walls"] = [w.to_json() for w in self.walls]
+            out["excluded_regions"] = int(self.excluded_regions)
+            if self.border_regions_kept:
+                out["border_regions_kept"] = True
+        return out
+
+
+def _points(z: np.ndarray, cam: Camera, vs: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` camera-frame points (m) of pixels ``(us, vs)`` with valid depth ``z[vs, us]``."""
+    xs, ys = cached_rays(cam)
+    zz = z[vs, us].astype(np.float64)
+    return np.stack([xs[us] * zz, ys[vs] * zz, zz], axis=1)
+
+
+def _bins(along: np.ndarray, length: int) -> int:
+    """How many of 16 equal bins of ``[0, length)`` hold a coordinate of ``along``."""
+    return int(np.count_nonzero(np.bincount(along * 16 // length, minlength=16)))
+
+
+def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
+    bh, bw = max(2, round(frac * h)), max(2, round(frac * w))
+    return {"top": (slice(0, bh), slice(0, w)), "bottom": (slice(h - bh, h), slice(0, w)),
+            "left": (slice(0, h), slice(0, bw)), "right": (slice(0, h), slice(w - bw, w))}[side]
+
+
+def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, heights: np.ndarray, above: np.ndarray,
+               stride: int, config: WorkspaceConfig | None = None) -> tuple[Wall, ...]:
+    """Container walls along the image sides (see the module docstring).
+
+    Args:
+        z: float32 ``(H, W)`` depth (m), 0 invalid.
+        cam: its camera.
+        support: the support plane (the container's floor).
+        heights: float ``z[::stride, ::stride]``-shaped heights above the support (m), NaN invalid.
+        above: bool, the same shape: pixels standing above the support.
+        stride: the subsampling of ``above``.
+        config: the wall parameters.
+    Returns:
+        At most one wall per side, each oriented so that the support point on the optical axis (or, when the
+        axis misses the support, the support point nearest to the camera) lies on its positive side.
+    """
+    config = config or WorkspaceConfig()
+    s = stride
+    hs, ws = above.shape
+    rng = _seeded_rng(config.seed)
+    ns = support.normal
+    max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
+    # The container's inside: the support point on the optical axis.
+    t = -support.offset / ns[2] if abs(ns[2]) > 1e-9 else float("nan")
+    inside_pt = np.array([0.0, 0.0, t]) if t > 0 else -support.offset * ns
+    walls = []
+    for side in SIDES:
+        rows, cols = _side_band(side, hs, ws, config.wall_strip)
+        band = above[rows, cols]
+        vv, uu = np.nonzero(band)
+        if vv.size < config.wall_min_points:
+            continue
+        vv = vv + rows.start
+        uu = uu + cols.start
+        # Cheap necessary conditions first: a band along the side that reaches down to the support.
+        along = uu if side in ("top", "bottom") else vv
+        if _bins(along, ws if side in ("top", "bottom") else hs) < config.wall_min_span * 16:
+            continue
+        if float(heights[vv, uu].min()) > config.wall_max_foot:
+            continue
+        vv, uu = vv * s, uu * s
+        pts = _points(z, cam, vv, uu)
+        idx = rng.integers(0, len(pts), size=(config.wall_iterations, 3))
+        a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+        nrm = cross3(b - a, c - a)
+        ln = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        ok = ln > 1e-12
+        nrm = nrm[ok] / ln[ok, None]
+        a = a[ok]
+        steep = np.abs(nrm @ ns) <= max_dot
+        if not steep.any():
+            continue
+        nrm, a = nrm[steep], a[steep]
+        off = -np.einsum("ij,ij->i", nrm, a)
+        probe = pts[rng.integers(0, len(pts), size=config.wall_probe)] if len(pts) > config.wall_probe else pts
+        counts = (np.abs(probe @ nrm.T + off) < config.wall_threshold).sum(axis=0)
+        # The best hypotheses in turn (a curved wall or a pile beside it can win the count with a plane
+        # that fails the tests below): the first that passes is the wall.
+        for k in np.argsort(-counts, kind="stable")[: config.wall_candidates]:
+            wall = _check_wall(pts, uu, vv, side, z.shape, support, nrm[k], float(off[k]), inside_pt, config)
+            if wall is not None:
+                walls.append(wall)
+                break
+    return tuple(walls)
+
+
+def _check_wall(pts: np.ndarray, uu: np.ndarray, vv: np.ndarray, side: str, shape: tuple[int, int],
+                support: SupportPlane, n: np.ndarray, d: float, inside_pt: np.ndarray,
+                config: WorkspaceConfig) -> Wall | None:
+    """The wall of a plane hypothesis ``n @ p + d = 0`` among a side's points ``pts`` (pixels ``uu, vv``),
+    refined by least squares, or ``None`` when it fails a wall's tests (module docstring)."""
+    ns = support.normal
+    max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
+    # The cheap tests first (a side's hypotheses mostly fail them), the least-squares refinement last.
+    inl = np.abs(pts @ n + d) < config.wall_threshold
+    count = int(np.count_nonzero(inl))
+    if count < config.wall_min_points:
+        return None
+    # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
+    along = (uu if side in ("top", "bottom") else vv)[inl]
+    if _bins(along, shape[1] if side in ("top", "bottom") else shape[0]) < config.wall_min_span * 16:
+        return None
+    q = pts[inl]
+    hi = support.height(q)
+    if float(np.partition(hi, len(hi) // 20)[len(hi) // 20]) > config.wall_max_foot:  # the 5th percentile
+        return None  # floating above the support: a robot part, not a container's wall
+    n2, c2 = plane_lsq(np.ascontiguousarray(q))  # one least-squares refinement
+    if abs(float(n2 @ ns)) <= max_dot:
+        n, d = n2, -float(n2 @ c2)
+    # The camera looks into the container: its centre lies on the wall's inner side, clearly off the plane
+    # (points of a few image rows or columns lie near a plane through the camera centre).
+    if abs(d) < math.sin(math.radians(config.wall_min_view_deg)) * float(np.linalg.norm(c2)):
+        return None
+    if float(n @ inside_pt) + d < 0:
+        n, d = -n, -d
+    if d <= 0:
+        return None  # the camera is outside it: not a container the camera looks into
+    tilt = math.degrees(math.acos(min(1.0, abs(float(n @ ns)))))
+    return Wall(side, n, d, tilt, count)
+
+
+def _wall_distance(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...],
+                   stride: int) -> np.ndarray:
+    """Float ``z[::stride, ::stride]``-shaped: the signed distance (m) of each pixel's point to the nearest
+    wall, positive inside the container. A pixel without valid depth is judged by the point where its ray
+    meets the support."""
+    xs, ys = cached_rays(cam)
+    xs, ys = xs[::stride], ys[::stride]
+    zs = z[::stride, ::stride]
+    ns = support.normal
+    ray_s = (ns[0] * xs)[None, :] + (ns[1] * ys + ns[2])[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z_floor = np.where(np.abs(ray_s) > 1e-9, -support.offset / ray_s, 0.0)
+    zz = np.where(zs > 0, zs, z_floor)
+    dist = np.full(zs.shape, np.inf)
+    for wl in walls:
+        n = wl.normal
+        ray = (n[0] * xs)[None, :] + (n[1] * ys + n[2])[:, None]
+        np.minimum(dist, zz * ray + wl.offset, out=dist)
+    return dist
+
+
+def lowest_support(z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig,
+                   min_below: float = 0.15) -> SupportPlane:
+    """The support beneath ``plane``: while at least ``min_below`` of the valid (subsampled) pixels lie
+    farther than 3 RANSAC thresholds below it, the plane fitted among those pixels (at most twice). In a
+    full bin the largest plane can be a big object's top; the floor is the lowest large plane."""
+    s = max(1, target.support_stride)
+    for _ in range(2):
+        h = height_map(z, cam, plane, stride=s)
+        valid = np.isfinite(h)
+        n_valid = int(np.count_nonzero(valid))
+        with np.errstate(invalid="ignore"):
+            below_s = h < -3.0 * target.support_threshold
+        if n_valid == 0 or np.count_nonzero(below_s) < min_below * n_valid:
+            break
+        below = np.zeros(z.shape, bool)
+        below[::s, ::s] = below_s
+        lower = fit_support_plane(z, cam, below, target)
+        if lower is None:
+            break
+        plane = lower
+    return plane
+
+
+def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = None,
+                   config: WorkspaceConfig | None = None, keep_px: tuple[int, int] | None = None) -> Workspace:
+    """The automatic workspace of a prepared depth image (see the module docstring).
+
+    Args:
+        z: float32 ``(H, W)`` depth (m), 0 invalid (as :func:`pipeline.prepare_depth` returns it).
+        cam: its camera.
+        target: the support fit's and target selection's parameters (``min_height``, the RANSAC).
+        config: the workspace parameters.
+        keep_px: ``(u, v)``: the region under this pixel is kept even if it touches the border (a realigned
+            view aimed at its target).
+    Returns:
+        A :class:`Workspace` with ``source="auto"``; its ``mask`` is ``None`` (every pixel) when no support
+        plane is found or nothing is to be excluded.
+    """
+    target = target or TargetConfig()
+    config = config or WorkspaceConfig()
+    plane = fit_support_plane(z, cam, None, target)
+    if plane is None:
+        return Workspace("auto")
+    plane = lowest_support(z, cam, plane, target)
+    h, w = z.shape
+    s = max(1, config.stride)
+    hs = height_map(z, cam, plane, stride=s)
+    with np.errstate(invalid="ignore"):
+        above_s = hs > target.min_height
+    walls = find_walls(z, cam, plane, hs, above_s, s, config)
+    inside = None
+    if walls:
+        wall_dist = _wall_distance(z, cam, plane, walls, s)
+        inside = wall_dist > config.wall_margin
+        above_s &= inside
+    # A closing, not an opening: the fragments of a robot part (split by lost depth or thin links) belong
+    # to the region that enters from the border.
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
+    b = max(1, -(-config.border_px // s))
+    hs_h, hs_w = labels.shape
+    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
+    touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
+    touches[0] = False
+    kept = False
+    if walls:
+        # A region lying mostly close to a wall is part of it (a curved wall's foot, a corner, the rim).
+        near = (wall_dist < config.wall_band).ravel()
+        lab = labels.ravel()
+        n_near = np.bincount(lab, weights=near, minlength=len(stats))
+        touches |= n_near >= config.wall_region_fraction * np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
+        touches[0] = False
+    if keep_px is not None:
+        ku, kv = keep_px
+        if 0 <= kv < h and 0 <= ku < w:
+            touches[labels[min(kv // s, hs_h - 1), min(ku // s, hs_w - 1)]] = False
+    if touches.any() and not (~touches[1:]).any():
+        # Every region above the support enters from the border (a close-up view, a tiny image): nothing
+        # else could be a target, so they are kept rather than leave no target at all.
+        touches[:] = False
+        kept = True
+    n_excl = int(np.count_nonzero(touches))
+    if n_excl == 0 and inside is None:
+        return Workspace("auto", None, plane, walls, 0, border_regions_kept=kept)
+    allowed_s = np.ones(labels.shape, np.uint8) if inside is None else inside.view(np.uint8)
+    if n_excl:
+        # Excluded regions grown by the margin (their edges and shadows), on the subsampled grid.
+        r = -(-config.exclude_margin_px // s)
+        excl = cv2.dilate(touches[labels].view(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        allowed_s = allowed_s & (excl == 0)
+    # Each subsampled pixel stands for its s x s block.
+    hs_, ws_ = allowed_s.shape  # an integer factor: nearest resizing copies each pixel into its s x s block
+    big = cv2.resize(allowed_s.view(np.uint8), (ws_ * s, hs_ * s), interpolation=cv2.INTER_NEAREST)
+    allowed = np.ascontiguousarray(big[:h, :w]).view(bool)
+    return Workspace("auto", allowed, plane, walls, n_excl, border_regions_kept=kept)
