@@ -40,7 +40,7 @@ from .results import Grasp, Rejection
 from .surface import Surface
 from .tbeam import BeamCandidate
 
-__all__ = ["CollisionConfig", "evaluate_candidates", "score_weights", "unknown_as_top"]
+__all__ = ["CollisionConfig", "evaluate_candidates", "score_weights", "support_as_plane", "unknown_as_top"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,10 @@ class CollisionConfig:
         levels: grasp depths tried, deepest first, between ``gripper.finger_depth`` and ``gripper.min_depth``.
         occupancy_tol: material counts as "above the fingertip" when this much above it (m): sensor noise.
         floor_margin: fingertips stay at least this far above the support plane (m).
+        support_noise: depth readings less than this above the support plane are the support itself (sensor
+            noise: 3.5 sigma of the Kinect model at 0.7 m; below the target's ``min_height``), read as lying
+            on its plane, so that noise does not block fingertips placed ``floor_margin`` above it (m); 0
+            disables.
         min_gap: smallest free gap between pad and object per side when approaching (m).
         max_gap: widest gap per side tried first when the space beside the object is free (m).
         max_centre_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
@@ -72,6 +76,7 @@ class CollisionConfig:
     levels: int = 4
     occupancy_tol: float = 0.004
     floor_margin: float = 0.003
+    support_noise: float = 0.005
     min_gap: float = 0.004
     max_gap: float = 0.020
     max_centre_shift: float = 0.02
@@ -637,6 +642,30 @@ def unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, in
         t = float(n @ c) / (n[0] * rx[uu] + n[1] * ry[vv] + n[2])  # the ray p = t (x, y, 1) meets the plane
     out = z.copy()
     out[vv, uu] = np.where((t > 0) & (t < MAX_DEPTH), t, 0.0)
+    return out
+
+
+def support_as_plane(
+    z: np.ndarray, cam: Camera, normal: np.ndarray, offset: float, box: tuple[int, int, int, int], tol: float
+) -> np.ndarray:
+    """``z`` with every valid pixel of ``box = (x0, y0, x1, y1)`` that lies less than ``tol`` (m) above the
+    support plane ``normal @ p + offset = 0`` (camera frame, normal towards the camera) set to the plane's
+    depth along its ray (m): the support's sensor noise removed for the collision check. Returns ``z`` itself
+    when no pixel changes; ``tol <= 0`` disables."""
+    x0, y0, x1, y1 = box
+    if tol <= 0 or x1 <= x0 or y1 <= y0:
+        return z
+    rx, ry = cached_rays(cam)
+    nr = normal[0] * rx[None, x0:x1] + normal[1] * ry[y0:y1, None] + normal[2]  # n @ (x/z, y/z, 1)
+    zb = z[y0:y1, x0:x1].astype(np.float64)
+    h = zb * nr + offset  # height above the support (m)
+    sel = (zb > 0) & (h > 0) & (h < tol) & (nr < 0)
+    if not sel.any():
+        return z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -offset / nr  # the ray p = t (x, y, 1) meets the plane
+    out = z.copy()
+    out[y0:y1, x0:x1] = np.where(sel, t, zb).astype(z.dtype)
     return out
 
 

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
-from .collision import evaluate_candidates, unknown_as_top
+from .collision import evaluate_candidates, support_as_plane, unknown_as_top
 from .config import DetectConfig
 from .contour import Contour, extract_contour
 from .gripper import Gripper
@@ -103,6 +103,15 @@ def _silhouette(selection: TargetSelection, seed: tuple[int, int], box: tuple[in
     return out
 
 
+def _grown(box: tuple[int, int, int, int], cam: Camera, z: float, grip: Gripper) -> tuple[int, int, int, int]:
+    """``box`` grown, at depth ``z`` (m), by the reach of the fingers and palm beyond a grasp centre inside
+    it (half the stroke, a finger, the largest centre shift and margin), clipped to the image."""
+    reach = grip.max_opening / 2.0 + grip.finger_thickness + max(grip.palm_size) / 2.0 + 0.03
+    r = int(np.ceil(reach * max(cam.fx, cam.fy) / max(z, 1e-3)))
+    x0, y0, x1, y1 = box
+    return max(0, x0 - r), max(0, y0 - r), min(cam.width, x1 + r), min(cam.height, y1 + r)
+
+
 def add_times(timing: dict[str, float], stages: dict[str, float]) -> None:
     """Add the stage times ``stages`` (ms) to ``timing`` (in place; new stages last)."""
     for k, ms in stages.items():
@@ -139,6 +148,11 @@ def grasps_on_target(
     box = selection.bbox if selection.bbox is not None else (0, 0, cam.width, cam.height)
     # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
     z_free = unknown_as_top(z, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z
+    if plane is not None:
+        # The support's noise flattened where the fingers can reach (the box grown by the jaw's half-span
+        # and the palm): a reading a few mm above the table is the table, not room-stealing material.
+        reach = _grown(box, cam, float(seed_point[2]), grip)
+        z_free = support_as_plane(z_free, cam, plane.normal, plane.offset, reach, cfg.collision.support_noise)
     support_height = plane.height if plane is not None else None
     grasps: list[Grasp] = []
     outline, surface_mask, n_surface, top_contour = None, None, 0, None

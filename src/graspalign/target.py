@@ -55,7 +55,7 @@ class TargetConfig:
     support_stride: int = 8
     min_support_fraction: float = 0.2
     min_height: float = 0.006
-    min_object_area: float = 2.0e-4
+    min_object_area: float = 1.0e-4
     top_percentile: float = 95.0
     plateau_band: float = 0.005
     selection_stride: int = 2
