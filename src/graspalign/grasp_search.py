@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -141,10 +141,14 @@ def grasps_on_target(
     seed_point: np.ndarray,
     grip: Gripper,
     cfg: DetectConfig,
+    *,
+    silhouette: np.ndarray | None = None,
 ) -> TargetGrasps:
     """The grasps of paper 3.1 on the target's top surface ``surf`` (``None``: not found) in the prepared
     depth ``z``; beyond the paper, when the top surface offers none (a small knob, a curved or uneven top), on
-    the object's whole silhouette, measured from a support-parallel plane at its top (``seed_point``, m)."""
+    the object's whole silhouette, measured from a support-parallel plane at its top (``seed_point``, m).
+    ``silhouette`` (bool ``(H, W)``) replaces the target's above-support component there (a heap's object,
+    :mod:`graspalign.heaps`)."""
     box = selection.bbox if selection.bbox is not None else (0, 0, cam.width, cam.height)
     # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
     z_free = unknown_as_top(z, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z
@@ -163,7 +167,8 @@ def grasps_on_target(
         grasps, outline, top_contour = top.grasps, top.outline, top.contour
         rejections, timing, surface_mask, n_surface = top.rejections, top.timing, surf.mask, surf.pixels
     if not grasps and plane is not None and cfg.silhouette_fallback:
-        whole = _silhouette(selection, selection.seed_px, box)
+        comp = selection if silhouette is None else replace(selection, component=silhouette)
+        whole = _silhouette(comp, selection.seed_px, box)
         sil = _grasps_in_region(z_free, cam, whole, plane.normal, seed_point, box, grip, support_height, cfg)
         timing = dict(timing)
         add_times(timing, sil.timing)

@@ -23,10 +23,12 @@ from .depth_io import depth_and_camera
 from .depthprep import MAX_DEPTH, prepare_depth, prepare_view
 from .grasp_search import TargetGrasps, add_times, grasps_on_target
 from .gripper import Gripper
+from .heaps import add_discs, detect_heap, object_region
 from .realign import realign_target
 from .results import Detection, Grasp, Realignment, Target
 from .surface import Surface, segment_surface
 from .target import SupportPlane, TargetSelection, fit_support_plane, select_target
+from .workspace import Workspace, find_workspace
 
 __all__ = ["MAX_DEPTH", "DetectConfig", "detect", "prepare_depth", "realign", "realign_detection"]
 
@@ -58,12 +60,24 @@ class _TargetView:
     surf: Surface | None
     timing: dict[str, float]
     t0: float
+    workspace: Workspace | None = None
+    allowed: np.ndarray | None = None
 
     def no_target(self, camera: Camera) -> Detection:
         """The result when no object stands above the support: no target, only the support's normal."""
         self.timing["total"] = (time.perf_counter() - self.t0) * 1e3
         normal = None if self.plane is None else self.plane.normal
-        return Detection(camera.width, camera.height, None, (), support_normal=normal, timing_ms=self.timing)
+        det = Detection(camera.width, camera.height, None, (), support_normal=normal, timing_ms=self.timing)
+        return _with_workspace(det, self)
+
+
+def _with_workspace(det: Detection, view: _TargetView) -> Detection:
+    """``det`` saying what its workspace was (the overlay draws a found one's outline at full resolution)."""
+    ws = view.workspace
+    if ws is None:
+        return det
+    mask = ws.mask if ws.source == "auto" and view.scale == 1.0 else None
+    return replace(det, workspace=ws.to_json(), workspace_mask=mask)
 
 
 def _target_view(
@@ -81,9 +95,21 @@ def _target_view(
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     z, allowed, cam, seed_px = prepare_view(depth, camera, roi, mask, cfg.fill_holes_px, scale, seed_px)
+    # No ROI and no mask: the workspace found in the image (below), when configured.
+    source = "mask" if mask is not None else "roi" if roi is not None else "auto" if cfg.auto_workspace else None
     t1 = time.perf_counter()
     timing["prepare"] = (t1 - t0) * 1e3
-    plane = fit_support_plane(z, cam, allowed, cfg.target)
+    ws = None
+    if source == "auto":  # the workspace's support plane is the one fitted on the whole image
+        ws = find_workspace(z, cam, cfg.target, cfg.workspace, keep_px=seed_px)
+        allowed, plane = ws.mask, ws.support
+        t_ws = time.perf_counter()
+        timing["workspace"] = (t_ws - t1) * 1e3
+        t1 = t_ws
+    else:
+        if source is not None:
+            ws = Workspace(source, None, roi=roi)
+        plane = fit_support_plane(z, cam, allowed, cfg.target)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
     selection = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
@@ -93,7 +119,22 @@ def _target_view(
     if selection is not None and surface:
         surf = segment_surface(z, cam, selection.seed_px, selection.component, cfg.surface, bbox=selection.bbox)
         timing["surface"] = (time.perf_counter() - t3) * 1e3
-    return _TargetView(z, cam, float(scale), plane, selection, surf, timing, t0)
+    return _TargetView(z, cam, float(scale), plane, selection, surf, timing, t0, ws, allowed)
+
+
+def _target_view_on(view: _TargetView, mask: np.ndarray, cfg: DetectConfig) -> _TargetView:
+    """Another target of the same view: the highest object inside ``mask`` (bool ``(H, W)``), with the same
+    depth and support plane (a heap's next object, :mod:`graspalign.heaps`)."""
+    t0 = time.perf_counter()
+    timing: dict[str, float] = {}
+    sel = select_target(view.z, view.cam, view.plane, mask, cfg.target)
+    t1 = time.perf_counter()
+    timing["target"] = (t1 - t0) * 1e3
+    surf = None
+    if sel is not None:
+        surf = segment_surface(view.z, view.cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
+        timing["surface"] = (time.perf_counter() - t1) * 1e3
+    return _TargetView(view.z, view.cam, view.scale, view.plane, sel, surf, timing, t0, view.workspace, mask)
 
 
 def detect(
@@ -127,12 +168,78 @@ def detect(
     depth, camera = depth_and_camera(depth, camera, "detect")  # a DepthImage too; type and intrinsics checked
     cfg = config or _DEFAULT_CONFIG
     view = _target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
-    selection, surf = view.target, view.surf
-    if selection is None:
+    grip = gripper or Gripper()
+    if view.target is None:
         return view.no_target(camera)
+    heap = (cfg.heap.objects > 1 or cfg.heap.rescue) and view.scale == 1.0
+    if not heap:
+        return _with_workspace(_detect_on(view, camera, grip, cfg, realign_if), view)
+    # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
+    # waits until no object offers a grasp.
+    want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
+    first = _detect_on(view, camera, grip, cfg, lambda g: g is not None and want(g))
+
+    def region_of(tv: _TargetView, grasps: tuple[Grasp, ...] = ()) -> np.ndarray:
+        assert tv.target is not None
+        pts = [tv.target.seed_px] + [(round(g.pixel[0]), round(g.pixel[1])) for g in grasps]
+        return object_region(
+            tv.z, tv.cam, tv.target.component, tv.target.bbox, None if tv.surf is None else tv.surf.mask, pts, cfg.heap
+        )
+
+    def detect_one(allowed: np.ndarray, top_k: int, realign: bool) -> tuple[Detection, np.ndarray | None]:
+        tv = _target_view_on(view, allowed, cfg)
+        if tv.target is None:
+            return tv.no_target(camera), None
+        # The silhouette fallback on this object's segments, not on the whole pile it touches.
+        obj = region_of(tv)
+        c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
+        d = _detect_on(tv, camera, grip, c, None if realign else _never, silhouette=obj & tv.target.component)
+        return d, add_discs(obj, tv.cam, tv.z, [(round(g.pixel[0]), round(g.pixel[1])) for g in d.grasps], cfg.heap)
+
+    def realign_first() -> Realignment | None:
+        sel, surf = view.target, view.surf
+        if not want(None) or sel is None:
+            return None
+        t_r = time.perf_counter()
+        got = realign_target(
+            view.z,
+            view.cam,
+            sel.seed_px,
+            sel.component,
+            lambda: None if surf is None else extract_contour(surf.mask),
+            cfg.planes,
+            sel.bbox,
+        )
+        view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
+        return got
+
+    det = detect_heap(
+        detect_one, view.allowed, cfg.heap, cfg.top_k, first, lambda: region_of(view, first.grasps), realign_first
+    )
+    return _with_workspace(det, view)
+
+
+def _never(_: Grasp | None) -> bool:
+    return False
+
+
+def _detect_on(
+    view: _TargetView,
+    camera: Camera,
+    grip: Gripper,
+    cfg: DetectConfig,
+    realign_if: Callable[[Grasp | None], bool] | None,
+    silhouette: np.ndarray | None = None,
+) -> Detection:
+    """:func:`detect` on the target of a view (``view.target`` not ``None``); ``silhouette`` (bool ``(H, W)``)
+    replaces the target's above-support component in the silhouette fallback (a heap's object)."""
+    selection, surf = view.target, view.surf
+    assert selection is not None
     u, v = selection.seed_px
     seed_point = view.cam.backproject_pixel(u, v, view.z[v, u])
-    found = grasps_on_target(view.z, view.cam, view.plane, selection, surf, seed_point, gripper or Gripper(), cfg)
+    found = grasps_on_target(
+        view.z, view.cam, view.plane, selection, surf, seed_point, grip, cfg, silhouette=silhouette
+    )
     timing = view.timing
     add_times(timing, found.timing)
     best = tuple(sorted(found.grasps, key=lambda g: -g.score)[: cfg.top_k])
@@ -246,7 +353,7 @@ def _realign_detection(
     realignment = realign_target(z, camera, (u, v), selection.component, contour_of, cfg.planes, selection.bbox)
     timing["realign"] = (time.perf_counter() - t_r) * 1e3
     timing["total"] = (time.perf_counter() - view.t0) * 1e3
-    return Detection(
+    det = Detection(
         camera.width,
         camera.height,
         target,
@@ -256,3 +363,4 @@ def _realign_detection(
         support_normal=None if plane is None else plane.normal,
         timing_ms=timing,
     )
+    return _with_workspace(det, view)
