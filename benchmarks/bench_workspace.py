@@ -35,8 +35,11 @@ import numpy as np
 from graspalign.heaps import HeapConfig
 from graspalign.pipeline import DetectConfig, detect
 
-CONFIGS = {"plain": DetectConfig(auto_workspace=False, heap=HeapConfig(rescue=False, objects=1)),
-           "default": DetectConfig(), "objects3": DetectConfig(heap=HeapConfig(objects=3))}
+CONFIGS = {
+    "plain": DetectConfig(auto_workspace=False, heap=HeapConfig(rescue=False, objects=1)),
+    "default": DetectConfig(),
+    "objects3": DetectConfig(heap=HeapConfig(objects=3)),
+}
 
 
 def frames() -> list[tuple[str, C.Frame, tuple[int, int, int, int] | None]]:
@@ -55,8 +58,11 @@ def run(repeats: int) -> dict[str, Any]:
     for name, f, roi in fr:  # warm-up, and what each configuration returns
         for k, cfg in CONFIGS.items():
             det = detect(f.depth, f.camera, roi=roi, config=cfg)
-            info.setdefault(name, {})[k] = {"grasps": len(det.grasps), "realigned": det.realignment is not None,
-                                            "heap_targets": det.timing_ms.get("heap_targets", 1.0)}
+            info.setdefault(name, {})[k] = {
+                "grasps": len(det.grasps),
+                "realigned": det.realignment is not None,
+                "heap_targets": det.timing_ms.get("heap_targets", 1.0),
+            }
     for _ in range(repeats):
         for name, f, roi in fr:
             for k, cfg in CONFIGS.items():
@@ -70,11 +76,24 @@ def table(res: dict[str, Any]) -> str:
     rows = []
     for name, d in res["frames"].items():
         p, q, o = d["plain"]["median"], d["default"]["median"], d["objects3"]["median"]
-        rows.append([name, f"{p:.2f}", f"{q:.2f}", f"{q / p:.2f}x", res["results"][name]["default"]["heap_targets"],
-                     f"{o:.2f}", f"{o / p:.2f}x", res["results"][name]["objects3"]["heap_targets"]])
+        rows.append(
+            [
+                name,
+                f"{p:.2f}",
+                f"{q:.2f}",
+                f"{q / p:.2f}x",
+                res["results"][name]["default"]["heap_targets"],
+                f"{o:.2f}",
+                f"{o / p:.2f}x",
+                res["results"][name]["objects3"]["heap_targets"],
+            ]
+        )
     worst = max(d["default"]["median"] for d in res["frames"].values())
-    return C.format_table(["frame", "plain ms", "default ms", "ratio", "targets", "objects=3 ms", "ratio", "targets"],
-                          rows, title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms")
+    return C.format_table(
+        ["frame", "plain ms", "default ms", "ratio", "targets", "objects=3 ms", "ratio", "targets"],
+        rows,
+        title=f"detect medians, {res['repeats']} calls each; slowest default {worst:.2f} ms",
+    )
 
 
 def _objects(d: np.ndarray, seg: np.ndarray, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
@@ -99,8 +118,11 @@ def accuracy() -> str:
     from graspalign import load_camera
 
     root = C.REAL_DIR.parent
-    items = [(p, root / "gqcnn-primesense" / "primesense.intr") for sub in ("single_object", "clutter")
-             for p in sorted((root / "gqcnn-primesense" / sub).glob("depth_*.npy"))]
+    items = [
+        (p, root / "gqcnn-primesense" / "primesense.intr")
+        for sub in ("single_object", "clutter")
+        for p in sorted((root / "gqcnn-primesense" / sub).glob("depth_*.npy"))
+    ]
     items += [(p, root / "gqcnn-phoxi" / "phoxi.intr") for p in sorted((root / "gqcnn-phoxi").glob("depth_*.npy"))]
     rows = []
     for p, intr in items:
@@ -122,10 +144,22 @@ def accuracy() -> str:
             on = f"{'yes' if near[v, u] else 'NO'} (object {lab[v, u]})"
             row += [on, f"{1e3 * g.width:.0f} / {1e3 * g.opening:.0f}", len({lab[b, a] for a, b in px[:5]} - {0})]
         rows.append(row)
-    return C.format_table(["frame", "plain: best on segmask", "width / opening mm", "objects in top 5",
-                           "default: best on segmask", "width / opening", "objects in top 5",
-                           "objects=3: best on segmask", "width / opening", "objects in top 5"], rows,
-                          title="no ROI, no mask: the automatic workspace on the shared real frames")
+    return C.format_table(
+        [
+            "frame",
+            "plain: best on segmask",
+            "width / opening mm",
+            "objects in top 5",
+            "default: best on segmask",
+            "width / opening",
+            "objects in top 5",
+            "objects=3: best on segmask",
+            "width / opening",
+            "objects in top 5",
+        ],
+        rows,
+        title="no ROI, no mask: the automatic workspace on the shared real frames",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:

@@ -777,16 +777,36 @@ def test_bad_shared_option_file_gives_one_error_line_and_exit_2(
 # What a user may hand over by mistake: a named pipe (opening it for reading waits for a writer: forever),
 # a link to an endless device (/dev/zero, /dev/urandom never reach EOF), /dev/null, a directory, a socket,
 # links that lead nowhere or in a circle. Each must be refused before it is opened or read, in every role.
-SPECIAL_KINDS = ["fifo", "dev_zero", "dev_urandom", "dev_null", "directory", "socket", "link_to_dir", "dangling",
-                 "loop"]
+SPECIAL_KINDS = [
+    "fifo",
+    "dev_zero",
+    "dev_urandom",
+    "dev_null",
+    "directory",
+    "socket",
+    "link_to_dir",
+    "dangling",
+    "loop",
+]
 # role -> file extensions the role accepts (the refusal must not depend on the name looking right)
-ROLES = {"depth": [".npy", ".npz", ".png", ".tif"], "mask": [".png", ".npy"], "intrinsics": [".json", ".intr"],
-         "gripper": [".json"]}
+ROLES = {
+    "depth": [".npy", ".npz", ".png", ".tif"],
+    "mask": [".png", ".npy"],
+    "intrinsics": [".json", ".intr"],
+    "gripper": [".json"],
+}
 DEVICE = ("character device",)
-SPECIAL_WORDS = {"fifo": ("pipe",), "dev_zero": DEVICE, "dev_urandom": DEVICE, "dev_null": DEVICE,
-                 "directory": ("directory",), "socket": ("socket",), "link_to_dir": ("directory",),
-                 "dangling": ("no such file", "nor an existing file"),
-                 "loop": ("symbolic links", "nor an existing file")}
+SPECIAL_WORDS = {
+    "fifo": ("pipe",),
+    "dev_zero": DEVICE,
+    "dev_urandom": DEVICE,
+    "dev_null": DEVICE,
+    "directory": ("directory",),
+    "socket": ("socket",),
+    "link_to_dir": ("directory",),
+    "dangling": ("no such file", "nor an existing file"),
+    "loop": ("symbolic links", "nor an existing file"),
+}
 
 
 @contextlib.contextmanager
@@ -882,8 +902,14 @@ def test_command_given_a_pipe_device_socket_or_directory_fails_that_input_only(
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX special files")
 @pytest.mark.parametrize(
     ("kind", "option", "ext"),
-    [("fifo", None, ".npy"), ("dev_zero", None, ".png"), ("dev_urandom", "--intrinsics", ".json"),
-     ("fifo", "--gripper", ".json"), ("fifo", "--mask", ".png"), ("dev_zero", "--mask", ".npy")],
+    [
+        ("fifo", None, ".npy"),
+        ("dev_zero", None, ".png"),
+        ("dev_urandom", "--intrinsics", ".json"),
+        ("fifo", "--gripper", ".json"),
+        ("fifo", "--mask", ".png"),
+        ("dev_zero", "--mask", ".npy"),
+    ],
 )
 def test_command_in_a_subprocess_never_hangs_on_a_pipe_or_an_endless_device(
     tmp_path: Path, good_depth: np.ndarray, kind: str, option: str | None, ext: str
@@ -894,8 +920,13 @@ def test_command_in_a_subprocess_never_hangs_on_a_pipe_or_an_endless_device(
     with special_file(kind, ext) as p:
         args = [str(p), str(tmp_path / "good.npy")] if option is None else [str(tmp_path / "good.npy"), option, str(p)]
         try:
-            r = subprocess.run([sys.executable, "-m", "graspalign.cli", "detect", "-q", *args], capture_output=True,
-                               text=True, timeout=60, check=False)
+            r = subprocess.run(
+                [sys.executable, "-m", "graspalign.cli", "detect", "-q", *args],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                check=False,
+            )
         except subprocess.TimeoutExpired:
             pytest.fail(f"graspalign detect hung on {kind} given as {option or 'depth'}")
     lines = r.stderr.splitlines()

@@ -58,9 +58,11 @@ def _solid_chord(r, g: Grasp) -> float:
 
 # A box wider than the gripper every way (150 x 120 mm, the highest) with graspable parts 15 mm beside it.
 WIDE = Box.on_table((0.15, 0.12, 0.08), 0.0, 0.0, 10.0)
-BESIDE = (Box.on_table((0.04, 0.05, 0.05), 0.11, 0.0, 10.0),
-          Box.on_table((0.05, 0.04, 0.045), -0.02, 0.09, 10.0),
-          Cylinder(0.02, 0.06, (-0.12, -0.02, 0.03)))
+BESIDE = (
+    Box.on_table((0.04, 0.05, 0.05), 0.11, 0.0, 10.0),
+    Box.on_table((0.05, 0.04, 0.045), -0.02, 0.09, 10.0),
+    Cylinder(0.02, 0.06, (-0.12, -0.02, 0.03)),
+)
 
 
 @pytest.fixture(scope="module")
@@ -106,11 +108,13 @@ def test_heap_falls_back_to_the_realignment_when_no_object_offers_a_grasp():
 
 
 # A pile of small touching parts of different heights.
-PILE = (Box.on_table((0.045, 0.03, 0.07), 0.0, 0.0, 0.0),
-        Box.on_table((0.045, 0.03, 0.05), 0.0, 0.03, 0.0),
-        Box.on_table((0.03, 0.05, 0.06), 0.0375, 0.015, 0.0),
-        Box.on_table((0.03, 0.05, 0.04), -0.0375, 0.015, 0.0),
-        Box.on_table((0.06, 0.03, 0.03), 0.0, -0.03, 0.0))
+PILE = (
+    Box.on_table((0.045, 0.03, 0.07), 0.0, 0.0, 0.0),
+    Box.on_table((0.045, 0.03, 0.05), 0.0, 0.03, 0.0),
+    Box.on_table((0.03, 0.05, 0.06), 0.0375, 0.015, 0.0),
+    Box.on_table((0.03, 0.05, 0.04), -0.0375, 0.015, 0.0),
+    Box.on_table((0.06, 0.03, 0.03), 0.0, -0.03, 0.0),
+)
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,8 @@ PRIME, PHOXI = REAL / "gqcnn-primesense", REAL / "gqcnn-phoxi"
 FRAMES = sorted(p for sub in ("single_object", "clutter") for p in (PRIME / sub).glob("depth_*.npy"))
 FRAMES += sorted(PHOXI.glob("depth_*.npy"))
 PARAMS = [pytest.param(p, id=f"{p.parent.name}-{p.stem}") for p in FRAMES] or [
-    pytest.param(None, marks=pytest.mark.skip(reason=f"gqcnn real frames not found under {REAL}"))]
+    pytest.param(None, marks=pytest.mark.skip(reason=f"gqcnn real frames not found under {REAL}"))
+]
 HEAPS = [p for p in PARAMS if p.values[0] is not None and p.values[0].parent.name in ("clutter", "gqcnn-phoxi")]
 
 
@@ -75,7 +76,7 @@ def detect_frame(frame: Path, config: DetectConfig | None = None) -> Detection:
 
 def _object_at(labels: np.ndarray, px: tuple[float, float]) -> int:
     u, v = round(px[0]), round(px[1])
-    win = labels[max(0, v - 4):v + 5, max(0, u - 4):u + 5]  # within 4 px, as the dilated segmask
+    win = labels[max(0, v - 4) : v + 5, max(0, u - 4) : u + 5]  # within 4 px, as the dilated segmask
     vals = win[win > 0]
     return int(np.bincount(vals).argmax()) if vals.size else 0
 

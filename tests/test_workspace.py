@@ -93,15 +93,19 @@ def test_an_object_cut_by_the_frame_is_kept_when_nothing_else_stands_on_the_supp
 
 # ------------------------------------------------------------------------------------------------- a bin
 BIN_W, BIN_L, BIN_H, WALL_T = 0.44, 0.32, 0.12, 0.012
-WALLS = (Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, BIN_L / 2 + WALL_T / 2, BIN_H / 2)),
-         Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, -BIN_L / 2 - WALL_T / 2, BIN_H / 2)),
-         Box((WALL_T, BIN_L, BIN_H), (BIN_W / 2 + WALL_T / 2, 0.0, BIN_H / 2)),
-         Box((WALL_T, BIN_L, BIN_H), (-BIN_W / 2 - WALL_T / 2, 0.0, BIN_H / 2)))
+WALLS = (
+    Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, BIN_L / 2 + WALL_T / 2, BIN_H / 2)),
+    Box((BIN_W + 2 * WALL_T, WALL_T, BIN_H), (0.0, -BIN_L / 2 - WALL_T / 2, BIN_H / 2)),
+    Box((WALL_T, BIN_L, BIN_H), (BIN_W / 2 + WALL_T / 2, 0.0, BIN_H / 2)),
+    Box((WALL_T, BIN_L, BIN_H), (-BIN_W / 2 - WALL_T / 2, 0.0, BIN_H / 2)),
+)
 # Inner faces: world point and inward normal, in the order of WALLS.
-INNER = ((np.array([0.0, BIN_L / 2, 0.0]), np.array([0.0, -1.0, 0.0])),
-         (np.array([0.0, -BIN_L / 2, 0.0]), np.array([0.0, 1.0, 0.0])),
-         (np.array([BIN_W / 2, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])),
-         (np.array([-BIN_W / 2, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])))
+INNER = (
+    (np.array([0.0, BIN_L / 2, 0.0]), np.array([0.0, -1.0, 0.0])),
+    (np.array([0.0, -BIN_L / 2, 0.0]), np.array([0.0, 1.0, 0.0])),
+    (np.array([BIN_W / 2, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0])),
+    (np.array([-BIN_W / 2, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])),
+)
 IN_BIN = Box.on_table((0.045, 0.07, 0.04), 0.05, -0.02, 30.0)
 BIN_POSE = top_down_pose(0.62)
 
@@ -141,8 +145,7 @@ def test_bin_walls_are_fitted_and_bound_the_workspace(bin_scene):
     xs, ys = KINECT.rays()
     pts = np.stack([xs[None, :] * r.exact_depth, ys[:, None] * r.exact_depth, r.exact_depth], -1)
     world = pts @ R.T + t
-    inner = ((np.abs(world[..., 0]) < BIN_W / 2 - 0.04) & (np.abs(world[..., 1]) < BIN_L / 2 - 0.04)
-             & (r.labels == -1))
+    inner = (np.abs(world[..., 0]) < BIN_W / 2 - 0.04) & (np.abs(world[..., 1]) < BIN_L / 2 - 0.04) & (r.labels == -1)
     assert ws.mask[inner].mean() > 0.99
 
 

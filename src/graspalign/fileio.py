@@ -42,8 +42,13 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike[str]
-_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
-          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+_KINDS = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISFIFO, "a named pipe (FIFO)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
 
 
 def _kind(mode: int) -> str:
@@ -208,8 +213,7 @@ def _fsync_dir(d: Path) -> None:
         os.close(fd)
 
 
-def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8", *,
-                      protect: Iterable[PathLike] = ()) -> Path:
+def atomic_write_text(path: PathLike, text: str, encoding: str = "utf-8", *, protect: Iterable[PathLike] = ()) -> Path:
     """Write ``text`` to ``path`` atomically (no newline translation)."""
     return atomic_write_bytes(path, text.encode(encoding), protect=protect)
 
@@ -224,8 +228,9 @@ def atomic_write_json(path: PathLike, obj: Any, *, protect: Iterable[PathLike] =
     return atomic_write_text(path, text, protect=protect)
 
 
-def atomic_write_image(path: PathLike, img: np.ndarray, params: list[int] | None = None, *,
-                       protect: Iterable[PathLike] = ()) -> Path:
+def atomic_write_image(
+    path: PathLike, img: np.ndarray, params: list[int] | None = None, *, protect: Iterable[PathLike] = ()
+) -> Path:
     """Encode ``img`` with OpenCV in the format named by the file extension and write it atomically.
 
     ``img`` is ``(H, W)`` or ``(H, W, 3|4)`` BGR(A), uint8 or uint16 (16-bit for PNG/TIFF only).

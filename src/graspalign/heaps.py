@@ -73,8 +73,14 @@ def depth_edges(z: np.ndarray, threshold: float) -> np.ndarray:
     return (hi - lo > np.float32(threshold) * zz * zz) | (lo <= 0)
 
 
-def object_segments(z: np.ndarray, cam: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
-                    target: TargetConfig, threshold: float) -> np.ndarray:
+def object_segments(
+    z: np.ndarray,
+    cam: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    target: TargetConfig,
+    threshold: float,
+) -> np.ndarray:
     """Int32 ``(H, W)`` labels (0: none) of the parts of the regions above the support (``target.min_height``)
     inside ``allowed`` that depth edges cut apart (8-connected)."""
     h = height_map(z, cam, plane)
@@ -87,8 +93,15 @@ def object_segments(z: np.ndarray, cam: Camera, plane: SupportPlane | None, allo
     return labels
 
 
-def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tuple[int, int, int, int] | None,
-                  surface: np.ndarray | None, pixels: list[tuple[int, int]], heap: HeapConfig) -> np.ndarray:
+def object_region(
+    z: np.ndarray,
+    camera: Camera,
+    component: np.ndarray,
+    bbox: tuple[int, int, int, int] | None,
+    surface: np.ndarray | None,
+    pixels: list[tuple[int, int]],
+    heap: HeapConfig,
+) -> np.ndarray:
     """Bool ``(H, W)``: the object a target belongs to, to be masked out once tried.
 
     The target's above-support ``component`` (in a heap: the whole pile) is cut by :func:`depth_edges` into
@@ -115,7 +128,7 @@ def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tu
         counts = np.bincount(lab[surf], minlength=n)
         keep |= counts >= 0.1 * max(1, int(counts.sum()))
     for u, v in pixels:
-        win = lab[max(0, v - y0 - 2):max(0, v - y0 + 3), max(0, u - x0 - 2):max(0, u - x0 + 3)]
+        win = lab[max(0, v - y0 - 2) : max(0, v - y0 + 3), max(0, u - x0 - 2) : max(0, u - x0 + 3)]
         vals = win[win > 0]
         if vals.size:
             keep[int(np.bincount(vals).argmax())] = True
@@ -135,8 +148,9 @@ def object_region(z: np.ndarray, camera: Camera, component: np.ndarray, bbox: tu
     return out
 
 
-def add_discs(region: np.ndarray, camera: Camera, z: np.ndarray, pixels: list[tuple[int, int]],
-              heap: HeapConfig) -> np.ndarray:
+def add_discs(
+    region: np.ndarray, camera: Camera, z: np.ndarray, pixels: list[tuple[int, int]], heap: HeapConfig
+) -> np.ndarray:
     """``region`` (bool ``(H, W)``, modified in place and returned) with a disc of ``heap.same_object_radius``
     (at the depth of the first pixel) around each pixel: further grasp centres on an object already masked."""
     if not pixels:
@@ -165,9 +179,15 @@ def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, 
 DetectOne = Callable[[np.ndarray, int, bool], tuple[Detection, np.ndarray | None]]
 
 
-def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapConfig, top_k: int, first: Detection,
-                first_region: Callable[[], np.ndarray], realign_first: Callable[[], Realignment | None] | None = None
-                ) -> Detection:
+def detect_heap(
+    detect_one: DetectOne,
+    allowed: np.ndarray | None,
+    heap: HeapConfig,
+    top_k: int,
+    first: Detection,
+    first_region: Callable[[], np.ndarray],
+    realign_first: Callable[[], Realignment | None] | None = None,
+) -> Detection:
     """Grasps on up to ``heap.objects`` objects of a heap (see the module docstring).
 
     Args:
@@ -223,5 +243,11 @@ def detect_heap(detect_one: DetectOne, allowed: np.ndarray | None, heap: HeapCon
     timing["heap_targets"] = float(len(dets))
     timing["total"] = first.timing_ms.get("total", 0.0) + timing["heap"]
     rejections = tuple(r for d in dets for r in d.rejections)
-    return replace(best_det, grasps=grasps, realignment=realignment, rejections=rejections, timing_ms=timing,
-                   support_normal=first.support_normal)
+    return replace(
+        best_det,
+        grasps=grasps,
+        realignment=realignment,
+        rejections=rejections,
+        timing_ms=timing,
+        support_normal=first.support_normal,
+    )

@@ -95,8 +95,13 @@ class Wall:
     inliers: int
 
     def to_json(self) -> dict[str, Any]:
-        return {"side": self.side, "normal": np.round(self.normal, 6).tolist(), "offset": round(float(self.offset), 6),
-                "tilt_deg": round(float(self.tilt_deg), 2), "inliers": int(self.inliers)}
+        return {
+            "side": self.side,
+            "normal": np.round(self.normal, 6).tolist(),
+            "offset": round(float(self.offset), 6),
+            "tilt_deg": round(float(self.tilt_deg), 2),
+            "inliers": int(self.inliers),
+        }
 
 
 @dataclass(frozen=True)
@@ -149,12 +154,23 @@ def _bins(along: np.ndarray, length: int) -> int:
 
 def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
     bh, bw = max(2, round(frac * h)), max(2, round(frac * w))
-    return {"top": (slice(0, bh), slice(0, w)), "bottom": (slice(h - bh, h), slice(0, w)),
-            "left": (slice(0, h), slice(0, bw)), "right": (slice(0, h), slice(w - bw, w))}[side]
+    return {
+        "top": (slice(0, bh), slice(0, w)),
+        "bottom": (slice(h - bh, h), slice(0, w)),
+        "left": (slice(0, h), slice(0, bw)),
+        "right": (slice(0, h), slice(w - bw, w)),
+    }[side]
 
 
-def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, heights: np.ndarray, above: np.ndarray,
-               stride: int, config: WorkspaceConfig | None = None) -> tuple[Wall, ...]:
+def find_walls(
+    z: np.ndarray,
+    cam: Camera,
+    support: SupportPlane,
+    heights: np.ndarray,
+    above: np.ndarray,
+    stride: int,
+    config: WorkspaceConfig | None = None,
+) -> tuple[Wall, ...]:
     """Container walls along the image sides (see the module docstring).
 
     Args:
@@ -219,9 +235,18 @@ def find_walls(z: np.ndarray, cam: Camera, support: SupportPlane, heights: np.nd
     return tuple(walls)
 
 
-def _check_wall(pts: np.ndarray, uu: np.ndarray, vv: np.ndarray, side: str, shape: tuple[int, int],
-                support: SupportPlane, n: np.ndarray, d: float, inside_pt: np.ndarray,
-                config: WorkspaceConfig) -> Wall | None:
+def _check_wall(
+    pts: np.ndarray,
+    uu: np.ndarray,
+    vv: np.ndarray,
+    side: str,
+    shape: tuple[int, int],
+    support: SupportPlane,
+    n: np.ndarray,
+    d: float,
+    inside_pt: np.ndarray,
+    config: WorkspaceConfig,
+) -> Wall | None:
     """The wall of a plane hypothesis ``n @ p + d = 0`` among a side's points ``pts`` (pixels ``uu, vv``),
     refined by least squares, or ``None`` when it fails a wall's tests (module docstring)."""
     ns = support.normal
@@ -255,8 +280,9 @@ def _check_wall(pts: np.ndarray, uu: np.ndarray, vv: np.ndarray, side: str, shap
     return Wall(side, n, d, tilt, count)
 
 
-def _wall_distance(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...],
-                   stride: int) -> np.ndarray:
+def _wall_distance(
+    z: np.ndarray, cam: Camera, support: SupportPlane, walls: tuple[Wall, ...], stride: int
+) -> np.ndarray:
     """Float ``z[::stride, ::stride]``-shaped: the signed distance (m) of each pixel's point to the nearest
     wall, positive inside the container. A pixel without valid depth is judged by the point where its ray
     meets the support."""
@@ -276,8 +302,9 @@ def _wall_distance(z: np.ndarray, cam: Camera, support: SupportPlane, walls: tup
     return dist
 
 
-def lowest_support(z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig,
-                   min_below: float = 0.15) -> SupportPlane:
+def lowest_support(
+    z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig, min_below: float = 0.15
+) -> SupportPlane:
     """The support beneath ``plane``: while at least ``min_below`` of the valid (subsampled) pixels lie
     farther than 3 RANSAC thresholds below it, the plane fitted among those pixels (at most twice). In a
     full bin the largest plane can be a big object's top; the floor is the lowest large plane."""
@@ -299,8 +326,13 @@ def lowest_support(z: np.ndarray, cam: Camera, plane: SupportPlane, target: Targ
     return plane
 
 
-def find_workspace(z: np.ndarray, cam: Camera, target: TargetConfig | None = None,
-                   config: WorkspaceConfig | None = None, keep_px: tuple[int, int] | None = None) -> Workspace:
+def find_workspace(
+    z: np.ndarray,
+    cam: Camera,
+    target: TargetConfig | None = None,
+    config: WorkspaceConfig | None = None,
+    keep_px: tuple[int, int] | None = None,
+) -> Workspace:
     """The automatic workspace of a prepared depth image (see the module docstring).
 
     Args:
