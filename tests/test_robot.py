@@ -355,5 +355,5 @@ def test_load_transform_refuses_a_pipe_and_a_device_without_blocking(tmp_path):
     fifo = tmp_path / "pose.json"
     os.mkfifo(fifo)
     for path in (fifo, "/dev/zero"):
-        with pytest.raises(InputError, match="regular file"):
+        with pytest.raises(InputError, match="expected a regular transform file"):
             load_transform(path)
