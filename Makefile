@@ -36,20 +36,13 @@ test: $(VENV)/.test-installed
 	$(BIN)/python -m pytest -n $(WORKERS) -q
 	GRASPALIGN_NO_C=1 $(BIN)/python -m pytest -n $(WORKERS) -q -p no:cacheprovider $(NUMPY_TESTS)
 
-# Files `make lint` does not format-check yet: `ruff format FILE` on one, then take it off this list.
-# The goal is an empty list; the modules mypy skips for now are listed in pyproject.toml.
-FORMAT_PENDING := benchmarks/_common.py benchmarks/bench_detect.py benchmarks/bench_drift.py \
-    benchmarks/bench_memory.py benchmarks/bench_planes_open3d.py benchmarks/bench_realign_gain.py \
-    src/graspalign/_linalg.py src/graspalign/camera.py src/graspalign/cli.py src/graspalign/contour.py \
-    src/graspalign/depth_io.py src/graspalign/evaluation/cli.py src/graspalign/evaluation/protocol.py \
-    src/graspalign/evaluation/report.py src/graspalign/evaluation/runner.py \
-    src/graspalign/evaluation/summary.py src/graspalign/gripper.py src/graspalign/overlay.py \
-    src/graspalign/planes.py src/graspalign/sim/kinect.py src/graspalign/sim/trial.py \
-    src/graspalign/surface.py src/graspalign/synthetic.py src/graspalign/target.py tests/conftest.py \
-    tests/sim/test_evaluation_run.py tests/test_benchmarks.py tests/test_camera.py tests/test_ccollision.py \
-    tests/test_cfront.py tests/test_cli.py tests/test_contour.py tests/test_depth_io.py \
-    tests/test_evaluation.py tests/test_fast_paths.py tests/test_overlay.py tests/test_planes.py \
-    tests/test_real_frames.py tests/test_synthetic.py tests/test_target.py
+# Files `make lint` does not format-check yet (being edited on other branches): `ruff format FILE` on one,
+# then take it off this list. The goal is an empty list; pyproject.toml lists the modules mypy skips for now.
+FORMAT_PENDING := src/graspalign/workspace.py src/graspalign/heaps.py src/graspalign/pipeline.py \
+    src/graspalign/config.py src/graspalign/overlay.py src/graspalign/results.py \
+    src/graspalign/grasp_search.py src/graspalign/collision.py src/graspalign/tbeam.py \
+    tests/test_workspace.py tests/test_heaps.py tests/test_real_workspace.py tests/test_thin_objects.py \
+    benchmarks/bench_workspace.py
 comma := ,
 empty :=
 space := $(empty) $(empty)

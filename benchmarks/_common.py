@@ -328,8 +328,7 @@ def synthetic_frames(camera: Camera = KINECT, noise_seed: int = 0) -> list[Frame
     demos = demo_scenes(camera)
     noise = DepthNoise()
     specs: list[tuple[str, str, Scene, np.ndarray]] = [
-        (name, "single", *demos[name])
-        for name in ("box", "cylinder", "wide_box", "lying_prism", "tilted_box")
+        (name, "single", *demos[name]) for name in ("box", "cylinder", "wide_box", "lying_prism", "tilted_box")
     ]
     specs.append(
         (

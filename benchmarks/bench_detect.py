@@ -205,8 +205,11 @@ def realign_table(results: dict[str, dict[str, Any]], target_ms: float = 3.0) ->
             )
         )
     timed_ = [r for r in results.values() if "skipped" not in r]
-    for label, sel in (("all frames", timed_), ("frames with a plane", [r for r in timed_ if r["found_end_to_end"]]),
-                       ("frames without", [r for r in timed_ if not r["found_end_to_end"]])):
+    for label, sel in (
+        ("all frames", timed_),
+        ("frames with a plane", [r for r in timed_ if r["found_end_to_end"]]),
+        ("frames without", [r for r in timed_ if not r["found_end_to_end"]]),
+    ):
         if sel:
             pm = float(np.median([r["plane_stage"]["median"] for r in sel]))
             em = float(np.median([r["end_to_end"]["median"] for r in sel]))
@@ -276,9 +279,7 @@ def bench_resolution(
     exp = C.loglog_exponent(mp, tot) if len(rows) >= 2 else float("nan")
     # Fixed per-frame costs (the metric collision sampling) flatten the small sizes: also fit from VGA up.
     big = [i for i, m in enumerate(mp) if m >= 0.3]
-    exp_big = (
-        C.loglog_exponent([mp[i] for i in big], [tot[i] for i in big]) if len(big) >= 2 else float("nan")
-    )
+    exp_big = C.loglog_exponent([mp[i] for i in big], [tot[i] for i in big]) if len(big) >= 2 else float("nan")
     stage_exp = {}
     for k in STAGES:
         ys = [r["stage_median_ms"].get(k) for r in rows]
@@ -410,9 +411,7 @@ def bench_downsample(
     """
     pose = top_down_pose(C.CAMERA_HEIGHT)
     boxes = random_boxes(n_boxes, seed)
-    depths = [
-        render(Scene((b,)), camera, pose, noise=DepthNoise(), rng=seed + i).depth for i, b in enumerate(boxes)
-    ]
+    depths = [render(Scene((b,)), camera, pose, noise=DepthNoise(), rng=seed + i).depth for i, b in enumerate(boxes)]
     out: dict[str, Any] = {"boxes": n_boxes, "seed": seed, "factors": {}}
     for f in factors:
         cfg = DetectConfig(downsample=f)
@@ -421,9 +420,7 @@ def bench_downsample(
         found = 0
         for b, d in zip(boxes, depths, strict=True):
             det = detect(d, camera, config=cfg)
-            times.append(
-                float(C.time_calls(lambda d=d, cfg=cfg: detect(d, camera, config=cfg), 1, warmup=0)[0])
-            )
+            times.append(float(C.time_calls(lambda d=d, cfg=cfg: detect(d, camera, config=cfg), 1, warmup=0)[0]))
             if det.best is None:
                 continue
             found += 1
@@ -510,9 +507,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         default=",".join(SECTIONS),
         help=f"comma-separated subset of {','.join(SECTIONS)} (default all)",
     )
-    p.add_argument(
-        "--frames-per-scene", type=int, default=3, help="noise seeds per synthetic scene (default 3)"
-    )
+    p.add_argument("--frames-per-scene", type=int, default=3, help="noise seeds per synthetic scene (default 3)")
     p.add_argument("--boxes", type=int, default=16, help="random boxes of the downsample accuracy test")
     p.add_argument("--no-real", action="store_true", help="skip the real gqcnn frames")
     a = p.parse_args(argv)
@@ -581,8 +576,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             print(f"{name}: {report[name]}")
     report["machine"]["load_average_at_end"] = C.machine_info()["load_average_1_5_15"]
     probes["end"] = C.speed_probe()
-    print(f"# speed probe: {probes['start']:.2f} ms at the start, {probes['end']:.2f} ms at the end"
-          " (a fixed reference workload: a slower machine gives a larger number)")
+    print(
+        f"# speed probe: {probes['start']:.2f} ms at the start, {probes['end']:.2f} ms at the end"
+        " (a fixed reference workload: a slower machine gives a larger number)"
+    )
     path = C.write_json(a.out / "bench.json", report)
     print(f"wrote {path}")
     return report

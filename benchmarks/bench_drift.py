@@ -35,8 +35,14 @@ def drift(seconds: float, frames: Sequence[C.Frame]) -> dict[str, Any]:
         det.append(float(np.median([C.timed(lambda f=f: detect(f.depth, f.camera, roi=f.roi))[1] for f in frames])))
     p, d = np.array(probe), np.array(det)
     corr = float(np.corrcoef(p, d)[0, 1]) if len(p) > 2 and p.std() > 0 and d.std() > 0 else float("nan")
-    return {"pairs": len(p), "probe_ms": C.summarize(p), "detect_ms": C.summarize(d), "correlation": corr,
-            "probe_range": [float(p.min()), float(p.max())], "detect_range": [float(d.min()), float(d.max())]}
+    return {
+        "pairs": len(p),
+        "probe_ms": C.summarize(p),
+        "detect_ms": C.summarize(d),
+        "correlation": corr,
+        "probe_range": [float(p.min()), float(p.max())],
+        "detect_range": [float(d.min()), float(d.max())],
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -48,8 +54,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     res = drift(a.seconds, C.synthetic_frames())
     res["machine"] = C.machine_info()
     (p0, p1), (d0, d1) = res["probe_range"], res["detect_range"]
-    print(f"{res['pairs']} pairs over {a.seconds:g} s: probe {p0:.2f}-{p1:.2f} ms, detect (median of the scenes)"
-          f" {d0:.2f}-{d1:.2f} ms, correlation {res['correlation']:.2f}")
+    print(
+        f"{res['pairs']} pairs over {a.seconds:g} s: probe {p0:.2f}-{p1:.2f} ms, detect (median of the scenes)"
+        f" {d0:.2f}-{d1:.2f} ms, correlation {res['correlation']:.2f}"
+    )
     print(f"wrote {C.write_json(a.out / 'drift.json', res)}")
     return res
 

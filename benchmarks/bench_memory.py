@@ -107,9 +107,7 @@ def write_frame(out_dir: Path, width: int = 1280, height: int = 720, fov_deg: fl
     return path
 
 
-def bench_memory(
-    out_dir: Path, width: int = 1280, height: int = 720, fov_deg: float = 57.0
-) -> dict[str, Any]:
+def bench_memory(out_dir: Path, width: int = 1280, height: int = 720, fov_deg: float = 57.0) -> dict[str, Any]:
     """Peak RSS (MB = 2^20 bytes) of detection on one frame in a fresh process, and the baselines."""
     frame = write_frame(out_dir, width, height, fov_deg)
     cli = cli_command()

@@ -119,9 +119,7 @@ def true_face(frame: C.Frame, pixels_uv: np.ndarray) -> tuple[np.ndarray, float]
     if r is None or len(pixels_uv) == 0:
         return None
     u, v = pixels_uv[:, 0], pixels_uv[:, 1]
-    key = np.column_stack(
-        [r.labels[v, u].astype(np.float64), np.round(r.normals[v, u].astype(np.float64), 3)]
-    )
+    key = np.column_stack([r.labels[v, u].astype(np.float64), np.round(r.normals[v, u].astype(np.float64), 3)])
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     k = int(np.argmax(counts))
     n_world = r.normals[v, u][inverse.ravel() == k].astype(np.float64).mean(axis=0)
@@ -230,16 +228,12 @@ def _bench_frames(
         ours = lambda z=z, f=f, s=seed, m=mask: find_planes(z, f.camera, s, config, mask=m)  # noqa: E731
         t_ours = C.time_calls(ours, repeats)
         t_hot = hot_calls(ours, repeats)
-        t_one = C.time_calls(
-            lambda z=z, f=f, s=seed, m=mask: find_planes(z, f.camera, s, one, mask=m), repeats
-        )
+        t_one = C.time_calls(lambda z=z, f=f, s=seed, m=mask: find_planes(z, f.camera, s, one, mask=m), repeats)
         t_o3d = C.time_calls(lambda pcd=pcd, thr=thr: pcd.segment_plane(thr, 3, num_iterations), repeats)
         # probability=1 disables Open3D's early exit: all num_iterations hypotheses are scored.
         t_all = C.time_calls(lambda pcd=pcd, thr=thr: pcd.segment_plane(thr, 3, num_iterations, 1.0), repeats)
         t_build = C.time_calls(lambda p=pts: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)), repeats)
-        t_all_hot = hot_calls(
-            lambda pcd=pcd, thr=thr: pcd.segment_plane(thr, 3, num_iterations, 1.0), repeats
-        )
+        t_all_hot = hot_calls(lambda pcd=pcd, thr=thr: pcd.segment_plane(thr, 3, num_iterations, 1.0), repeats)
         c_ours = cpu_calls(ours, repeats)
         c_all = cpu_calls(lambda pcd=pcd, thr=thr: pcd.segment_plane(thr, 3, num_iterations, 1.0), repeats)
         best = ps.planes[0]

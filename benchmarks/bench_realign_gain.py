@@ -21,11 +21,15 @@ def _run(args: tuple[int, tuple[str, ...], int, int, bool]) -> tuple[int, int, i
     from graspalign.sim.trial import RunConfig, run_scene
 
     setup, objects, seed, k, fallback = args
-    cfg = RunConfig(setup=setup, objects=objects, seed=seed, max_reorientations=k,
-                    detect=DetectConfig(silhouette_fallback=fallback))
+    cfg = RunConfig(
+        setup=setup, objects=objects, seed=seed, max_reorientations=k, detect=DetectConfig(silhouette_fallback=fallback)
+    )
     atts = run_scene(cfg)
-    return (sum(a.record["success"] for a in atts), len(atts),
-            sum(a.record["reorientations"] > 0 and a.record["success"] for a in atts))
+    return (
+        sum(a.record["success"] for a in atts),
+        len(atts),
+        sum(a.record["reorientations"] > 0 and a.record["success"] for a in atts),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,8 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         for fallback, name in ((False, "paper (top surface only)"), (True, "graspalign (with silhouette fallback)")):
             cells, rescued = [], []
             for k in (0, 1, 3):
-                jobs = [(a.setup, g, int(seeds[i * len(groups) + j]), k, fallback)
-                        for i in range(a.runs) for j, g in enumerate(groups)]
+                jobs = [
+                    (a.setup, g, int(seeds[i * len(groups) + j]), k, fallback)
+                    for i in range(a.runs)
+                    for j, g in enumerate(groups)
+                ]
                 res = list(ex.map(_run, jobs))
                 ok, n, r = (sum(x[i] for x in res) for i in range(3))
                 cells.append(f"{ok}/{n} ({100 * ok / max(n, 1):.0f} %)")

@@ -47,8 +47,14 @@ class WorldGrasp:
 def grasp_in_world(grasp: Grasp, T_world_cam: np.ndarray) -> WorldGrasp:
     """Map a camera-frame grasp to the world with the camera pose ``T_world_cam`` ``(4, 4)``."""
     r = np.asarray(T_world_cam)[:3, :3] @ grasp.rotation
-    return WorldGrasp(position=to_world(grasp.position, T_world_cam), closing=r[:, 0], jaw=r[:, 1],
-                      approach=r[:, 2], contacts=to_world(grasp.contacts, T_world_cam), grasp=grasp)
+    return WorldGrasp(
+        position=to_world(grasp.position, T_world_cam),
+        closing=r[:, 0],
+        jaw=r[:, 1],
+        approach=r[:, 2],
+        contacts=to_world(grasp.contacts, T_world_cam),
+        grasp=grasp,
+    )
 
 
 def pad_corners(wg: WorldGrasp, gripper: Gripper) -> np.ndarray:
@@ -76,8 +82,10 @@ def _convex_hull_2d(p: np.ndarray) -> np.ndarray:
     def half(seq: list[tuple[float, float]]) -> list[tuple[float, float]]:
         h: list[tuple[float, float]] = []
         for q in seq:
-            while len(h) >= 2 and ((h[-1][0] - h[-2][0]) * (q[1] - h[-2][1])
-                                   - (h[-1][1] - h[-2][1]) * (q[0] - h[-2][0])) <= 0:
+            while (
+                len(h) >= 2
+                and ((h[-1][0] - h[-2][0]) * (q[1] - h[-2][1]) - (h[-1][1] - h[-2][1]) * (q[0] - h[-2][0])) <= 0
+            ):
                 h.pop()
             h.append(q)
         return h
@@ -100,8 +108,7 @@ def convex_polygons_overlap(a: np.ndarray, b: np.ndarray, tol: float = 0.0) -> b
     return True
 
 
-def pad_hits_box(wg: WorldGrasp, gripper: Gripper, box_top_xy: np.ndarray, box_top_z: float,
-                 tol: float = 0.0) -> bool:
+def pad_hits_box(wg: WorldGrasp, gripper: Gripper, box_top_xy: np.ndarray, box_top_z: float, tol: float = 0.0) -> bool:
     """Whether either finger pad, from its fingertip up to ``box_top_z``, intersects an upright box whose
     top face has world corners ``box_top_xy`` ``(4, 2)`` (the box volume lies below ``box_top_z``).
 
@@ -153,8 +160,14 @@ def check_grasp_conventions(g: Grasp, gripper: Gripper) -> None:
 RenderFn = Callable[..., Rendering]
 
 
-def _render_scene(shapes: Sequence[Shape], *, pose: np.ndarray | None = None, camera: Camera = KINECT,
-                  noise: DepthNoise | bool | None = True, seed: int = 0) -> Rendering:
+def _render_scene(
+    shapes: Sequence[Shape],
+    *,
+    pose: np.ndarray | None = None,
+    camera: Camera = KINECT,
+    noise: DepthNoise | bool | None = True,
+    seed: int = 0,
+) -> Rendering:
     """Render ``shapes`` on an infinite table at z = 0.
 
     Args:

@@ -56,17 +56,13 @@ def test_box_extent_is_the_side_along_a_face_normal_and_the_projection_sum_betwe
     assert bench_detect.box_extent(box, diag) == pytest.approx((0.04 + 0.10) / math.sqrt(2.0))
 
 
-def _grasp_on(
-    box: Box, pose: np.ndarray, closing_world: np.ndarray, centre_world: np.ndarray, width: float
-) -> Grasp:
+def _grasp_on(box: Box, pose: np.ndarray, closing_world: np.ndarray, centre_world: np.ndarray, width: float) -> Grasp:
     """A grasp given in the world, expressed in the camera frame of ``pose``."""
     r = pose[:3, :3]
     approach = np.array([0.0, 0.0, -1.0])
     jaw = np.cross(approach, closing_world)
     rot_cam = r.T @ np.stack([closing_world, jaw, approach], axis=1)
-    return Grasp(
-        to_camera(centre_world, pose), rot_cam, width, width + 0.01, 0.02, 1.0, (0.0, 0.0), np.zeros((2, 3))
-    )
+    return Grasp(to_camera(centre_world, pose), rot_cam, width, width + 0.01, 0.02, 1.0, (0.0, 0.0), np.zeros((2, 3)))
 
 
 def test_box_grasp_errors_measure_width_centring_and_axis_against_the_box() -> None:
@@ -92,9 +88,7 @@ def test_box_grasp_errors_measure_width_centring_and_axis_against_the_box() -> N
 def test_dense_scene_is_deterministic_stacked_and_mutually_occluding() -> None:
     a, b = C.dense_scene(3), C.dense_scene(3)
     assert a == b and a != C.dense_scene(4)
-    assert (
-        sum(shape_vertices(s)[:, 2].min() > 0.01 for s in a.shapes) >= 2
-    )  # stacked: resting above the table
+    assert sum(shape_vertices(s)[:, 2].min() > 0.01 for s in a.shapes) >= 2  # stacked: resting above the table
     pose = top_down_pose(0.65)
     seen = render(a, SMALL, pose).labels
     occluded = 0

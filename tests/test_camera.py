@@ -36,27 +36,36 @@ def _refused(path: Path, *words: str, prefixed: bool = True) -> None:
 # ------------------------------------------------------------------------------------------ layouts
 def test_open3d_layout_reads_column_major_matrix(tmp_path):
     # Column-major: fx, 0, 0, 0, fy, 0, cx, cy, 1. Distinct values catch a row-major reading.
-    p = _write(tmp_path, {"width": 640, "height": 480,
-                          "intrinsic_matrix": [580.0, 0, 0, 0, 590.0, 0, 315.0, 245.0, 1]})
+    p = _write(tmp_path, {"width": 640, "height": 480, "intrinsic_matrix": [580.0, 0, 0, 0, 590.0, 0, 315.0, 245.0, 1]})
     cam = load_camera(p)
     assert (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy) == (640, 480, 580.0, 590.0, 315.0, 245.0)
 
 
 def test_open3d_row_major_matrix_is_refused_as_not_pinhole(tmp_path):
-    p = _write(tmp_path, {"width": 640, "height": 480,
-                          "intrinsic_matrix": [580.0, 0, 315.0, 0, 590.0, 245.0, 0, 0, 1]})
+    p = _write(tmp_path, {"width": 640, "height": 480, "intrinsic_matrix": [580.0, 0, 315.0, 0, 590.0, 245.0, 0, 0, 1]})
     _refused(p, "pinhole")
 
 
 def test_plain_layout(tmp_path):
-    cam = load_camera(_write(tmp_path, {"fx": 500, "fy": 501.5, "cx": 100.25, "cy": 80, "width": 200,
-                                        "height": 160}))
+    cam = load_camera(_write(tmp_path, {"fx": 500, "fy": 501.5, "cx": 100.25, "cy": 80, "width": 200, "height": 160}))
     assert cam == Camera(200, 160, 500.0, 501.5, 100.25, 80.0)
 
 
 def test_gqcnn_intr_layout_inline(tmp_path):
-    p = _write(tmp_path, {"_fx": 525.0, "_fy": 526.0, "_cx": 319.5, "_cy": 239.5, "_width": 640,
-                          "_height": 480, "_skew": 0.0, "_frame": "primesense_overhead"}, "cam.intr")
+    p = _write(
+        tmp_path,
+        {
+            "_fx": 525.0,
+            "_fy": 526.0,
+            "_cx": 319.5,
+            "_cy": 239.5,
+            "_width": 640,
+            "_height": 480,
+            "_skew": 0.0,
+            "_frame": "primesense_overhead",
+        },
+        "cam.intr",
+    )
     assert load_camera(p) == Camera(640, 480, 525.0, 526.0, 319.5, 239.5)
 
 
@@ -95,21 +104,22 @@ def test_missing_key_is_named(tmp_path, key):
 
 
 # ``prefixed``: parse errors name the file; range errors come from Camera(), which does not know it.
-@pytest.mark.parametrize(("key", "value", "words", "prefixed"), [
-    ("fx", "500", ("'fx'", "number"), True),
-    ("cy", None, ("'cy'", "number"), True),
-    ("fy", True, ("'fy'", "number"), True),
-    ("width", 200.5, ("'width'", "integer"), True),
-    ("fx", -500.0, ("focal lengths must be positive",), False),
-    ("fy", 0.0, ("focal lengths must be positive",), False),
-    ("cx", 250.0, ("outside",), False),
-    ("cy", -3.0, ("outside",), False),
-    ("height", 0, ("positive",), False),
-])
+@pytest.mark.parametrize(
+    ("key", "value", "words", "prefixed"),
+    [
+        ("fx", "500", ("'fx'", "number"), True),
+        ("cy", None, ("'cy'", "number"), True),
+        ("fy", True, ("'fy'", "number"), True),
+        ("width", 200.5, ("'width'", "integer"), True),
+        ("fx", -500.0, ("focal lengths must be positive",), False),
+        ("fy", 0.0, ("focal lengths must be positive",), False),
+        ("cx", 250.0, ("outside",), False),
+        ("cy", -3.0, ("outside",), False),
+        ("height", 0, ("positive",), False),
+    ],
+)
 def test_invalid_values_are_refused(tmp_path, key, value, words, prefixed):
     _refused(_write(tmp_path, {**PLAIN, key: value}), *words, prefixed=prefixed)
-
-
 
 
 def test_nan_focal_length_is_refused():
@@ -170,8 +180,11 @@ def test_scaled_half_maps_pixel_centres_to_block_centres():
     pts = cam.backproject_pixels(rng.uniform(0, 639, 30), rng.uniform(0, 479, 30), rng.uniform(0.5, 2, 30))
     full = cam.project(pts)
     np.testing.assert_allclose(half.project(pts), (full - 0.5) / 2, atol=1e-9)
-    for (uf, vf), (uh, vh) in [((0.5, 0.5), (0, 0)), ((638.5, 478.5), (319, 239)), ((cam.cx, cam.cy),
-                                                                                     (half.cx, half.cy))]:
+    for (uf, vf), (uh, vh) in [
+        ((0.5, 0.5), (0, 0)),
+        ((638.5, 478.5), (319, 239)),
+        ((cam.cx, cam.cy), (half.cx, half.cy)),
+    ]:
         p = cam.backproject_pixels(np.array([uf]), np.array([vf]), np.array([1.0]))
         np.testing.assert_allclose(half.project(p)[0], [uh, vh], atol=1e-9)
     assert half.fov_x_deg == pytest.approx(57.0)

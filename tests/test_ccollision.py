@@ -26,8 +26,10 @@ from graspalign.gripper import Gripper
 from graspalign.pipeline import DetectConfig, detect
 
 _HAS_CC = shutil.which(sysconfig.get_config_var("CC").split()[0] if sysconfig.get_config_var("CC") else "cc")
-needs_kernel = pytest.mark.skipif(_native.kernels is None, reason="graspalign._ckernels is not built "
-                                  "(no C compiler at install time): only the numpy path exists to test")
+needs_kernel = pytest.mark.skipif(
+    _native.kernels is None,
+    reason="graspalign._ckernels is not built (no C compiler at install time): only the numpy path exists to test",
+)
 
 
 def test_kernels_are_built_where_a_compiler_exists() -> None:
@@ -53,8 +55,13 @@ def _scene_depth(rng: np.random.Generator, cam: Camera) -> np.ndarray:
     for _ in range(int(rng.integers(1, 5))):
         size = (float(rng.uniform(0.01, 0.09)), float(rng.uniform(0.01, 0.09)), float(rng.uniform(0.005, 0.12)))
         xy = rng.uniform(-0.12, 0.12, 2)
-        shapes.append(S.Box(size=size, center=(float(xy[0]), float(xy[1]), size[2] / 2),
-                            rotation=S.rot("z", float(rng.uniform(0, 180)))))
+        shapes.append(
+            S.Box(
+                size=size,
+                center=(float(xy[0]), float(xy[1]), size[2] / 2),
+                rotation=S.rot("z", float(rng.uniform(0, 180))),
+            )
+        )
     pose = S.top_down_pose(float(rng.uniform(0.45, 0.9)))
     r = S.render(S.Scene(tuple(shapes)), cam, pose, noise=S.DepthNoise(), rng=int(rng.integers(1 << 30)))
     z = np.nan_to_num(r.depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
@@ -62,8 +69,9 @@ def _scene_depth(rng: np.random.Generator, cam: Camera) -> np.ndarray:
     return np.ascontiguousarray(z)
 
 
-def _batch(rng: np.random.Generator, cam: Camera, z: np.ndarray, gripper: Gripper, config: CollisionConfig
-           ) -> _Geometry:
+def _batch(
+    rng: np.random.Generator, cam: Camera, z: np.ndarray, gripper: Gripper, config: CollisionConfig
+) -> _Geometry:
     """Random candidates the way ``evaluate_candidates`` frames them, on a random (tilted) top plane."""
     c = int(rng.integers(1, 40))
     tilt = np.radians(rng.uniform(0.0, 30.0))
@@ -103,15 +111,29 @@ def test_kernel_levels_equal_the_numpy_path_bit_for_bit(seed: int) -> None:
     fy = f if seed % 3 else f * float(rng.uniform(0.95, 1.05))  # square and non-square pixels
     cam = Camera(w, h, f, fy, w / 2 + float(rng.uniform(-10, 10)), h / 2 + float(rng.uniform(-10, 10)))
     z = _scene_depth(rng, cam)
-    gripper = Gripper() if seed % 2 else Gripper(max_opening=float(rng.uniform(0.04, 0.14)),
-                                                finger_width=float(rng.uniform(0.008, 0.03)),
-                                                finger_thickness=float(rng.uniform(0.005, 0.02)),
-                                                finger_depth=float(rng.uniform(0.02, 0.06)),
-                                                min_depth=float(rng.uniform(0.002, 0.01)))
-    config = CollisionConfig() if seed % 4 else CollisionConfig(
-        step=float(rng.choice([0.0007, 0.001, 0.0015])), lanes=int(rng.integers(1, 8)),
-        levels=int(rng.integers(1, 7)), occupancy_tol=float(rng.uniform(0.0, 0.008)),
-        slope_window=float(rng.uniform(0.002, 0.008)), min_gap=float(rng.uniform(0.0, 0.008)))
+    gripper = (
+        Gripper()
+        if seed % 2
+        else Gripper(
+            max_opening=float(rng.uniform(0.04, 0.14)),
+            finger_width=float(rng.uniform(0.008, 0.03)),
+            finger_thickness=float(rng.uniform(0.005, 0.02)),
+            finger_depth=float(rng.uniform(0.02, 0.06)),
+            min_depth=float(rng.uniform(0.002, 0.01)),
+        )
+    )
+    config = (
+        CollisionConfig()
+        if seed % 4
+        else CollisionConfig(
+            step=float(rng.choice([0.0007, 0.001, 0.0015])),
+            lanes=int(rng.integers(1, 8)),
+            levels=int(rng.integers(1, 7)),
+            occupancy_tol=float(rng.uniform(0.0, 0.008)),
+            slope_window=float(rng.uniform(0.002, 0.008)),
+            min_gap=float(rng.uniform(0.0, 0.008)),
+        )
+    )
     geo = _batch(rng, cam, z, gripper, config)
     got = _levels_c(geo, gripper, config, _native.kernels)
     want = _levels_numpy(geo, gripper, config)

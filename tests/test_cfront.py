@@ -30,8 +30,10 @@ def _set_kernels(monkeypatch: pytest.MonkeyPatch, ext: Any) -> None:
 def _both(monkeypatch: pytest.MonkeyPatch, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, Any]:
     """``(C result, numpy result)`` of ``fn(*args, **kwargs)`` (each given fresh copies of array args)."""
     c_mod = _native.kernels
-    copy = lambda: ([a.copy() if isinstance(a, np.ndarray) else a for a in args],  # noqa: E731
-                    {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kwargs.items()})
+    copy = lambda: (  # noqa: E731
+        [a.copy() if isinstance(a, np.ndarray) else a for a in args],
+        {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in kwargs.items()},
+    )
     a, k = copy()
     got = fn(*a, **k)
     _set_kernels(monkeypatch, None)
@@ -48,8 +50,23 @@ def _bits(x: np.ndarray) -> np.ndarray:
 
 def _awkward(rng: np.random.Generator, shape: tuple[int, int], hole_frac: float) -> np.ndarray:
     d = rng.uniform(0.2, 3.0, shape)
-    specials = np.array([0.0, -0.0, -1.0, np.nan, np.inf, -np.inf, 100.0, np.nextafter(100.0, 0.0),
-                         np.float32(100.0) - 1e-6, 1e-30, 1e-45, 1e30, 99.99999999999])
+    specials = np.array(
+        [
+            0.0,
+            -0.0,
+            -1.0,
+            np.nan,
+            np.inf,
+            -np.inf,
+            100.0,
+            np.nextafter(100.0, 0.0),
+            np.float32(100.0) - 1e-6,
+            1e-30,
+            1e-45,
+            1e30,
+            99.99999999999,
+        ]
+    )
     pick = rng.random(shape) < hole_frac
     d[pick] = rng.choice(specials, size=int(pick.sum()))
     return d
@@ -72,9 +89,11 @@ def test_prepare_and_fill_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int
     got, want = _both(monkeypatch, pipeline.prepare_depth, d)
     np.testing.assert_array_equal(_bits(got), _bits(want))
     for r in (1, 2, 3):
+
         def prepared_filled(x: np.ndarray, r: int = r) -> np.ndarray:
             z, filled = depthprep.clean_depth(depthprep.check_depth(x, None), r)
             return z if filled else depthprep.fill_holes(z, r)
+
         got, want = _both(monkeypatch, prepared_filled, d)
         np.testing.assert_array_equal(_bits(got), _bits(want))
 
@@ -94,7 +113,7 @@ def test_centred_and_plane_lsq_match_numpy(monkeypatch: pytest.MonkeyPatch, seed
     k = int(rng.choice([2, 3]))
     p = rng.normal(size=(n, k)) * 10.0 ** rng.uniform(-3, 3) + rng.uniform(-5, 5)
     if seed % 3 == 0 and n > 3:
-        p[rng.integers(0, n)] = [np.nan, np.inf, -0.0][: k] if k == 3 else [np.inf, -0.0]
+        p[rng.integers(0, n)] = [np.nan, np.inf, -0.0][:k] if k == 3 else [np.inf, -0.0]
     with np.errstate(invalid="ignore"):
         got, want = _both(monkeypatch, _linalg.centred, p)
     for g, w in zip(got, want, strict=True):
@@ -186,8 +205,15 @@ def test_support_and_target_kernels_match_numpy(monkeypatch: pytest.MonkeyPatch,
         assert got.inlier_fraction == want.inlier_fraction
     plane = want or target.SupportPlane(np.array([0.0, 0.1, -1.0]) / np.sqrt(1.01), 0.6, 1.0)
     h, w = z.shape
-    for stride, box in ((1, None), (2, None), (3, (1, 2, w - 3, h - 1)), (1, (w // 3, h // 4, w // 3 + 5, h - 7)),
-                        (2, (1, 3, w - 2, h - 1)), (2, (5, 0, w, h)), (1, (3, 1, w - 1, h))):
+    for stride, box in (
+        (1, None),
+        (2, None),
+        (3, (1, 2, w - 3, h - 1)),
+        (1, (w // 3, h // 4, w // 3 + 5, h - 7)),
+        (2, (1, 3, w - 2, h - 1)),
+        (2, (5, 0, w, h)),
+        (1, (3, 1, w - 1, h)),
+    ):
         for mh in (0.006, 0.0, -1.0, 7):
             got, want = _both(monkeypatch, target._height_above, z, cam, plane, allowed, mh, stride, box)
             np.testing.assert_array_equal(_bits(got[0]), _bits(want[0]))
@@ -212,8 +238,9 @@ def test_no_workspace_mask_is_the_all_true_mask(monkeypatch: pytest.MonkeyPatch,
     z, cam = _scene_depth(seed)
     ones = np.ones(z.shape, bool)
     for s in (1, 3, 8):
-        np.testing.assert_array_equal(_bits(target._support_points(z, cam, None, s)),
-                                      _bits(target._support_points(z, cam, ones, s)))
+        np.testing.assert_array_equal(
+            _bits(target._support_points(z, cam, None, s)), _bits(target._support_points(z, cam, ones, s))
+        )
     plane = target.fit_support_plane(z, cam, None)
     want = target.fit_support_plane(z, cam, ones)
     assert want is not None and plane is not None
@@ -297,8 +324,9 @@ def test_grow_surface_is_the_seeds_component_of_the_closed_candidates(seed: int)
             # the seed, 10^9 never: the same fill.
             for budget in (-1, 0, 1, 10**9):
                 s2, p2 = np.empty_like(surf), np.empty_like(sp)
-                more = _native.kernels.grow_surface(z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev,
-                                                   gx, gy, budget)
+                more = _native.kernels.grow_surface(
+                    z, valid, reg, h, w, ax, ay, nc, tol, edge, r0, c0, s2, p2, prev, gx, gy, budget
+                )
                 assert more[:6] == got and more[6] == same and more[7] == (fit is not None)
                 np.testing.assert_array_equal(s2, surf)
                 np.testing.assert_array_equal(p2, sp)
@@ -320,7 +348,7 @@ def test_window_plane_is_the_trimmed_refit(monkeypatch: pytest.MonkeyPatch, seed
         i0, j0 = int(rng.integers(0, h // 2)), int(rng.integers(0, w // 2))
         i1, j1 = int(rng.integers(i0 + 3, h + 1)), int(rng.integers(j0 + 3, w + 1))
         if rng.random() < 0.7:  # a step over the window's last columns: the refits drop them
-            z[:, j1 - int(rng.integers(1, 3)):] += np.float32(rng.uniform(0.01, 0.03))
+            z[:, j1 - int(rng.integers(1, 3)) :] += np.float32(rng.uniform(0.01, 0.03))
         tol = float(rng.uniform(0.002, 0.01))
         if np.count_nonzero(m[i0:i1, j0:j1]) < 6:
             continue
@@ -427,14 +455,16 @@ def test_edge_window_counts_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: i
     decided = set()
     for box, anchor, r in ((sel.bbox, (u, v), 29), ((0, 0, w, h // 2), (3, 4), 7)):
         x0, y0, x1, y1 = box
-        counts = new_side_counts(z, cam, sel.component, found, box,
-                                 (anchor[0] - r, anchor[1] - r, anchor[0] + r + 1, anchor[1] + r + 1), r)
-        far = ((np.abs(np.arange(x0, x1) - anchor[0]) >= 7.5)[None, :]
-               | (np.abs(np.arange(y0, y1) - anchor[1]) >= 7.5)[:, None]) & sel.component[y0:y1, x0:x1]
+        counts = new_side_counts(
+            z, cam, sel.component, found, box, (anchor[0] - r, anchor[1] - r, anchor[0] + r + 1, anchor[1] + r + 1), r
+        )
+        far = (
+            (np.abs(np.arange(x0, x1) - anchor[0]) >= 7.5)[None, :]
+            | (np.abs(np.arange(y0, y1) - anchor[1]) >= 7.5)[:, None]
+        ) & sel.component[y0:y1, x0:x1]
         top = int(counts[far].max()) if far.any() else 0
         for need in sorted({1, max(1, top), top + 1, 175}):
-            got, want = _both(monkeypatch, edge_window_counts, z, cam, sel.component, found, box, anchor,
-                              r, 7.5, need)
+            got, want = _both(monkeypatch, edge_window_counts, z, cam, sel.component, found, box, anchor, r, 7.5, need)
             assert (got is None) == (want is None) == (need > top)  # the decision at its boundary
             decided.add(got is None)
             if got is not None:
@@ -468,8 +498,9 @@ def test_median_kernels_are_numpys_median(seed: int) -> None:
 
 
 @pytest.mark.parametrize("case", ["collinear", "isotropic"])
-def test_support_fit_leaves_the_degenerate_cases_to_the_same_answers(monkeypatch: pytest.MonkeyPatch,
-                                                                       case: str) -> None:
+def test_support_fit_leaves_the_degenerate_cases_to_the_same_answers(
+    monkeypatch: pytest.MonkeyPatch, case: str
+) -> None:
     """The support-plane kernel on points without any plane hypothesis (collinear: both paths give None)
     and on inliers whose scatter is a multiple of the identity (the kernel declines, LAPACK answers)."""
     cam = Camera.from_fov(64, 48, 57.0)
@@ -502,8 +533,12 @@ def test_plane_window_matches_numpy(monkeypatch: pytest.MonkeyPatch, seed: int) 
     mask = rng.random(z.shape) < 0.9
     for _ in range(4):
         u, v = int(rng.integers(0, cam.width)), int(rng.integers(0, cam.height))
-        for cfg in (planes.PlaneConfig(), planes.PlaneConfig(depth_window_grid=None), planes.PlaneConfig(window_px=4),
-                    planes.PlaneConfig(max_planes=6, merge_angle_deg=40.0)):  # the merge of split faces
+        for cfg in (
+            planes.PlaneConfig(),
+            planes.PlaneConfig(depth_window_grid=None),
+            planes.PlaneConfig(window_px=4),
+            planes.PlaneConfig(max_planes=6, merge_angle_deg=40.0),
+        ):  # the merge of split faces
             for m in (None, mask):
                 got, want = _both(monkeypatch, planes._window, z, cam, u, v, cfg, m)
                 assert (got is None) == (want is None)
@@ -533,8 +568,12 @@ def test_contour_bbox_and_corner_indices(monkeypatch: pytest.MonkeyPatch, seed: 
     ys, xs = np.nonzero(mask)
     want = contour.extract_contour(mask)
     if xs.size:
-        box = (int(xs.min()) - int(rng.integers(0, 3)), int(ys.min()) - int(rng.integers(0, 3)),
-               int(xs.max()) + 1 + int(rng.integers(0, 3)), int(ys.max()) + 1 + int(rng.integers(0, 3)))
+        box = (
+            int(xs.min()) - int(rng.integers(0, 3)),
+            int(ys.min()) - int(rng.integers(0, 3)),
+            int(xs.max()) + 1 + int(rng.integers(0, 3)),
+            int(ys.max()) + 1 + int(rng.integers(0, 3)),
+        )
         got = contour.extract_contour(mask, bbox=box)
         assert repr(got) == repr(want)
     if want is not None:
@@ -564,8 +603,16 @@ def test_contour_polygon_kernel_matches_numpy(monkeypatch: pytest.MonkeyPatch, s
             pts = cv2.boxPoints((c, size, float(rng.uniform(0, 180)))).astype(np.int32)
             cv2.fillPoly(mask, [pts], 1)
         elif kind == 1:
-            cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(rng.integers(2, w // 2)), int(rng.integers(2, h // 2))),
-                        float(rng.uniform(0, 180)), 0, 360, 1, -1)
+            cv2.ellipse(
+                mask,
+                (int(c[0]), int(c[1])),
+                (int(rng.integers(2, w // 2)), int(rng.integers(2, h // 2))),
+                float(rng.uniform(0, 180)),
+                0,
+                360,
+                1,
+                -1,
+            )
         elif kind == 2:  # a star: many corners
             k = int(rng.integers(5, 80))
             ang = np.sort(rng.uniform(0, 2 * np.pi, k))
@@ -573,8 +620,8 @@ def test_contour_polygon_kernel_matches_numpy(monkeypatch: pytest.MonkeyPatch, s
             pts = np.stack([c[0] + rad * np.cos(ang), c[1] + rad * np.sin(ang)], axis=1).astype(np.int32)
             cv2.fillPoly(mask, [pts], 1)
         else:  # noisy blob with a notch and holes
-            mask[h // 4:3 * h // 4, w // 4:3 * w // 4] = 1
-            mask[h // 2:, w // 2 - 1:w // 2 + 1] = 0
+            mask[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4] = 1
+            mask[h // 2 :, w // 2 - 1 : w // 2 + 1] = 0
             mask[rng.random((h, w)) < 0.05] ^= 1
         for eps_px in (1.5, 0.5):
             cfg = contour.ContourConfig(epsilon_px=eps_px, epsilon_rel=float(rng.choice([0.02, 0.0])))
@@ -582,8 +629,12 @@ def test_contour_polygon_kernel_matches_numpy(monkeypatch: pytest.MonkeyPatch, s
             assert (got is None) == (want is None)
             if got is not None:
                 checked += 1
-                for a, b in ((got.vertices, want.vertices), (got.normals, want.normals),
-                             (got.lengths, want.lengths), (got.boundary, want.boundary)):
+                for a, b in (
+                    (got.vertices, want.vertices),
+                    (got.normals, want.normals),
+                    (got.lengths, want.lengths),
+                    (got.boundary, want.boundary),
+                ):
                     np.testing.assert_array_equal(_bits(a), _bits(b))
     assert checked >= 12
 
@@ -661,8 +712,9 @@ def test_plane_fit_matches_python(monkeypatch: pytest.MonkeyPatch, seed: int) ->
     rng = np.random.default_rng(300 + seed)
     win = planes._window(*_scene_depth(seed), 100, 100, planes.PlaneConfig(), None)
     if win is None:  # a window without depth at (100, 100): any anchor will do for the arithmetic
-        win = planes._window(np.full((240, 320), 0.7), Camera.from_fov(320, 240, 57.0), 100, 100,
-                             planes.PlaneConfig(), None)
+        win = planes._window(
+            np.full((240, 320), 0.7), Camera.from_fov(320, 240, 57.0), 100, 100, planes.PlaneConfig(), None
+        )
     c_mod = _native.kernels
     kinds = {"planar": 0, "elongated": 0, "fallback": 0}
     for trial in range(60):

@@ -91,8 +91,14 @@ def test_detect_one_npy_prints_schema_json_with_a_grasp_across_the_box(tmp_path,
 def test_console_script_entry_point_detects_the_box(tmp_path):
     np.save(tmp_path / "box.npy", box_depth())
     exe = Path(sys.executable).with_name("graspalign")
-    res = subprocess.run([str(exe), "detect", "box.npy", "--top-k", "2"], cwd=tmp_path, capture_output=True,
-                         text=True, timeout=60, check=False)
+    res = subprocess.run(
+        [str(exe), "detect", "box.npy", "--top-k", "2"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
     assert_grasp_on_box(doc)
@@ -104,8 +110,9 @@ def test_out_dir_gets_json_and_overlay_png_per_input_and_fingers_are_drawn(tmp_p
     np.save(tmp_path / "a.npy", box_depth(seed=1))
     np.save(tmp_path / "b.npy", box_depth(seed=2))
     out = tmp_path / "res"
-    rc, stdout, err = run(["detect", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), "--out", str(out),
-                           "--overlay"], capsys)
+    rc, stdout, err = run(
+        ["detect", str(tmp_path / "a.npy"), str(tmp_path / "b.npy"), "--out", str(out), "--overlay"], capsys
+    )
     assert rc == 0 and stdout == ""
     assert sorted(p.name for p in out.iterdir()) == ["a.json", "a.png", "b.json", "b.png"]
     assert len(err) == 2 and all("res" in line for line in err)
@@ -147,10 +154,21 @@ def test_16bit_png_in_tenths_of_mm_with_depth_scale(tmp_path, capsys):
 # A camera unlike the default: longer focal length and an off-centre principal point.
 ODD_CAM = Camera(640, 480, 700.0, 690.0, 331.0, 233.0)
 INTRINSICS = {
-    "open3d.json": {"width": 640, "height": 480,
-                    "intrinsic_matrix": [700.0, 0.0, 0.0, 0.0, 690.0, 0.0, 331.0, 233.0, 1.0]},
-    "primesense.intr": {"_fx": 700.0, "_fy": 690.0, "_cx": 331.0, "_cy": 233.0, "_width": 640, "_height": 480,
-                        "_skew": 0.0, "_frame": "cam"},
+    "open3d.json": {
+        "width": 640,
+        "height": 480,
+        "intrinsic_matrix": [700.0, 0.0, 0.0, 0.0, 690.0, 0.0, 331.0, 233.0, 1.0],
+    },
+    "primesense.intr": {
+        "_fx": 700.0,
+        "_fy": 690.0,
+        "_cx": 331.0,
+        "_cy": 233.0,
+        "_width": 640,
+        "_height": 480,
+        "_skew": 0.0,
+        "_frame": "cam",
+    },
     "plain.json": {"fx": 700.0, "fy": 690.0, "cx": 331.0, "cy": 233.0, "width": 640, "height": 480},
 }
 
@@ -206,8 +224,7 @@ def test_realign_on_a_lying_prism_faces_one_of_its_slanted_sides(tmp_path, capsy
     tri = np.array([[-0.03, 0.0], [0.03, 0.0], [0.0, 0.03 * math.sqrt(3.0)]])
     prism = Prism.lying(tri, 0.10, yaw_deg=15.0)
     np.save(tmp_path / "prism.npy", render(Scene((prism,)), KINECT, POSE, noise=DepthNoise(), rng=0).depth)
-    rc, _, err = run(["realign", str(tmp_path / "prism.npy"), "--out", str(tmp_path / "r"), "--overlay"],
-                     capsys)
+    rc, _, err = run(["realign", str(tmp_path / "prism.npy"), "--out", str(tmp_path / "r"), "--overlay"], capsys)
     assert rc == 0
     doc = json.loads((tmp_path / "r" / "prism.json").read_text())
     assert list(doc) == SCHEMA_KEYS and doc["grasps"] == []
@@ -230,8 +247,7 @@ def test_gripper_file_too_narrow_for_the_box_finds_no_grasp(tmp_path, capsys):
     rc, out, _ = run(["detect", str(tmp_path / "box.npy"), "--gripper", str(tmp_path / "small.json")], capsys)
     assert rc == 0
     assert json.loads(out)["grasps"] == []  # 40 mm > 30 mm opening
-    rc, out, _ = run(["detect", str(tmp_path / "box.npy"), "--gripper", "franka-hand", "--top-k", "1"],
-                     capsys)
+    rc, out, _ = run(["detect", str(tmp_path / "box.npy"), "--gripper", "franka-hand", "--top-k", "1"], capsys)
     doc = json.loads(out)
     assert rc == 0 and len(doc["grasps"]) == 1 and doc["grasps"][0]["opening"] <= 0.080 + 1e-9
 
@@ -261,8 +277,9 @@ def test_repeated_stems_do_not_overwrite_each_other(tmp_path, capsys):
         (tmp_path / d).mkdir()
         np.save(tmp_path / d / "depth.npy", box_depth(seed=seed))
     out = tmp_path / "o"
-    rc, _, _ = run(["detect", str(tmp_path / "x" / "depth.npy"), str(tmp_path / "y" / "depth.npy"), "--out",
-                    str(out)], capsys)
+    rc, _, _ = run(
+        ["detect", str(tmp_path / "x" / "depth.npy"), str(tmp_path / "y" / "depth.npy"), "--out", str(out)], capsys
+    )
     assert rc == 0
     assert json.loads((out / "depth.json").read_text())["source"].endswith(str(Path("x") / "depth.npy"))
     assert json.loads((out / "depth-2.json").read_text())["source"].endswith(str(Path("y") / "depth.npy"))
@@ -294,8 +311,11 @@ def _bad_roi(tmp: Path) -> tuple[str, list[str], str]:
     return str(tmp / "small.npy"), ["--roi", "0,0,400,300"], "ROI"
 
 
-@pytest.mark.parametrize("make", [_bad_missing, _bad_corrupt, _bad_nan, _bad_size, _bad_roi],
-                         ids=["missing", "corrupt_npy", "all_nan", "intrinsics_size", "roi_outside"])
+@pytest.mark.parametrize(
+    "make",
+    [_bad_missing, _bad_corrupt, _bad_nan, _bad_size, _bad_roi],
+    ids=["missing", "corrupt_npy", "all_nan", "intrinsics_size", "roi_outside"],
+)
 def test_bad_input_gives_one_error_line_exit_2_and_the_good_input_is_still_written(tmp_path, capsys, make):
     bad, opts, problem = make(tmp_path)
     np.save(tmp_path / "good.npy", box_depth())
@@ -312,16 +332,19 @@ def test_bad_input_gives_one_error_line_exit_2_and_the_good_input_is_still_writt
     assert sorted(p.name for p in out.iterdir()) == ["good.json"]
 
 
-@pytest.mark.parametrize(("opts", "problem"), [
-    (["--roi", "10,20,30"], "--roi"),
-    (["--roi", "50,0,40,100"], "--roi"),
-    (["--top-k", "0"], "--top-k"),
-    (["--gripper", "no-such-gripper"], "no-such-gripper: not a gripper preset"),
-    (["--depth-scale", "0"], "--depth-scale"),
-    (["--overlay"], "--overlay"),
-    (["--fov", "200"], "--fov"),
-    (["--mask", "no-such-mask.png"], "no-such-mask.png"),
-])
+@pytest.mark.parametrize(
+    ("opts", "problem"),
+    [
+        (["--roi", "10,20,30"], "--roi"),
+        (["--roi", "50,0,40,100"], "--roi"),
+        (["--top-k", "0"], "--top-k"),
+        (["--gripper", "no-such-gripper"], "no-such-gripper: not a gripper preset"),
+        (["--depth-scale", "0"], "--depth-scale"),
+        (["--overlay"], "--overlay"),
+        (["--fov", "200"], "--fov"),
+        (["--mask", "no-such-mask.png"], "no-such-mask.png"),
+    ],
+)
 def test_bad_option_gives_one_error_line_and_exit_2(tmp_path, capsys, opts, problem):
     np.save(tmp_path / "good.npy", box_depth())
     rc, out, err = run(["detect", str(tmp_path / "good.npy"), *opts], capsys)
@@ -345,8 +368,9 @@ def test_help_shows_examples_and_version_prints_it(capsys):
 def test_version_says_when_the_numpy_paths_run() -> None:
     """GRASPALIGN_NO_C=1 at import selects every numpy path, and --version says so."""
     env = dict(os.environ, GRASPALIGN_NO_C="1")
-    out = subprocess.run([sys.executable, "-m", "graspalign.cli", "--version"], env=env, capture_output=True,
-                         text=True, check=True).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-m", "graspalign.cli", "--version"], env=env, capture_output=True, text=True, check=True
+    ).stdout.strip()
     assert out == f"graspalign {__version__} (compiled kernels: none, numpy paths)"
 
 
@@ -435,8 +459,10 @@ def test_mask_named_like_the_overlay_is_kept(tmp_path, capsys):
     np.save(tmp_path / "d.npy", box_depth())
     cv2.imwrite(str(tmp_path / "d.png"), np.full((480, 640), 255, np.uint8))
     before = (tmp_path / "d.png").read_bytes()
-    rc, _, err = run(["detect", str(tmp_path / "d.npy"), "--mask", str(tmp_path / "d.png"), "--out", str(tmp_path),
-                      "--overlay"], capsys)
+    rc, _, err = run(
+        ["detect", str(tmp_path / "d.npy"), "--mask", str(tmp_path / "d.png"), "--out", str(tmp_path), "--overlay"],
+        capsys,
+    )
     assert rc == 0, err
     assert (tmp_path / "d.png").read_bytes() == before and (tmp_path / "d.overlay.png").is_file()
 
@@ -446,8 +472,10 @@ def test_when_the_renamed_output_is_an_input_too_nothing_is_written_and_exit_2(t
     for name in ("d.png", "d.overlay.png"):
         save_depth_png(tmp_path / name, box_depth())
     before = _digest(sorted(tmp_path.iterdir()))
-    rc, stdout, err = run(["detect", str(tmp_path / "d.png"), str(tmp_path / "d.overlay.png"), "--out",
-                           str(tmp_path), "--overlay"], capsys)
+    rc, stdout, err = run(
+        ["detect", str(tmp_path / "d.png"), str(tmp_path / "d.overlay.png"), "--out", str(tmp_path), "--overlay"],
+        capsys,
+    )
     assert rc == 2 and stdout == ""
     assert len(err) == 1 and err[0].startswith(f"{ERR}{tmp_path / 'd.png'}: would overwrite an input"), err
     assert "nothing was written" in err[0]
@@ -460,11 +488,19 @@ def test_an_output_name_taken_by_another_output_is_renamed_too(tmp_path, capsys)
     save_depth_png(tmp_path / "x.png", box_depth())
     np.save(tmp_path / "x.overlay.npy", box_depth(seed=1))
     before = _digest(sorted(tmp_path.iterdir()))
-    rc, _, err = run(["detect", str(tmp_path / "x.png"), str(tmp_path / "x.overlay.npy"), "--out", str(tmp_path),
-                      "--overlay"], capsys)
+    rc, _, err = run(
+        ["detect", str(tmp_path / "x.png"), str(tmp_path / "x.overlay.npy"), "--out", str(tmp_path), "--overlay"],
+        capsys,
+    )
     assert rc == 0, err
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "x.json", "x.overlay.json", "x.overlay.npy", "x.overlay.overlay.png", "x.overlay.png", "x.png"]
+        "x.json",
+        "x.overlay.json",
+        "x.overlay.npy",
+        "x.overlay.overlay.png",
+        "x.overlay.png",
+        "x.png",
+    ]
     assert _digest([tmp_path / n for n in before]) == before
     assert json.loads((tmp_path / "x.overlay.json").read_text())["source"] == str(tmp_path / "x.overlay.npy")
 

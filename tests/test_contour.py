@@ -20,8 +20,9 @@ CENTRES = [(160.0, 120.0), (160.5, 120.5), (160.3, 120.7)]  # on a pixel, betwee
 RECTS = [(60.0, 40.0), (70.0, 35.0)]
 
 
-def rasterise_rectangle(length: float, width: float, angle_deg: float, centre: tuple[float, float],
-                        shape: tuple[int, int] = SHAPE) -> np.ndarray:
+def rasterise_rectangle(
+    length: float, width: float, angle_deg: float, centre: tuple[float, float], shape: tuple[int, int] = SHAPE
+) -> np.ndarray:
     """Bool ``(H, W)`` mask of the pixels whose centres lie in a ``length x width`` pixel rectangle centred
     on ``centre`` ``(u, v)``, its long side at ``angle_deg`` from the image u axis."""
     a = math.radians(angle_deg)
@@ -62,8 +63,12 @@ def test_rectangle_corners_land_on_the_true_corners(angle):
     assert c is not None and len(c.vertices) == 4
     a = math.radians(angle)
     ex, ey = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
-    true = np.array([np.asarray(centre) + sx * length / 2 * ex + sy * width / 2 * ey
-                     for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+    true = np.array(
+        [
+            np.asarray(centre) + sx * length / 2 * ex + sy * width / 2 * ey
+            for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))
+        ]
+    )
     dist = np.linalg.norm(c.vertices[:, None, :] - true[None], axis=2)
     assert dist.min(axis=1).max() <= 1.0, dist.min(axis=1)
     # Outward normals: each edge normal points away from the centre.

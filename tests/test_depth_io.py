@@ -40,8 +40,10 @@ def _raises(path: Path, *words: str, **kw) -> InputError:
 
 def _png_bytes(w: int, h: int, bit: int, color: int, idat: bytes = b"") -> bytes:
     """A hand-made PNG: signature, IHDR, one IDAT and IEND with correct CRCs."""
+
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
     ihdr = struct.pack(">IIBBBBB", w, h, bit, color, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
@@ -71,8 +73,9 @@ def test_npy_integer_units_are_scaled_by_depth_scale(tmp_path):
     units = np.array([[500, 1234], [0, 65535]], dtype=np.uint16)
     np.save(tmp_path / "d.npy", units)
     np.testing.assert_allclose(load_depth(tmp_path / "d.npy").depth, [[0.5, 1.234], [0.0, 65.535]], rtol=1e-7)
-    np.testing.assert_allclose(load_depth(tmp_path / "d.npy", depth_scale=0.0001).depth,
-                               [[0.05, 0.1234], [0.0, 6.5535]], rtol=1e-7)
+    np.testing.assert_allclose(
+        load_depth(tmp_path / "d.npy", depth_scale=0.0001).depth, [[0.05, 0.1234], [0.0, 6.5535]], rtol=1e-7
+    )
     np.save(tmp_path / "i.npy", np.array([[-5, 800]], dtype=np.int32))
     np.testing.assert_allclose(load_depth(tmp_path / "i.npy").depth, [[0.0, 0.8]])
 
@@ -114,8 +117,9 @@ def test_png_16bit_round_trip_with_save_depth_png(tmp_path):
 def test_png_written_by_opencv_is_scaled_by_depth_scale(tmp_path):
     units = np.array([[100, 20000], [65535, 1]], dtype=np.uint16)
     cv2.imwrite(str(tmp_path / "d.png"), units)
-    np.testing.assert_allclose(load_depth(tmp_path / "d.png", depth_scale=1e-4).depth,
-                               [[0.01, 2.0], [6.5535, 1e-4]], rtol=1e-6)
+    np.testing.assert_allclose(
+        load_depth(tmp_path / "d.png", depth_scale=1e-4).depth, [[0.01, 2.0], [6.5535, 1e-4]], rtol=1e-6
+    )
 
 
 def test_tiff_uint16_units_and_float32_metres(tmp_path):
@@ -170,8 +174,7 @@ def test_pickled_object_npy_is_refused_without_unpickling(tmp_path):
 def test_huge_npy_header_is_refused_before_allocation(tmp_path):
     path = tmp_path / "huge.npy"
     with open(path, "wb") as f:
-        np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False,
-                                                 "shape": (200_000, 300_000)})
+        np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": (200_000, 300_000)})
         f.write(b"\x00" * 64)
     _raises(path, "max_pixels=50000000", "(200000, 300000)")
     np.save(tmp_path / "d.npy", _depth_m(100, 100))
@@ -184,23 +187,25 @@ def test_huge_npz_member_header_is_refused(tmp_path):
 
     hdr = tmp_path / "hdr.npy"
     with open(hdr, "wb") as f:
-        np.lib.format.write_array_header_1_0(f, {"descr": "<u2", "fortran_order": False,
-                                                 "shape": (100_000, 100_000)})
+        np.lib.format.write_array_header_1_0(f, {"descr": "<u2", "fortran_order": False, "shape": (100_000, 100_000)})
     with zipfile.ZipFile(tmp_path / "huge.npz", "w") as z:
         z.write(hdr, "depth.npy")
     _raises(tmp_path / "huge.npz", "max_pixels")
 
 
-@pytest.mark.parametrize(("arr", "words"), [
-    (np.zeros((4, 5, 3), np.float32) + 1, ("2-d", "(4, 5, 3)")),
-    (np.ones(7, np.float32), ("2-d",)),
-    (np.zeros((0, 5), np.float32), ("empty",)),
-    (np.zeros((4, 5), np.float32), ("no valid depth pixel",)),
-    (np.full((4, 5), np.nan, np.float32), ("no valid depth pixel",)),
-    (np.ones((4, 5), bool), ("not numeric",)),
-    (np.ones((4, 5), np.complex64), ("not numeric",)),
-    (np.zeros((4, 5), dtype=[("a", "<f4"), ("b", "<f4")]), ("structured",)),
-])
+@pytest.mark.parametrize(
+    ("arr", "words"),
+    [
+        (np.zeros((4, 5, 3), np.float32) + 1, ("2-d", "(4, 5, 3)")),
+        (np.ones(7, np.float32), ("2-d",)),
+        (np.zeros((0, 5), np.float32), ("empty",)),
+        (np.zeros((4, 5), np.float32), ("no valid depth pixel",)),
+        (np.full((4, 5), np.nan, np.float32), ("no valid depth pixel",)),
+        (np.ones((4, 5), bool), ("not numeric",)),
+        (np.ones((4, 5), np.complex64), ("not numeric",)),
+        (np.zeros((4, 5), dtype=[("a", "<f4"), ("b", "<f4")]), ("structured",)),
+    ],
+)
 def test_bad_npy_arrays_are_refused(tmp_path, arr, words):
     np.save(tmp_path / "d.npy", arr)
     _raises(tmp_path / "d.npy", *words)
@@ -211,11 +216,14 @@ def test_npz_without_depth_key_names_the_keys_found(tmp_path):
     _raises(tmp_path / "d.npz", "'depth'", "image, other")
 
 
-@pytest.mark.parametrize(("K", "words"), [
-    (np.eye(2), ("3x3",)),
-    (np.array([[500.0, 0, 7], [0, -5.0, 5], [0, 0, 1]]), ("not a valid intrinsic",)),
-    (np.array([[500.0, 0, 70], [0, 500.0, 5], [0, 0, 1]]), ("outside",)),
-])
+@pytest.mark.parametrize(
+    ("K", "words"),
+    [
+        (np.eye(2), ("3x3",)),
+        (np.array([[500.0, 0, 7], [0, -5.0, 5], [0, 0, 1]]), ("not a valid intrinsic",)),
+        (np.array([[500.0, 0, 70], [0, 500.0, 5], [0, 0, 1]]), ("outside",)),
+    ],
+)
 def test_npz_with_invalid_intrinsics_is_refused(tmp_path, K, words):
     np.savez(tmp_path / "d.npz", depth=_depth_m(), K=K)
     _raises(tmp_path / "d.npz", *words)
@@ -443,8 +451,11 @@ def test_a_skewed_stored_K_is_refused_as_a_camera(tmp_path):
 def test_a_wrong_type_names_the_type_received_and_what_is_accepted(tmp_path, depth, camera, words):
     z, cam = _box_scene()
     np.save(tmp_path / "d.npy", z)
-    depth = {"array": z, "image": load_depth(tmp_path / "d.npy")}.get(depth, depth) if isinstance(depth, str) and \
-        depth in ("array", "image") else depth
+    depth = (
+        {"array": z, "image": load_depth(tmp_path / "d.npy")}.get(depth, depth)
+        if isinstance(depth, str) and depth in ("array", "image")
+        else depth
+    )
     camera = cam if camera == "cam" else camera
     for fn in (ga.detect, ga.realign, realign_detection):
         with pytest.raises(InputError) as ei:
@@ -502,9 +513,12 @@ def test_atomic_writers_refuse_a_protected_path_before_writing(tmp_path):
     src.write_text('{"keep": true}\n')
     os.link(src, tmp_path / "alias.json")
     (tmp_path / "sub").mkdir()
-    writers = (lambda p: atomic_write_json(p, {"a": 1}, protect=[src]),
-               lambda p: atomic_write_text(p, "x", protect=[src]), lambda p: atomic_write_bytes(p, b"x", protect=[src]),
-               lambda p: atomic_write_image(p, np.zeros((2, 2), np.uint8), params=None, protect=[src]))
+    writers = (
+        lambda p: atomic_write_json(p, {"a": 1}, protect=[src]),
+        lambda p: atomic_write_text(p, "x", protect=[src]),
+        lambda p: atomic_write_bytes(p, b"x", protect=[src]),
+        lambda p: atomic_write_image(p, np.zeros((2, 2), np.uint8), params=None, protect=[src]),
+    )
     for dst in (src, tmp_path / "alias.json", tmp_path / "sub" / ".." / "in.json"):
         for write in writers:
             with pytest.raises(InputError, match="would overwrite an input"):

@@ -181,8 +181,18 @@ def test_bad_hole_faults_raise_input_error_naming_the_field(kw: dict, problem: s
 
 def test_holes_are_recorded_only_when_set_so_older_evaluations_resume(tmp_path: Path) -> None:
     # config.json keys of evaluations made before the holes fault (here with the dropout fault of that time).
-    old_keys = ["setup", "objects", "trials", "max_reorientations", "seed", "gripper", "noise", "render_backend",
-                "keep_images", "dropout"]
+    old_keys = [
+        "setup",
+        "objects",
+        "trials",
+        "max_reorientations",
+        "seed",
+        "gripper",
+        "noise",
+        "render_backend",
+        "keep_images",
+        "dropout",
+    ]
     old = EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1)
     assert list(old.to_dict()) == old_keys and old.faults() == {"dropout": 0.1}
     assert old == EvalConfig(setup=1, objects="a-c", trials=3, seed=7, dropout=0.1, holes=0.0, hole_radius_px=6.0)
@@ -234,9 +244,7 @@ def test_summary_counts_match_records_and_ignore_their_order() -> None:
 # ------------------------------------------------------------------------------------------------ runners
 def test_summary_is_byte_identical_inline_and_with_two_worker_processes(tmp_path: Path) -> None:
     evaluate(CFG1, tmp_path / "inline", backend="inline", task_fn=fake_task, progress=False, report=False)
-    evaluate(
-        CFG1, tmp_path / "w2", backend="process", workers=2, task_fn=fake_task, progress=False, report=False
-    )
+    evaluate(CFG1, tmp_path / "w2", backend="process", workers=2, task_fn=fake_task, progress=False, report=False)
     a, b = (tmp_path / d / "summary.json" for d in ("inline", "w2"))
     assert a.read_bytes() == b.read_bytes()
     ids = sorted(r["task"] for r in _lines(tmp_path / "w2" / "trials.jsonl"))
@@ -274,9 +282,7 @@ def test_resume_runs_only_missing_tasks_and_drops_a_truncated_line(tmp_path: Pat
     lines = (full / "trials.jsonl").read_text().splitlines(keepends=True)
     part.mkdir()
     (part / "config.json").write_bytes((full / "config.json").read_bytes())
-    (part / "trials.jsonl").write_text(
-        "".join(lines[:4]) + lines[4][: len(lines[4]) // 2]
-    )  # killed mid-write
+    (part / "trials.jsonl").write_text("".join(lines[:4]) + lines[4][: len(lines[4]) // 2])  # killed mid-write
     CALLS.clear()
     evaluate(CFG1, part, backend="inline", task_fn=fake_task, progress=False, report=False, resume=True)
     done_before = {json.loads(x)["task"] for x in lines[:4]}
@@ -307,9 +313,7 @@ def test_existing_evaluation_needs_resume_and_the_same_configuration(tmp_path: P
         evaluate(CFG1, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False)
     other = EvalConfig(setup=1, objects="a-c", trials=3, seed=8)
     with pytest.raises(InputError, match="seed"):
-        evaluate(
-            other, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False, resume=True
-        )
+        evaluate(other, tmp_path, backend="inline", task_fn=fake_task, progress=False, report=False, resume=True)
 
 
 def test_load_journal_rejects_a_corrupt_middle_line(tmp_path: Path) -> None:
@@ -323,9 +327,7 @@ def test_load_journal_rejects_a_corrupt_middle_line(tmp_path: Path) -> None:
 def _fake_summary(d: Path, setup: int, objects: str, trials: int = 10) -> None:
     cfg = EvalConfig(setup=setup, objects=objects, trials=trials, seed=setup)
     d.mkdir(parents=True)
-    write_json(
-        d / "summary.json", summarize(cfg, [r for t in make_tasks(cfg) for r in fake_task(cfg, t).records])
-    )
+    write_json(d / "summary.json", summarize(cfg, [r for t in make_tasks(cfg) for r in fake_task(cfg, t).records]))
 
 
 def test_report_combines_directories_into_the_papers_tables(tmp_path: Path) -> None:
@@ -358,9 +360,7 @@ def test_report_refuses_one_cell_from_two_directories(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------------------------------------------- CLI
 def test_cli_bad_input_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert (
-        cli_main(["evaluate", "--setup", "1", "--objects", "z", "--trials", "1", "--out", str(tmp_path)]) == 2
-    )
+    assert cli_main(["evaluate", "--setup", "1", "--objects", "z", "--trials", "1", "--out", str(tmp_path)]) == 2
     assert "unknown object" in capsys.readouterr().err
     assert cli_main(["evaluate-report", str(tmp_path / "missing")]) == 2
     with pytest.raises(SystemExit) as exc:
@@ -395,11 +395,18 @@ def once_dying_task(cfg: EvalConfig, task: Task) -> TaskResult:
 def test_ray_retries_a_task_whose_worker_was_lost(tmp_path: Path) -> None:
     ray = pytest.importorskip("ray", reason="Ray is not installed (optional extra graspalign[ray])")
     marker = tmp_path / "died-once"
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             # Workers must import this module (the task function is pickled by reference).
-             runtime_env={"env_vars": {"GRASPALIGN_TEST_MARKER": str(marker),
-                                       "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent),
-                                                                      os.environ.get("PYTHONPATH", "")])}})
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        # Workers must import this module (the task function is pickled by reference).
+        runtime_env={
+            "env_vars": {
+                "GRASPALIGN_TEST_MARKER": str(marker),
+                "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]),
+            }
+        },
+    )
     try:
         s = evaluate(CFG1, tmp_path / "ray", backend="ray", task_fn=once_dying_task, progress=False, report=False)
     finally:

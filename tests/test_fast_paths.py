@@ -28,8 +28,22 @@ def _prepare_reference(d: np.ndarray) -> np.ndarray:
 
 def _awkward_depth(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
     d = rng.uniform(0.2, 3.0, shape)
-    specials = np.array([0.0, -0.0, -1.0, np.nan, np.inf, -np.inf, MAX_DEPTH, np.nextafter(MAX_DEPTH, 0.0),
-                         np.float32(MAX_DEPTH) - 1e-6, 1e-30, 1e30, 99.99999999999])
+    specials = np.array(
+        [
+            0.0,
+            -0.0,
+            -1.0,
+            np.nan,
+            np.inf,
+            -np.inf,
+            MAX_DEPTH,
+            np.nextafter(MAX_DEPTH, 0.0),
+            np.float32(MAX_DEPTH) - 1e-6,
+            1e-30,
+            1e30,
+            99.99999999999,
+        ]
+    )
     pick = rng.random(shape) < 0.2
     d[pick] = rng.choice(specials, size=int(pick.sum()))
     return d
@@ -154,7 +168,7 @@ def test_bbdt_components_equal_opencvs_default_labelling(seed: int, threads: int
 
 def _check_bbdt(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    img = (cv2.GaussianBlur(rng.random((240, 320)).astype(np.float32), (0, 0), 1.0 + seed % 4) > 0.5)
+    img = cv2.GaussianBlur(rng.random((240, 320)).astype(np.float32), (0, 0), 1.0 + seed % 4) > 0.5
     img = img.astype(np.uint8)
     n0, lab0, st0, _ = cv2.connectedComponentsWithStats(img, connectivity=8)
     n1, lab1, st1, _ = cv2.connectedComponentsWithStatsWithAlgorithm(img, 8, cv2.CV_32S, cv2.CCL_BBDT)

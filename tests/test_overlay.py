@@ -34,7 +34,7 @@ def scene_depth(cam: Camera = CAM) -> np.ndarray:
     d = np.full((cam.height, cam.width), Z_TABLE, np.float32)
     half = round(0.02 * cam.fx / Z_TOP)
     cu, cv_ = round(cam.cx), round(cam.cy)
-    d[cv_ - half:cv_ + half, cu - half:cu + half] = Z_TOP
+    d[cv_ - half : cv_ + half, cu - half : cu + half] = Z_TOP
     return d
 
 
@@ -142,10 +142,13 @@ def test_realignment_arrow_ends_at_the_plane_point_along_the_new_axis():
     assert tail[0] > head[0] + 20  # the new camera sits on the +x side
 
 
-@pytest.mark.parametrize("det", [
-    Detection(640, 480, None, ()),
-    Detection(640, 480, target(), (), None, (), None),
-])
+@pytest.mark.parametrize(
+    "det",
+    [
+        Detection(640, 480, None, ()),
+        Detection(640, 480, target(), (), None, (), None),
+    ],
+)
 def test_overlay_without_target_grasps_or_contour_is_the_colour_map_plus_text(det):
     img = render_overlay(scene_depth(), det)
     base = colorize_depth(scene_depth())

@@ -382,9 +382,7 @@ def test_window_points_are_the_back_projected_window_pixels() -> None:
         & (np.abs(depth - Z_A) < cfg.depth_window_grid * grid)
     )
     points, pixels = window_points(depth, KINECT, SEED, cfg)
-    assert {(int(a), int(b)) for a, b in pixels} == set(
-        zip(u[expect].tolist(), v[expect].tolist(), strict=True)
-    )
+    assert {(int(a), int(b)) for a, b in pixels} == set(zip(u[expect].tolist(), v[expect].tolist(), strict=True))
     z = depth[pixels[:, 1], pixels[:, 0]]
     np.testing.assert_allclose(points, KINECT.backproject_pixels(pixels[:, 0], pixels[:, 1], z), atol=1e-12)
     # Every inlier find_planes reports is one of these points; a mask removes points.

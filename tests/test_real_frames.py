@@ -30,7 +30,8 @@ ROI = (110, 80, 590, 350)  # the table area, (x0, y0, x1, y1)
 CONTACT_TOL_PX = 4.0
 FRAMES = sorted(p for sub in ("single_object", "clutter") for p in (DATA / sub).glob("depth_*.npy"))
 _PARAMS = [pytest.param(p, id=f"{p.parent.name}-{p.stem}") for p in FRAMES] or [
-    pytest.param(None, marks=pytest.mark.skip(reason=f"gqcnn-primesense frames not found under {DATA}"))]
+    pytest.param(None, marks=pytest.mark.skip(reason=f"gqcnn-primesense frames not found under {DATA}"))
+]
 
 
 def read_tf(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -149,10 +149,15 @@ def test_box_top_label_area_matches_projected_polygon_area():
     box = Box.on_table((sx, sy, sz), x0, y0, 20.0)
     r = render(Scene((box,)), KINECT, top_down_pose(H))
     c, s = math.cos(yaw), math.sin(yaw)
-    corners = np.array([[x0 + c * a - s * b, y0 + s * a + c * b]
-                        for a, b in [(-sx / 2, -sy / 2), (sx / 2, -sy / 2), (sx / 2, sy / 2), (-sx / 2, sy / 2)]])
-    uv = np.stack([KINECT.cx + KINECT.fx * corners[:, 0] / (H - sz),
-                   KINECT.cy - KINECT.fy * corners[:, 1] / (H - sz)], axis=1)
+    corners = np.array(
+        [
+            [x0 + c * a - s * b, y0 + s * a + c * b]
+            for a, b in [(-sx / 2, -sy / 2), (sx / 2, -sy / 2), (sx / 2, sy / 2), (-sx / 2, sy / 2)]
+        ]
+    )
+    uv = np.stack(
+        [KINECT.cx + KINECT.fx * corners[:, 0] / (H - sz), KINECT.cy - KINECT.fy * corners[:, 1] / (H - sz)], axis=1
+    )
     top = (r.labels == 0) & (np.abs(r.depth - (H - sz)) < 1e-6)
     assert (r.labels == 0).sum() > top.sum()  # side faces seen
     assert top.sum() == pytest.approx(_shoelace(uv), rel=0.02)
@@ -161,8 +166,9 @@ def test_box_top_label_area_matches_projected_polygon_area():
 def test_box_top_corners_are_yawed_rectangle_corners():
     box = Box.on_table((0.08, 0.02, 0.03), 0.1, 0.2, 30.0)
     c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
-    expected = {(round(0.1 + c * a - s * b, 9), round(0.2 + s * a + c * b, 9))
-                for a in (-0.04, 0.04) for b in (-0.01, 0.01)}
+    expected = {
+        (round(0.1 + c * a - s * b, 9), round(0.2 + s * a + c * b, 9)) for a in (-0.04, 0.04) for b in (-0.01, 0.01)
+    }
     got = box_top_corners(box)
     assert got.shape == (4, 2)
     assert {(round(x, 9), round(y, 9)) for x, y in got} == expected
@@ -200,10 +206,13 @@ def test_rotated_box_corners_project_onto_label_boundary():
                 assert label == -1 or r.depth[round(v), round(u)] > pc[2] + 1e-4
 
 
-@pytest.mark.parametrize("shape", [
-    Box((0.06, 0.04, 0.05), (0.03, -0.02, 0.05), rot("z", 25) @ rot("x", 30) @ rot("y", 10)),
-    Prism(tuple(map(tuple, regular_polygon(6, 0.03))), 0.05, (-0.02, 0.01, 0.05), rot("x", 40) @ rot("z", 5)),
-])
+@pytest.mark.parametrize(
+    "shape",
+    [
+        Box((0.06, 0.04, 0.05), (0.03, -0.02, 0.05), rot("z", 25) @ rot("x", 30) @ rot("y", 10)),
+        Prism(tuple(map(tuple, regular_polygon(6, 0.03))), 0.05, (-0.02, 0.01, 0.05), rot("x", 40) @ rot("z", 5)),
+    ],
+)
 def test_hits_on_rotated_polyhedron_lie_on_its_surface_with_matching_normals(shape):
     cam = KINECT.scaled(0.5)
     r = render(Scene((shape,), table=False), cam, _down_pose(0.5, 20.0))
@@ -240,8 +249,7 @@ def test_face_normals_of_yawed_box_and_prism():
     np.testing.assert_allclose(n[:3], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
     sq = Prism.upright([(-0.01, -0.01), (0.01, -0.01), (0.01, 0.01), (-0.01, 0.01)], 0.02)
     ns = face_normals(sq)
-    np.testing.assert_allclose(ns, [[0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1]],
-                               atol=1e-12)
+    np.testing.assert_allclose(ns, [[0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, 0, 1], [0, 0, -1]], atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------ cylinder
@@ -391,6 +399,7 @@ def test_edge_dropout_invalidates_far_side_of_depth_jumps_only():
     assert np.all(r.depth[obj] > 0)  # the nearer side keeps its pixels
     # Table pixels 1-2 px from the box silhouette are shadowed, those 4+ px away are kept.
     from scipy.ndimage import binary_dilation
+
     cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)
     ring1 = binary_dilation(obj, cross) & ~obj
     far = ~binary_dilation(obj, np.ones((9, 9), bool))

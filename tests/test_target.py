@@ -47,8 +47,7 @@ def test_support_normal_is_the_table_normal(tilt, render_scene, kinect, gripper,
 
 
 @pytest.mark.parametrize("far", [(0.15, 0.08), (-0.14, -0.10), (0.0, 0.13)])
-def test_taller_object_wins_even_when_farther_from_the_image_centre(far, render_scene, kinect, gripper,
-                                                                    world_grasp):
+def test_taller_object_wins_even_when_farther_from_the_image_centre(far, render_scene, kinect, gripper, world_grasp):
     """A 120 mm high, 12 mm radius cylinder off to the side and a low 100 x 80 x 30 mm box in the middle:
     the target is the cylinder, and so is the grasp."""
     cyl = Cylinder.upright(0.012, 0.12, *far)
@@ -63,8 +62,9 @@ def test_taller_object_wins_even_when_farther_from_the_image_centre(far, render_
 
 @pytest.mark.parametrize("height", [0.02, 0.04])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_tilted_table_near_edge_closer_than_object_does_not_become_target(height, seed, render_scene, kinect,
-                                                                          gripper, world_grasp):
+def test_tilted_table_near_edge_closer_than_object_does_not_become_target(
+    height, seed, render_scene, kinect, gripper, world_grasp
+):
     """Camera tilted 12.7 deg: the table's near image edge is closer to the camera than the top of a
     low box in the middle. The raw z_min is the table; the target must still be the box."""
     T = top_down_pose(0.65, tilt_deg=REAL_TILT_DEG)
@@ -139,10 +139,10 @@ def test_labelling_the_box_of_the_above_pixels_is_labelling_the_image(threads: i
             n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(whole, 8, cv2.CV_32S, cv2.CCL_BBDT)
             bx, by, bw, bh = cv2.boundingRect(m)
             ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
-            sub = cv2.morphologyEx(m[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, k3)
+            sub = cv2.morphologyEx(m[oy : by + bh + 2, ox : bx + bw + 2], cv2.MORPH_OPEN, k3)
             n2, labels2, stats2, _ = cv2.connectedComponentsWithStatsWithAlgorithm(sub, 8, cv2.CV_32S, cv2.CCL_BBDT)
             assert n2 == n and int(sub.sum()) == int(whole.sum())
-            np.testing.assert_array_equal(labels[oy:oy + sub.shape[0], ox:ox + sub.shape[1]], labels2)
+            np.testing.assert_array_equal(labels[oy : oy + sub.shape[0], ox : ox + sub.shape[1]], labels2)
             stats2[:, 0] += ox
             stats2[:, 1] += oy
             np.testing.assert_array_equal(stats2[1:], stats[1:])

@@ -45,8 +45,13 @@ def _centred_numpy(*, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _centred_c(ext: Any, *, points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """linalg.c ``center``: each column summed down the rows in cumsum's order, subtracted in one pass."""
-    if not (points.ndim == 2 and points.dtype == np.float64 and points.flags.c_contiguous
-            and points.shape[0] >= 1 and 1 <= points.shape[1] <= 16):
+    if not (
+        points.ndim == 2
+        and points.dtype == np.float64
+        and points.flags.c_contiguous
+        and points.shape[0] >= 1
+        and 1 <= points.shape[1] <= 16
+    ):
         return None
     c = np.empty(points.shape[1])
     d = np.empty_like(points)
@@ -177,8 +182,13 @@ def _plane_lsq_numpy(*, points: np.ndarray) -> Plane:
 
 def _plane_lsq_c(ext: Any, *, points: np.ndarray) -> Plane | None:
     """linalg.c ``lsq_plane`` (None: the eigenvector needs LAPACK, the reference's fallback)."""
-    if not (points.ndim == 2 and points.shape[1] == 3 and points.shape[0] >= 1 and points.dtype == np.float64
-            and points.flags.c_contiguous):
+    if not (
+        points.ndim == 2
+        and points.shape[1] == 3
+        and points.shape[0] >= 1
+        and points.dtype == np.float64
+        and points.flags.c_contiguous
+    ):
         return None
     r = ext.lsq_plane(points, points.shape[0])
     return None if r is None else Plane(np.array(r[:3]), np.array(r[3:]))

@@ -51,8 +51,13 @@ class Camera:
 
     def __post_init__(self) -> None:
         w, h = self.width, self.height
-        if (not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer)))
-                or isinstance(w, bool) or isinstance(h, bool) or w < 1 or h < 1):
+        if (
+            not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer)))
+            or isinstance(w, bool)
+            or isinstance(h, bool)
+            or w < 1
+            or h < 1
+        ):
             raise InputError(f"camera size must be positive integers, got {w!r}x{h!r}")
         if w > 100_000 or h > 100_000:
             raise InputError(f"camera size {w}x{h} is implausibly large (limit 100000 pixels per side)")
@@ -148,8 +153,7 @@ class Camera:
             )
 
     def to_dict(self) -> dict[str, float | int]:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy}
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
 
 
 def check_footprint(camera: Camera, distance: float) -> None:
@@ -165,10 +169,12 @@ def check_footprint(camera: Camera, distance: float) -> None:
     if all(lo <= s <= hi for s in sizes):
         return
     s = min(sizes) if min(sizes) < lo else max(sizes)
-    raise InputError(f"intrinsics fx={camera.fx:.6g}, fy={camera.fy:.6g} give a pixel footprint of {s:.3g} m at the "
-                     f"working distance {distance:.4g} m (median depth); usable: {lo:g} to {hi:g} m per pixel "
-                     f"({lo * 1e6:g} um to {hi * 1e3:g} mm: check that the focal lengths are in pixels and the depth "
-                     "in metres)")
+    raise InputError(
+        f"intrinsics fx={camera.fx:.6g}, fy={camera.fy:.6g} give a pixel footprint of {s:.3g} m at the "
+        f"working distance {distance:.4g} m (median depth); usable: {lo:g} to {hi:g} m per pixel "
+        f"({lo * 1e6:g} um to {hi * 1e3:g} mm: check that the focal lengths are in pixels and the depth "
+        "in metres)"
+    )
 
 
 def _num(d: dict, key: str, path: str) -> float:
@@ -193,8 +199,7 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
         raise InputError(f"{path}: intrinsics must be a JSON object")
     if "intrinsic_matrix" in d:  # Open3D PinholeCameraIntrinsic: 9 numbers, column-major
         m = d["intrinsic_matrix"]
-        if (not isinstance(m, list) or len(m) != 9
-                or not all(finite_real(x) is not None for x in m)):
+        if not isinstance(m, list) or len(m) != 9 or not all(finite_real(x) is not None for x in m):
             raise InputError(f"{path}: 'intrinsic_matrix' must be a list of 9 numbers, all finite (column-major 3x3)")
         k = np.asarray(m, dtype=np.float64).reshape(3, 3, order="F")
         off = (k[0, 1], k[1, 0], k[2, 0], k[2, 1], k[2, 2] - 1.0)
@@ -202,11 +207,23 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
             raise InputError(f"{path}: 'intrinsic_matrix' is not a column-major pinhole matrix without skew")
         args = (_int(d, "width", path), _int(d, "height", path), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
     elif "_fx" in d:  # gqcnn / autolab_core CameraIntrinsics .intr
-        args = (_int(d, "_width", path), _int(d, "_height", path), _num(d, "_fx", path),
-                _num(d, "_fy", path), _num(d, "_cx", path), _num(d, "_cy", path))
+        args = (
+            _int(d, "_width", path),
+            _int(d, "_height", path),
+            _num(d, "_fx", path),
+            _num(d, "_fy", path),
+            _num(d, "_cx", path),
+            _num(d, "_cy", path),
+        )
     elif "fx" in d:
-        args = (_int(d, "width", path), _int(d, "height", path), _num(d, "fx", path),
-                _num(d, "fy", path), _num(d, "cx", path), _num(d, "cy", path))
+        args = (
+            _int(d, "width", path),
+            _int(d, "height", path),
+            _num(d, "fx", path),
+            _num(d, "fy", path),
+            _num(d, "cx", path),
+            _num(d, "cy", path),
+        )
     else:
         args = None
     if args is not None:

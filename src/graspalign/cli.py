@@ -72,7 +72,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are ONE line ``graspalign: error: ...`` (no usage block), exit 2."""
 
     def error(self, message: str) -> NoReturn:
-        msg = message[len("argument "):] if message.startswith("argument ") else message
+        msg = message[len("argument ") :] if message.startswith("argument ") else message
         self.exit(2, f"graspalign: error: {msg} (see '{self.prog} --help')\n")
 
 
@@ -117,64 +117,111 @@ def _roi(s: str) -> tuple[int, int, int, int]:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``graspalign`` (subcommands ``detect``, ``realign``, ``demo``)."""
     fmt = argparse.RawDescriptionHelpFormatter
-    p = _Parser(prog="graspalign", formatter_class=fmt, epilog=_EPILOG,
-                description="Model-free parallel-jaw grasp detection from depth images, with RANSAC "
-                            "plane-based camera realignment (Vogt et al., CIRP ICME 2022).")
+    p = _Parser(
+        prog="graspalign",
+        formatter_class=fmt,
+        epilog=_EPILOG,
+        description="Model-free parallel-jaw grasp detection from depth images, with RANSAC "
+        "plane-based camera realignment (Vogt et al., CIRP ICME 2022).",
+    )
     built = [k.lstrip("_") for k, on in _native.status().items() if on]
     kernels = "compiled kernels: " + (", ".join(built) if built else "none, numpy paths")
     p.add_argument("--version", action="version", version=f"graspalign {__version__} ({kernels})")
-    sub = p.add_subparsers(dest="command", required=True,
-                           metavar="{detect,realign,demo,evaluate,evaluate-report}", parser_class=_Parser)
+    sub = p.add_subparsers(
+        dest="command", required=True, metavar="{detect,realign,demo,evaluate,evaluate-report}", parser_class=_Parser
+    )
 
     common = _Parser(add_help=False)
-    common.add_argument("depth", nargs="+", metavar="DEPTH",
-                        help="depth image(s): .npy/.npz (float metres or integer units), 16-bit .png/.tif; or "
-                             "recordings: ROS 2 bag folder, .mcap, .db3, ROS 1 or RealSense .bag")
+    common.add_argument(
+        "depth",
+        nargs="+",
+        metavar="DEPTH",
+        help="depth image(s): .npy/.npz (float metres or integer units), 16-bit .png/.tif; or "
+        "recordings: ROS 2 bag folder, .mcap, .db3, ROS 1 or RealSense .bag",
+    )
     cam = common.add_mutually_exclusive_group()
-    cam.add_argument("--intrinsics", metavar="FILE",
-                     help="camera intrinsics JSON (Open3D, gqcnn .intr, plain)")
-    cam.add_argument("--fov", metavar="DEG", type=_fov,
-                     help=f"horizontal field of view in degrees, centred principal point (default "
-                          f"{DEFAULT_FOV_DEG:g} when no intrinsics are known)")
-    common.add_argument("--depth-scale", metavar="S", type=_positive_float, default=0.001,
-                        help="metres per unit of integer depth (16-bit PNG/TIFF, integer .npy); "
-                             "default 0.001")
-    common.add_argument("--gripper", metavar="FILE|PRESET", default="robotiq-2f85",
-                        help=f"gripper JSON file or preset ({', '.join(PRESETS)}); default robotiq-2f85")
-    common.add_argument("--roi", metavar="x0,y0,x1,y1", type=_roi,
-                        help="workspace rectangle in pixels, inclusive-exclusive")
+    cam.add_argument("--intrinsics", metavar="FILE", help="camera intrinsics JSON (Open3D, gqcnn .intr, plain)")
+    cam.add_argument(
+        "--fov",
+        metavar="DEG",
+        type=_fov,
+        help=f"horizontal field of view in degrees, centred principal point (default "
+        f"{DEFAULT_FOV_DEG:g} when no intrinsics are known)",
+    )
+    common.add_argument(
+        "--depth-scale",
+        metavar="S",
+        type=_positive_float,
+        default=0.001,
+        help="metres per unit of integer depth (16-bit PNG/TIFF, integer .npy); default 0.001",
+    )
+    common.add_argument(
+        "--gripper",
+        metavar="FILE|PRESET",
+        default="robotiq-2f85",
+        help=f"gripper JSON file or preset ({', '.join(PRESETS)}); default robotiq-2f85",
+    )
+    common.add_argument(
+        "--roi", metavar="x0,y0,x1,y1", type=_roi, help="workspace rectangle in pixels, inclusive-exclusive"
+    )
     common.add_argument("--mask", metavar="FILE", help="workspace mask (.png or .npy, non-zero = allowed)")
-    common.add_argument("--top-k", metavar="N", type=_positive_int, default=5,
-                        help="grasps returned (default 5)")
+    common.add_argument("--top-k", metavar="N", type=_positive_int, default=5, help="grasps returned (default 5)")
     common.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json per input instead of stdout")
-    common.add_argument("--overlay", action="store_true",
-                        help="also write DIR/<stem>.png (needs --out; DIR/<stem>.overlay.png where DIR/<stem>.png "
-                             "is an input file)")
-    common.add_argument("--no-timing", action="store_true",
-                        help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
-                             "input then gives byte-identical output (for diffs, caches and regression tests)")
+    common.add_argument(
+        "--overlay",
+        action="store_true",
+        help="also write DIR/<stem>.png (needs --out; DIR/<stem>.overlay.png where DIR/<stem>.png is an input file)",
+    )
+    common.add_argument(
+        "--no-timing",
+        action="store_true",
+        help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
+        "input then gives byte-identical output (for diffs, caches and regression tests)",
+    )
     common.add_argument("-q", "--quiet", action="store_true", help="no per-input summary on stderr")
-    common.add_argument("--robot", choices=("none", "ur5e"), default="none",
-                        help="mark each grasp (and the realignment) reachable or not by this arm, with the reason")
-    common.add_argument("--base-from-camera", metavar="FILE",
-                        help="the camera's pose in the arm's base frame: 4x4 JSON or gqcnn .tf (with --robot)")
+    common.add_argument(
+        "--robot",
+        choices=("none", "ur5e"),
+        default="none",
+        help="mark each grasp (and the realignment) reachable or not by this arm, with the reason",
+    )
+    common.add_argument(
+        "--base-from-camera",
+        metavar="FILE",
+        help="the camera's pose in the arm's base frame: 4x4 JSON or gqcnn .tf (with --robot)",
+    )
     from .recording_cli import add_recording_arguments  # light: rosbags is imported only to read
 
     add_recording_arguments(common, _positive_int)
 
-    sub.add_parser("detect", parents=[common], formatter_class=fmt, epilog=_EPILOG,
-                   help="find grasps (and a realignment when there is none)",
-                   description="Detect parallel-jaw grasps on the nearest object; when none is found, also "
-                               "compute where to move the camera (realignment).")
-    sub.add_parser("realign", parents=[common], formatter_class=fmt, epilog=_EPILOG,
-                   help="compute the camera realignment only",
-                   description="Fit planes around the nearest object's top point and compute the camera "
-                               "pose facing the best tilted one (paper Section 3.2); grasps are not "
-                               "searched.")
-    demo = sub.add_parser("demo", formatter_class=fmt, epilog=_EPILOG, help="run the demo scenes",
-                          description="Render the synthetic demo scenes with Kinect noise (fixed seed), run "
-                                      "detect on each and on the real PrimeSense frames when present, write "
-                                      "JSON + overlay PNG per scene and print a table.")
+    sub.add_parser(
+        "detect",
+        parents=[common],
+        formatter_class=fmt,
+        epilog=_EPILOG,
+        help="find grasps (and a realignment when there is none)",
+        description="Detect parallel-jaw grasps on the nearest object; when none is found, also "
+        "compute where to move the camera (realignment).",
+    )
+    sub.add_parser(
+        "realign",
+        parents=[common],
+        formatter_class=fmt,
+        epilog=_EPILOG,
+        help="compute the camera realignment only",
+        description="Fit planes around the nearest object's top point and compute the camera "
+        "pose facing the best tilted one (paper Section 3.2); grasps are not "
+        "searched.",
+    )
+    demo = sub.add_parser(
+        "demo",
+        formatter_class=fmt,
+        epilog=_EPILOG,
+        help="run the demo scenes",
+        description="Render the synthetic demo scenes with Kinect noise (fixed seed), run "
+        "detect on each and on the real PrimeSense frames when present, write "
+        "JSON + overlay PNG per scene and print a table.",
+    )
     demo.add_argument("--out", metavar="DIR", default="out", help="output directory (default: out)")
     demo.add_argument("--no-sim", action="store_true", help="skip the simulated setup-2 run")
     from .evaluation.cli import add_evaluate_parser, add_evaluate_report_parser  # light: no mujoco import
@@ -243,8 +290,7 @@ def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) ->
     if opts.camera is not None:
         c = opts.camera
         if (c.width, c.height) != (w, h):
-            raise InputError(f"depth image is {w}x{h} but the intrinsics {opts.intrinsics} are "
-                             f"{c.width}x{c.height}")
+            raise InputError(f"depth image is {w}x{h} but the intrinsics {opts.intrinsics} are {c.width}x{c.height}")
         return c, None
     if opts.fov is not None:
         return Camera.from_fov(w, h, opts.fov), None
@@ -285,8 +331,9 @@ def _option_files(opts: _Options, gripper_spec: str) -> list[str]:
     return files
 
 
-def _plan_outputs(sources: Sequence[str], stems: Sequence[str], opts: _Options,
-                  option_files: Sequence[str]) -> list[_Outputs]:
+def _plan_outputs(
+    sources: Sequence[str], stems: Sequence[str], opts: _Options, option_files: Sequence[str]
+) -> list[_Outputs]:
     """``DIR/<stem>.json`` and ``DIR/<stem>.png`` per input, renamed ``<stem>.detection.json`` and
     ``<stem>.overlay.png`` where the plain name is one of the call's input files (compared by
     :func:`~graspalign.fileio.file_key`: symlinks and hard links count).
@@ -311,8 +358,10 @@ def _plan_outputs(sources: Sequence[str], stems: Sequence[str], opts: _Options,
             else:
                 taken[key] = path
                 return path
-        raise InputError(f"{plain}: would overwrite {clashes[0]}, and {alt} would overwrite {clashes[1]}; rename the "
-                         "input or choose another --out (nothing was written)")
+        raise InputError(
+            f"{plain}: would overwrite {clashes[0]}, and {alt} would overwrite {clashes[1]}; rename the "
+            "input or choose another --out (nothing was written)"
+        )
 
     plan = []
     for stem in stems:
@@ -373,8 +422,9 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
     if not opts.quiet:
         extra = f" [{note}]" if note else ""
         to = f" -> {', '.join(written)}" if written else ""
-        print(f"{src}: {_describe(det, opts.mode)}, {det.timing_ms.get('total', 0.0):.0f} ms{extra}{to}",
-              file=sys.stderr)
+        print(
+            f"{src}: {_describe(det, opts.mode)}, {det.timing_ms.get('total', 0.0):.0f} ms{extra}{to}", file=sys.stderr
+        )
     return True
 
 
@@ -399,8 +449,22 @@ def _options(args: argparse.Namespace) -> _Options:
         from .robot import load_transform
 
         base = load_transform(args.base_from_camera)
-    return _Options(args.command, camera, args.intrinsics, args.fov, args.depth_scale, gripper, args.roi,
-                    args.mask, args.top_k, out, args.overlay, args.quiet, args.no_timing, base)
+    return _Options(
+        args.command,
+        camera,
+        args.intrinsics,
+        args.fov,
+        args.depth_scale,
+        gripper,
+        args.roi,
+        args.mask,
+        args.top_k,
+        out,
+        args.overlay,
+        args.quiet,
+        args.no_timing,
+        base,
+    )
 
 
 def _make_dir(d: Path) -> bool:
@@ -434,7 +498,8 @@ def _run_files(args: argparse.Namespace) -> int:
 
     n_rec = sum(map(is_recording, args.depth))
     ok = [
-        run_recording(src, stem, opts, args, n_rec, protect) if is_recording(src)
+        run_recording(src, stem, opts, args, n_rec, protect)
+        if is_recording(src)
         else _process(src, outs, opts, jsonl, protect)
         for src, stem, outs in zip(args.depth, _unique_stems(args.depth), plan, strict=True)
     ]
@@ -468,10 +533,16 @@ class DemoRow:
 
 def _row(scene: str, det: Detection) -> DemoRow:
     t, b, r = det.target, det.best, det.realignment
-    return DemoRow(scene, None if t is None else (int(t.pixel[0]), int(t.pixel[1])),
-                   float("nan") if t is None else float(t.height) * 1e3, len(det.grasps),
-                   None if b is None else b.width * 1e3, None if b is None else b.score,
-                   None if r is None else float(r.tilt_deg), det.timing_ms.get("total", float("nan")))
+    return DemoRow(
+        scene,
+        None if t is None else (int(t.pixel[0]), int(t.pixel[1])),
+        float("nan") if t is None else float(t.height) * 1e3,
+        len(det.grasps),
+        None if b is None else b.width * 1e3,
+        None if b is None else b.score,
+        None if r is None else float(r.tilt_deg),
+        det.timing_ms.get("total", float("nan")),
+    )
 
 
 def format_table(rows: Sequence[DemoRow]) -> str:
@@ -482,15 +553,23 @@ def format_table(rows: Sequence[DemoRow]) -> str:
         tgt = "-" if r.target is None else f"({r.target[0]},{r.target[1]})"
         if r.target is not None and math.isfinite(r.height_mm):
             tgt += f" {r.height_mm:.0f}mm"
-        cells.append((r.scene, tgt, str(r.grasps),
-                       "-" if r.best_width_mm is None else f"{r.best_width_mm:.1f}",
-                       "-" if r.score is None else f"{r.score:.2f}",
-                       "-" if r.tilt_deg is None else f"{r.tilt_deg:.1f}", f"{r.ms:.0f}"))
+        cells.append(
+            (
+                r.scene,
+                tgt,
+                str(r.grasps),
+                "-" if r.best_width_mm is None else f"{r.best_width_mm:.1f}",
+                "-" if r.score is None else f"{r.score:.2f}",
+                "-" if r.tilt_deg is None else f"{r.tilt_deg:.1f}",
+                f"{r.ms:.0f}",
+            )
+        )
     widths = [max(len(c[i]) for c in cells) for i in range(len(head))]
     lines = []
     for k, c in enumerate(cells):
-        lines.append("  ".join(x.ljust(w) if i < 2 else x.rjust(w) for i, (x, w) in enumerate(zip(c, widths,
-                                                                                                   strict=True))))
+        lines.append(
+            "  ".join(x.ljust(w) if i < 2 else x.rjust(w) for i, (x, w) in enumerate(zip(c, widths, strict=True)))
+        )
         if k == 0:
             lines.append("  ".join("-" * w for w in widths))
     return "\n".join(lines)
@@ -507,8 +586,17 @@ def find_real_data(cwd: Path | None = None) -> Path | None:
     return None
 
 
-def _write_case(out: Path, name: str, source: str, depth: np.ndarray, det: Detection, camera: Camera,
-                gripper: Gripper, roi: tuple[int, int, int, int] | None, inputs: Sequence[Path] = ()) -> None:
+def _write_case(
+    out: Path,
+    name: str,
+    source: str,
+    depth: np.ndarray,
+    det: Detection,
+    camera: Camera,
+    gripper: Gripper,
+    roi: tuple[int, int, int, int] | None,
+    inputs: Sequence[Path] = (),
+) -> None:
     """``out/<name>.json`` and ``.png``; ``inputs`` (the frame and its intrinsics) are never written over."""
     from .fileio import atomic_write_json
     from .overlay import save_overlay
@@ -558,8 +646,14 @@ def _demo_real(root: Path, out: Path, gripper: Gripper) -> tuple[list[DemoRow], 
     return rows, failed
 
 
-def run_demo(out: str | Path = "out", *, seed: int = DEMO_SEED, real: bool = True,
-             real_root: str | Path | None = None, gripper: Gripper | None = None) -> int:
+def run_demo(
+    out: str | Path = "out",
+    *,
+    seed: int = DEMO_SEED,
+    real: bool = True,
+    real_root: str | Path | None = None,
+    gripper: Gripper | None = None,
+) -> int:
     """Run the demo: detect on every demo scene, write ``out/<scene>.json`` and ``.png``, print the table.
 
     Parts run in order, each returning table rows: the synthetic scenes (Kinect noise seeded by ``seed``),
@@ -577,8 +671,7 @@ def run_demo(out: str | Path = "out", *, seed: int = DEMO_SEED, real: bool = Tru
     if real:
         root = Path(real_root) if real_root is not None else find_real_data()
         if root is None:
-            print(f"graspalign demo: real frames not found (../{REAL_DATA}); synthetic scenes only",
-                  file=sys.stderr)
+            print(f"graspalign demo: real frames not found (../{REAL_DATA}); synthetic scenes only", file=sys.stderr)
         else:
             try:
                 real_rows, failed = _demo_real(root, out_dir, grip)
@@ -588,8 +681,11 @@ def run_demo(out: str | Path = "out", *, seed: int = DEMO_SEED, real: bool = Tru
             rows += real_rows
     # A simulation part (--sim) goes here, e.g. `if sim: rows += _demo_sim(out_dir, grip, seed)`.
     print(format_table(rows))
-    print(f"graspalign demo: {len(rows)} scenes, JSON + overlay PNG per scene in {out_dir}/ "
-          f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    print(
+        f"graspalign demo: {len(rows)} scenes, JSON + overlay PNG per scene in {out_dir}/ "
+        f"({time.perf_counter() - t0:.1f} s)",
+        file=sys.stderr,
+    )
     return 2 if failed else 0
 
 
@@ -599,8 +695,9 @@ def _demo_sim(out: str) -> int:
 
     dest = str(Path(out) / "sim-setup2")
     print(f"\nSimulated evaluation, setup 2 (objects a-f, 2 runs) -> {dest}", file=sys.stderr)
-    return evaluate_main(["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0",
-                          "--out", dest])
+    return evaluate_main(
+        ["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0", "--out", dest]
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- main

@@ -86,8 +86,13 @@ def _fit_line_numpy(*, points: np.ndarray) -> Line:
 
 def _fit_line_c(ext: Any, *, points: np.ndarray) -> Line | None:
     """contour.c ``lsq_line``."""
-    if not (points.ndim == 2 and points.shape[1] == 2 and len(points) >= 2 and points.dtype == np.float64
-            and points.flags.c_contiguous):
+    if not (
+        points.ndim == 2
+        and points.shape[1] == 2
+        and len(points) >= 2
+        and points.dtype == np.float64
+        and points.flags.c_contiguous
+    ):
         return None
     cx, cy, dx, dy = ext.lsq_line(points, len(points))
     return Line(np.array([cx, cy]), np.array([dx, dy]))
@@ -137,8 +142,13 @@ def _first_indices_numpy(*, boundary: np.ndarray, approx: np.ndarray) -> np.ndar
 
 def _first_indices_c(ext: Any, *, boundary: np.ndarray, approx: np.ndarray) -> np.ndarray | None:
     """contour.c ``first_matches``: a scan for the first exact match (None: some point has none)."""
-    if not (boundary.dtype == approx.dtype == np.int32 and boundary.flags.c_contiguous and approx.flags.c_contiguous
-            and boundary.ndim == approx.ndim == 2 and boundary.shape[1] == approx.shape[1] == 2):
+    if not (
+        boundary.dtype == approx.dtype == np.int32
+        and boundary.flags.c_contiguous
+        and approx.flags.c_contiguous
+        and boundary.ndim == approx.ndim == 2
+        and boundary.shape[1] == approx.shape[1] == 2
+    ):
         return None
     out = np.empty(len(approx), np.int64)
     return out if ext.first_matches(boundary, len(boundary), approx, len(approx), out) else None
@@ -172,11 +182,11 @@ def _polygon_numpy(*, bpts: np.ndarray, order: np.ndarray, eps: float) -> Polygo
     lines = []
     for i in range(n):
         a, b = idx[i], idx[(i + 1) % n]
-        seg = bpts[a:b + 1] if b > a else np.vstack([bpts[a:], bpts[:b + 1]])
+        seg = bpts[a : b + 1] if b > a else np.vstack([bpts[a:], bpts[: b + 1]])
         # Drop the corner neighbourhoods: rounded raster corners bias the line fit.
         k = len(seg)
         trim = min(k // 5, 3)
-        core = seg[trim:k - trim] if k - 2 * trim >= 2 else seg
+        core = seg[trim : k - trim] if k - 2 * trim >= 2 else seg
         lines.append(_fit_line(core))
     verts = []
     for i in range(n):
@@ -205,8 +215,15 @@ def _polygon_numpy(*, bpts: np.ndarray, order: np.ndarray, eps: float) -> Polygo
 def _polygon_c(ext: Any, *, bpts: np.ndarray, order: np.ndarray, eps: float) -> Polygon | None:
     """contour.c ``polygon``: the same float64 operations in the same order, in one pass."""
     n = len(order)
-    if not (n >= 3 and order.dtype == np.int64 and order.flags.c_contiguous and bpts.dtype == np.float64
-            and bpts.flags.c_contiguous and bpts.ndim == 2 and bpts.shape[1] == 2):
+    if not (
+        n >= 3
+        and order.dtype == np.int64
+        and order.flags.c_contiguous
+        and bpts.dtype == np.float64
+        and bpts.flags.c_contiguous
+        and bpts.ndim == 2
+        and bpts.shape[1] == 2
+    ):
         return None
     v, normals, lengths = np.empty((n, 2)), np.empty((n, 2)), np.empty(n)
     ext.polygon(bpts, len(bpts), order, n, float(eps), v, normals, lengths)
@@ -218,8 +235,9 @@ def _polygon_c(ext: Any, *, bpts: np.ndarray, order: np.ndarray, eps: float) -> 
 _polygon = dispatch("contour.polygon", _polygon_numpy, _polygon_c)
 
 
-def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *,
-                    bbox: tuple[int, int, int, int] | None = None) -> Contour | None:
+def extract_contour(
+    mask: np.ndarray, config: ContourConfig = ContourConfig(), *, bbox: tuple[int, int, int, int] | None = None
+) -> Contour | None:
     """The outer polygon of the largest blob in a bool ``(H, W)`` mask, or ``None`` if it is too small.
 
     Vertices lie on the boundary between surface and background pixels (half a pixel outside the outermost
@@ -233,7 +251,9 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *
     # coordinates, via the offset) identical to working on the whole image, at a fraction of the cost.
     if bbox is not None:
         bx0, by0 = max(0, int(bbox[0])), max(0, int(bbox[1]))
-        x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m[by0:max(by0, int(bbox[3])), bx0:max(bx0, int(bbox[2]))]))
+        x, y, w, h = cv2.boundingRect(
+            np.ascontiguousarray(m[by0 : max(by0, int(bbox[3])), bx0 : max(bx0, int(bbox[2]))])
+        )
         x, y = x + bx0, y + by0
     else:
         x, y, w, h = cv2.boundingRect(np.ascontiguousarray(m))
@@ -242,7 +262,7 @@ def extract_contour(mask: np.ndarray, config: ContourConfig = ContourConfig(), *
     r = max(0, config.smooth_px)
     pad = 2 * r + 2
     x0, y0 = max(0, x - pad), max(0, y - pad)
-    m = m[y0:min(m.shape[0], y + h + pad), x0:min(m.shape[1], x + w + pad)]
+    m = m[y0 : min(m.shape[0], y + h + pad), x0 : min(m.shape[1], x + w + pad)]
     m = np.ascontiguousarray(m) if r == 0 else m
     if r > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)

@@ -83,8 +83,7 @@ class DepthImage:
             return None
         K = self.K
         if abs(K[0, 1]) > 1e-9:
-            raise InputError(f"{self.path}: 'K' has skew {K[0, 1]}; only pinhole matrices without skew are "
-                             "supported")
+            raise InputError(f"{self.path}: 'K' has skew {K[0, 1]}; only pinhole matrices without skew are supported")
         h, w = self.depth.shape
         return Camera(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
 
@@ -138,21 +137,32 @@ def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> t
         if camera is None:
             camera = depth.camera
             if camera is None:
-                raise InputError(f"{caller}: camera is None and the depth image {depth.path or '(unnamed)'} "
-                                 "carries no intrinsics (only an .npz with 'K' does); pass a graspalign.Camera")
+                raise InputError(
+                    f"{caller}: camera is None and the depth image {depth.path or '(unnamed)'} "
+                    "carries no intrinsics (only an .npz with 'K' does); pass a graspalign.Camera"
+                )
         depth = depth.depth
     elif isinstance(depth, (str, bytes, os.PathLike)):
-        raise InputError(f"{caller}: depth is a file path ({_type_name(depth)}), not an image: load it with "
-                         f"graspalign.load_depth(path) and pass the result; accepted: {_DEPTH_TYPES}")
-    elif not (isinstance(depth, (np.ndarray, np.generic, list, tuple, int, float))
-              or hasattr(depth, "__array__") or hasattr(depth, "__array_interface__")):
+        raise InputError(
+            f"{caller}: depth is a file path ({_type_name(depth)}), not an image: load it with "
+            f"graspalign.load_depth(path) and pass the result; accepted: {_DEPTH_TYPES}"
+        )
+    elif not (
+        isinstance(depth, (np.ndarray, np.generic, list, tuple, int, float))
+        or hasattr(depth, "__array__")
+        or hasattr(depth, "__array_interface__")
+    ):
         raise InputError(f"{caller}: depth must be {_DEPTH_TYPES}, got {_type_name(depth)}")
     if not isinstance(camera, Camera):
         if camera is None:
-            raise InputError(f"{caller}: camera is None; pass a graspalign.Camera (load_camera, Camera.from_fov) "
-                             "or a DepthImage that carries intrinsics")
-        raise InputError(f"{caller}: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
-                         f"DepthImage.camera), got {_type_name(camera)}")
+            raise InputError(
+                f"{caller}: camera is None; pass a graspalign.Camera (load_camera, Camera.from_fov) "
+                "or a DepthImage that carries intrinsics"
+            )
+        raise InputError(
+            f"{caller}: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
+            f"DepthImage.camera), got {_type_name(camera)}"
+        )
     if not isinstance(depth, np.ndarray):
         try:
             depth = np.asarray(depth)
@@ -174,11 +184,15 @@ def loop_inputs(view: object, camera: object) -> tuple[Callable[[np.ndarray], An
         InputError: ``view`` is not callable or ``camera`` is not a Camera (naming the type received).
     """
     if not callable(view):
-        raise InputError(f"grasp_loop: view must be a callable view(pose) -> depth (an array or a DepthImage), "
-                         f"got {_type_name(view)}")
+        raise InputError(
+            f"grasp_loop: view must be a callable view(pose) -> depth (an array or a DepthImage), "
+            f"got {_type_name(view)}"
+        )
     if not isinstance(camera, Camera):
-        raise InputError(f"grasp_loop: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
-                         f"DepthImage.camera), got {_type_name(camera)}")
+        raise InputError(
+            f"grasp_loop: camera must be a graspalign.Camera (from load_camera, Camera.from_fov or "
+            f"DepthImage.camera), got {_type_name(camera)}"
+        )
     return view, camera
 
 
@@ -188,8 +202,7 @@ def _check_file(path: str | os.PathLike[str], formats: tuple[str, ...], what: st
     check_regular(p, what)  # a FIFO or /dev/zero would block or never end: refused before any open
     ext = p.suffix.lower()
     if ext not in formats:
-        raise InputError(f"{p}: unsupported {what} format '{ext or '(none)'}'; expected one of "
-                         f"{', '.join(formats)}")
+        raise InputError(f"{p}: unsupported {what} format '{ext or '(none)'}'; expected one of {', '.join(formats)}")
     return p, ext
 
 
@@ -204,8 +217,7 @@ def _read_bytes(p: Path, limit: int, max_pixels: int, what: str = "image") -> by
 def _check_pixels(p: Path, shape: tuple[int, ...], max_pixels: int) -> None:
     n = int(np.prod(shape, dtype=np.int64)) if shape else 1
     if n > max_pixels:
-        raise InputError(f"{p}: array of shape {shape} has {n} elements, more than the limit "
-                         f"max_pixels={max_pixels}")
+        raise InputError(f"{p}: array of shape {shape} has {n} elements, more than the limit max_pixels={max_pixels}")
 
 
 def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.dtype]:
@@ -224,8 +236,16 @@ def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.d
             shape, fortran, dtype = reader(fp, version)
     except InputError:
         raise
-    except (ValueError, SyntaxError, EOFError, OSError, struct.error, tokenize.TokenError, MemoryError,
-            RecursionError) as exc:
+    except (
+        ValueError,
+        SyntaxError,
+        EOFError,
+        OSError,
+        struct.error,
+        tokenize.TokenError,
+        MemoryError,
+        RecursionError,
+    ) as exc:
         raise InputError(f"{p}: not a valid .npy file or corrupt header ({type(exc).__name__}: {exc})") from None
     if dtype.hasobject:
         raise InputError(f"{p}: array holds Python objects (dtype {dtype}); refusing to unpickle")
@@ -240,8 +260,10 @@ def _read_npy_array(fp: BinaryIO, p: Path, max_pixels: int, total_size: int | No
     _check_pixels(p, shape, max_pixels)
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if total_size is not None and total_size - fp.tell() < nbytes:
-        raise InputError(f"{p}: truncated file: header promises {nbytes} data bytes for shape {shape} "
-                         f"{dtype}, only {total_size - fp.tell()} present")
+        raise InputError(
+            f"{p}: truncated file: header promises {nbytes} data bytes for shape {shape} "
+            f"{dtype}, only {total_size - fp.tell()} present"
+        )
     data = fp.read(nbytes)
     if len(data) < nbytes:
         raise InputError(f"{p}: truncated file: expected {nbytes} data bytes, got {len(data)}")
@@ -264,8 +286,7 @@ def _to_metres(arr: np.ndarray, p: Path, depth_scale: float) -> np.ndarray:
     arr = _to_2d(arr, p)
     kind = arr.dtype.kind
     if kind not in "fiu":
-        raise InputError(f"{p}: depth dtype {arr.dtype} is not numeric (expected float metres or "
-                         "integer sensor units)")
+        raise InputError(f"{p}: depth dtype {arr.dtype} is not numeric (expected float metres or integer sensor units)")
     with np.errstate(over="ignore", invalid="ignore"):  # huge values and NaN payloads become invalid below
         d = arr.astype(np.float32) if kind == "f" else (arr.astype(np.float64) * depth_scale).astype(np.float32)
         d[~(np.isfinite(d) & (d > 0))] = 0.0
@@ -302,11 +323,11 @@ def _tiff_header(b: bytes, p: Path) -> tuple[int, int, int, int, int] | None:
     e = "<" if b[:2] == b"II" else ">"
     try:
         (ifd,) = struct.unpack(e + "I", b[4:8])
-        (n,) = struct.unpack(e + "H", b[ifd:ifd + 2])
+        (n,) = struct.unpack(e + "H", b[ifd : ifd + 2])
         tags: dict[int, int] = {}
         for i in range(n):
-            tag, typ, count = struct.unpack(e + "HHI", b[ifd + 2 + 12 * i: ifd + 10 + 12 * i])
-            raw = b[ifd + 10 + 12 * i: ifd + 14 + 12 * i]
+            tag, typ, count = struct.unpack(e + "HHI", b[ifd + 2 + 12 * i : ifd + 10 + 12 * i])
+            raw = b[ifd + 10 + 12 * i : ifd + 14 + 12 * i]
             if typ == 3:  # SHORT: first value inline (enough for the tags used here)
                 (val,) = struct.unpack(e + "H", raw[:2])
             elif typ == 4:  # LONG
@@ -315,7 +336,7 @@ def _tiff_header(b: bytes, p: Path) -> tuple[int, int, int, int, int] | None:
                 continue
             if count > 1 and typ == 3 and count * 2 > 4:
                 (off,) = struct.unpack(e + "I", raw)  # values stored elsewhere: read the first
-                (val,) = struct.unpack(e + "H", b[off:off + 2])
+                (val,) = struct.unpack(e + "H", b[off : off + 2])
             tags[tag] = val
     except struct.error:
         raise InputError(f"{p}: truncated or corrupt TIFF header") from None
@@ -379,8 +400,10 @@ def _load_png_depth(p: Path, max_pixels: int) -> np.ndarray:
     b = _read_bytes(p, max_pixels * 4 + (1 << 20), max_pixels)
     w, h, bit, color = _png_header(b, p)
     if bit != 16 or color != 0:
-        raise InputError(f"{p}: {bit}-bit {_PNG_COLOR.get(color, 'unknown')} PNG; a depth PNG must be "
-                         "single-channel 16-bit (grayscale, raw units times depth_scale)")
+        raise InputError(
+            f"{p}: {bit}-bit {_PNG_COLOR.get(color, 'unknown')} PNG; a depth PNG must be "
+            "single-channel 16-bit (grayscale, raw units times depth_scale)"
+        )
     _check_pixels(p, (h, w), max_pixels)
     img = _decode(b, p)
     if img.dtype != np.uint16 or img.ndim != 2:
@@ -395,13 +418,16 @@ def _load_tiff_depth(p: Path, max_pixels: int) -> np.ndarray:
         w, h, bits, spp, fmt = hdr
         if spp != 1 or not ((bits == 16 and fmt in (1, 2)) or (bits in (32, 64) and fmt == 3)):
             kind = {1: "unsigned", 2: "signed", 3: "float"}.get(fmt, "unknown")
-            raise InputError(f"{p}: {spp}-channel {bits}-bit {kind} TIFF; a depth TIFF must be single-channel "
-                             "16-bit (raw units) or 32/64-bit float (metres)")
+            raise InputError(
+                f"{p}: {spp}-channel {bits}-bit {kind} TIFF; a depth TIFF must be single-channel "
+                "16-bit (raw units) or 32/64-bit float (metres)"
+            )
         _check_pixels(p, (h, w), max_pixels)
     img = _decode(b, p)
     if img.ndim != 2 or img.dtype not in (np.uint16, np.int16, np.float32, np.float64):
-        raise InputError(f"{p}: decoded as {img.dtype} {img.shape}; a depth TIFF must be single-channel "
-                         "16-bit or float")
+        raise InputError(
+            f"{p}: decoded as {img.dtype} {img.shape}; a depth TIFF must be single-channel 16-bit or float"
+        )
     _check_pixels(p, img.shape, max_pixels)
     return img
 
@@ -414,8 +440,9 @@ def _file_limit(max_pixels: int) -> int:
 def _checked_size(f: BinaryIO, p: Path, max_pixels: int) -> int:
     size = os.fstat(f.fileno()).st_size
     if size > _file_limit(max_pixels):
-        raise InputError(f"{p}: file is larger than the limit of {_file_limit(max_pixels)} bytes "
-                         f"{_limit_why(max_pixels)}")
+        raise InputError(
+            f"{p}: file is larger than the limit of {_file_limit(max_pixels)} bytes {_limit_why(max_pixels)}"
+        )
     return size
 
 
@@ -433,8 +460,7 @@ def _load_npz(p: Path, max_pixels: int) -> tuple[np.ndarray, np.ndarray | None]:
             _checked_size(fz, p, max_pixels)
             names = {n[:-4] if n.endswith(".npy") else n: n for n in z.namelist()}
             if "depth" not in names:
-                raise InputError(f"{p}: .npz has no array named 'depth' (found: "
-                                 f"{', '.join(sorted(names)) or 'none'})")
+                raise InputError(f"{p}: .npz has no array named 'depth' (found: {', '.join(sorted(names)) or 'none'})")
 
             def member(key: str, limit: int) -> np.ndarray:
                 info = z.getinfo(names[key])
@@ -446,8 +472,16 @@ def _load_npz(p: Path, max_pixels: int) -> tuple[np.ndarray, np.ndarray | None]:
             K = member("K", 9) if "K" in names else None
     except InputError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, zlib.error, RuntimeError,
-            NotImplementedError) as exc:
+    except (
+        zipfile.BadZipFile,
+        zipfile.LargeZipFile,
+        EOFError,
+        OSError,
+        ValueError,
+        zlib.error,
+        RuntimeError,
+        NotImplementedError,
+    ) as exc:
         # RuntimeError: encrypted member; NotImplementedError: unsupported compression or zip version.
         raise InputError(f"{p}: corrupt or unsupported .npz archive ({type(exc).__name__}: {exc})") from None
     if K is not None:
@@ -468,8 +502,7 @@ def _check_K(K: np.ndarray, p: Path, shape: tuple[int, ...]) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- public
-def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001,
-               max_pixels: int = 50_000_000) -> DepthImage:
+def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001, max_pixels: int = 50_000_000) -> DepthImage:
     """Load a depth image as float32 metres (0 = invalid).
 
     Args:
@@ -495,8 +528,13 @@ def load_depth(path: str | os.PathLike[str], depth_scale: float = 0.001,
     return DepthImage(_to_metres(raw, p, depth_scale), K, str(p))
 
 
-def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray | DepthImage, depth_scale: float = 0.001, *,
-                   protect: Iterable[str | os.PathLike[str]] = ()) -> Path:
+def save_depth_png(
+    path: str | os.PathLike[str],
+    depth: np.ndarray | DepthImage,
+    depth_scale: float = 0.001,
+    *,
+    protect: Iterable[str | os.PathLike[str]] = (),
+) -> Path:
     """Write depth ``(H, W)`` metres as a 16-bit PNG of ``round(depth / depth_scale)`` units, atomically.
 
     Invalid pixels (0, negative, NaN, inf) are written as 0. ``depth`` may be a :class:`DepthImage`: its file
@@ -522,13 +560,14 @@ def save_depth_png(path: str | os.PathLike[str], depth: np.ndarray | DepthImage,
     ok = np.isfinite(d) & (d > 0)
     units = np.where(ok, np.round(np.where(ok, d, 0.0) / depth_scale), 0.0)
     if units.max() > 65535:
-        raise InputError(f"{p}: depth {d[ok].max():.4g} m exceeds the 16-bit range "
-                         f"{65535 * depth_scale:.4g} m at depth_scale={depth_scale}")
+        raise InputError(
+            f"{p}: depth {d[ok].max():.4g} m exceeds the 16-bit range "
+            f"{65535 * depth_scale:.4g} m at depth_scale={depth_scale}"
+        )
     return atomic_write_image(p, units.astype(np.uint16), protect=protect)
 
 
-def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
-              max_pixels: int = 50_000_000) -> np.ndarray:
+def load_mask(path: str | os.PathLike[str], shape: tuple[int, int], max_pixels: int = 50_000_000) -> np.ndarray:
     """Load a region-of-interest mask: bool ``(H, W)``, True (non-zero in any channel) = allowed.
 
     Args:
@@ -557,6 +596,5 @@ def load_mask(path: str | os.PathLike[str], shape: tuple[int, int],
         img = _decode(b, p)
         mask = img != 0 if img.ndim == 2 else np.any(img != 0, axis=2)
     if mask.shape != tuple(shape):
-        raise InputError(f"{p}: mask is {mask.shape[1]}x{mask.shape[0]} but the depth image is "
-                         f"{shape[1]}x{shape[0]}")
+        raise InputError(f"{p}: mask is {mask.shape[1]}x{mask.shape[0]} but the depth image is {shape[1]}x{shape[0]}")
     return mask

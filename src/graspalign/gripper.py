@@ -41,8 +41,15 @@ class Gripper:
     name: str = "robotiq-2f85"
 
     def __post_init__(self) -> None:
-        for field in ("max_opening", "finger_width", "finger_thickness", "finger_depth", "min_depth",
-                      "clearance", "max_force"):
+        for field in (
+            "max_opening",
+            "finger_width",
+            "finger_thickness",
+            "finger_depth",
+            "min_depth",
+            "clearance",
+            "max_force",
+        ):
             val = getattr(self, field)
             if finite_real(val) is None:
                 raise InputError(f"gripper '{field}' must be a finite number, got {val!r}")
@@ -51,8 +58,7 @@ class Gripper:
             object.__setattr__(self, field, float(val))
         if not isinstance(self.name, str) or len(self.name) > 200:
             raise InputError(f"gripper 'name' must be a short string, got {self.name!r}")
-        if self.max_opening > 1.0 or self.finger_width > 0.5 or self.finger_thickness > 0.5 \
-                or self.finger_depth > 1.0:
+        if self.max_opening > 1.0 or self.finger_width > 0.5 or self.finger_thickness > 0.5 or self.finger_depth > 1.0:
             raise InputError("gripper dimensions larger than a metre are not plausible; give metres, not mm")
         if self.min_depth >= self.finger_depth:
             raise InputError(
@@ -77,8 +83,14 @@ PRESETS: dict[str, Gripper] = {
     # Robotiq 2F-85: 85 mm stroke, 22 mm wide silicone pads, ~40 mm usable finger length.
     "robotiq-2f85": Gripper(),
     # Franka Emika Hand: 80 mm stroke, ~20 mm pads, ~45 mm finger length.
-    "franka-hand": Gripper(max_opening=0.080, finger_width=0.020, finger_thickness=0.011,
-                           finger_depth=0.045, max_force=70.0, name="franka-hand"),
+    "franka-hand": Gripper(
+        max_opening=0.080,
+        finger_width=0.020,
+        finger_thickness=0.011,
+        finger_depth=0.045,
+        max_force=70.0,
+        name="franka-hand",
+    ),
 }
 
 

@@ -138,16 +138,10 @@ class PlaneConfig:
         )
         for name in positive:
             val = getattr(self, name)
-            if (
-                isinstance(val, bool)
-                or not isinstance(val, (int, float))
-                or not (math.isfinite(val) and val > 0)
-            ):
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not (math.isfinite(val) and val > 0):
                 raise InputError(f"plane config '{name}' must be a positive number, got {val!r}")
         if self.depth_window_grid is not None and not self.depth_window_grid > 0:
-            raise InputError(
-                f"plane config 'depth_window_grid' must be positive or None, got {self.depth_window_grid}"
-            )
+            raise InputError(f"plane config 'depth_window_grid' must be positive or None, got {self.depth_window_grid}")
         for name in ("reference_width", "n_triangles", "max_planes", "refine_iterations"):
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
@@ -159,9 +153,7 @@ class PlaneConfig:
             or not isinstance(self.ransac_trials, (int, np.integer))
             or self.ransac_trials < 0
         ):
-            raise InputError(
-                f"plane config 'ransac_trials' must be a non-negative integer, got {self.ransac_trials}"
-            )
+            raise InputError(f"plane config 'ransac_trials' must be a non-negative integer, got {self.ransac_trials}")
         if not 0.0 <= self.min_support < 1.0:
             raise InputError(f"plane config 'min_support' must be in [0, 1), got {self.min_support}")
         if not 0.0 < self.merge_angle_deg < 90.0:
@@ -327,9 +319,18 @@ class _WindowPoints(NamedTuple):
     a_pos: int
 
 
-def _window_points_numpy(*, z: np.ndarray, valid: np.ndarray, xs: np.ndarray, ys: np.ndarray,
-                         anchor: tuple[float, float, float], inv: float, a_idx: tuple[int, int], step: int,
-                         lim: float | None) -> _WindowPoints:
+def _window_points_numpy(
+    *,
+    z: np.ndarray,
+    valid: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    anchor: tuple[float, float, float],
+    inv: float,
+    a_idx: tuple[int, int],
+    step: int,
+    lim: float | None,
+) -> _WindowPoints:
     ax, ay, za = anchor
     ai, aj = a_idx
     h, w = z.shape
@@ -360,15 +361,33 @@ def _window_points_numpy(*, z: np.ndarray, valid: np.ndarray, xs: np.ndarray, ys
     return _WindowPoints(mom, rows, cols, lattice, a_pos)
 
 
-def _window_points_c(ext: Any, *, z: np.ndarray, valid: np.ndarray, xs: np.ndarray, ys: np.ndarray,
-                     anchor: tuple[float, float, float], inv: float, a_idx: tuple[int, int], step: int,
-                     lim: float | None) -> _WindowPoints | None:
+def _window_points_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    valid: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    anchor: tuple[float, float, float],
+    inv: float,
+    a_idx: tuple[int, int],
+    step: int,
+    lim: float | None,
+) -> _WindowPoints | None:
     """planes.c ``window_usable`` and ``window_moments``: the same float64 operations per usable pixel in one
     pass (two calls: count, then fill)."""
     h, w = z.shape
-    if not ((lim is None or type(lim) is float) and z.dtype == np.float64 and z.flags.c_contiguous
-            and valid.dtype == bool and valid.shape == z.shape and valid.flags.c_contiguous
-            and xs.shape == (w,) and ys.shape == (h,) and step >= 1):
+    if not (
+        (lim is None or type(lim) is float)
+        and z.dtype == np.float64
+        and z.flags.c_contiguous
+        and valid.dtype == bool
+        and valid.shape == z.shape
+        and valid.flags.c_contiguous
+        and xs.shape == (w,)
+        and ys.shape == (h,)
+        and step >= 1
+    ):
         return None
     ax, ay, za = anchor
     ai, aj = a_idx
@@ -428,8 +447,9 @@ def _window(
     grid = camera.pixel_size(za) * scale
     step = max(1, round(scale))
     lim = cfg.depth_window_grid * grid if cfg.depth_window_grid is not None else None
-    pts = _window_points(z=z, valid=valid, xs=xs, ys=ys, anchor=(ax, ay, za), inv=inv, a_idx=(ai, aj), step=step,
-                         lim=lim)
+    pts = _window_points(
+        z=z, valid=valid, xs=xs, ys=ys, anchor=(ax, ay, za), inv=inv, a_idx=(ai, aj), step=step, lim=lim
+    )
     mom, rows, cols, lattice, a_pos = pts
     return _Window(
         z,
@@ -593,9 +613,7 @@ def _draws(seed: int, n: int, t: int, n_doubles: int) -> tuple[np.ndarray, np.nd
     return k, _doubles(seed, start, n_doubles)
 
 
-def _offsets_from(
-    u: np.ndarray, n_fan: int, triangle_px: float, scale: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _offsets_from(u: np.ndarray, n_fan: int, triangle_px: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """Vertex row and column offsets ``(3, n_fan + t)`` from each triangle's centre: the paper's fan
     (:func:`_fan`), then ``t`` random triangles from the ``4 t`` doubles ``u``: the centre, and two legs
     of ``uniform(0.5, 1)`` ``triangle_px`` at ``phi = uniform(0, 2 pi)`` and
@@ -644,8 +662,9 @@ _NO_DRAWS = np.empty(0, dtype=np.int64)
 _NO_DRAWS.flags.writeable = False
 
 
-def _centred_triangle_planes_numpy(*, win: _Window, off_i: np.ndarray, off_j: np.ndarray,
-                                   draws: np.ndarray) -> np.ndarray:
+def _centred_triangle_planes_numpy(
+    *, win: _Window, off_i: np.ndarray, off_j: np.ndarray, draws: np.ndarray
+) -> np.ndarray:
     m, n_fan = off_i.shape[1], off_i.shape[1] - draws.shape[0]
     centre = np.empty(m, dtype=np.int64)
     centre[:n_fan] = win.a_pos
@@ -653,24 +672,51 @@ def _centred_triangle_planes_numpy(*, win: _Window, off_i: np.ndarray, off_j: np
     return _triangle_planes(win, off_i + win.rows.take(centre), off_j + win.cols.take(centre))
 
 
-def _centred_triangle_planes_c(ext: Any, *, win: _Window, off_i: np.ndarray, off_j: np.ndarray,
-                               draws: np.ndarray) -> np.ndarray | None:
+def _centred_triangle_planes_c(
+    ext: Any, *, win: _Window, off_i: np.ndarray, off_j: np.ndarray, draws: np.ndarray
+) -> np.ndarray | None:
     """planes.c ``triangle_planes``: the same float64 operations per triangle, without ~40 small numpy calls."""
     m = off_i.shape[1]
-    if not (off_i.dtype == off_j.dtype == draws.dtype == np.int64 and off_i.shape == off_j.shape == (3, m)
-            and off_i.flags.c_contiguous and off_j.flags.c_contiguous and draws.flags.c_contiguous
-            and draws.ndim == 1 and draws.shape[0] <= m):
+    if not (
+        off_i.dtype == off_j.dtype == draws.dtype == np.int64
+        and off_i.shape == off_j.shape == (3, m)
+        and off_i.flags.c_contiguous
+        and off_j.flags.c_contiguous
+        and draws.flags.c_contiguous
+        and draws.ndim == 1
+        and draws.shape[0] <= m
+    ):
         return None
     hyp = np.empty((4, m))
     ax, ay, az = win.anchor.tolist()
     h, w = win.z.shape
-    ext.triangle_planes(win.z, win.valid, h, w, win.xs, win.ys, ax, ay, az, 1.0 / win.unit, off_i, off_j, m,
-                        m - draws.shape[0], win.a_pos, draws, win.rows, win.cols, hyp)
+    ext.triangle_planes(
+        win.z,
+        win.valid,
+        h,
+        w,
+        win.xs,
+        win.ys,
+        ax,
+        ay,
+        az,
+        1.0 / win.unit,
+        off_i,
+        off_j,
+        m,
+        m - draws.shape[0],
+        win.a_pos,
+        draws,
+        win.rows,
+        win.cols,
+        hyp,
+    )
     return hyp
 
 
-_centred_triangle_planes_dispatch = dispatch("planes.centred_triangle_planes", _centred_triangle_planes_numpy,
-                                             _centred_triangle_planes_c)
+_centred_triangle_planes_dispatch = dispatch(
+    "planes.centred_triangle_planes", _centred_triangle_planes_numpy, _centred_triangle_planes_c
+)
 
 
 def _centred_triangle_planes(win: _Window, off_i: np.ndarray, off_j: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -750,9 +796,15 @@ def _selected_sums_numpy(*, moments: np.ndarray, selected: np.ndarray) -> np.nda
 
 def _selected_sums_c(ext: Any, *, moments: np.ndarray, selected: np.ndarray) -> np.ndarray | None:
     """planes.c ``column_sums``: the same sums, without the copy."""
-    if not (moments.dtype == np.float64 and moments.ndim == 2 and moments.flags.c_contiguous
-            and selected.dtype == bool and selected.flags.c_contiguous and 1 <= moments.shape[0] <= 16
-            and selected.shape == (moments.shape[1],)):
+    if not (
+        moments.dtype == np.float64
+        and moments.ndim == 2
+        and moments.flags.c_contiguous
+        and selected.dtype == bool
+        and selected.flags.c_contiguous
+        and 1 <= moments.shape[0] <= 16
+        and selected.shape == (moments.shape[1],)
+    ):
         return None
     out = np.empty(moments.shape[0])
     ext.column_sums(moments, moments.shape[0], moments.shape[1], selected.view(np.uint8), out)
@@ -830,8 +882,24 @@ def _extract_c(ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_coun
     sub_min = max(3, math.ceil(min_count * int(np.count_nonzero(lattice)) / win.n_points))
     thr32 = np.float32(min(thr, 1e30))  # the threshold of the float32 scores (clamped to float32)
     ax, ay, az = win.anchor.tolist()
-    r = ext.extract(mom, win.n_points, lattice.view(np.uint8), hyp, hyp.shape[1], thr, float(thr32), sub_min,
-                    min_count, cfg.max_planes, cfg.refine_iterations, float(cfg.merge_angle_deg), ax, ay, az, win.unit)
+    r = ext.extract(
+        mom,
+        win.n_points,
+        lattice.view(np.uint8),
+        hyp,
+        hyp.shape[1],
+        thr,
+        float(thr32),
+        sub_min,
+        min_count,
+        cfg.max_planes,
+        cfg.refine_iterations,
+        float(cfg.merge_angle_deg),
+        ax,
+        ay,
+        az,
+        win.unit,
+    )
     if r is None:
         return None
     return [_Extracted(np.frombuffer(m, dtype=bool).copy(), _fit_of(f), bool(e)) for m, f, e in r]
@@ -922,22 +990,36 @@ class _Reassigned(NamedTuple):
     fit: _Fit
 
 
-def _reassign_c(ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
-                planes: list[_Extracted]) -> list[_Reassigned] | None:
+def _reassign_c(
+    ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[_Extracted]
+) -> list[_Reassigned] | None:
     """planes.c ``reassign``: the same float64 operations in one call (None: a fit needs LAPACK)."""
     mom = win.moments
     if not (len(planes) >= 2 and mom.flags.c_contiguous and type(thr) is float):
         return None
     fin = np.array([[*f.h.tolist(), *f.centroid.tolist(), f.rms, f.inliers] for _, f, _ in planes])
     ax, ay, az = win.anchor.tolist()
-    r = ext.reassign(mom, win.n_points, np.array([s for s, _, _ in planes]).view(np.uint8), len(planes), fin,
-                     np.array([e for _, _, e in planes], np.int32), thr, min_count, cfg.refine_iterations,
-                     ax, ay, az, win.unit)
+    r = ext.reassign(
+        mom,
+        win.n_points,
+        np.array([s for s, _, _ in planes]).view(np.uint8),
+        len(planes),
+        fin,
+        np.array([e for _, _, e in planes], np.int32),
+        thr,
+        min_count,
+        cfg.refine_iterations,
+        ax,
+        ay,
+        az,
+        win.unit,
+    )
     return None if r is None else [_Reassigned(np.frombuffer(m, dtype=bool).copy(), _fit_of(f)) for m, f in r]
 
 
-def _reassign_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
-                    planes: list[_Extracted]) -> list[_Reassigned]:
+def _reassign_numpy(
+    *, win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[_Extracted]
+) -> list[_Reassigned]:
     mom = win.moments
     if len(planes) == 1:
         inlier_mask, fit, exact = planes[0]
@@ -986,8 +1068,9 @@ def _reassign_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: in
 _reassign_dispatch = dispatch("planes.reassign", _reassign_numpy, _reassign_c)
 
 
-def _reassign(win: _Window, cfg: PlaneConfig, thr: float, min_count: int,
-              planes: list[_Extracted]) -> list[_Reassigned]:
+def _reassign(
+    win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[_Extracted]
+) -> list[_Reassigned]:
     """k-planes polish of the greedy ``planes``: per plane, its mask and the fit of exactly that mask."""
     return _reassign_dispatch(win=win, cfg=cfg, thr=thr, min_count=min_count, planes=planes)
 

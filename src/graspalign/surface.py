@@ -147,14 +147,23 @@ _step_cut = dispatch("surface.step_cut", _step_cut_numpy, _step_cut_c)
 
 
 # ---------------------------------------------------------------------------------- the plane fits
-def _fit_pixels_numpy(*, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                      rows: tuple[int, int], cols: tuple[int, int]) -> Plane:
+def _fit_pixels_numpy(
+    *, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray, rows: tuple[int, int], cols: tuple[int, int]
+) -> Plane:
     (i0, i1), (j0, j1) = rows, cols
     return _towards_camera(plane_lsq(_points(z, mask[i0:i1, j0:j1], gx, gy, i0, j0)))
 
 
-def _fit_pixels_c(ext: Any, *, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                  rows: tuple[int, int], cols: tuple[int, int]) -> Plane | None:
+def _fit_pixels_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    mask: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+) -> Plane | None:
     """surface.c ``grid_plane`` (None: no pixel, or the eigenvector needs LAPACK)."""
     h, w = z.shape
     if not (_is_z32(z) and _is_mask(mask, z.shape) and gx.shape == (w,) and gy.shape == (h,)):
@@ -168,8 +177,16 @@ def _fit_pixels_c(ext: Any, *, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, 
 _fit_pixels = dispatch("surface.fit_pixels", _fit_pixels_numpy, _fit_pixels_c)
 
 
-def _seed_plane_numpy(*, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                      rows: tuple[int, int], cols: tuple[int, int], tol: float) -> Plane:
+def _seed_plane_numpy(
+    *,
+    z: np.ndarray,
+    mask: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+    tol: float,
+) -> Plane:
     (i0, i1), (j0, j1) = rows, cols
     wp = _points(z, mask[i0:i1, j0:j1], gx, gy, i0, j0)  # the window's points only
     plane = _towards_camera(plane_lsq(wp))
@@ -185,8 +202,17 @@ def _seed_plane_numpy(*, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np
     return plane
 
 
-def _seed_plane_c(ext: Any, *, z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray,
-                  rows: tuple[int, int], cols: tuple[int, int], tol: float) -> Plane | None:
+def _seed_plane_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    mask: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+    tol: float,
+) -> Plane | None:
     """surface.c ``window_plane`` (None: a fit needs LAPACK, or fewer than 6 pixels)."""
     h, w = z.shape
     if not (_is_z32(z) and _is_mask(mask, z.shape) and gx.shape == (w,) and gy.shape == (h,)):
@@ -232,15 +258,38 @@ def _bounds(m: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
     return (int(rr[0]), int(rr[-1]) + 1), (int(cc[0]), int(cc[-1]) + 1)
 
 
-def _growth(surf: np.ndarray, sp: np.ndarray, pixels: int, n_sp: int, rows: tuple[int, int],
-            cols: tuple[int, int], same: bool, z_fit: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> Growth:
+def _growth(
+    surf: np.ndarray,
+    sp: np.ndarray,
+    pixels: int,
+    n_sp: int,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+    same: bool,
+    z_fit: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+) -> Growth:
     plane = None if n_sp < 6 or same else _fit_pixels(z=z_fit, mask=sp, gx=gx, gy=gy, rows=rows, cols=cols)
     return Growth(surf, sp, pixels, n_sp, rows, cols, same, plane)
 
 
-def _grow_numpy(*, z: np.ndarray, z_fit: np.ndarray, valid: np.ndarray, region: np.ndarray, band: Band,
-                tol: np.float32, edge: float, seed: tuple[int, int], window: tuple[int, int, int, int],
-                previous: np.ndarray | None, gx: np.ndarray, gy: np.ndarray, budget: int) -> Growth | None:
+def _grow_numpy(
+    *,
+    z: np.ndarray,
+    z_fit: np.ndarray,
+    valid: np.ndarray,
+    region: np.ndarray,
+    band: Band,
+    tol: np.float32,
+    edge: float,
+    seed: tuple[int, int],
+    window: tuple[int, int, int, int],
+    previous: np.ndarray | None,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    budget: int,
+) -> Growth | None:
     del budget  # the compiled kernel's strategy only
     stepped = _step_cut(z=z, valid=valid, edge=edge)
     cand = _below(z=z, allowed=stepped, band=band, tol=tol)
@@ -263,30 +312,77 @@ def _grow_numpy(*, z: np.ndarray, z_fit: np.ndarray, valid: np.ndarray, region: 
     return _growth(surf, sp, int(np.count_nonzero(surf)), int(np.count_nonzero(sp)), rows, cols, same, z_fit, gx, gy)
 
 
-def _grow_c(ext: Any, *, z: np.ndarray, z_fit: np.ndarray, valid: np.ndarray, region: np.ndarray, band: Band,
-            tol: np.float32, edge: float, seed: tuple[int, int], window: tuple[int, int, int, int],
-            previous: np.ndarray | None, gx: np.ndarray, gy: np.ndarray, budget: int) -> Growth | None:
+def _grow_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    z_fit: np.ndarray,
+    valid: np.ndarray,
+    region: np.ndarray,
+    band: Band,
+    tol: np.float32,
+    edge: float,
+    seed: tuple[int, int],
+    window: tuple[int, int, int, int],
+    previous: np.ndarray | None,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    budget: int,
+) -> Growth | None:
     """surface.c ``grow_surface``: evaluated only where the fill from the seed reaches (lazily, or by whole-box
     passes once the surface turns out large: ``budget`` 0 at once, -1 the kernel's default; the same result
     either way). None when the seed is off the closed band pixels: the reference then picks the component."""
     del window
     h, w = z.shape
-    if not (_is_z32(z) and _is_mask(valid, z.shape) and _is_mask(region, z.shape) and _is_float32_threshold(edge)
-            and band.ax.shape == (w,) and band.ay.shape == (h,) and gx.shape == (w,) and gy.shape == (h,)
-            and (previous is None or _is_mask(previous, z.shape))):
+    if not (
+        _is_z32(z)
+        and _is_mask(valid, z.shape)
+        and _is_mask(region, z.shape)
+        and _is_float32_threshold(edge)
+        and band.ax.shape == (w,)
+        and band.ay.shape == (h,)
+        and gx.shape == (w,)
+        and gy.shape == (h,)
+        and (previous is None or _is_mask(previous, z.shape))
+    ):
         return None
     surf, sp = np.empty((h, w), bool), np.empty((h, w), bool)
     prev = b"" if previous is None else previous.view(np.uint8)
-    r = ext.grow_surface(z, valid.view(np.uint8), region.view(np.uint8), h, w, band.ax, band.ay, float(band.nc),
-                         float(tol), float(np.float32(edge)), seed[0], seed[1], surf.view(np.uint8), sp.view(np.uint8),
-                         prev, gx, gy, budget)
+    r = ext.grow_surface(
+        z,
+        valid.view(np.uint8),
+        region.view(np.uint8),
+        h,
+        w,
+        band.ax,
+        band.ay,
+        float(band.nc),
+        float(tol),
+        float(np.float32(edge)),
+        seed[0],
+        seed[1],
+        surf.view(np.uint8),
+        sp.view(np.uint8),
+        prev,
+        gx,
+        gy,
+        budget,
+    )
     if r is None:
         return None
     pixels, n_sp, i0, i1, j0, j1, same, ok, fit = r
     same = bool(same)
     if ok and z_fit.dtype == np.float32 and n_sp >= 6 and not same:  # the kernel's fit read the same depth
-        return Growth(surf, sp, pixels, n_sp, (i0, i1), (j0, j1), same,
-                      _towards_camera(Plane(np.array(fit[:3]), np.array(fit[3:]))))
+        return Growth(
+            surf,
+            sp,
+            pixels,
+            n_sp,
+            (i0, i1),
+            (j0, j1),
+            same,
+            _towards_camera(Plane(np.array(fit[:3]), np.array(fit[3:]))),
+        )
     return _growth(surf, sp, pixels, n_sp, (i0, i1), (j0, j1), same, z_fit, gx, gy)
 
 
@@ -298,8 +394,16 @@ _grow = dispatch("surface.grow", _grow_numpy, _grow_c)
 
 
 # ---------------------------------------------------------------------------------- the rim step
-def _rim_numpy(*, z: np.ndarray, valid: np.ndarray, surface: np.ndarray, band: Band, tol: np.float32,
-               rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+def _rim_numpy(
+    *,
+    z: np.ndarray,
+    valid: np.ndarray,
+    surface: np.ndarray,
+    band: Band,
+    tol: np.float32,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+) -> np.ndarray:
     (b0, b1), (a0, a1) = rows, cols
     sub = np.ascontiguousarray(surface[b0:b1, a0:a1])
     near = cv2.dilate(sub.view(np.uint8), _K3).view(bool)
@@ -307,17 +411,47 @@ def _rim_numpy(*, z: np.ndarray, valid: np.ndarray, surface: np.ndarray, band: B
     return near & _below(z=z[b0:b1, a0:a1], allowed=valid[b0:b1, a0:a1], band=sub_band, tol=tol) | sub
 
 
-def _rim_c(ext: Any, *, z: np.ndarray, valid: np.ndarray, surface: np.ndarray, band: Band, tol: np.float32,
-           rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray | None:
+def _rim_c(
+    ext: Any,
+    *,
+    z: np.ndarray,
+    valid: np.ndarray,
+    surface: np.ndarray,
+    band: Band,
+    tol: np.float32,
+    rows: tuple[int, int],
+    cols: tuple[int, int],
+) -> np.ndarray | None:
     """surface.c ``surface_rim``."""
     h, w = z.shape
     (b0, b1), (a0, a1) = rows, cols
-    if not (_is_z32(z) and _is_mask(valid, z.shape) and _is_mask(surface, z.shape) and band.ax.shape == (w,)
-            and band.ay.shape == (h,) and 0 <= b0 < b1 <= h and 0 <= a0 < a1 <= w):
+    if not (
+        _is_z32(z)
+        and _is_mask(valid, z.shape)
+        and _is_mask(surface, z.shape)
+        and band.ax.shape == (w,)
+        and band.ay.shape == (h,)
+        and 0 <= b0 < b1 <= h
+        and 0 <= a0 < a1 <= w
+    ):
         return None
     out = np.empty((b1 - b0, a1 - a0), bool)
-    ext.surface_rim(z, valid.view(np.uint8), h, w, band.ax, band.ay, float(band.nc), float(tol),
-                    surface.view(np.uint8), b0, b1, a0, a1, out.view(np.uint8))
+    ext.surface_rim(
+        z,
+        valid.view(np.uint8),
+        h,
+        w,
+        band.ax,
+        band.ay,
+        float(band.nc),
+        float(tol),
+        surface.view(np.uint8),
+        b0,
+        b1,
+        a0,
+        a1,
+        out.view(np.uint8),
+    )
     return out
 
 
@@ -354,8 +488,14 @@ def _box(depth: np.ndarray, camera: Camera, region: np.ndarray, bbox: tuple[int,
     return _Box(x0, y0, z32, z_fit, valid, reg, gx, gy)
 
 
-def _grow_surface(box: _Box, plane: Plane, tol: np.float32, config: SurfaceConfig, seed: tuple[int, int],
-                  window: tuple[int, int, int, int]) -> tuple[Growth, Plane] | None:
+def _grow_surface(
+    box: _Box,
+    plane: Plane,
+    tol: np.float32,
+    config: SurfaceConfig,
+    seed: tuple[int, int],
+    window: tuple[int, int, int, int],
+) -> tuple[Growth, Plane] | None:
     """Grow and refit up to ``config.iterations`` times: the last growth and its plane (None: the seed has no
     surface)."""
     hb, wb = box.z.shape
@@ -364,9 +504,21 @@ def _grow_surface(box: _Box, plane: Plane, tol: np.float32, config: SurfaceConfi
         # A surface that was large in the last iteration is grown by whole-box passes at once (budget 0),
         # else lazily until it turns out large (the kernel's default budget); the same result either way.
         budget = 0 if last is not None and last.pixels * 16 > hb * wb else -1
-        g = _grow(z=box.z, z_fit=box.z_fit, valid=box.valid, region=box.region, band=_band(plane, box.gx, box.gy),
-                  tol=tol, edge=config.edge_step, seed=seed, window=window,
-                  previous=None if last is None else last.stepped, gx=box.gx, gy=box.gy, budget=budget)
+        g = _grow(
+            z=box.z,
+            z_fit=box.z_fit,
+            valid=box.valid,
+            region=box.region,
+            band=_band(plane, box.gx, box.gy),
+            tol=tol,
+            edge=config.edge_step,
+            seed=seed,
+            window=window,
+            previous=None if last is None else last.stepped,
+            gx=box.gx,
+            gy=box.gy,
+            budget=budget,
+        )
         if g is None or g.stepped_pixels < 6:
             return None
         last = g
@@ -380,9 +532,14 @@ def _grow_surface(box: _Box, plane: Plane, tol: np.float32, config: SurfaceConfi
     return last, plane
 
 
-def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int], region: np.ndarray,
-                    config: SurfaceConfig = SurfaceConfig(),
-                    bbox: tuple[int, int, int, int] | None = None) -> Surface | None:
+def segment_surface(
+    depth: np.ndarray,
+    camera: Camera,
+    seed_px: tuple[int, int],
+    region: np.ndarray,
+    config: SurfaceConfig = SurfaceConfig(),
+    bbox: tuple[int, int, int, int] | None = None,
+) -> Surface | None:
     """Grow the surface through the seed inside ``region`` (bool ``(H, W)``, e.g. the object's component).
 
     Works on the bounding box of ``region`` only (``bbox = (x0, y0, x1, y1)`` when known), so the cost
@@ -416,12 +573,19 @@ def segment_surface(depth: np.ndarray, camera: Camera, seed_px: tuple[int, int],
     # Rim and hole filling change nothing two pixels beyond the surface's rows and columns, so they work there.
     b0, b1 = max(0, last.rows[0] - 2), min(hb, last.rows[1] + 2)
     a0, a1 = max(0, last.cols[0] - 2), min(wb, last.cols[1] + 2)
-    sub = _rim(z=box.z, valid=box.valid, surface=last.surface, band=_band(plane, box.gx, box.gy), tol=tol32,
-               rows=(b0, b1), cols=(a0, a1))
+    sub = _rim(
+        z=box.z,
+        valid=box.valid,
+        surface=last.surface,
+        band=_band(plane, box.gx, box.gy),
+        tol=tol32,
+        rows=(b0, b1),
+        cols=(a0, a1),
+    )
     # Fill interior holes (dropouts) so the contour is the outer boundary.
     filled = sub.view(np.uint8)  # a fresh array: drawing into it in place is fine
     cnts, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     cv2.drawContours(filled, cnts, -1, 1, thickness=cv2.FILLED)
     mask = np.zeros(depth.shape, dtype=bool)
-    mask[y0 + b0:y0 + b1, x0 + a0:x0 + a1] = filled.view(bool)
+    mask[y0 + b0 : y0 + b1, x0 + a0 : x0 + a1] = filled.view(bool)
     return Surface(mask=mask, normal=plane.normal, point=plane.point, pixels=int(np.count_nonzero(filled)))

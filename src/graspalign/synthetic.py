@@ -114,8 +114,9 @@ class Box(_Posed):
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
-    def on_table(cls, size: Sequence[float], x: float = 0.0, y: float = 0.0, yaw_deg: float = 0.0,
-                 z0: float = 0.0) -> Box:
+    def on_table(
+        cls, size: Sequence[float], x: float = 0.0, y: float = 0.0, yaw_deg: float = 0.0, z0: float = 0.0
+    ) -> Box:
         """Upright box standing on the plane ``z = z0``, rotated ``yaw_deg`` degrees about world z."""
         sx, sy, sz = (float(s) for s in size)
         return cls((sx, sy, sz), (x, y, z0 + sz / 2.0), rot("z", yaw_deg))
@@ -145,14 +146,14 @@ class Cylinder(_Posed):
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
-    def upright(cls, radius: float, height: float, x: float = 0.0, y: float = 0.0,
-                z0: float = 0.0) -> Cylinder:
+    def upright(cls, radius: float, height: float, x: float = 0.0, y: float = 0.0, z0: float = 0.0) -> Cylinder:
         """Cylinder standing on its base on the plane ``z = z0``."""
         return cls(radius, height, (x, y, z0 + height / 2.0))
 
     @classmethod
-    def lying(cls, radius: float, length: float, x: float = 0.0, y: float = 0.0, yaw_deg: float = 0.0,
-              z0: float = 0.0) -> Cylinder:
+    def lying(
+        cls, radius: float, length: float, x: float = 0.0, y: float = 0.0, yaw_deg: float = 0.0, z0: float = 0.0
+    ) -> Cylinder:
         """Cylinder lying on its side on ``z = z0``; its axis is world x rotated ``yaw_deg`` about z."""
         return cls(radius, length, (x, y, z0 + radius), rot("z", yaw_deg) @ rot("y", 90.0))
 
@@ -192,15 +193,28 @@ class Prism(_Posed):
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
-    def upright(cls, polygon: np.ndarray | Sequence[Sequence[float]], height: float, x: float = 0.0,
-                y: float = 0.0, yaw_deg: float = 0.0, z0: float = 0.0) -> Prism:
+    def upright(
+        cls,
+        polygon: np.ndarray | Sequence[Sequence[float]],
+        height: float,
+        x: float = 0.0,
+        y: float = 0.0,
+        yaw_deg: float = 0.0,
+        z0: float = 0.0,
+    ) -> Prism:
         """Prism standing on a polygon face on ``z = z0``, polygon in world xy rotated by ``yaw_deg``."""
-        return cls(tuple(map(tuple, np.asarray(polygon, float))), height, (x, y, z0 + height / 2.0),
-                   rot("z", yaw_deg))
+        return cls(tuple(map(tuple, np.asarray(polygon, float))), height, (x, y, z0 + height / 2.0), rot("z", yaw_deg))
 
     @classmethod
-    def lying(cls, polygon: np.ndarray | Sequence[Sequence[float]], length: float, x: float = 0.0,
-              y: float = 0.0, yaw_deg: float = 0.0, z0: float = 0.0) -> Prism:
+    def lying(
+        cls,
+        polygon: np.ndarray | Sequence[Sequence[float]],
+        length: float,
+        x: float = 0.0,
+        y: float = 0.0,
+        yaw_deg: float = 0.0,
+        z0: float = 0.0,
+    ) -> Prism:
         """Prism lying with its axis horizontal (along world x rotated ``yaw_deg`` about z).
 
         The polygon's ``(a, b)`` coordinates map to world ``(y, z)`` directions before the yaw: ``b`` is
@@ -235,8 +249,7 @@ def shape_vertices(shape: Shape) -> np.ndarray:
     elif isinstance(shape, Prism):
         p = np.asarray(shape.polygon)
         hz = shape.height / 2.0
-        local = np.vstack([np.hstack([p, np.full((len(p), 1), -hz)]),
-                           np.hstack([p, np.full((len(p), 1), hz)])])
+        local = np.vstack([np.hstack([p, np.full((len(p), 1), -hz)]), np.hstack([p, np.full((len(p), 1), hz)])])
     elif isinstance(shape, Cylinder):
         h = np.array([shape.radius, shape.radius, shape.height / 2.0])
         local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
@@ -249,8 +262,7 @@ def top_z(shape: Shape) -> float:
     """Highest world z of the shape, metres (exact, also for tilted cylinders)."""
     if isinstance(shape, Cylinder):
         a = shape.R[:, 2]  # axis in the world
-        return float(shape.c[2] + abs(a[2]) * shape.height / 2.0
-                     + shape.radius * math.sqrt(max(0.0, 1.0 - a[2] ** 2)))
+        return float(shape.c[2] + abs(a[2]) * shape.height / 2.0 + shape.radius * math.sqrt(max(0.0, 1.0 - a[2] ** 2)))
     return float(shape_vertices(shape)[:, 2].max())
 
 
@@ -304,9 +316,14 @@ def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
-def top_down_pose(height: float, x: float = 0.0, y: float = 0.0, tilt_deg: float = 0.0,
-                  tilt_axis: Literal["x", "y"] = "x",
-                  pivot: Literal["target", "camera"] = "target") -> np.ndarray:
+def top_down_pose(
+    height: float,
+    x: float = 0.0,
+    y: float = 0.0,
+    tilt_deg: float = 0.0,
+    tilt_axis: Literal["x", "y"] = "x",
+    pivot: Literal["target", "camera"] = "target",
+) -> np.ndarray:
     """``T_world_cam`` (4, 4) of a camera looking straight down from ``(x, y, height)``.
 
     Untilted: optical z = -world z, optical x = world x, optical y = -world y (image up is world +y).
@@ -326,8 +343,11 @@ def top_down_pose(height: float, x: float = 0.0, y: float = 0.0, tilt_deg: float
     raise InputError(f"pivot must be 'target' or 'camera', got {pivot!r}")
 
 
-def look_at_pose(eye: Sequence[float] | np.ndarray, target: Sequence[float] | np.ndarray,
-                 up_hint: Sequence[float] | np.ndarray = (0.0, 1.0, 0.0)) -> np.ndarray:
+def look_at_pose(
+    eye: Sequence[float] | np.ndarray,
+    target: Sequence[float] | np.ndarray,
+    up_hint: Sequence[float] | np.ndarray = (0.0, 1.0, 0.0),
+) -> np.ndarray:
     """``T_world_cam`` (4, 4) of a camera at ``eye`` whose optical axis points at ``target``.
 
     ``up_hint`` (world) is the direction that appears upwards in the image (optical -y); the default
@@ -414,9 +434,14 @@ class DepthNoise:
     max_range: float = 4.0
 
     def __post_init__(self) -> None:
-        if not (self.scale >= 0 and self.quantization >= 0 and 0 <= self.dropout <= 1
-                and self.edge_threshold > 0 and self.edge_width >= 1
-                and 0 <= self.min_range < self.max_range):
+        if not (
+            self.scale >= 0
+            and self.quantization >= 0
+            and 0 <= self.dropout <= 1
+            and self.edge_threshold > 0
+            and self.edge_width >= 1
+            and 0 <= self.min_range < self.max_range
+        ):
             raise InputError(f"invalid DepthNoise parameters: {self}")
 
     def apply(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -473,8 +498,7 @@ class Rendering:
     exact_depth: np.ndarray | None = field(default=None, repr=False)
 
 
-def _bbox_pixels(vertices_world: np.ndarray, camera: Camera,
-                 T: np.ndarray) -> tuple[int, int, int, int] | None:
+def _bbox_pixels(vertices_world: np.ndarray, camera: Camera, T: np.ndarray) -> tuple[int, int, int, int] | None:
     """Pixel rectangle ``(u0, u1, v0, v1)`` (half-open) containing the projection of the convex hull of
     the vertices, ``None`` if it misses the image; the whole image if a vertex is behind the camera."""
     pc = to_camera(vertices_world, T)
@@ -492,8 +516,9 @@ def _bbox_pixels(vertices_world: np.ndarray, camera: Camera,
     return u0, u1, v0, v1
 
 
-def _intersect_convex(n: np.ndarray, b: np.ndarray, o: np.ndarray, d: tuple[np.ndarray, ...]
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def _intersect_convex(
+    n: np.ndarray, b: np.ndarray, o: np.ndarray, d: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray]:
     """Entry parameter and entry face index of rays ``o + t d`` (shape frame) into ``{x : n x <= b}``.
 
     ``d`` are the three direction component arrays. Returns ``t`` (inf for a miss or a ray starting
@@ -519,8 +544,9 @@ def _intersect_convex(n: np.ndarray, b: np.ndarray, o: np.ndarray, d: tuple[np.n
     return np.where(hit, t_in, np.inf), face
 
 
-def _intersect_cylinder(radius: float, half_h: float, o: np.ndarray, d: tuple[np.ndarray, ...]
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def _intersect_cylinder(
+    radius: float, half_h: float, o: np.ndarray, d: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray]:
     """Entry parameter (inf = miss) and whether the entry is through the side, for rays ``o + t d`` in
     the cylinder frame (axis z)."""
     dx, dy, dz = d
@@ -559,8 +585,14 @@ def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
     return np.random.default_rng(0 if rng is None else rng)
 
 
-def render(scene: Scene, camera: Camera, T_world_cam: np.ndarray, *, noise: DepthNoise | None = None,
-           rng: np.random.Generator | int | None = None) -> Rendering:
+def render(
+    scene: Scene,
+    camera: Camera,
+    T_world_cam: np.ndarray,
+    *,
+    noise: DepthNoise | None = None,
+    rng: np.random.Generator | int | None = None,
+) -> Rendering:
     """Ray cast ``scene`` from a camera with intrinsics ``camera`` and pose ``T_world_cam`` (4, 4).
 
     Args:
@@ -624,8 +656,10 @@ def render(scene: Scene, camera: Camera, T_world_cam: np.ndarray, *, noise: Dept
             py = os_[1] + tt * d[1][closer]
             cap = np.where(d[2][closer] < 0, 1.0, -1.0)
             s = side[closer]
-            nl = np.stack([np.where(s, px / shape.radius, 0.0), np.where(s, py / shape.radius, 0.0),
-                           np.where(s, 0.0, cap)], axis=1)
+            nl = np.stack(
+                [np.where(s, px / shape.radius, 0.0), np.where(s, py / shape.radius, 0.0), np.where(s, 0.0, cap)],
+                axis=1,
+            )
             normals[v0:v1, u0:u1][closer] = nl @ Rs.T
         else:
             normals[v0:v1, u0:u1][closer] = (n @ Rs.T)[face[closer]]

@@ -98,8 +98,9 @@ _K3 = np.ones((3, 3), np.uint8)  # the 3x3 structuring element (read only)
 _K3.flags.writeable = False
 
 
-def workspace_mask(shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None,
-                   mask: np.ndarray | None = None) -> np.ndarray:
+def workspace_mask(
+    shape: tuple[int, int], roi: tuple[int, int, int, int] | None = None, mask: np.ndarray | None = None
+) -> np.ndarray:
     """Bool ``(H, W)`` of allowed pixels from an ROI ``(x0, y0, x1, y1)`` (inclusive-exclusive) and a mask."""
     h, w = shape
     if roi is None:
@@ -199,8 +200,9 @@ def _is_z32(depth: np.ndarray) -> bool:
     return depth.dtype == np.float32 and depth.ndim == 2 and depth.flags.c_contiguous
 
 
-def _support_points_numpy(*, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray,
-                          gy: np.ndarray) -> np.ndarray:
+def _support_points_numpy(
+    *, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray, gy: np.ndarray
+) -> np.ndarray:
     s = stride
     sub = np.ascontiguousarray(depth[::s, ::s])
     ok = sub > 0
@@ -216,17 +218,24 @@ def _support_points_numpy(*, depth: np.ndarray, allowed: np.ndarray | None, stri
     return pts
 
 
-def _support_points_c(ext: Any, *, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray,
-                      gy: np.ndarray) -> np.ndarray | None:
+def _support_points_c(
+    ext: Any, *, depth: np.ndarray, allowed: np.ndarray | None, stride: int, gx: np.ndarray, gy: np.ndarray
+) -> np.ndarray | None:
     """target.c ``support_points``: one pass, no index arrays."""
     h, w = depth.shape
     hs, ws = -(-h // stride), -(-w // stride)
-    if not (_is_z32(depth) and _is_mask_of(allowed, depth) and stride >= 1 and gx.shape == (ws,) and gy.shape == (hs,)
-            and gx.dtype == gy.dtype == np.float64):
+    if not (
+        _is_z32(depth)
+        and _is_mask_of(allowed, depth)
+        and stride >= 1
+        and gx.shape == (ws,)
+        and gy.shape == (hs,)
+        and gx.dtype == gy.dtype == np.float64
+    ):
         return None
     buf = np.empty((hs * ws, 3))
     al = b"" if allowed is None else allowed  # empty: every pixel allowed
-    return buf[:ext.support_points(depth, al, h, w, stride, gx, gy, buf)]
+    return buf[: ext.support_points(depth, al, h, w, stride, gx, gy, buf)]
 
 
 # (N, 3) points (gx[j] z, gy[i] z, z) of the valid, allowed (None: every) pixels of depth[::stride, ::stride],
@@ -252,8 +261,13 @@ def _points_median_z_numpy(*, points: np.ndarray) -> float:
 
 def _points_median_z_c(ext: Any, *, points: np.ndarray) -> float | None:
     """target.c ``strided_median``: the order statistics of the strided view, without numpy's gather."""
-    if not (points.ndim == 2 and points.shape[1] == 3 and len(points) >= 1 and points.dtype == np.float64
-            and points.flags.c_contiguous):
+    if not (
+        points.ndim == 2
+        and points.shape[1] == 3
+        and len(points) >= 1
+        and points.dtype == np.float64
+        and points.flags.c_contiguous
+    ):
         return None
     return ext.strided_median(points, -(-len(points) // 16), 2, 48)
 
@@ -297,13 +311,24 @@ def _support_fit_numpy(*, points: np.ndarray, draws: np.ndarray, probe: np.ndarr
     return SupportFit(n, off, int(np.count_nonzero(inl)))
 
 
-def _support_fit_c(ext: Any, *, points: np.ndarray, draws: np.ndarray, probe: np.ndarray,
-                   thr: float) -> SupportFit | None:
+def _support_fit_c(
+    ext: Any, *, points: np.ndarray, draws: np.ndarray, probe: np.ndarray, thr: float
+) -> SupportFit | None:
     """target.c ``support_fit``: the same doubles (None: a fit needs LAPACK, or no hypothesis is a plane, where
     the reference gives the same answer)."""
-    if not (points.ndim == 2 and points.shape[1] == 3 and points.dtype == np.float64 and points.flags.c_contiguous
-            and type(thr) is float and draws.dtype == probe.dtype == np.int64 and draws.ndim == 2
-            and draws.shape[1] == 3 and draws.flags.c_contiguous and probe.flags.c_contiguous and len(probe) >= 1):
+    if not (
+        points.ndim == 2
+        and points.shape[1] == 3
+        and points.dtype == np.float64
+        and points.flags.c_contiguous
+        and type(thr) is float
+        and draws.dtype == probe.dtype == np.int64
+        and draws.ndim == 2
+        and draws.shape[1] == 3
+        and draws.flags.c_contiguous
+        and probe.flags.c_contiguous
+        and len(probe) >= 1
+    ):
         return None
     r = ext.support_fit(points, len(points), draws, len(draws), probe, len(probe), thr)
     if r is None or not r[0]:
@@ -318,8 +343,9 @@ def _support_fit_c(ext: Any, *, points: np.ndarray, draws: np.ndarray, probe: np
 _support_fit = dispatch("target.support_fit", _support_fit_numpy, _support_fit_c)
 
 
-def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None,
-                      config: TargetConfig = TargetConfig()) -> SupportPlane | None:
+def fit_support_plane(
+    depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, config: TargetConfig = TargetConfig()
+) -> SupportPlane | None:
     """RANSAC plane with the most inliers among subsampled allowed pixels (bool ``(H, W)``; ``None``: every
     pixel), refined by least squares.
 
@@ -345,8 +371,13 @@ def fit_support_plane(depth: np.ndarray, camera: Camera, allowed: np.ndarray | N
     return SupportPlane(normal=fit.normal, offset=fit.offset, inlier_fraction=frac)
 
 
-def height_map(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, stride: int = 1,
-               box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+def height_map(
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    stride: int = 1,
+    box: tuple[int, int, int, int] | None = None,
+) -> np.ndarray:
     """Float32 height above the support (m), NaN where depth is invalid.
 
     Computed on ``depth[y0:y1:stride, x0:x1:stride]`` for ``box = (x0, y0, x1, y1)`` (default: the image).
@@ -381,9 +412,16 @@ class HeightsAbove(NamedTuple):
     above: np.ndarray
 
 
-def _height_above_numpy(*, depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
-                        allowed: np.ndarray | None, min_height: float, stride: int,
-                        box: tuple[int, int, int, int]) -> HeightsAbove:
+def _height_above_numpy(
+    *,
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    min_height: float,
+    stride: int,
+    box: tuple[int, int, int, int],
+) -> HeightsAbove:
     x0, y0, x1, y1 = box
     h = height_map(depth, camera, plane, stride=stride, box=box)
     with np.errstate(invalid="ignore"):
@@ -393,16 +431,31 @@ def _height_above_numpy(*, depth: np.ndarray, camera: Camera, plane: SupportPlan
     return HeightsAbove(h, above.view(np.uint8))
 
 
-def _height_above_c(ext: Any, *, depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
-                    allowed: np.ndarray | None, min_height: float, stride: int,
-                    box: tuple[int, int, int, int]) -> HeightsAbove | None:
+def _height_above_c(
+    ext: Any,
+    *,
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    min_height: float,
+    stride: int,
+    box: tuple[int, int, int, int],
+) -> HeightsAbove | None:
     """target.c ``height_above``: height_map's multiply-adds (the same float32 operations) and the comparison
     in one pass."""
     x0, y0, x1, y1 = box
     # numpy compares float32 heights with a Python number in float32 (NEP 50): the kernel does the same.
-    if not (plane is not None and type(min_height) in (int, float) and abs(min_height) < 3e38 and _is_z32(depth)
-            and _is_mask_of(allowed, depth) and 0 <= x0 < x1 <= depth.shape[1] and 0 <= y0 < y1 <= depth.shape[0]
-            and stride >= 1):
+    if not (
+        plane is not None
+        and type(min_height) in (int, float)
+        and abs(min_height) < 3e38
+        and _is_z32(depth)
+        and _is_mask_of(allowed, depth)
+        and 0 <= x0 < x1 <= depth.shape[1]
+        and 0 <= y0 < y1 <= depth.shape[0]
+        and stride >= 1
+    ):
         return None
     xs, ys = cached_rays(camera)
     n = plane.normal
@@ -411,8 +464,22 @@ def _height_above_c(ext: Any, *, depth: np.ndarray, camera: Camera, plane: Suppo
     h = np.empty((len(ay), len(ax)), np.float32)
     above = np.empty(h.shape, np.uint8)
     al = b"" if allowed is None else allowed  # empty: every pixel allowed
-    ext.height_above(depth, al, depth.shape[1], x0, y0, h.shape[0], h.shape[1], stride, ax, ay,
-                     float(np.float32(plane.offset)), float(np.float32(min_height)), h, above)
+    ext.height_above(
+        depth,
+        al,
+        depth.shape[1],
+        x0,
+        y0,
+        h.shape[0],
+        h.shape[1],
+        stride,
+        ax,
+        ay,
+        float(np.float32(plane.offset)),
+        float(np.float32(min_height)),
+        h,
+        above,
+    )
     return HeightsAbove(h, above)
 
 
@@ -421,14 +488,21 @@ def _height_above_c(ext: Any, *, depth: np.ndarray, camera: Camera, plane: Suppo
 _height_above_dispatch = dispatch("target.height_above", _height_above_numpy, _height_above_c)
 
 
-def _height_above(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
-                  min_height: float, stride: int = 1, box: tuple[int, int, int, int] | None = None
-                  ) -> HeightsAbove:
+def _height_above(
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    min_height: float,
+    stride: int = 1,
+    box: tuple[int, int, int, int] | None = None,
+) -> HeightsAbove:
     """``(heights, above)`` on ``[y0:y1:stride, x0:x1:stride]`` of ``box`` (default: the image): the float32
     :func:`height_map` (m) and the uint8 0/1 mask of allowed (``None``: all) pixels higher than ``min_height`` (m)."""
     box = box if box is not None else (0, 0, depth.shape[1], depth.shape[0])
-    return _height_above_dispatch(depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height,
-                                  stride=stride, box=box)
+    return _height_above_dispatch(
+        depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height, stride=stride, box=box
+    )
 
 
 class LabelTop(NamedTuple):
@@ -438,25 +512,47 @@ class LabelTop(NamedTuple):
     top: float
 
 
-def _label_top_numpy(*, heights: np.ndarray, labels: np.ndarray, box: tuple[int, int, int, int], label: int,
-                     q: float, origin: tuple[int, int]) -> LabelTop:
+def _label_top_numpy(
+    *,
+    heights: np.ndarray,
+    labels: np.ndarray,
+    box: tuple[int, int, int, int],
+    label: int,
+    q: float,
+    origin: tuple[int, int],
+) -> LabelTop:
     x, y, w, h = box
     ox, oy = origin
-    hv = heights[y:y + h, x:x + w][labels[y - oy:y - oy + h, x - ox:x - ox + w] == label]
+    hv = heights[y : y + h, x : x + w][labels[y - oy : y - oy + h, x - ox : x - ox + w] == label]
     hv = hv[np.isfinite(hv)]
     return LabelTop(hv.size, (_percentile(hv, q) if hv.size else math.nan))
 
 
-def _label_top_c(ext: Any, *, heights: np.ndarray, labels: np.ndarray, box: tuple[int, int, int, int], label: int,
-                 q: float, origin: tuple[int, int]) -> LabelTop | None:
+def _label_top_c(
+    ext: Any,
+    *,
+    heights: np.ndarray,
+    labels: np.ndarray,
+    box: tuple[int, int, int, int],
+    label: int,
+    q: float,
+    origin: tuple[int, int],
+) -> LabelTop | None:
     """target.c ``label_percentile``: without the gathers."""
-    if not (heights.dtype == np.float32 and heights.ndim == 2 and heights.flags.c_contiguous
-            and labels.dtype == np.int32 and labels.ndim == 2 and labels.flags.c_contiguous
-            and type(q) in (int, float)):
+    if not (
+        heights.dtype == np.float32
+        and heights.ndim == 2
+        and heights.flags.c_contiguous
+        and labels.dtype == np.int32
+        and labels.ndim == 2
+        and labels.flags.c_contiguous
+        and type(q) in (int, float)
+    ):
         return None
     x, y, w, h = box
-    count, top = ext.label_percentile(heights, labels, heights.shape[1], x, y, w, h, label, float(q), labels.shape[1],
-                                      *origin)
+    count, top = ext.label_percentile(
+        heights, labels, heights.shape[1], x, y, w, h, label, float(q), labels.shape[1], *origin
+    )
     return LabelTop(count, top)
 
 
@@ -465,8 +561,9 @@ def _label_top_c(ext: Any, *, heights: np.ndarray, labels: np.ndarray, box: tupl
 _label_top_dispatch = dispatch("target.label_top", _label_top_numpy, _label_top_c)
 
 
-def _label_top(hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float,
-               origin: tuple[int, int] = (0, 0)) -> LabelTop:
+def _label_top(
+    hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float, origin: tuple[int, int] = (0, 0)
+) -> LabelTop:
     """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
     (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none). ``labels`` covers ``hs`` from column,
     row ``origin`` on (and the box)."""
@@ -510,7 +607,7 @@ def _components(above: np.ndarray) -> _Components | None:
     if bw == 0:
         return None
     ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
-    above = cv2.morphologyEx(above[oy:by + bh + 2, ox:bx + bw + 2], cv2.MORPH_OPEN, _K3)
+    above = cv2.morphologyEx(above[oy : by + bh + 2, ox : bx + bw + 2], cv2.MORPH_OPEN, _K3)
     # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n_lab <= 1:
@@ -535,8 +632,15 @@ def _highest_label(comps: _Components, hs: np.ndarray, min_px: int, q: float) ->
     return best_label, best_h
 
 
-def _preferred_label(comps: _Components, hs: np.ndarray, min_px: int, q: float, prefer_px: tuple[int, int],
-                     shape: tuple[int, int], s: int) -> tuple[int, float] | None:
+def _preferred_label(
+    comps: _Components,
+    hs: np.ndarray,
+    min_px: int,
+    q: float,
+    prefer_px: tuple[int, int],
+    shape: tuple[int, int],
+    s: int,
+) -> tuple[int, float] | None:
     """The label and top height of the component under the full-resolution pixel ``prefer_px`` (u, v) of an
     image of ``shape``, subsampled by ``s``; None when no large enough component with finite heights is there."""
     pu, pv = int(prefer_px[0]), int(prefer_px[1])
@@ -553,8 +657,9 @@ def _preferred_label(comps: _Components, hs: np.ndarray, min_px: int, q: float, 
     return None
 
 
-def _plateau_seed(depth: np.ndarray, cc: np.ndarray, hs_box: np.ndarray, top: float, band: float, s: int,
-                  corner: tuple[int, int]) -> tuple[int, int]:
+def _plateau_seed(
+    depth: np.ndarray, cc: np.ndarray, hs_box: np.ndarray, top: float, band: float, s: int, corner: tuple[int, int]
+) -> tuple[int, int]:
     """The full-resolution pixel (u, v) at the innermost point of the top plateau (heights ``hs_box`` within
     ``band`` of ``top``) of the component ``cc`` (bool, its box of the subsampled image from ``corner`` (x, y)
     on)."""
@@ -573,16 +678,23 @@ def _plateau_seed(depth: np.ndarray, cc: np.ndarray, hs_box: np.ndarray, top: fl
 def _valid_nearby(depth: np.ndarray, u: int, v: int) -> tuple[int, int]:
     """``(u, v)``, or the first valid pixel of its 5x5 window when it is a dropout (and there is one)."""
     if depth[v, u] <= 0:  # the subsampled seed may land on a full-resolution dropout
-        win = depth[max(0, v - 2):v + 3, max(0, u - 2):u + 3]
+        win = depth[max(0, v - 2) : v + 3, max(0, u - 2) : u + 3]
         if (win > 0).any():
             dv, du = np.unravel_index(int(np.argmax(win > 0)), win.shape)
             u, v = max(0, u - 2) + int(du), max(0, v - 2) + int(dv)
     return u, v
 
 
-def _full_resolution_component(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
-                               allowed: np.ndarray | None, min_height: float, cc: np.ndarray,
-                               box: tuple[int, int, int, int], s: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+def _full_resolution_component(
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    min_height: float,
+    cc: np.ndarray,
+    box: tuple[int, int, int, int],
+    s: int,
+) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """The component ``cc`` (bool, its box ``(x, y, w, h)`` of the image subsampled by ``s``) at full
     resolution: the upsampled label grown by a pixel, cut by the full-resolution heights; the bool ``(H, W)``
     mask and its box ``(x0, y0, x1, y1)``."""
@@ -594,7 +706,7 @@ def _full_resolution_component(depth: np.ndarray, camera: Camera, plane: Support
     cu = np.repeat(cc.view(np.uint8), s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
     oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
-    up[oy:oy + hh, ox:ox + ww] = cu[:hh, :ww]
+    up[oy : oy + hh, ox : ox + ww] = cu[:hh, :ww]
     up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
     up &= _height_above(depth, camera, plane, allowed, min_height, 1, (x0, y0, x1, y1)).above.view(bool)
     comp = np.zeros((H, W), dtype=bool)
@@ -602,9 +714,14 @@ def _full_resolution_component(depth: np.ndarray, camera: Camera, plane: Support
     return comp, (x0, y0, x1, y1)
 
 
-def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None, allowed: np.ndarray | None,
-                  config: TargetConfig = TargetConfig(),
-                  prefer_px: tuple[int, int] | None = None) -> TargetSelection | None:
+def select_target(
+    depth: np.ndarray,
+    camera: Camera,
+    plane: SupportPlane | None,
+    allowed: np.ndarray | None,
+    config: TargetConfig = TargetConfig(),
+    prefer_px: tuple[int, int] | None = None,
+) -> TargetSelection | None:
     """The object standing highest above the support inside ``allowed`` (bool ``(H, W)``; ``None``: the whole
     image), or ``None`` when there is none.
 
@@ -633,14 +750,14 @@ def select_target(depth: np.ndarray, camera: Camera, plane: SupportPlane | None,
         return None
     x, y, w, h = comps.stats[label, :4]
     ox, oy = comps.origin
-    cc = comps.labels[y - oy:y - oy + h, x - ox:x - ox + w] == label
+    cc = comps.labels[y - oy : y - oy + h, x - ox : x - ox + w] == label
     if preferred is not None:
         u, v = int(prefer_px[0]), int(prefer_px[1])  # type: ignore[index]
     else:
         # The seed is the innermost pixel of the top plateau (heights within a noise band of the top): a
         # single highest pixel would often sit on a noisy edge, where no plane fits.
         band = max(config.plateau_band, 3.0 * 0.0019 * zref**2)
-        u, v = _plateau_seed(depth, cc, hs[y:y + h, x:x + w], top, band, s, (x, y))
+        u, v = _plateau_seed(depth, cc, hs[y : y + h, x : x + w], top, band, s, (x, y))
     u, v = _valid_nearby(depth, u, v)
     comp, bbox = _full_resolution_component(depth, camera, plane, allowed, config.min_height, cc, (x, y, w, h), s)
     return TargetSelection(seed_px=(u, v), height=top, component=comp, bbox=bbox)

@@ -79,9 +79,7 @@ def test_report_has_table_1_and_the_plots(runs: dict[int, Path]) -> None:
     assert len(views) >= 8
 
 
-def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(
-    runs: dict[int, Path], tmp_path: Path
-) -> None:
+def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(runs: dict[int, Path], tmp_path: Path) -> None:
     d = tmp_path / "killed"
     cmd = [
         sys.executable,
@@ -122,9 +120,7 @@ def test_sigkill_mid_run_then_resume_matches_an_uninterrupted_run(
     assert (d / "summary.json").read_bytes() == (runs[1] / "summary.json").read_bytes()
 
 
-def test_ray_backend_gives_the_same_summary_as_the_local_runner(
-    runs: dict[int, Path], tmp_path: Path
-) -> None:
+def test_ray_backend_gives_the_same_summary_as_the_local_runner(runs: dict[int, Path], tmp_path: Path) -> None:
     ray = pytest.importorskip("ray", reason="Ray is not installed (optional extra graspalign[ray])")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:

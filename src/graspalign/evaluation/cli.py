@@ -81,21 +81,55 @@ def _probability(s: str) -> float:
 def _add_fault_arguments(p: argparse.ArgumentParser) -> None:
     """The sensor-fault study (recorded in config.json; defaults: no fault, results as without the flags)."""
     g = p.add_argument_group("sensor faults", "simulate a worse sensor or a miscalibrated camera (defaults: none)")
-    g.add_argument("--noise-scale", type=_nonneg_float, default=1.0, metavar="X",
-                   help="multiply the Kinect v1 axial depth noise by X (0 = none); default 1")
-    g.add_argument("--dropout", type=_probability, default=None, metavar="P",
-                   help="probability of an invalid (dropped) pixel, e.g. 0.05; default: the Kinect model's 0.005")
-    g.add_argument("--holes", type=_probability, default=0.0, metavar="F",
-                   help="fraction of the image lost in blob-shaped holes (clustered dropout), e.g. 0.05, below 1; "
-                   "default 0")
-    g.add_argument("--hole-radius", type=_nonneg_float, default=6.0, metavar="PX",
-                   help="mean radius of the --holes blobs in pixels (> 0); default 6")
-    g.add_argument("--focal-error", type=_float, default=0.0, metavar="E",
-                   help="relative error of the focal length the detector is told, e.g. 0.05 or -0.05; default 0")
-    g.add_argument("--pose-error-deg", type=_nonneg_float, default=0.0, metavar="A",
-                   help="hand-eye error: camera rotated by A degrees about a random axis (per run); default 0")
-    g.add_argument("--pose-error-mm", type=_nonneg_float, default=0.0, metavar="D",
-                   help="hand-eye error: camera shifted by D mm in a random direction (per run); default 0")
+    g.add_argument(
+        "--noise-scale",
+        type=_nonneg_float,
+        default=1.0,
+        metavar="X",
+        help="multiply the Kinect v1 axial depth noise by X (0 = none); default 1",
+    )
+    g.add_argument(
+        "--dropout",
+        type=_probability,
+        default=None,
+        metavar="P",
+        help="probability of an invalid (dropped) pixel, e.g. 0.05; default: the Kinect model's 0.005",
+    )
+    g.add_argument(
+        "--holes",
+        type=_probability,
+        default=0.0,
+        metavar="F",
+        help="fraction of the image lost in blob-shaped holes (clustered dropout), e.g. 0.05, below 1; default 0",
+    )
+    g.add_argument(
+        "--hole-radius",
+        type=_nonneg_float,
+        default=6.0,
+        metavar="PX",
+        help="mean radius of the --holes blobs in pixels (> 0); default 6",
+    )
+    g.add_argument(
+        "--focal-error",
+        type=_float,
+        default=0.0,
+        metavar="E",
+        help="relative error of the focal length the detector is told, e.g. 0.05 or -0.05; default 0",
+    )
+    g.add_argument(
+        "--pose-error-deg",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="A",
+        help="hand-eye error: camera rotated by A degrees about a random axis (per run); default 0",
+    )
+    g.add_argument(
+        "--pose-error-mm",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="D",
+        help="hand-eye error: camera shifted by D mm in a random direction (per run); default 0",
+    )
 
 
 def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -123,13 +157,26 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="paper protocol (required there): 1 isolated objects, 2 a group a few cm apart, 3 a dense bin",
     )
-    p.add_argument("--scene", choices=("pile", "packed"), default=None,
-                   help="clutter-removal (required there): objects dropped as a pile or placed upright, packed")
-    p.add_argument("--objects-per-scene", type=_pos_int, default=5, metavar="N",
-                   help="clutter-removal: objects drawn per scene; default 5")
-    p.add_argument("--objects", required=True, metavar="KEYS|DIR|household",
-                   help="object keys: a-f, g-l, a,c,e or all; clutter-removal also: household, or a folder of "
-                   "URDF objects (NAME.urdf, NAME_visual.obj, NAME_collision.obj)")
+    p.add_argument(
+        "--scene",
+        choices=("pile", "packed"),
+        default=None,
+        help="clutter-removal (required there): objects dropped as a pile or placed upright, packed",
+    )
+    p.add_argument(
+        "--objects-per-scene",
+        type=_pos_int,
+        default=5,
+        metavar="N",
+        help="clutter-removal: objects drawn per scene; default 5",
+    )
+    p.add_argument(
+        "--objects",
+        required=True,
+        metavar="KEYS|DIR|household",
+        help="object keys: a-f, g-l, a,c,e or all; clutter-removal also: household, or a folder of "
+        "URDF objects (NAME.urdf, NAME_visual.obj, NAME_collision.obj)",
+    )
     p.add_argument(
         "--trials",
         type=_pos_int,
@@ -296,14 +343,22 @@ def _run_clutter(args: argparse.Namespace) -> int:
     from .clutter import ClutterConfig
     from .runner import evaluate
 
-    faults = {"--noise-scale": args.noise_scale != 1.0, "--dropout": args.dropout is not None,
-              "--holes": args.holes != 0.0, "--hole-radius": args.hole_radius != 6.0,
-              "--focal-error": args.focal_error != 0.0, "--pose-error-deg": args.pose_error_deg != 0.0,
-              "--pose-error-mm": args.pose_error_mm != 0.0, "--setup": args.setup is not None}
+    faults = {
+        "--noise-scale": args.noise_scale != 1.0,
+        "--dropout": args.dropout is not None,
+        "--holes": args.holes != 0.0,
+        "--hole-radius": args.hole_radius != 6.0,
+        "--focal-error": args.focal_error != 0.0,
+        "--pose-error-deg": args.pose_error_deg != 0.0,
+        "--pose-error-mm": args.pose_error_mm != 0.0,
+        "--setup": args.setup is not None,
+    }
     bad = [k for k, v in faults.items() if v]
     if bad:
-        print(f"graspalign evaluate: error: {', '.join(bad)} belong to the paper's protocol, not clutter-removal",
-              file=sys.stderr)
+        print(
+            f"graspalign evaluate: error: {', '.join(bad)} belong to the paper's protocol, not clutter-removal",
+            file=sys.stderr,
+        )
         return 2
     if args.scene is None:
         print("graspalign evaluate: error: --protocol clutter-removal needs --scene pile|packed", file=sys.stderr)
@@ -321,8 +376,15 @@ def _run_clutter(args: argparse.Namespace) -> int:
             render_backend=args.render,
             keep_images=2 if args.keep_images is None else args.keep_images,
         )
-        summary = evaluate(cfg, args.out, workers=args.workers, backend=args.backend, resume=args.resume,
-                           ray_address=args.ray_address, progress=not args.quiet)
+        summary = evaluate(
+            cfg,
+            args.out,
+            workers=args.workers,
+            backend=args.backend,
+            resume=args.resume,
+            ray_address=args.ray_address,
+            progress=not args.quiet,
+        )
     except InputError as exc:
         print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
         return 2
@@ -332,12 +394,18 @@ def _run_clutter(args: argparse.Namespace) -> int:
     g, d = summary["gsr"], summary["dr"]
 
     def pct(st: dict[str, Any]) -> str:
-        return "n/a" if st["rate"] is None else f"{100 * st['rate']:.1f} % (95 % CI {100 * st['ci95'][0]:.1f}-" \
-            f"{100 * st['ci95'][1]:.1f})"
+        return (
+            "n/a"
+            if st["rate"] is None
+            else f"{100 * st['rate']:.1f} % (95 % CI {100 * st['ci95'][0]:.1f}-{100 * st['ci95'][1]:.1f})"
+        )
 
-    print(f"clutter removal, {cfg.scene} of {cfg.object_set_name}: GSR {g['successes']}/{g['attempts']} {pct(g)}, "
-          f"DR {d['removed']}/{d['placed']} {pct(d)}; failures "
-          + (", ".join(f"{k} {v}" for k, v in summary["failures"].items()) or "none"), file=sys.stderr)
+    print(
+        f"clutter removal, {cfg.scene} of {cfg.object_set_name}: GSR {g['successes']}/{g['attempts']} {pct(g)}, "
+        f"DR {d['removed']}/{d['placed']} {pct(d)}; failures "
+        + (", ".join(f"{k} {v}" for k, v in summary["failures"].items()) or "none"),
+        file=sys.stderr,
+    )
     print(f"wrote {Path(args.out) / 'summary.json'} and report.md", file=sys.stderr)
     if summary["failures"].get("error", 0):
         print("graspalign evaluate: some trials ended in harness errors; see 'error' in trials.jsonl", file=sys.stderr)

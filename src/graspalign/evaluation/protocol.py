@@ -137,15 +137,11 @@ class EvalConfig:
         if self.max_reorientations < 0 or self.seed < 0 or self.keep_images < 0:
             raise InputError("max_reorientations, seed and keep_images must be >= 0")
         if self.setup == 1 and len(set(objs)) != len(objs):
-            raise InputError(
-                f"setup 1 runs each object alone; repeated keys in {','.join(objs)!r} make no sense"
-            )
+            raise InputError(f"setup 1 runs each object alone; repeated keys in {','.join(objs)!r} make no sense")
         if not isinstance(self.gripper, Gripper):
             raise InputError(f"gripper must be a Gripper, got {type(self.gripper).__name__}")
         if self.render_backend not in RENDER_BACKENDS:
-            raise InputError(
-                f"render backend must be one of {', '.join(RENDER_BACKENDS)}, got {self.render_backend!r}"
-            )
+            raise InputError(f"render backend must be one of {', '.join(RENDER_BACKENDS)}, got {self.render_backend!r}")
         object.__setattr__(self, "noise", bool(self.noise))
         self._check_faults()
         if self.workspace not in ("given", "auto"):
@@ -156,8 +152,11 @@ class EvalConfig:
             val = getattr(self, name)
             if val is None and name == "dropout":
                 continue
-            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(float(val)):
+            if (
+                isinstance(val, bool)
+                or not isinstance(val, (int, float, np.integer, np.floating))
+                or not math.isfinite(float(val))
+            ):
                 raise InputError(f"evaluation {name} must be a finite number, got {val!r}")
             object.__setattr__(self, name, float(val))
         if self.noise_scale < 0:
@@ -173,8 +172,10 @@ class EvalConfig:
         if not -1.0 < self.focal_error <= 1.0:
             raise InputError(f"focal_error is relative and must be in (-1, 1], got {self.focal_error}")
         if not 0.0 <= self.pose_error_deg <= 180.0 or self.pose_error_mm < 0:
-            raise InputError(f"pose errors must be in [0, 180] degrees and >= 0 mm, got {self.pose_error_deg} deg, "
-                             f"{self.pose_error_mm} mm")
+            raise InputError(
+                f"pose errors must be in [0, 180] degrees and >= 0 mm, got {self.pose_error_deg} deg, "
+                f"{self.pose_error_mm} mm"
+            )
         if not self.noise and (self.noise_scale != 1.0 or self.dropout is not None or self.holes != 0):
             raise InputError("noise_scale, dropout and holes modify the Kinect noise model: they need noise on")
 

@@ -120,16 +120,12 @@ def _cell(st: dict[str, Any] | None) -> str:
     return f"{st['successes']}/{st['attempts']} {_pct(st['rate'])} ({100 * lo:.0f}–{100 * hi:.0f})"
 
 
-def _table(
-    cells: dict[tuple[int, str], dict[str, Any]], objects: tuple[str, ...], setups: list[int]
-) -> list[str]:
+def _table(cells: dict[tuple[int, str], dict[str, Any]], objects: tuple[str, ...], setups: list[int]) -> list[str]:
     lines = ["| Setup | " + " | ".join(objects) + " | total |", "|---" * (len(objects) + 2) + "|"]
     for s in setups:
         ours = [cells.get((s, o)) for o in objects]
         ran = [o for o, st in zip(objects, ours, strict=True) if st is not None and st["attempts"]]
-        tot = rate_stats(
-            sum(cells[(s, o)]["successes"] for o in ran), sum(cells[(s, o)]["attempts"] for o in ran)
-        )
+        tot = rate_stats(sum(cells[(s, o)]["successes"] for o in ran), sum(cells[(s, o)]["attempts"] for o in ran))
         lines.append(f"| Setup {s} (ours) | " + " | ".join(_cell(st) for st in ours) + f" | {_cell(tot)} |")
         paper = PAPER_RATES.get(s, {})
         if any(o in paper for o in objects):
@@ -137,9 +133,7 @@ def _table(
             same = [paper[o] for o in ran if o in paper]
             ptot = sum(same) / len(same) if same else None
             lines.append(
-                f"| Setup {s} (paper) | "
-                + " | ".join(_pct(paper.get(o)) for o in objects)
-                + f" | {_pct(ptot)} |"
+                f"| Setup {s} (paper) | " + " | ".join(_pct(paper.get(o)) for o in objects) + f" | {_pct(ptot)} |"
             )
     return lines
 
@@ -151,9 +145,7 @@ def _counts_table(runs: list[_Run], field: str, label: str) -> list[str]:
         return ["None."]
     lines = [f"| Evaluation \\ {label} | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
     for r in runs:
-        lines.append(
-            f"| {_name(r)} | " + " | ".join(str(r.summary.get(field, {}).get(k, 0)) for k in keys) + " |"
-        )
+        lines.append(f"| {_name(r)} | " + " | ".join(str(r.summary.get(field, {}).get(k, 0)) for k in keys) + " |")
     return lines
 
 
@@ -237,9 +229,7 @@ def _crop(img: np.ndarray, centre: Sequence[float], frac: float = 0.5) -> np.nda
     return img[v0 : v0 + ch, u0 : u0 + cw]
 
 
-def plot_montage(
-    run_dirs: Sequence[Path], path: str | os.PathLike[str], tiles: int = MONTAGE_TILES
-) -> Path | None:
+def plot_montage(run_dirs: Sequence[Path], path: str | os.PathLike[str], tiles: int = MONTAGE_TILES) -> Path | None:
     """Grid of the first kept views (``views/*.png``) of the runs, each titled with its task, object, view
     number and outcome. Returns ``None`` (and writes nothing) when no run kept any view."""
     chosen: list[tuple[Path, re.Match[str]]] = []

@@ -78,9 +78,7 @@ def _new_pool(workers: int) -> ProcessPoolExecutor:
 
 
 def _died(cfg: EvalConfig, task: Task, exc: BaseException) -> TaskResult:
-    return error_result(
-        cfg, task, f"worker process died while running {task.task_id}: {type(exc).__name__}: {exc}"
-    )
+    return error_result(cfg, task, f"worker process died while running {task.task_id}: {type(exc).__name__}: {exc}")
 
 
 def _run_isolated(cfg: EvalConfig, tasks: Sequence[Task], task_fn: TaskFn) -> Iterator[TaskResult]:
@@ -98,9 +96,7 @@ def _run_isolated(cfg: EvalConfig, tasks: Sequence[Task], task_fn: TaskFn) -> It
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_process(
-    cfg: EvalConfig, tasks: Sequence[Task], workers: int, task_fn: TaskFn
-) -> Iterator[TaskResult]:
+def _run_process(cfg: EvalConfig, tasks: Sequence[Task], workers: int, task_fn: TaskFn) -> Iterator[TaskResult]:
     pending = deque(tasks)
     inflight: dict[Future, Task] = {}
     pool = _new_pool(workers)
@@ -284,8 +280,7 @@ def _check_config(path: Path, cfg: EvalConfig) -> None:
     diff = sorted(k for k in set(old) | set(new) if k not in _NOT_COMPARED and old.get(k) != new.get(k))
     if diff:
         raise InputError(
-            f"{path.parent}: cannot resume with a different configuration ({', '.join(diff)} "
-            f"differ); use another --out"
+            f"{path.parent}: cannot resume with a different configuration ({', '.join(diff)} differ); use another --out"
         )
 
 
@@ -332,13 +327,9 @@ def evaluate(
         _check_config(cfg_path, cfg)
         records = load_journal(journal)
     elif has_trials and resume:
-        raise InputError(
-            f"{out}: trials.jsonl without config.json; cannot tell which evaluation it belongs to"
-        )
+        raise InputError(f"{out}: trials.jsonl without config.json; cannot tell which evaluation it belongs to")
     elif has_trials:
-        raise InputError(
-            f"{out} already holds an evaluation; pass --resume to continue it or use another --out"
-        )
+        raise InputError(f"{out} already holds an evaluation; pass --resume to continue it or use another --out")
     else:
         records = []
     write_json(cfg_path, {"schema": CONFIG_SCHEMA, **cfg.to_dict()})
@@ -366,9 +357,7 @@ def evaluate(
             dynamic_ncols=True,
         ) as bar,
     ):
-        for res in run_tasks(
-            cfg, todo, workers=workers, backend=backend, ray_address=ray_address, task_fn=task_fn
-        ):
+        for res in run_tasks(cfg, todo, workers=workers, backend=backend, ray_address=ray_address, task_fn=task_fn):
             if res.images:  # images first: a kill between the two re-runs the task and rewrites them
                 views.mkdir(exist_ok=True)
                 for name, png in res.images:

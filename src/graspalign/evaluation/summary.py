@@ -70,9 +70,7 @@ def _int_keyed(counter: Counter) -> dict[str, int]:
     return {str(k): int(counter[k]) for k in sorted(counter)}
 
 
-def summarize(
-    cfg: EvalConfig, records: Iterable[Mapping[str, Any]], total_tasks: int | None = None
-) -> dict[str, Any]:
+def summarize(cfg: EvalConfig, records: Iterable[Mapping[str, Any]], total_tasks: int | None = None) -> dict[str, Any]:
     """The ``summary.json`` document of an evaluation.
 
     Args:
@@ -140,8 +138,13 @@ def _reachability(cfg: Any, recs: list[Mapping[str, Any]]) -> dict[str, Any]:
     """With an arm: attempts' counts of unreachable realignment views and grasps and of arm collisions."""
     if getattr(cfg, "robot", "none") == "none":
         return {}
-    keys = ("views_unreachable", "realignments_unreachable", "realignments_substituted", "grasps_unreachable",
-            "arm_collisions")
+    keys = (
+        "views_unreachable",
+        "realignments_unreachable",
+        "realignments_substituted",
+        "grasps_unreachable",
+        "arm_collisions",
+    )
     tot = {k: sum(int((r.get("arm") or {}).get(k, 0)) for r in recs) for k in keys}
     why: Counter = Counter()
     for r in recs:

@@ -267,8 +267,18 @@ def _hole_mask(height: int, width: int, fraction: float, radius: float, gen: np.
         b = np.rint(rho * np.sqrt(ratio) * one).astype(np.int64)
         angle = 180.0 * u[3]
         for i in range(_HOLE_BATCH):
-            cv2.ellipse(mask, (int(cx[i]), int(cy[i])), (int(a[i]), int(b[i])), float(angle[i]), 0.0, 360.0, 1,
-                        thickness=-1, lineType=cv2.LINE_8, shift=_HOLE_SHIFT)
+            cv2.ellipse(
+                mask,
+                (int(cx[i]), int(cy[i])),
+                (int(a[i]), int(b[i])),
+                float(angle[i]),
+                0.0,
+                360.0,
+                1,
+                thickness=-1,
+                lineType=cv2.LINE_8,
+                shift=_HOLE_SHIFT,
+            )
             covered = cv2.countNonZero(mask)
             if covered >= target:
                 break

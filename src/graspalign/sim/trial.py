@@ -145,10 +145,14 @@ def _hit_body(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, di
 
 
 def _grasp_record(g: Any, T_world_grasp: np.ndarray) -> dict[str, Any]:
-    return {"position_world": np.round(T_world_grasp[:3, 3], 5).tolist(),
-            "rotation_world": np.round(T_world_grasp[:3, :3], 5).tolist(),
-            "width": round(g.width, 5), "opening": round(g.opening, 5), "depth": round(g.depth, 5),
-            "score": round(g.score, 5)}
+    return {
+        "position_world": np.round(T_world_grasp[:3, 3], 5).tolist(),
+        "rotation_world": np.round(T_world_grasp[:3, :3], 5).tolist(),
+        "width": round(g.width, 5),
+        "opening": round(g.opening, 5),
+        "depth": round(g.depth, 5),
+        "score": round(g.score, 5),
+    }
 
 
 def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
@@ -184,8 +188,9 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
     poly, rim = workspace_polygon(cfg.setup)
     robot = None
     if mount is not None:
-        robot = arm_mod.ArmRun(model, data, arm_mod.arm_handles(model, mount, cfg.setup), seen,
-                               _top_down(0.0, 0.0, INITIAL_HEIGHT))
+        robot = arm_mod.ArmRun(
+            model, data, arm_mod.arm_handles(model, mount, cfg.setup), seen, _top_down(0.0, 0.0, INITIAL_HEIGHT)
+        )
     build_s = time.perf_counter() - wall0
     remaining = list(scene.object_bodies)
     attempts: list[Attempt] = []
@@ -196,8 +201,13 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             images: list[tuple[np.ndarray, Any]] = []
             render_ms: list[float] = []
 
-            def view(pose: np.ndarray, _T0: np.ndarray = T0, _images: list = images,
-                     _render_ms: list = render_ms, _attempt: int = len(attempts)) -> np.ndarray:
+            def view(
+                pose: np.ndarray,
+                _T0: np.ndarray = T0,
+                _images: list = images,
+                _render_ms: list = render_ms,
+                _attempt: int = len(attempts),
+            ) -> np.ndarray:
                 t = time.perf_counter()
                 # Each (attempt, view) draws its own sensor noise: an extra view (a realignment) leaves every
                 # later view of the run unchanged, so K=0 and K=1 runs are paired comparisons.
@@ -218,20 +228,30 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             t_det = time.perf_counter()
             if robot is not None:
                 robot.reset()
-            loop: LoopResult = grasp_loop(view, seen, cfg.gripper, max_reorientations=cfg.max_reorientations,
-                                          centre=True, standoff=STANDOFF, config=cfg.detect,
-                                          workspace=None if cfg.auto_workspace else workspace,
-                                          **({} if robot is None else {"view_ok": robot.view_ok,
-                                                                       "grasp_ok": robot.grasp_ok}))
+            loop: LoopResult = grasp_loop(
+                view,
+                seen,
+                cfg.gripper,
+                max_reorientations=cfg.max_reorientations,
+                centre=True,
+                standoff=STANDOFF,
+                config=cfg.detect,
+                workspace=None if cfg.auto_workspace else workspace,
+                **({} if robot is None else {"view_ok": robot.view_ok, "grasp_ok": robot.grasp_ok}),
+            )
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3
             views = []
             for pose, det in loop.views:
                 Tw = T0 @ pose
-                views.append({"camera_pose_world": np.round(Tw, 5).tolist(), "grasps": len(det.grasps),
-                              "target_pixel": list(det.target.pixel) if det.target else None,
-                              "realignment_tilt_deg": (round(det.realignment.tilt_deg, 3)
-                                                       if det.realignment else None),
-                              "detect_ms": round(det.timing_ms.get("total", 0.0), 3)})
+                views.append(
+                    {
+                        "camera_pose_world": np.round(Tw, 5).tolist(),
+                        "grasps": len(det.grasps),
+                        "target_pixel": list(det.target.pixel) if det.target else None,
+                        "realignment_tilt_deg": (round(det.realignment.tilt_deg, 3) if det.realignment else None),
+                        "detect_ms": round(det.timing_ms.get("total", 0.0), 3),
+                    }
+                )
             if cfg.keep_images:
                 images = [(img, det) for (img, _), (_, det) in zip(images, loop.views, strict=True)]
             # Which object did the pipeline target? The body under the executed grasp's centre (a ray down its
@@ -249,19 +269,34 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                 Tw = T0 @ ref_pose @ E  # the harness knows the true camera pose and intrinsics
                 ray = Tw[:3, :3] @ camera.backproject_pixels(*ref_det.target.pixel, 1.0)
                 target_inst = body_to_instance.get(_hit_body(model, data, Tw[:3, 3], ray))
-            record: dict[str, Any] = {"setup": cfg.setup, "run": run_index, "seed": cfg.seed,
-                                      "max_reorientations": cfg.max_reorientations,
-                                      "reorientations": loop.reorientations, "grasp_view": loop.grasp_view,
-                                      "views": views}
+            record: dict[str, Any] = {
+                "setup": cfg.setup,
+                "run": run_index,
+                "seed": cfg.seed,
+                "max_reorientations": cfg.max_reorientations,
+                "reorientations": loop.reorientations,
+                "grasp_view": loop.grasp_view,
+                "views": views,
+            }
             if robot is not None:
                 record["arm"] = robot.record(loop, cfg.max_reorientations, STANDOFF)
             if ref is None or target_inst is None or target_inst not in remaining:
                 # Nothing (or nothing left) is seen as a target: every remaining object fails.
                 for inst in remaining:
-                    attempts.append(Attempt({**record, "object": key_of[inst], "instance": inst,
-                                             "success": False, "reason": "no_target", "grasp": None,
-                                             "timing_s": {"total": round(time.perf_counter() - t_att, 4)}},
-                                            tuple(images)))
+                    attempts.append(
+                        Attempt(
+                            {
+                                **record,
+                                "object": key_of[inst],
+                                "instance": inst,
+                                "success": False,
+                                "reason": "no_target",
+                                "grasp": None,
+                                "timing_s": {"total": round(time.perf_counter() - t_att, 4)},
+                            },
+                            tuple(images),
+                        )
+                    )
                     scenes.remove_object(model, data, inst)
                 remaining = []
                 break
@@ -279,21 +314,35 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                     success, outcome_reason = False, blocked
                     grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp)}
                 else:
-                    out = hand_mod.execute_grasp(model, data, handles, T_world_grasp, loop.grasp.opening,
-                                                 scene.object_bodies[target_inst])
+                    out = hand_mod.execute_grasp(
+                        model, data, handles, T_world_grasp, loop.grasp.opening, scene.object_bodies[target_inst]
+                    )
                     success, outcome_reason = out.success, out.reason
-                    grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp),
-                                 "lift_height": round(out.lift_height, 4),
-                                 "approach_contacts": list(out.approach_contacts)}
+                    grasp_rec = {
+                        **_grasp_record(loop.grasp, T_world_grasp),
+                        "lift_height": round(out.lift_height, 4),
+                        "approach_contacts": list(out.approach_contacts),
+                    }
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
                 hand_mod.park_hand(model, data, handles)
             scenes.remove_object(model, data, target_inst)
             remaining.remove(target_inst)
             scenes.settle(model, data, max_time=1.0)
             timing["total"] = round(time.perf_counter() - t_att, 4)
-            attempts.append(Attempt({**record, "object": key_of[target_inst], "instance": target_inst,
-                                     "success": bool(success), "reason": outcome_reason, "grasp": grasp_rec,
-                                     "timing_s": timing}, tuple(images)))
+            attempts.append(
+                Attempt(
+                    {
+                        **record,
+                        "object": key_of[target_inst],
+                        "instance": target_inst,
+                        "success": bool(success),
+                        "reason": outcome_reason,
+                        "grasp": grasp_rec,
+                        "timing_s": timing,
+                    },
+                    tuple(images),
+                )
+            )
     finally:
         sensor.close()
     if attempts:
