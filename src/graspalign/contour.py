@@ -245,7 +245,7 @@ def extract_contour(
     (x0, y0, x1, y1)`` (pixels, inclusive-exclusive), when given, must contain every nonzero pixel: the
     mask's bounding box is then searched there only (same result).
     """
-    m = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)
+    m: np.ndarray = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)
     # Smooth and trace only the mask's bounding box plus a margin: the opening and closing reach 2 r pixels
     # and findContours needs a zero frame, so the margin keeps every result (and the contour's absolute
     # coordinates, via the offset) identical to working on the whole image, at a fraction of the cost.

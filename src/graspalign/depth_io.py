@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import IO, Any
 
 import numpy as np
 
@@ -220,7 +220,7 @@ def _check_pixels(p: Path, shape: tuple[int, ...], max_pixels: int) -> None:
         raise InputError(f"{p}: array of shape {shape} has {n} elements, more than the limit max_pixels={max_pixels}")
 
 
-def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.dtype]:
+def _read_npy_header(fp: IO[bytes], p: Path) -> tuple[tuple[int, ...], bool, np.dtype]:
     """Shape, fortran order and dtype of the ``.npy`` stream at ``fp`` without reading its data."""
     fmt = np.lib.format
     try:
@@ -254,7 +254,7 @@ def _read_npy_header(fp: BinaryIO, p: Path) -> tuple[tuple[int, ...], bool, np.d
     return tuple(int(s) for s in shape), bool(fortran), dtype
 
 
-def _read_npy_array(fp: BinaryIO, p: Path, max_pixels: int, total_size: int | None) -> np.ndarray:
+def _read_npy_array(fp: IO[bytes], p: Path, max_pixels: int, total_size: int | None) -> np.ndarray:
     """Read one ``.npy`` array from ``fp`` after checking its header (size, dtype, truncation)."""
     shape, fortran, dtype = _read_npy_header(fp, p)
     _check_pixels(p, shape, max_pixels)
@@ -437,7 +437,7 @@ def _file_limit(max_pixels: int) -> int:
     return max_pixels * 8 + (1 << 20)
 
 
-def _checked_size(f: BinaryIO, p: Path, max_pixels: int) -> int:
+def _checked_size(f: IO[bytes], p: Path, max_pixels: int) -> int:
     size = os.fstat(f.fileno()).st_size
     if size > _file_limit(max_pixels):
         raise InputError(

@@ -17,7 +17,7 @@ from .depth_io import loop_inputs
 from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
-from .results import Detection, Grasp
+from .results import Detection, Grasp, Realignment
 from .robot import reachable_realignment
 
 __all__ = ["LoopResult", "View", "centre_pose", "grasp_loop"]
@@ -146,7 +146,8 @@ def grasp_loop(
         and views[-1][1].realignment is not None
         and k < max_reorientations
     ):
-        real = views[-1][1].realignment
+        real: Realignment | None = views[-1][1].realignment
+        assert real is not None  # the loop condition (mypy does not narrow views[-1][1].realignment)
         if view_ok is not None:
             real = reachable_realignment(real, lambda p, _pose=pose: view_ok(_pose @ p))
             if real is None:  # no candidate plane's view can be reached

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +88,7 @@ class RecordedFrame(NamedTuple):
     camera: Camera
     topic: str
     frame_id: str
-    index: int
+    index: int  # type: ignore[assignment]  # a field named like tuple.index shadows that method on purpose
     log_time_ns: int
 
 
@@ -375,14 +375,14 @@ class _McapScan(_Scan):
                 elif op == 0x06 and not inner:  # chunk: times, size, crc, compression, records
                     comp, k = string(body, 28)
                     length = int.from_bytes(body[k : k + 8], "little")
-                    data = body[k + 8 : k + 8 + length]
+                    chunk = body[k + 8 : k + 8 + length]
                     if comp == "zstd":
-                        data = _zstd().decompress(data)
+                        chunk = _zstd().decompress(chunk)
                     elif comp == "lz4":
-                        data = lz4.frame.decompress(data)
+                        chunk = lz4.frame.decompress(chunk)
                     elif comp:
                         raise InputError(f"unsupported MCAP chunk compression {comp!r}")
-                    yield from records(data, True)
+                    yield from records(chunk, True)
 
         with self.path.open("rb") as f:
             if f.read(8) != b"\x89MCAP0\r\n":
@@ -517,6 +517,7 @@ def _decode_image(msg: Any, scale: float) -> np.ndarray:
     """Depth (float32 metres) of a ``sensor_msgs/Image``; raises InputError (without the file name)."""
     enc = msg.encoding
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    dtype: np.dtype
     if enc in ("16UC1", "mono16"):
         dtype, size = np.dtype(">u2" if msg.is_bigendian else "<u2"), 2
     elif enc == "32FC1":
@@ -649,7 +650,7 @@ def iter_recording(
     *,
     camera: Camera | None = None,
     depth_scale: float | None = None,
-) -> Iterator[RecordedFrame]:
+) -> Generator[RecordedFrame, None, None]:
     """Yield the depth frames of a recording in time order.
 
     Args:

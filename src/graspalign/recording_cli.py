@@ -196,6 +196,7 @@ def run_recording(
                     del doc["timing_ms"]
                 name = f"{stem}-{fr.index:06d}"
                 if out is not None:
+                    assert index is not None  # opened with out
                     check_not_input(out / f"{name}.json", inputs)
                     _write_json_fast(out / f"{name}.json", doc)
                     if opts.overlay:

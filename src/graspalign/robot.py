@@ -239,7 +239,7 @@ class UR5e:
         s5: Any,
         c6: Any,
         s6: Any,
-    ) -> np.ndarray:
+    ) -> list[list[Any]]:
         """The top three rows of :meth:`fk` (``rows[i][j]``, arrays broadcastable to the inputs' common shape) from
         the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6."""
         (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = self.dh
@@ -381,7 +381,7 @@ class UR5e:
                 c6[..., None],
                 s6[..., None],
             )
-            err = np.zeros(shape)
+            err: np.ndarray = np.zeros(shape)
             for i in range(3):
                 for j in range(4):
                     np.maximum(err, np.abs(rows[i][j] - T[:, i, j, None, None, None]), out=err)

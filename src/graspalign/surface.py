@@ -294,7 +294,7 @@ def _grow_numpy(
     stepped = _step_cut(z=z, valid=valid, edge=edge)
     cand = _below(z=z, allowed=stepped, band=band, tol=tol)
     # Close one-pixel gaps (dropouts, quantisation steps) before connectivity.
-    cand8 = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, _K3)
+    cand8: np.ndarray = cv2.morphologyEx(cand.view(np.uint8), cv2.MORPH_CLOSE, _K3)
     cand8 &= region.view(np.uint8)
     _, lab = cv2.connectedComponents(cand8, connectivity=4)
     label = lab[seed]

@@ -70,7 +70,7 @@ def _as_rotation(r: object) -> tuple[tuple[float, float, float], ...]:
         raise InputError(f"rotation must be a finite 3x3 matrix, got shape {m.shape}")
     if not np.allclose(m.T @ m, np.eye(3), atol=1e-6) or np.linalg.det(m) < 0:
         raise InputError("rotation must be orthonormal with determinant +1")
-    return tuple(tuple(float(x) for x in row) for row in m)  # type: ignore[return-value]
+    return tuple((float(row[0]), float(row[1]), float(row[2])) for row in m)
 
 
 def _as_vec3(v: object, name: str) -> tuple[float, float, float]:
@@ -119,7 +119,7 @@ class Box(_Posed):
     ) -> Box:
         """Upright box standing on the plane ``z = z0``, rotated ``yaw_deg`` degrees about world z."""
         sx, sy, sz = (float(s) for s in size)
-        return cls((sx, sy, sz), (x, y, z0 + sz / 2.0), rot("z", yaw_deg))
+        return cls((sx, sy, sz), (x, y, z0 + sz / 2.0), _as_rotation(rot("z", yaw_deg)))
 
     def _halfspaces(self) -> tuple[np.ndarray, np.ndarray]:
         h = np.asarray(self.size) / 2.0
@@ -203,7 +203,12 @@ class Prism(_Posed):
         z0: float = 0.0,
     ) -> Prism:
         """Prism standing on a polygon face on ``z = z0``, polygon in world xy rotated by ``yaw_deg``."""
-        return cls(tuple(map(tuple, np.asarray(polygon, float))), height, (x, y, z0 + height / 2.0), rot("z", yaw_deg))
+        return cls(
+            tuple(map(tuple, np.asarray(polygon, float))),
+            height,
+            (x, y, z0 + height / 2.0),
+            _as_rotation(rot("z", yaw_deg)),
+        )
 
     @classmethod
     def lying(
@@ -363,7 +368,7 @@ def look_at_pose(
     for up in (np.asarray(up_hint, dtype=np.float64), np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])):
         y = -(up - (up @ z) * z)
         ny = np.linalg.norm(y)
-        if ny > 1e-6 * max(1.0, np.linalg.norm(up)):
+        if ny > 1e-6 * max(1.0, float(np.linalg.norm(up))):
             break
     y /= ny
     return _pose(np.stack([np.cross(y, z), y, z], axis=1), eye)
@@ -695,7 +700,7 @@ def demo_scenes(camera: Camera) -> dict[str, tuple[Scene, np.ndarray]]:
     center = np.array([-0.04, 0.0, 0.0]) + (L / 2) * ax_x + (Tk / 2) * ax_z  # low bottom edge at x=-0.04
     hs = 0.04
     edge_x = -0.04 + (hs / math.sin(th)) * math.cos(th)  # where the plate's bottom face is at height hs
-    plate = Box((L, Wd, Tk), tuple(center), rot("y", -30.0))
+    plate = Box((L, Wd, Tk), _as_vec3(center, "plate centre"), _as_rotation(rot("y", -30.0)))
     support = Box((0.06, 0.08, hs), (edge_x + 0.03, 0.0, hs / 2))
 
     clutter = (

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import math
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -170,7 +171,7 @@ _RNG = threading.local()  # per thread: a Generator whose state is reset on ever
 
 
 @functools.lru_cache(maxsize=16)
-def _pristine_state(seed: int) -> dict:
+def _pristine_state(seed: int) -> Mapping[str, Any]:
     """The bit-generator state of ``np.random.default_rng(seed)`` (do not mutate)."""
     return np.random.default_rng(seed).bit_generator.state
 
@@ -508,7 +509,7 @@ def _height_above(
 class LabelTop(NamedTuple):
     """How many finite heights a component has and their top percentile (NaN when none)."""
 
-    count: int
+    count: int  # type: ignore[assignment]  # a field named like tuple.count shadows that method on purpose
     top: float
 
 
@@ -663,7 +664,7 @@ def _plateau_seed(
     """The full-resolution pixel (u, v) at the innermost point of the top plateau (heights ``hs_box`` within
     ``band`` of ``top``) of the component ``cc`` (bool, its box of the subsampled image from ``corner`` (x, y)
     on)."""
-    cc8 = cc.view(np.uint8)
+    cc8: np.ndarray = cc.view(np.uint8)
     with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
         plateau = (cc & (hs_box >= top - band)).view(np.uint8)
     k = max(3, 5 // s * 2 - 1)

@@ -377,7 +377,7 @@ def _run_clutter(args: argparse.Namespace) -> int:
             keep_images=2 if args.keep_images is None else args.keep_images,
         )
         summary = evaluate(
-            cfg,
+            cfg,  # type: ignore[arg-type]  # evaluate dispatches a ClutterConfig on its protocol field (make_tasks)
             args.out,
             workers=args.workers,
             backend=args.backend,

@@ -21,12 +21,15 @@ import math
 import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import InputError
 from ..gripper import Gripper
+
+if TYPE_CHECKING:
+    from .clutter import ClutterConfig
 
 __all__ = [
     "FAULT_DEFAULTS",
@@ -291,12 +294,8 @@ def run_config(cfg: EvalConfig, task: Task) -> Any:
     from ..sim.trial import RunConfig
 
     if cfg.noise:
-        noise = KinectNoise(
-            scale=cfg.noise_scale,
-            holes=cfg.holes,
-            hole_radius=cfg.hole_radius_px,
-            **({} if cfg.dropout is None else {"dropout": cfg.dropout}),
-        )
+        dropout: dict[str, Any] = {} if cfg.dropout is None else {"dropout": cfg.dropout}  # else its default
+        noise = KinectNoise(scale=cfg.noise_scale, holes=cfg.holes, hole_radius=cfg.hole_radius_px, **dropout)
     else:
         noise = KinectNoise.off()
     return RunConfig(
@@ -327,7 +326,7 @@ def error_result(cfg: EvalConfig, task: Task, error: str) -> TaskResult:
         from .clutter import clutter_error_result
 
         return clutter_error_result(cfg, task, error)  # type: ignore[arg-type]
-    recs = tuple(
+    recs: tuple[dict[str, Any], ...] = tuple(
         {
             **_task_fields(task, i),
             "setup": task.setup,
@@ -350,7 +349,7 @@ def error_result(cfg: EvalConfig, task: Task, error: str) -> TaskResult:
     return TaskResult(task.task_id, recs)
 
 
-def _view_png(depth: np.ndarray, detection: Any, cfg: EvalConfig) -> bytes:
+def _view_png(depth: np.ndarray, detection: Any, cfg: EvalConfig | ClutterConfig) -> bytes:
     """One view as PNG: the detection overlay, or a colour-mapped depth if the overlay is unavailable."""
     import cv2
 

@@ -16,14 +16,20 @@ links are tested against the table and the bin (capsules against their slabs) an
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import mujoco
 import numpy as np
 
+from ..camera import Camera
 from ..gripper import Gripper
 from ..robot import Bin, PoseCheck, Tool, UR5e, check_poses, depth_points, obstacles, tool_for
 from . import scenes
 from .physics import GROUP_HAND
+
+if TYPE_CHECKING:
+    from ..loop import LoopResult
+    from ..robot import _Scene
 
 __all__ = ["BASE_POSITION", "HOME_Q", "ArmHandles", "ArmMount", "add_arm", "arm_handles"]
 
@@ -142,15 +148,15 @@ class ArmHandles:
             self.mount.arm, T_base_flange, scene, self.q if q_ref is None else q_ref, CLEARANCE, skip_links
         )[0]
 
-    def view_obstacles(self, depth: np.ndarray | None, camera: object, T_world_cam: np.ndarray | None) -> object:
+    def view_obstacles(self, depth: np.ndarray | None, camera: Camera, T_world_cam: np.ndarray | None) -> _Scene:
         """The obstacles a view shows the arm: its depth points (every 4th pixel) and the known table/bin."""
         pts = None
         if depth is not None and T_world_cam is not None:
-            pts = depth_points(depth, camera, self.world_base @ T_world_cam, stride=4)  # type: ignore[arg-type]
+            pts = depth_points(depth, camera, self.world_base @ T_world_cam, stride=4)
         return obstacles(pts, self.known)
 
     def grasp_checks(
-        self, T_world_grasp: np.ndarray, scene: object, pregrasp: float = 0.10, lift: float = 0.10
+        self, T_world_grasp: np.ndarray, scene: _Scene, pregrasp: float = 0.10, lift: float = 0.10
     ) -> tuple[PoseCheck, PoseCheck, PoseCheck]:
         """Pre-grasp, grasp and lift configurations of a grasp against ``scene`` (:meth:`view_obstacles`): the
         pre-grasp solutions nearest the current angles first, each followed along the straight approach and lift
@@ -165,7 +171,7 @@ class ArmHandles:
         c_pre = check_poses(arm, self.flange_of_grasp(pre), scene, self.q, CLEARANCE)[0]
         if not c_pre.reachable:
             return c_pre, PoseCheck(False, c_pre.reason), PoseCheck(False, c_pre.reason)
-        sols, fits = arm.within_limits(arm.ik(self.flange_of_grasp(pre)))
+        sols, fits = arm.within_limits(cast(np.ndarray, arm.ik(self.flange_of_grasp(pre))))  # one pose: (k, 6)
         sols = arm.nearest(sols[fits], self.q)
         fail = ("grasp", "no_ik")
         for q0 in sols:
@@ -184,11 +190,11 @@ class ArmHandles:
         bad = PoseCheck(False, fail[1])
         return (c_pre, bad, PoseCheck(False, fail[1])) if fail[0] == "grasp" else (c_pre, PoseCheck(True, "ok"), bad)
 
-    def _clear(self, q: np.ndarray, scene: object, skip_links: int) -> bool:
+    def _clear(self, q: np.ndarray, scene: _Scene, skip_links: int) -> bool:
         a, b, r = self.mount.arm.segments(q)
         env = np.array([c.frame_a > 0 or c.frame_b > 0 for c in self.mount.arm.capsules])
         env[len(env) - skip_links :] = False
-        return not scene.hits(a[env], b[env], r[env], CLEARANCE)  # type: ignore[attr-defined]
+        return not scene.hits(a[env], b[env], r[env], CLEARANCE)
 
     def path(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> list[np.ndarray] | None:
         """Joint angles every ``CARTESIAN_STEP`` along the straight TCP line ``T_a -> T_b`` (same orientation)
@@ -207,7 +213,7 @@ class ArmHandles:
             out.append(q)
         return out
 
-    def _follow(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, scene: object) -> tuple[np.ndarray | None, str]:
+    def _follow(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, scene: _Scene) -> tuple[np.ndarray | None, str]:
         qs = self.path(q0, T_a, T_b)
         if qs is None:
             return None, "no_ik"
@@ -308,12 +314,13 @@ class ArmRun:
     """
 
     def __init__(
-        self, model: mujoco.MjModel, data: mujoco.MjData, handles: ArmHandles, camera: object, T0: np.ndarray
+        self, model: mujoco.MjModel, data: mujoco.MjData, handles: ArmHandles, camera: Camera, T0: np.ndarray
     ) -> None:
         self.model, self.data, self.h, self.camera, self.T0 = model, data, handles, camera, T0
         start = handles.solve(handles.flange_of_camera(T0), q_ref=np.array(HOME_Q))
         if not start.reachable:
             raise RuntimeError(f"the first view is out of the arm's reach ({start.reason}): check BASE_POSITION")
+        assert start.q is not None  # a reachable check carries its solution
         handles.q = start.q.copy()
         handles.place(data, handles.q)
         mujoco.mj_forward(model, data)
@@ -322,7 +329,7 @@ class ArmRun:
     def reset(self) -> None:
         """Start an attempt: no views, no counts."""
         self._views: list[tuple[np.ndarray, np.ndarray]] = []  # (depth, T_world_cam) of each view
-        self._scenes: dict[int, object] = {}
+        self._scenes: dict[int, _Scene] = {}
         self.counts = {"views_unreachable": 0, "grasps_unreachable": 0, "arm_collisions": 0}
         self.reasons: dict[str, int] = {}
         self.touched: set[str] = set()
@@ -346,6 +353,7 @@ class ArmRun:
         if not c.reachable:
             self._why(f"view:{c.reason}")
             return
+        assert c.q is not None  # a reachable check carries its solution
         hit = self.h.move(self.model, self.data, c.q)
         if hit:
             self.counts["arm_collisions"] += 1
@@ -385,12 +393,13 @@ class ArmRun:
         if not (pre.reachable and g.reachable and up.reachable):
             self._why("execute:unreachable")
             return "unreachable"
+        assert pre.q is not None  # a reachable check carries its solution
         hit = self.h.move(self.model, self.data, pre.q)
         ignore = frozenset({target_body})
         T_pre, T_up = T_world_grasp.copy(), T_world_grasp.copy()
         T_pre[:3, 3] -= 0.10 * T_world_grasp[:3, 2]
         T_up[2, 3] += 0.10
-        q = pre.q
+        q: np.ndarray = pre.q
         for T_a, T_b in ((T_pre, T_world_grasp), (T_world_grasp, T_up)):
             qs = self.h.path(q, T_a, T_b)
             if qs is None:
@@ -398,9 +407,8 @@ class ArmRun:
                 return "unreachable"
             for q in qs:
                 hit |= self.h.contacts(self.model, self.data, q, ignore)
-        up = PoseCheck(True, "ok", q)
-        self.h.q = up.q.copy()
-        self.h.place(self.data, up.q)
+        self.h.q = q.copy()  # the lift configuration
+        self.h.place(self.data, q)
         mujoco.mj_forward(self.model, self.data)
         if hit:
             self.counts["arm_collisions"] += 1
@@ -409,16 +417,18 @@ class ArmRun:
             return "arm_collision"
         return None
 
-    def record(self, loop: object, max_reorientations: int, standoff: float) -> dict:
+    def record(self, loop: LoopResult, max_reorientations: int, standoff: float) -> dict:
         """The attempt's arm entry for ``trials.jsonl``. Also counts a realignment the loop wanted but could not
         reach (it stopped with no grasp, or a risky one, and realignments left) and realignments that went to
         another candidate plane than the best because the best one's view was out of reach."""
         from ..loop import _risky, centre_pose
 
-        views = loop.views  # type: ignore[attr-defined]
+        views = loop.views
         last = views[-1][1] if views else None
         wanted = last is not None and (last.best is None or _risky(last.best, 0.010, 15.0))
-        stopped = bool(wanted and last.realignment is not None and loop.reorientations < max_reorientations)  # type: ignore[attr-defined]
+        stopped = bool(
+            wanted and last is not None and last.realignment is not None and loop.reorientations < max_reorientations
+        )
         first = 1
         if len(views) > 1 and views[0][1].target is not None:
             centred = views[0][0] @ centre_pose(views[0][1].target.point, standoff)

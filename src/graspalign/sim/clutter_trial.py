@@ -350,10 +350,10 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
         r.record["last"] = r is rounds[-1]
     rounds[0].record["timing_s"]["scene_build"] = round(build_s, 4)
     if not cfg.keep_images:  # a failed round keeps the view of its grasp and its last view
-        out = []
+        kept: list[Round] = []
         for r in rounds:
             gv = r.record.get("grasp_view")
             keep = sorted({len(r.images) - 1, *(() if gv is None else (gv,))}) if r.images else []
-            out.append(Round(r.record, tuple(r.images[k] for k in keep), tuple(keep)))
-        rounds = out
+            kept.append(Round(r.record, tuple(r.images[k] for k in keep), tuple(keep)))
+        rounds = kept
     return rounds

@@ -23,6 +23,7 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -213,7 +214,8 @@ def convex_parts(
     parts = _decompose(v, faces[0])
     folder.mkdir(parents=True, exist_ok=True)
     tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **{f"p{i}": p for i, p in enumerate(parts)})
+    arrays: dict[str, Any] = {f"p{i}": p for i, p in enumerate(parts)}  # Any: numpy's stub types **kwds as bool
+    np.savez(tmp, **arrays)
     os.replace(tmp, file)
     return tuple(parts), "decomposed"
 
@@ -263,7 +265,7 @@ def _urdf_fields(path: Path) -> tuple[float, float, Path, Path, float]:
     scale = float(sc.split()[0]) if sc else 1.0
     return (
         float(m.get("value", "nan")),
-        float(fr.get("value")) if fr is not None else _DEFAULT_FRICTION,
+        float(fr.attrib["value"]) if fr is not None else _DEFAULT_FRICTION,
         path.parent / vis.get("filename", ""),
         path.parent / col.get("filename", ""),
         scale,
@@ -292,7 +294,7 @@ def _load(path: str, mtime: float, cache: str | None) -> MeshObject:
         friction,
         visual,
         rolls=True,  # scanned objects are mostly round somewhere: rolling friction lets them come to rest
-        rgba=tuple(float(x) for x in rgba),
+        rgba=(float(rgba[0]), float(rgba[1]), float(rgba[2]), float(rgba[3])),
         source=str(p),
         meta={"parts_from": how},
     )
@@ -338,8 +340,8 @@ def add_mesh_object(
     spec: mujoco.MjSpec,
     obj: MeshObject,
     instance: str,
-    pos: np.ndarray | tuple[float, ...],
-    quat: np.ndarray | tuple[float, ...] = (1.0, 0.0, 0.0, 0.0),
+    pos: np.ndarray | tuple[float, float, float],
+    quat: np.ndarray | tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
 ) -> str:
     """Add ``obj`` as a free body ``obj_<instance>`` (free joint of the same name); returns the body name.
 

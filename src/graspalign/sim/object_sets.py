@@ -110,8 +110,8 @@ def add_item(
     spec: mujoco.MjSpec,
     item: SceneItem,
     instance: str,
-    pos: np.ndarray | tuple[float, ...],
-    quat: np.ndarray | tuple[float, ...] = (1.0, 0.0, 0.0, 0.0),
+    pos: np.ndarray | tuple[float, float, float],
+    quat: np.ndarray | tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
 ) -> str:
     """Add a scene item as the free body ``obj_<instance>``; returns the body name."""
     if isinstance(item, str):

@@ -66,6 +66,14 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 _IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
+
+
+def _quat(q: object) -> Quat:
+    """``q`` (any 4 numbers) as a tuple of Python floats."""
+    w, x, y, z = (float(v) for v in np.asarray(q).ravel())
+    return (w, x, y, z)
+
+
 _KINDS = ("box", "cylinder", "capsule", "ellipsoid", "mesh")
 _GEOM_TYPES = {
     "box": mujoco.mjtGeom.mjGEOM_BOX,
@@ -190,7 +198,7 @@ def _pose(down: tuple[float, float, float], z: float, weight: float, label: str)
     u = np.asarray(down, dtype=float)
     u = u / np.linalg.norm(u)
     q = _quat_down_to_table(u)
-    return StablePose(tuple(float(v) for v in u), tuple(float(v) for v in q), float(z), weight, label)
+    return StablePose((float(u[0]), float(u[1]), float(u[2])), _quat(q), float(z), weight, label)
 
 
 @dataclass(frozen=True)
@@ -257,10 +265,10 @@ def _part_radius(p: Part) -> float:
 
 
 def _rot_z(angle: float) -> Quat:
-    return tuple(float(v) for v in quat_from_axis_angle((0, 0, 1), angle))
+    return _quat(quat_from_axis_angle((0, 0, 1), angle))
 
 
-_Z_TO_X: Quat = tuple(float(v) for v in quat_from_axis_angle((0, 1, 0), math.pi / 2))
+_Z_TO_X: Quat = _quat(quat_from_axis_angle((0, 1, 0), math.pi / 2))
 
 
 def _prism(section_xz: list[tuple[float, float]], half_y: float) -> Part:
@@ -336,7 +344,7 @@ def _eye_bolt() -> tuple[Part, ...]:
                 "capsule",
                 (_EYE_WIRE, half_chord),
                 (_EYE_DX + mid * math.cos(a), mid * math.sin(a), 0.0),
-                tuple(float(v) for v in q),
+                _quat(q),
             )
         )
     x0, x1 = _EYE_R, _EYE_R + _EYE_WIRE + 0.045
@@ -358,7 +366,7 @@ def _candlestick() -> tuple[Part, ...]:
     )
 
 
-def _resting_on_edges(p1: tuple[float, float], p2: tuple[float, float]) -> tuple[tuple[float, ...], float]:
+def _resting_on_edges(p1: tuple[float, float], p2: tuple[float, float]) -> tuple[Vec3, float]:
     """Resting on the hull line through two edges seen in the body x-z plane, points (x, z) in metres.
 
     Returns the down direction (its outward normal, +x side) and the height of the origin above the table.
@@ -417,7 +425,7 @@ def _faces(half: tuple[float, float, float], weights: tuple[float, float, float]
         for s in (-1, 1):
             d = [0.0, 0.0, 0.0]
             d[axis] = float(s)
-            poses.append(_pose(tuple(d), half[axis], weights[axis], f"on its {'-+'[s > 0]}{name} face"))
+            poses.append(_pose((d[0], d[1], d[2]), half[axis], weights[axis], f"on its {'-+'[s > 0]}{name} face"))
     return tuple(poses)
 
 

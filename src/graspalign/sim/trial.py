@@ -237,7 +237,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                 standoff=STANDOFF,
                 config=cfg.detect,
                 workspace=None if cfg.auto_workspace else workspace,
-                **({} if robot is None else {"view_ok": robot.view_ok, "grasp_ok": robot.grasp_ok}),
+                view_ok=None if robot is None else robot.view_ok,
+                grasp_ok=None if robot is None else robot.grasp_ok,
             )
             detect_s = time.perf_counter() - t_det - sum(render_ms) / 1e3
             views = []
@@ -267,7 +268,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             if target_inst is None and ref is not None:
                 ref_pose, ref_det = loop.views[ref]
                 Tw = T0 @ ref_pose @ E  # the harness knows the true camera pose and intrinsics
-                ray = Tw[:3, :3] @ camera.backproject_pixels(*ref_det.target.pixel, 1.0)
+                assert ref_det.target is not None  # ref is a view that saw a target
+                ray = Tw[:3, :3] @ camera.backproject_pixel(*ref_det.target.pixel, 1.0)
                 target_inst = body_to_instance.get(_hit_body(model, data, Tw[:3, 3], ray))
             record: dict[str, Any] = {
                 "setup": cfg.setup,
@@ -304,7 +306,8 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
             if loop.grasp is None:
                 outcome_reason, success, grasp_rec = "no_grasp", False, None
             else:
-                T_world_grasp = (T0 @ loop.grasp_pose) if loop.grasp_pose is not None else None
+                assert loop.grasp_pose is not None  # grasp_loop sets it with loop.grasp
+                T_world_grasp = T0 @ loop.grasp_pose
                 t_ex = time.perf_counter()
                 blocked = None
                 if robot is not None:
