@@ -294,8 +294,8 @@ def dense_scene(seed: int = 0, n: int = 10, spread: float = 0.07) -> Scene:
         z0 = 0.0
         if shapes and rng.random() < 0.35:  # stack on a previous object, off-centre so it overhangs
             base = shapes[int(rng.integers(len(shapes)))]
-            x = float(base.center[0] + rng.uniform(-0.02, 0.02))
-            y = float(base.center[1] + rng.uniform(-0.02, 0.02))
+            x = float(base.centre[0] + rng.uniform(-0.02, 0.02))
+            y = float(base.centre[1] + rng.uniform(-0.02, 0.02))
             z0 = top_z(base)
         kind = i % 5
         if kind == 0:

@@ -58,7 +58,7 @@ def _scene_depth(rng: np.random.Generator, cam: Camera) -> np.ndarray:
         shapes.append(
             S.Box(
                 size=size,
-                center=(float(xy[0]), float(xy[1]), size[2] / 2),
+                centre=(float(xy[0]), float(xy[1]), size[2] / 2),
                 rotation=S.rot("z", float(rng.uniform(0, 180))),
             )
         )

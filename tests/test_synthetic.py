@@ -119,7 +119,7 @@ def test_tilted_table_depth_matches_analytic_plane_depth():
 
 
 def test_finite_table_ends_at_its_edges():
-    scene = Scene((), table_size=(0.2, 0.1), table_center=(0.05, 0.0))
+    scene = Scene((), table_size=(0.2, 0.1), table_centre=(0.05, 0.0))
     r = render(scene, ODD, top_down_pose(0.5))
     # World x maps to u = cx + fx x / 0.5; world y to v = cy - fy y / 0.5.
     for x, y, inside in [(0.05, 0.0, True), (0.14, 0.04, True), (0.16, 0.0, False), (0.05, 0.06, False)]:
@@ -218,7 +218,7 @@ def test_hits_on_rotated_polyhedron_lie_on_its_surface_with_matching_normals(sha
     r = render(Scene((shape,), table=False), cam, _down_pose(0.5, 20.0))
     hit = r.labels == 0
     assert hit.sum() > 200
-    local = (_world_points(r, cam)[hit] - np.array(shape.center)) @ np.array(shape.rotation)
+    local = (_world_points(r, cam)[hit] - np.array(shape.centre)) @ np.array(shape.rotation)
     nrm = r.normals[hit] @ np.array(shape.rotation)  # shape-frame normals
     if isinstance(shape, Box):
         half = np.array(shape.size) / 2
@@ -290,7 +290,7 @@ def test_tilted_cylinder_hits_lie_on_its_surface():
     r = render(Scene((cyl,), table=False), cam, _down_pose(0.5, -15.0))
     hit = r.labels == 0
     assert hit.sum() > 200
-    local = (_world_points(r, cam)[hit] - np.array(cyl.center)) @ np.array(cyl.rotation)
+    local = (_world_points(r, cam)[hit] - np.array(cyl.centre)) @ np.array(cyl.rotation)
     radial = np.hypot(local[:, 0], local[:, 1])
     on_side = np.abs(radial - 0.03) < 1e-5
     on_cap = np.abs(np.abs(local[:, 2]) - 0.05) < 1e-5
@@ -432,7 +432,7 @@ def test_demo_scenes_show_every_shape_from_a_top_down_camera():
 def test_tilted_box_leans_thirty_degrees_from_table_onto_support():
     plate, support = demo_scenes(KINECT)["tilted_box"][0].shapes
     v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * np.array(plate.size) / 2
-    world = v @ np.array(plate.rotation).T + np.array(plate.center)
+    world = v @ np.array(plate.rotation).T + np.array(plate.centre)
     assert world[:, 2].min() == pytest.approx(0.0, abs=1e-12)  # rests on the table
     long_axis = np.array(plate.rotation)[:, 0]
     assert math.degrees(math.asin(abs(long_axis[2]))) == pytest.approx(30.0)
@@ -442,3 +442,15 @@ def test_tilted_box_leans_thirty_degrees_from_table_onto_support():
 def test_wide_box_is_wider_than_an_85mm_gripper_both_ways():
     (box,) = demo_scenes(KINECT)["wide_box"][0].shapes
     assert min(box.size[:2]) > 0.085
+
+
+def test_center_spellings_still_read_the_centre_with_a_deprecation_warning():
+    box = Box((0.02, 0.03, 0.04), (0.1, -0.2, 0.3))
+    cyl = Cylinder(0.01, 0.05, (0.0, 0.05, 0.025))
+    scene = Scene((box,), table_size=(0.4, 0.3), table_centre=(0.05, -0.02))
+    with pytest.warns(DeprecationWarning, match="centre"):
+        assert box.center == box.centre == (0.1, -0.2, 0.3)
+    with pytest.warns(DeprecationWarning, match="centre"):
+        assert cyl.center == (0.0, 0.05, 0.025)
+    with pytest.warns(DeprecationWarning, match="table_centre"):
+        assert scene.table_center == (0.05, -0.02)

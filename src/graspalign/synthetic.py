@@ -13,6 +13,7 @@ the optical-frame z of the first hit (not the ray length): the camera ray of pix
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -83,7 +84,7 @@ def _as_vec3(v: object, name: str) -> tuple[float, float, float]:
 # ------------------------------------------------------------------------------------------------- shapes
 @dataclass(frozen=True)
 class _Posed:
-    """Pose mix-in: ``center`` (3,) world position of the shape frame origin; ``rotation`` (3, 3)
+    """Pose mix-in: ``centre`` (3,) world position of the shape frame origin; ``rotation`` (3, 3)
     world-from-shape."""
 
     @property
@@ -94,15 +95,21 @@ class _Posed:
     @property
     def c(self) -> np.ndarray:
         """Shape frame origin ``(3,)`` in the world, metres."""
-        return np.array(self.center)  # type: ignore[attr-defined]
+        return np.array(self.centre)  # type: ignore[attr-defined]
+
+    @property
+    def center(self) -> tuple[float, float, float]:
+        """Deprecated spelling of :attr:`centre`."""
+        warnings.warn(f"{type(self).__name__}.center is deprecated: use centre", DeprecationWarning, stacklevel=2)
+        return self.centre  # type: ignore[attr-defined]  # every subclass has the field
 
 
 @dataclass(frozen=True)
 class Box(_Posed):
-    """Cuboid of edge lengths ``size = (sx, sy, sz)`` metres along the shape axes, centred on ``center``."""
+    """Cuboid of edge lengths ``size = (sx, sy, sz)`` metres along the shape axes, centred on ``centre``."""
 
     size: tuple[float, float, float]
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[tuple[float, float, float], ...] = _IDENTITY
 
     def __post_init__(self) -> None:
@@ -110,7 +117,7 @@ class Box(_Posed):
         if min(size) <= 0:
             raise InputError(f"box size must be positive, got {size}")
         object.__setattr__(self, "size", size)
-        object.__setattr__(self, "center", _as_vec3(self.center, "box center"))
+        object.__setattr__(self, "centre", _as_vec3(self.centre, "box centre"))
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
@@ -130,11 +137,11 @@ class Box(_Posed):
 @dataclass(frozen=True)
 class Cylinder(_Posed):
     """Solid circular cylinder of ``radius`` and ``height`` (metres) along the shape z axis, centred on
-    ``center`` (the axis midpoint)."""
+    ``centre`` (the axis midpoint)."""
 
     radius: float
     height: float
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[tuple[float, float, float], ...] = _IDENTITY
 
     def __post_init__(self) -> None:
@@ -142,7 +149,7 @@ class Cylinder(_Posed):
             raise InputError(f"cylinder radius and height must be positive, got {self.radius}, {self.height}")
         object.__setattr__(self, "radius", float(self.radius))
         object.__setattr__(self, "height", float(self.height))
-        object.__setattr__(self, "center", _as_vec3(self.center, "cylinder center"))
+        object.__setattr__(self, "centre", _as_vec3(self.centre, "cylinder centre"))
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
@@ -167,12 +174,12 @@ def regular_polygon(n: int, circumradius: float, phase_deg: float = 90.0) -> np.
 @dataclass(frozen=True)
 class Prism(_Posed):
     """Right prism: the convex ``polygon`` ``(N, 2)`` (shape xy, metres, either winding) extruded over
-    shape ``z`` in ``[-height/2, height/2]``. ``center`` is the world position of the shape frame origin
+    shape ``z`` in ``[-height/2, height/2]``. ``centre`` is the world position of the shape frame origin
     (the polygon's coordinates are relative to it, so it need not be the centroid)."""
 
     polygon: tuple[tuple[float, float], ...]
     height: float
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    centre: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotation: tuple[tuple[float, float, float], ...] = _IDENTITY
 
     def __post_init__(self) -> None:
@@ -189,7 +196,7 @@ class Prism(_Posed):
             raise InputError(f"prism height must be positive, got {self.height}")
         object.__setattr__(self, "polygon", tuple((float(a), float(b)) for a, b in p))
         object.__setattr__(self, "height", float(self.height))
-        object.__setattr__(self, "center", _as_vec3(self.center, "prism center"))
+        object.__setattr__(self, "centre", _as_vec3(self.centre, "prism centre"))
         object.__setattr__(self, "rotation", _as_rotation(self.rotation))
 
     @classmethod
@@ -383,16 +390,16 @@ class Scene:
         shapes: the objects; a pixel's label is the index of the shape it sees.
         table: whether to render the table plane ``z = table_height``.
         table_height: world z of the table top, metres.
-        table_size: ``(sx, sy)`` metres of a finite table rectangle centred on ``table_center``;
+        table_size: ``(sx, sy)`` metres of a finite table rectangle centred on ``table_centre``;
             ``None`` = infinite plane.
-        table_center: world ``(x, y)`` of the finite table's centre.
+        table_centre: world ``(x, y)`` of the finite table's centre.
     """
 
     shapes: tuple[Shape, ...] = ()
     table: bool = True
     table_height: float = 0.0
     table_size: tuple[float, float] | None = None
-    table_center: tuple[float, float] = (0.0, 0.0)
+    table_centre: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         shapes = tuple(self.shapes)
@@ -405,6 +412,12 @@ class Scene:
             if not (sx > 0 and sy > 0):
                 raise InputError(f"table_size must be positive, got {self.table_size}")
             object.__setattr__(self, "table_size", (sx, sy))
+
+    @property
+    def table_center(self) -> tuple[float, float]:
+        """Deprecated spelling of :attr:`table_centre`."""
+        warnings.warn("Scene.table_center is deprecated: use table_centre", DeprecationWarning, stacklevel=2)
+        return self.table_centre
 
 
 # -------------------------------------------------------------------------------------------------- noise
@@ -626,8 +639,8 @@ def render(
             dx = Rwc[0, 0] * xs[None, :] + Rwc[0, 1] * ys[:, None] + Rwc[0, 2]
             dy = Rwc[1, 0] * xs[None, :] + Rwc[1, 1] * ys[:, None] + Rwc[1, 2]
             with np.errstate(invalid="ignore"):
-                px = o[0] + t * dx - scene.table_center[0]
-                py = o[1] + t * dy - scene.table_center[1]
+                px = o[0] + t * dx - scene.table_centre[0]
+                py = o[1] + t * dy - scene.table_centre[1]
                 hit &= (np.abs(px) <= scene.table_size[0] / 2) & (np.abs(py) <= scene.table_size[1] / 2)
         # Whole-image np.where is several times faster than boolean-mask assignment here.
         depth = np.where(hit, t, np.inf)
@@ -697,10 +710,10 @@ def demo_scenes(camera: Camera) -> dict[str, tuple[Scene, np.ndarray]]:
     th, L, Wd, Tk = math.radians(30.0), 0.12, 0.06, 0.03
     ax_x = np.array([math.cos(th), 0.0, math.sin(th)])  # plate length axis, rising towards +x
     ax_z = np.array([-math.sin(th), 0.0, math.cos(th)])
-    center = np.array([-0.04, 0.0, 0.0]) + (L / 2) * ax_x + (Tk / 2) * ax_z  # low bottom edge at x=-0.04
+    centre = np.array([-0.04, 0.0, 0.0]) + (L / 2) * ax_x + (Tk / 2) * ax_z  # low bottom edge at x=-0.04
     hs = 0.04
     edge_x = -0.04 + (hs / math.sin(th)) * math.cos(th)  # where the plate's bottom face is at height hs
-    plate = Box((L, Wd, Tk), _as_vec3(center, "plate centre"), _as_rotation(rot("y", -30.0)))
+    plate = Box((L, Wd, Tk), _as_vec3(centre, "plate centre"), _as_rotation(rot("y", -30.0)))
     support = Box((0.06, 0.08, hs), (edge_x + 0.03, 0.0, hs / 2))
 
     clutter = (
