@@ -24,7 +24,11 @@ from .surface import Surface
 from .target import SupportPlane, TargetSelection
 from .tbeam import order_candidates, place_tbeams, split_too_wide
 
-__all__ = ["TargetGrasps", "add_times", "grasps_on_target"]
+__all__ = ["SHALLOW_PINCH", "TargetGrasps", "add_times", "grasps_on_target"]
+
+# A top surface whose grasps all reach less than this beyond the gripper's minimum depth offers only pinches;
+# the whole silhouette is searched too, and its grasps replace the top's when they reach this much deeper (m).
+SHALLOW_PINCH = 0.004
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,20 @@ def _silhouette(selection: TargetSelection, seed: tuple[int, int], box: tuple[in
     return out
 
 
+def _under_top(grasps: list[Grasp], outline: np.ndarray | None, depth: float) -> list[Grasp]:
+    """The ``grasps`` at least ``depth`` (m) deep whose centre pixel lies inside the top's ``outline``
+    (vertices ``(N, 2)``, px): a silhouette grasp under the top holds the same object, not a neighbour merged
+    into the silhouette."""
+    if outline is None or len(outline) < 3:
+        return []
+    poly = np.asarray(outline, np.float32).reshape(-1, 1, 2)
+    return [
+        g
+        for g in grasps
+        if g.depth >= depth and cv2.pointPolygonTest(poly, (float(g.pixel[0]), float(g.pixel[1])), False) >= 0
+    ]
+
+
 def _grown(box: tuple[int, int, int, int], cam: Camera, z: float, grip: Gripper) -> tuple[int, int, int, int]:
     """``box`` grown, at depth ``z`` (m), by the reach of the fingers and palm beyond a grasp centre inside
     it (half the stroke, a finger, the largest centre shift and margin), clipped to the image."""
@@ -166,13 +184,18 @@ def grasps_on_target(
         top = _grasps_in_region(z_free, cam, surf.mask, surf.normal, surf.point, box, grip, support_height, cfg)
         grasps, outline, top_contour = top.grasps, top.outline, top.contour
         rejections, timing, surface_mask, n_surface = top.rejections, top.timing, surf.mask, surf.pixels
-    if not grasps and plane is not None and cfg.silhouette_fallback:
+    # Only shallow pinches on the top (a small top over a wider body: padlock, figure): the whole outline may
+    # hold the object lower down, nearer its mass.
+    top_depth = max((g.depth for g in grasps), default=0.0)
+    shallow = bool(grasps) and top_depth < grip.min_depth + SHALLOW_PINCH
+    if (not grasps or shallow) and plane is not None and cfg.silhouette_fallback:
         comp = selection if silhouette is None else replace(selection, component=silhouette)
         whole = _silhouette(comp, selection.seed_px, box)
         sil = _grasps_in_region(z_free, cam, whole, plane.normal, seed_point, box, grip, support_height, cfg)
         timing = dict(timing)
         add_times(timing, sil.timing)
         rejections = rejections + sil.rejections
-        if sil.grasps:
-            grasps, outline, surface_mask, n_surface = sil.grasps, sil.outline, whole, int(np.count_nonzero(whole))
+        deeper = _under_top(sil.grasps, outline, top_depth + SHALLOW_PINCH) if shallow else sil.grasps
+        if deeper:
+            grasps, outline, surface_mask, n_surface = deeper, sil.outline, whole, int(np.count_nonzero(whole))
     return TargetGrasps(grasps, outline, surface_mask, n_surface, rejections, top_contour, timing)
