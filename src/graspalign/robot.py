@@ -46,10 +46,13 @@ __all__ = [
     "annotate",
     "check_poses",
     "depth_points",
+    "follow_line",
+    "grasp_path",
     "load_transform",
     "obstacles",
     "reachable",
     "reachable_realignment",
+    "step_branch",
     "tool_for",
     "tools",
 ]
@@ -68,6 +71,8 @@ UR5E_LIMITS = ((-TWO_PI, TWO_PI),) * 2 + ((-math.pi, math.pi),) + ((-TWO_PI, TWO
 # Reasons a pose (or a grasp) is not reachable, in the order they are tested.
 REASONS = ("ok", "no_ik", "joint_limit", "self_collision", "collision")
 IK_TOL = 1e-9  # m and rotation-matrix entries: a closed-form solution must reproduce the pose this well
+CARTESIAN_STEP = 0.01  # m between the IK samples of a straight approach or lift
+BRANCH_JUMP = 0.5  # rad: a joint moving more between two samples means the IK branch was lost
 
 
 def _dh(theta: np.ndarray, d: float, a: float, alpha: float) -> np.ndarray:
@@ -752,6 +757,134 @@ def check_poses(
     return out
 
 
+def _env_mask(arm: UR5e, skip_links: int) -> np.ndarray:
+    """Links tested against the environment: not the base (it stands on its mount), not the last ``skip_links``."""
+    env = np.array([c.frame_a > 0 or c.frame_b > 0 for c in arm.capsules])
+    env[len(env) - skip_links :] = False
+    return env
+
+
+def _clear(arm: UR5e, q: np.ndarray, scene: _Scene, margin: float, skip_links: int) -> bool:
+    a, b, r = arm.segments(q)
+    env = _env_mask(arm, skip_links)
+    return not scene.hits(a[env], b[env], r[env], margin)
+
+
+def step_branch(
+    arm: UR5e, T_flange: np.ndarray, q_prev: np.ndarray, max_jump: float = BRANCH_JUMP
+) -> np.ndarray | None:
+    """The solution for one flange pose (4, 4) within the limits nearest ``q_prev`` (6,) rad, or ``None`` when
+    there is none or it is more than ``max_jump`` rad away in some joint (the IK branch of ``q_prev`` is lost)."""
+    sol, fits = arm.within_limits(arm.ik(T_flange))  # type: ignore[arg-type]
+    near = arm.nearest(sol[fits], q_prev) if np.any(fits) else sol[:0]
+    if not len(near) or np.max(np.abs(near[0] - q_prev)) > max_jump:
+        return None
+    return near[0]
+
+
+def follow_line(
+    arm: UR5e,
+    q0: np.ndarray,
+    T_a: np.ndarray,
+    T_b: np.ndarray,
+    base_from_frame: np.ndarray,
+    tcp_from_flange: np.ndarray,
+    step: float = CARTESIAN_STEP,
+    max_jump: float = BRANCH_JUMP,
+) -> list[np.ndarray] | None:
+    """Joint angles every ``step`` (m) along the straight TCP line ``T_a -> T_b`` (4, 4 each, same orientation,
+    in a frame placed in the base frame by ``base_from_frame``) on the IK branch of ``q0``; the flange pose of a
+    TCP pose T is ``base_from_frame @ T @ tcp_from_flange``. ``None`` when the branch is lost (no solution within
+    ``max_jump`` rad of the previous one: a real arm would stop)."""
+    n = max(1, int(np.ceil(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]) / step)))
+    T = np.repeat(T_a[None], n, axis=0)
+    T[:, :3, 3] = T_a[:3, 3] + np.linspace(0.0, 1.0, n + 1)[1:, None] * (T_b[:3, 3] - T_a[:3, 3])
+    out, q = [], q0
+    for sol in arm.ik(np.stack([base_from_frame @ t @ tcp_from_flange for t in T])):
+        sol, fits = arm.within_limits(sol)
+        near = arm.nearest(sol[fits], q) if np.any(fits) else sol[:0]
+        if not len(near) or np.max(np.abs(near[0] - q)) > max_jump:
+            return None
+        q = near[0]
+        out.append(q)
+    return out
+
+
+def _follow_clear(
+    arm: UR5e,
+    q0: np.ndarray,
+    T_a: np.ndarray,
+    T_b: np.ndarray,
+    base_from_frame: np.ndarray,
+    tcp_from_flange: np.ndarray,
+    scene: _Scene,
+    margin: float,
+    step: float,
+) -> tuple[np.ndarray | None, str]:
+    qs = follow_line(arm, q0, T_a, T_b, base_from_frame, tcp_from_flange, step)
+    if qs is None:
+        return None, "no_ik"
+    for q in qs:
+        if arm.self_collision(q):
+            return None, "self_collision"
+        if not _clear(arm, q, scene, margin, 2):  # the last two wrist links sit just above the grasped object
+            return None, "collision"
+    return qs[-1], "ok"
+
+
+def grasp_path(
+    arm: UR5e,
+    T_grasp: np.ndarray,
+    scene: _Scene,
+    q_ref: np.ndarray | None,
+    tcp_from_flange: np.ndarray,
+    base_from_frame: np.ndarray | None = None,
+    *,
+    pregrasp: float = 0.10,
+    lift: float = 0.10,
+    margin: float = 0.005,
+    step: float = CARTESIAN_STEP,
+) -> tuple[PoseCheck, PoseCheck, PoseCheck]:
+    """Pre-grasp, grasp and lift configurations of one grasp on a single IK branch.
+
+    ``T_grasp`` (4, 4): the grasp (TCP) pose in a frame whose +z is up (the lift direction), placed in the base
+    frame by ``base_from_frame`` (default identity: the base frame). The pre-grasp solutions nearest ``q_ref``
+    come first; each is followed along the straight approach (``pregrasp`` m back along the approach axis ->
+    grasp) and lift (``lift`` m up) every ``step`` m on its own branch (:func:`follow_line`), every sample within
+    the limits, free of self collision and clear of ``scene`` (the two last wrist links left out on the
+    approach and lift); the first branch whose whole path is clear is taken. A failure is reported at the first
+    stage (pre-grasp, grasp = the approach, lift) where every branch failed.
+    """
+    B = np.eye(4) if base_from_frame is None else base_from_frame
+    pre = T_grasp.copy()
+    pre[:3, 3] -= pregrasp * T_grasp[:3, 2]
+    up = T_grasp.copy()
+    up[2, 3] += lift
+    F_pre = B @ pre @ tcp_from_flange
+    c_pre = check_poses(arm, F_pre, scene, q_ref, margin)[0]
+    if not c_pre.reachable:
+        return c_pre, PoseCheck(False, c_pre.reason), PoseCheck(False, c_pre.reason)
+    ref = np.zeros(6) if q_ref is None else np.asarray(q_ref, dtype=np.float64)
+    sols, fits = arm.within_limits(arm.ik(F_pre))  # type: ignore[arg-type]
+    sols = arm.nearest(sols[fits], ref)
+    fail = ("grasp", "no_ik")
+    for q0 in sols:
+        if arm.self_collision(q0) or not _clear(arm, q0, scene, margin, 0):
+            continue
+        q_g, why = _follow_clear(arm, q0, pre, T_grasp, B, tcp_from_flange, scene, margin, step)
+        if q_g is None:
+            if fail[0] == "grasp":
+                fail = ("grasp", why)
+            continue
+        q_up, why = _follow_clear(arm, q_g, T_grasp, up, B, tcp_from_flange, scene, margin, step)
+        if q_up is None:
+            fail = ("lift", why)  # this branch got past the approach
+            continue
+        return PoseCheck(True, "ok", q0), PoseCheck(True, "ok", q_g), PoseCheck(True, "ok", q_up)
+    bad = PoseCheck(False, fail[1])
+    return (c_pre, bad, PoseCheck(False, fail[1])) if fail[0] == "grasp" else (c_pre, PoseCheck(True, "ok"), bad)
+
+
 def reachable(
     grasps: Sequence[Grasp] | Sequence[np.ndarray],
     base_from_camera: np.ndarray,
@@ -782,10 +915,11 @@ def reachable(
         margin: clearance added to every link radius against the environment (m).
 
     Returns:
-        :class:`Reachability`. A grasp is reachable when its pre-grasp, grasp and lift poses each have a
-        collision-free solution within the limits; the grasp pose and the lift pose leave out the two last
-        wrist links against the depth points (they sit just above the grasped object, which the detector
-        already checked against the hand).
+        :class:`Reachability`. A grasp is reachable when one IK branch stays within the limits and free of
+        collision from its pre-grasp pose along the straight approach and lift, sampled every 1 cm
+        (:func:`grasp_path`); the approach and the lift leave out the two last wrist links against the
+        environment (they sit just above the grasped object, which the detector already checked against the
+        hand).
     """
     arm = arm or UR5e()
     tool = tool or Tool()
@@ -807,15 +941,7 @@ def reachable(
     results = []
     for g in grasps:
         Tg = B @ (np.asarray(g, dtype=np.float64) if isinstance(g, np.ndarray) else g.pose())
-        pre = Tg.copy()
-        pre[:3, 3] -= pregrasp * Tg[:3, 2]
-        up = Tg.copy()
-        up[2, 3] += lift
-        c_pre = check_poses(arm, pre @ inv_grasp, scene, q_ref, margin)[0]
-        ref = c_pre.q if c_pre.q is not None else q_ref
-        c_g = check_poses(arm, Tg @ inv_grasp, scene, ref, margin, skip_links=2)[0]
-        ref = c_g.q if c_g.q is not None else ref
-        c_up = check_poses(arm, up @ inv_grasp, scene, ref, margin, skip_links=2)[0]
+        c_pre, c_g, c_up = grasp_path(arm, Tg, scene, q_ref, inv_grasp, pregrasp=pregrasp, lift=lift, margin=margin)
         bad = [(k, c) for k, c in (("pregrasp", c_pre), ("grasp", c_g), ("lift", c_up)) if not c.reachable]
         reason = "ok" if not bad else f"{bad[0][0]}:{bad[0][1].reason}"
         results.append(GraspReach(not bad, reason, c_pre, c_g, c_up))

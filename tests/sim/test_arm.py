@@ -138,3 +138,91 @@ def test_one_trial_with_the_arm_records_reachability():
     m = arm_mod.ArmMount()
     tcp = m.base @ dh_frames(q)[6] @ m.tool.flange_grasp
     assert np.allclose(tcp[:3, 3], np.array(rec["grasp"]["position_world"]) + np.array([0, 0, 0.10]), atol=1e-3)
+
+
+def _top_down(x: float, y: float, z: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # closing x, approach down
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _arm_scene(extra_body=None):
+    mount = arm_mod.ArmMount()
+
+    def extra(spec: mujoco.MjSpec) -> None:
+        hand_mod.add_hand(spec, mount_gripper())
+        add_camera(spec)
+        arm_mod.add_arm(spec, mount)
+        if extra_body is not None:
+            extra_body(spec)
+
+    sc = scenes.build_scene(1, "a", np.random.default_rng(0), extra=extra)
+    T0 = _top_down(0.0, 0.0, 0.70)
+    T0[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    h = arm_mod.arm_handles(sc.model, mount, 1)
+    return sc, mount, h, arm_mod.ArmRun(sc.model, sc.data, h, KINECT_V1, T0)
+
+
+def test_the_links_follow_the_hand_through_approach_squeeze_and_lift():
+    sc, mount, h, run = _arm_scene()
+    model, data = sc.model, sc.data
+    body = sc.object_bodies["a"]
+    mujoco.mj_forward(model, data)
+    top = float(support(model, data, body, np.array([[0.0, 0.0, 1.0]]))[0])
+    c = data.xipos[body]
+    T = _top_down(c[0], c[1], top - 0.02)  # TCP 2 cm below the top: the fingers close on the object's sides
+    hh = hand_mod.hand_handles(model)
+    assert run.to_pregrasp(T, body, None) is None
+    follow = run.follower(hh.mocap, frozenset(hh.bodies))
+    out = hand_mod.execute_grasp(model, data, hh, T, 0.08, body, on_step=follow)
+    assert out.success, out.reason
+    assert follow.steps > 1000 and not follow.lost and follow.touched == set()
+    # where the hand was commanded at the end: 10 cm above the grasp (independent of the arm code)
+    up = T.copy()
+    up[2, 3] += 0.10
+    assert np.allclose(data.mocap_pos[hh.mocap], up[:3, 3], atol=1e-12)
+    # the links sit at the DH frames (independent product) of a configuration whose TCP is there ...
+    F = [mount.base @ f for f in dh_frames(h.q)]
+    assert np.allclose(F[6] @ mount.tool.flange_grasp, up, atol=1e-9)
+    for m, f in zip(h.mocap, h.frames, strict=True):
+        assert np.allclose(data.mocap_pos[m], F[f][:3, 3], atol=1e-12)
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, data.mocap_quat[m])
+        assert np.allclose(R.reshape(3, 3), F[f][:3, :3], atol=1e-9)
+    assert run.note_execution(follow) is None and run.counts["arm_collisions"] == 0
+
+
+def test_a_link_driven_through_a_box_during_the_approach_records_the_contact():
+    mount = arm_mod.ArmMount()
+    arm = UR5e()
+    T = _top_down(0.15, -0.15, 0.05)
+    pre = T.copy()
+    pre[2, 3] += 0.10
+    # where the forearm's middle is half-way down the approach, from the independent DH product
+    inv_b, inv_g = np.linalg.inv(mount.base), np.linalg.inv(mount.tool.flange_grasp)
+    q_pre = arm.nearest(arm.within_limits(arm.ik(inv_b @ pre @ inv_g))[0], np.array(arm_mod.HOME_Q))[0]
+    mid = T.copy()
+    mid[2, 3] += 0.05
+    q_mid = arm.nearest(arm.ik(inv_b @ mid @ inv_g), q_pre)[0]
+    k = [c.name for c in arm.capsules].index("forearm")
+    cap = arm.capsules[k]
+    F = [mount.base @ f for f in dh_frames(q_mid)]
+    centre = 0.5 * ((F[cap.frame_a] @ np.r_[cap.point_a, 1])[:3] + (F[cap.frame_b] @ np.r_[cap.point_b, 1])[:3])
+
+    def box(spec: mujoco.MjSpec) -> None:
+        b = spec.worldbody.add_body(name="box", pos=list(centre), gravcomp=1.0)
+        b.add_freejoint()
+        b.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.03], mass=0.2)
+
+    sc, mount, h, run = _arm_scene(box)
+    model, data = sc.model, sc.data
+    hh = hand_mod.hand_handles(model)
+    # straight to the pre-grasp (the pre-check would refuse the path: the physics is what is tested here)
+    h.q = q_pre.copy()
+    h.place(data, h.q)
+    mujoco.mj_forward(model, data)
+    follow = run.follower(hh.mocap, frozenset(hh.bodies))
+    hand_mod.execute_grasp(model, data, hh, T, 0.08, sc.object_bodies["a"], on_step=follow)
+    assert "box" in follow.touched
+    assert run.note_execution(follow) == "arm_collision" and run.counts["arm_collisions"] == 1

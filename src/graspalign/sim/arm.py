@@ -21,11 +21,24 @@ import mujoco
 import numpy as np
 
 from ..gripper import Gripper
-from ..robot import Bin, PoseCheck, Tool, UR5e, check_poses, depth_points, obstacles, tool_for
+from ..robot import (
+    CARTESIAN_STEP,
+    Bin,
+    PoseCheck,
+    Tool,
+    UR5e,
+    check_poses,
+    depth_points,
+    follow_line,
+    grasp_path,
+    obstacles,
+    step_branch,
+    tool_for,
+)
 from . import scenes
 from .physics import GROUP_HAND
 
-__all__ = ["BASE_POSITION", "HOME_Q", "ArmHandles", "ArmMount", "add_arm", "arm_handles"]
+__all__ = ["BASE_POSITION", "HOME_Q", "ArmFollower", "ArmHandles", "ArmMount", "add_arm", "arm_handles"]
 
 # The base stands beside the table's long side, its foot level with the table top (the paper's Fig. 7): the
 # whole table top, the first top-down view 0.70 m above the origin and every centred view are within reach.
@@ -34,7 +47,6 @@ BASE_YAW = -np.pi / 2  # base x axis towards the table
 HOME_Q = (np.pi / 2, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0)  # elbow up, tool down (rad)
 PATH_STEP = np.radians(2.0)  # rad between collision samples of a joint-space move
 CLEARANCE = 0.005  # m added to the link radii against the environment
-CARTESIAN_STEP = 0.01  # m between collision samples of the approach and the lift
 
 
 @dataclass(frozen=True)
@@ -152,71 +164,28 @@ class ArmHandles:
     def grasp_checks(
         self, T_world_grasp: np.ndarray, scene: object, pregrasp: float = 0.10, lift: float = 0.10
     ) -> tuple[PoseCheck, PoseCheck, PoseCheck]:
-        """Pre-grasp, grasp and lift configurations of a grasp against ``scene`` (:meth:`view_obstacles`): the
-        pre-grasp solutions nearest the current angles first, each followed along the straight approach and lift
-        (every ``CARTESIAN_STEP``, on its own IK branch); the first branch whose whole path is clear is taken.
-        A failure is reported at the first stage (pre-grasp, grasp = the approach, lift) where every branch
-        failed."""
-        arm = self.mount.arm
-        pre = T_world_grasp.copy()
-        pre[:3, 3] -= pregrasp * T_world_grasp[:3, 2]
-        up = T_world_grasp.copy()
-        up[2, 3] += lift
-        c_pre = check_poses(arm, self.flange_of_grasp(pre), scene, self.q, CLEARANCE)[0]
-        if not c_pre.reachable:
-            return c_pre, PoseCheck(False, c_pre.reason), PoseCheck(False, c_pre.reason)
-        sols, fits = arm.within_limits(arm.ik(self.flange_of_grasp(pre)))
-        sols = arm.nearest(sols[fits], self.q)
-        fail = ("grasp", "no_ik")
-        for q0 in sols:
-            if arm.self_collision(q0) or not self._clear(q0, scene, 0):
-                continue
-            q_g, why = self._follow(q0, pre, T_world_grasp, scene)
-            if q_g is None:
-                if fail[0] == "grasp":
-                    fail = ("grasp", why)
-                continue
-            q_up, why = self._follow(q_g, T_world_grasp, up, scene)
-            if q_up is None:
-                fail = ("lift", why)  # this branch got past the approach
-                continue
-            return PoseCheck(True, "ok", q0), PoseCheck(True, "ok", q_g), PoseCheck(True, "ok", q_up)
-        bad = PoseCheck(False, fail[1])
-        return (c_pre, bad, PoseCheck(False, fail[1])) if fail[0] == "grasp" else (c_pre, PoseCheck(True, "ok"), bad)
-
-    def _clear(self, q: np.ndarray, scene: object, skip_links: int) -> bool:
-        a, b, r = self.mount.arm.segments(q)
-        env = np.array([c.frame_a > 0 or c.frame_b > 0 for c in self.mount.arm.capsules])
-        env[len(env) - skip_links :] = False
-        return not scene.hits(a[env], b[env], r[env], CLEARANCE)  # type: ignore[attr-defined]
+        """Pre-grasp, grasp and lift configurations of a grasp against ``scene`` (:meth:`view_obstacles`) on one
+        IK branch along the straight approach and lift (:func:`graspalign.robot.grasp_path`), the pre-grasp
+        solutions nearest the current angles tried first."""
+        return grasp_path(
+            self.mount.arm,
+            T_world_grasp,
+            scene,  # type: ignore[arg-type]
+            self.q,
+            np.linalg.inv(self.mount.tool.flange_grasp),
+            self.world_base,
+            pregrasp=pregrasp,
+            lift=lift,
+            margin=CLEARANCE,
+            step=CARTESIAN_STEP,
+        )
 
     def path(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> list[np.ndarray] | None:
-        """Joint angles every ``CARTESIAN_STEP`` along the straight TCP line ``T_a -> T_b`` (same orientation)
-        on the IK branch of ``q0``; ``None`` when the branch is lost (no solution near the previous one)."""
-        arm = self.mount.arm
-        n = max(1, int(np.ceil(np.linalg.norm(T_b[:3, 3] - T_a[:3, 3]) / CARTESIAN_STEP)))
-        T = np.repeat(T_a[None], n, axis=0)
-        T[:, :3, 3] = T_a[:3, 3] + np.linspace(0.0, 1.0, n + 1)[1:, None] * (T_b[:3, 3] - T_a[:3, 3])
-        out, q = [], q0
-        for sol in arm.ik(np.stack([self.flange_of_grasp(t) for t in T])):
-            sol, fits = arm.within_limits(sol)
-            near = arm.nearest(sol[fits], q) if np.any(fits) else sol[:0]
-            if not len(near) or np.max(np.abs(near[0] - q)) > 0.5:  # a real arm would stop: the branch is lost
-                return None
-            q = near[0]
-            out.append(q)
-        return out
-
-    def _follow(self, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, scene: object) -> tuple[np.ndarray | None, str]:
-        qs = self.path(q0, T_a, T_b)
-        if qs is None:
-            return None, "no_ik"
-        for q in qs:
-            if self.mount.arm.self_collision(q):
-                return None, "self_collision"
-            if not self._clear(q, scene, 2):  # the last two wrist links sit just above the grasped object
-                return None, "collision"
-        return qs[-1], "ok"
+        """Joint angles every ``CARTESIAN_STEP`` along the straight TCP line ``T_a -> T_b`` (world, same
+        orientation) on the IK branch of ``q0`` (:func:`graspalign.robot.follow_line`); ``None`` when it is lost."""
+        return follow_line(
+            self.mount.arm, q0, T_a, T_b, self.world_base, np.linalg.inv(self.mount.tool.flange_grasp), CARTESIAN_STEP
+        )
 
     # ------------------------------------------------------------------------------------------ motion
     def contacts(
@@ -378,9 +347,9 @@ class ArmRun:
     def to_pregrasp(self, T_world_grasp: np.ndarray, target_body: int, view: int | None) -> str | None:
         """Move to the grasp's pre-grasp configuration and check the straight approach (pre-grasp -> grasp) and
         lift (grasp -> 10 cm up) at ``CARTESIAN_STEP`` intervals, the joint angles following the IK branch of the
-        pre-grasp; the links wait at the lift configuration while the hand runs the grasp. Returns ``None`` when
-        clear, else the failure reason ("unreachable", "arm_collision"). ``view``: the index of the view the
-        grasp came from (its depth image is the obstacle set, as in the loop's check)."""
+        pre-grasp. The arm is left at the pre-grasp configuration: :meth:`follower` then moves its links with the
+        hand. Returns ``None`` when clear, else the failure reason ("unreachable", "arm_collision"). ``view``: the
+        index of the view the grasp came from (its depth image is the obstacle set, as in the loop's check)."""
         pre, g, up = self.grasp_checks(T_world_grasp, -1 if view is None else view)
         if not (pre.reachable and g.reachable and up.reachable):
             self._why("execute:unreachable")
@@ -398,9 +367,7 @@ class ArmRun:
                 return "unreachable"
             for q in qs:
                 hit |= self.h.contacts(self.model, self.data, q, ignore)
-        up = PoseCheck(True, "ok", q)
-        self.h.q = up.q.copy()
-        self.h.place(self.data, up.q)
+        self.h.place(self.data, self.h.q)  # back at the pre-grasp configuration
         mujoco.mj_forward(self.model, self.data)
         if hit:
             self.counts["arm_collisions"] += 1
@@ -408,6 +375,22 @@ class ArmRun:
             self._why("execute:arm_collision")
             return "arm_collision"
         return None
+
+    def follower(self, hand_mocap: int, hand_bodies: frozenset[int]) -> ArmFollower:
+        """The ``on_step`` callback for :func:`graspalign.sim.hand.execute_grasp`: the links follow the hand's
+        mocap target (the TCP the arm commands) on the IK branch of the current (pre-grasp) configuration."""
+        return ArmFollower(self, hand_mocap, hand_bodies)
+
+    def note_execution(self, follower: ArmFollower) -> str | None:
+        """Count what the links touched while following the hand; "arm_collision" / "unreachable" or ``None``."""
+        if follower.lost:
+            self._why("execute:branch_lost")
+        if follower.touched:
+            self.counts["arm_collisions"] += 1
+            self.touched |= follower.touched
+            self._why("execute:arm_collision")
+            return "arm_collision"
+        return "unreachable" if follower.lost else None
 
     def record(self, loop: object, max_reorientations: int, standoff: float) -> dict:
         """The attempt's arm entry for ``trials.jsonl``. Also counts a realignment the loop wanted but could not
@@ -437,6 +420,67 @@ class ArmRun:
             "q": np.round(self.h.q, 5).tolist(),
         }
         return out
+
+
+class ArmFollower:
+    """Moves the arm's links with the hand during a grasp, one physics step at a time.
+
+    Called before each physics step (:func:`graspalign.sim.hand.execute_grasp`'s ``on_step``). When the hand's
+    mocap target (the commanded TCP) has moved, the flange pose that puts the TCP there is solved in closed form
+    and the solution nearest the previous joint angles is taken (the branch following of :func:`graspalign.robot.
+    follow_line`, at every 1 ms step instead of every 1 cm); the links' mocap poses are set, so they take part in
+    the step's contacts. Each call also reads the contacts the previous step produced: a link touching an
+    object (MuJoCo's contacts; mocap links and static geoms do not collide in MuJoCo, so the table and the bin
+    are tested as capsules against their slabs, as in :meth:`ArmHandles.contacts`). Every step, not every few:
+    the IK runs only when the target moved (the approach and the lift), and a contact lasting one step counts.
+    """
+
+    def __init__(self, run: ArmRun, hand_mocap: int, hand_bodies: frozenset[int]) -> None:
+        self.run, self.mocap, self.hand_bodies = run, hand_mocap, hand_bodies
+        self.h = run.h
+        self.touched: set[str] = set()
+        self.lost = False
+        self.steps = 0
+        self._target: bytes | None = None
+        arm = self.h.mount.arm
+        self._env = np.array([c.frame_a > 0 or c.frame_b > 0 for c in arm.capsules])
+        self._geoms = np.array(self.h.geoms)
+
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.steps += 1
+        self._read_contacts(model, data)
+        key = data.mocap_pos[self.mocap].tobytes() + data.mocap_quat[self.mocap].tobytes()
+        if key == self._target or self.lost:
+            return
+        self._target = key
+        T = np.eye(4)
+        mat = np.empty(9)
+        mujoco.mju_quat2Mat(mat, data.mocap_quat[self.mocap])
+        T[:3, :3], T[:3, 3] = mat.reshape(3, 3), data.mocap_pos[self.mocap]
+        q = step_branch(self.h.mount.arm, self.h.flange_of_grasp(T), self.h.q)
+        if q is None:  # a real arm would stop here; the links stay where they were
+            self.lost = True
+            return
+        self.h.q = q
+        self.h.place(data, q)
+        a, b, r = self.h.mount.arm.segments(q)
+        for name, slab in zip(("table", "bin"), self.h.known, strict=False):
+            if obstacles(None, (slab,)).hits(a[self._env], b[self._env], r[self._env], 0.0):
+                self.touched.add(name)
+
+    def _read_contacts(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        n = data.ncon
+        if not n:
+            return
+        g = data.contact.geom[:n]
+        mine = np.isin(g, self._geoms)
+        for i in np.flatnonzero(mine[:, 0] ^ mine[:, 1]):
+            other = int(g[i, 1] if mine[i, 0] else g[i, 0])
+            body = int(model.geom_bodyid[other])
+            if body in self.hand_bodies or data.contact.dist[i] > 0:
+                continue
+            name = "table" if body == 0 else mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            self.touched.add(name or f"body{body}")
 
 
 def render_cell(

@@ -24,6 +24,7 @@ drive = -force, a constant closing force; joint damping bounds the closing speed
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -441,6 +442,7 @@ def execute_grasp(
     approach_speed: float = 0.2,
     lift_speed: float = 0.2,
     force: float | None = None,
+    on_step: Callable[[mujoco.MjModel, mujoco.MjData], None] | None = None,
 ) -> GraspOutcome:
     """Run one grasp: pre-grasp, open, approach, squeeze, lift, hold, judge from the physics.
 
@@ -472,6 +474,9 @@ def execute_grasp(
         Mean speeds of the approach and lift motions (m/s, > 0).
     force : float or None
         Squeeze force per pad (N); ``None`` uses the gripper's ``max_force``.
+    on_step : callable or None
+        ``on_step(model, data)`` before each physics step (each 10 steps while squeezing and holding), after the
+        hand's mocap target is set: e.g. an arm following the target. ``None``: nothing is called.
 
     Returns
     -------
@@ -540,6 +545,8 @@ def execute_grasp(
     blocked = False
     for k in range(n):
         data.mocap_pos[h.mocap] = path[k]
+        if on_step is not None:
+            on_step(model, data)
         mujoco.mj_step(model, data)
         if k % CHECK_STEPS == CHECK_STEPS - 1 or k == n - 1:
             contacts = _hand_contacts(model, data, h)
@@ -550,6 +557,8 @@ def execute_grasp(
     if blocked:  # stop where the hand is, so the weld does not keep shoving
         data.mocap_pos[h.mocap] = data.xpos[h.body]
     for _ in range(round(SETTLE_S / dt)):
+        if on_step is not None:
+            on_step(model, data)
         mujoco.mj_step(model, data)
         touched.update(b for _, b, _ in _hand_contacts(model, data, h))
     if not _state_ok(data, warn0):
@@ -562,6 +571,8 @@ def execute_grasp(
     n_min, n_max = round(CLOSE_MIN_S / dt), round(CLOSE_MAX_S / dt)
     k = 0
     while k < n_max:
+        if on_step is not None:
+            on_step(model, data)
         mujoco.mj_step(model, data, 10)
         k += 10
         if k >= n_min and max(abs(data.qvel[d]) for d in h.finger_dof) < REST_SPEED:
@@ -577,11 +588,15 @@ def execute_grasp(
     z_max = -np.inf
     for k in range(n):
         data.mocap_pos[h.mocap] = start + np.array([0.0, 0.0, rise[k]])
+        if on_step is not None:
+            on_step(model, data)
         mujoco.mj_step(model, data)
         if k % CHECK_STEPS == 0:
             z_max = max(z_max, float(data.xipos[target, 2]))
     n_hold = round((SETTLE_S + hold_s) / dt)
     for _ in range(0, n_hold, 10):
+        if on_step is not None:
+            on_step(model, data)
         mujoco.mj_step(model, data, 10)
         z_max = max(z_max, float(data.xipos[target, 2]))
 

@@ -279,9 +279,19 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                     success, outcome_reason = False, blocked
                     grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp)}
                 else:
+                    follow = None if robot is None else robot.follower(handles.mocap, frozenset(handles.bodies))
                     out = hand_mod.execute_grasp(model, data, handles, T_world_grasp, loop.grasp.opening,
-                                                 scene.object_bodies[target_inst])
+                                                 scene.object_bodies[target_inst],
+                                                 **({} if follow is None else {"on_step": follow}))
                     success, outcome_reason = out.success, out.reason
+                    if robot is not None and follow is not None:
+                        # the links followed the hand in the physics: touching anything is a protective stop
+                        during = robot.note_execution(follow)
+                        record["arm"] = {**robot.record(loop, cfg.max_reorientations, STANDOFF),
+                                         "execute": during or "ok", "physics_reason": out.reason,
+                                         "touched_during": sorted(follow.touched)}
+                        if during is not None:
+                            success, outcome_reason = False, during
                     grasp_rec = {**_grasp_record(loop.grasp, T_world_grasp),
                                  "lift_height": round(out.lift_height, 4),
                                  "approach_contacts": list(out.approach_contacts)}
