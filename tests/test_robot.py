@@ -357,3 +357,60 @@ def test_load_transform_refuses_a_pipe_and_a_device_without_blocking(tmp_path):
     for path in (fifo, "/dev/zero"):
         with pytest.raises(InputError, match="expected a regular transform file"):
             load_transform(path)
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    t = np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * (b - a))))
+
+
+def test_a_grasp_is_reachable_only_when_one_branch_clears_the_whole_approach():
+    arm = UR5e()
+    tool = Tool()
+    grasp = _down(0.0, -0.55, 0.05)
+    pregrasp, lift = 0.15, 0.01
+    free = reachable([grasp], np.eye(4), arm=arm, tool=tool, pregrasp=pregrasp, lift=lift).grasps[0]
+    assert free.reachable, free.reason
+    inv_g = np.linalg.inv(tool.flange_grasp)
+    cap = next(c for c in arm.capsules if c.name == "wrist_1")
+
+    def wrist_1(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        F = dh_product(q)
+        return (F[cap.frame_a] @ np.r_[cap.point_a, 1])[:3], (F[cap.frame_b] @ np.r_[cap.point_b, 1])[:3]
+
+    def tcp_at(h: float) -> np.ndarray:  # the TCP h metres above the grasp
+        T = grasp.copy()
+        T[2, 3] += h
+        return T @ inv_g
+
+    def branch(q0: np.ndarray, heights: np.ndarray) -> list[np.ndarray]:
+        out, q = [], q0
+        for h in heights:
+            q = arm.nearest(arm.ik(tcp_at(h)), q)[0]
+            out.append(q)
+        return out
+
+    # an obstacle point on wrist 1's axis half-way down the approach of the branch taken without it
+    q_mid = branch(free.pregrasp.q, np.linspace(pregrasp, pregrasp / 2, 8))[-1]
+    a, b = wrist_1(q_mid)
+    point = (a + b) / 2
+    # the three poses of that branch are each clear of it (a separate check of each would pass them) ...
+    for q in (free.pregrasp.q, free.grasp.q, free.lift.q):
+        assert _point_segment(point, *wrist_1(q)) > cap.radius + 0.01
+    # the point seen by a 1-pixel depth camera 0.5 m above it, looking down
+    B = _down(*point[:2], point[2] + 0.5)
+    cam = Camera(1, 1, 1.0, 1.0, 0.0, 0.0)
+    depth = np.full((1, 1), 0.5, np.float32)
+    got = reachable(
+        [np.linalg.inv(B) @ grasp], B, arm=arm, tool=tool, depth=depth, camera=cam, pregrasp=pregrasp, lift=lift
+    ).grasps[0]
+    # ... but that branch's approach sweeps wrist 1 through it: it is not the answer
+    if got.reachable:
+        assert np.max(np.abs(np.angle(np.exp(1j * (got.pregrasp.q - free.pregrasp.q))))) > 0.5
+        # whatever branch is reported clears the point all the way (the test's own 1 cm walk)
+        walk = branch(
+            got.pregrasp.q, np.r_[np.arange(pregrasp - 0.01, -1e-9, -0.01), np.arange(0.01, lift + 1e-9, 0.01)]
+        )
+        assert min(_point_segment(point, *wrist_1(q)) for q in walk) > cap.radius
+    else:
+        assert got.reason in ("grasp:collision", "grasp:no_ik", "lift:collision")
