@@ -244,7 +244,7 @@ class UR5e:
         s5: Any,
         c6: Any,
         s6: Any,
-    ) -> np.ndarray:
+    ) -> list[list[Any]]:
         """The top three rows of :meth:`fk` (``rows[i][j]``, arrays broadcastable to the inputs' common shape) from
         the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6."""
         (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = self.dh
@@ -390,8 +390,7 @@ class UR5e:
             for i in range(3):
                 for j in range(4):
                     np.maximum(err, np.abs(rows[i][j] - T[:, i, j, None, None, None]), out=err)
-        err = err.reshape(n, 8)
-        ok = exists & (err <= tol)
+        ok = exists & (err.reshape(n, 8) <= tol)
         return q, ok
 
     def within_limits(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -634,7 +633,7 @@ def obstacles(base_points: np.ndarray | None, bins: Sequence[Bin] = ()) -> _Scen
     """Obstacles for :func:`check_poses`: points (n, 3) in the base frame (a KD-tree) and known bins."""
     tree = None
     if base_points is not None and len(base_points):
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 
         tree = cKDTree(base_points)
     return _Scene(tree, tuple(bins))

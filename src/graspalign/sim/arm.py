@@ -283,6 +283,7 @@ class ArmRun:
         start = handles.solve(handles.flange_of_camera(T0), q_ref=np.array(HOME_Q))
         if not start.reachable:
             raise RuntimeError(f"the first view is out of the arm's reach ({start.reason}): check BASE_POSITION")
+        assert start.q is not None  # a reachable check carries its solution
         handles.q = start.q.copy()
         handles.place(data, handles.q)
         mujoco.mj_forward(model, data)
@@ -315,6 +316,7 @@ class ArmRun:
         if not c.reachable:
             self._why(f"view:{c.reason}")
             return
+        assert c.q is not None
         hit = self.h.move(self.model, self.data, c.q)
         if hit:
             self.counts["arm_collisions"] += 1
@@ -354,6 +356,7 @@ class ArmRun:
         if not (pre.reachable and g.reachable and up.reachable):
             self._why("execute:unreachable")
             return "unreachable"
+        assert pre.q is not None
         hit = self.h.move(self.model, self.data, pre.q)
         ignore = frozenset({target_body})
         T_pre, T_up = T_world_grasp.copy(), T_world_grasp.copy()
@@ -401,7 +404,7 @@ class ArmRun:
         views = loop.views  # type: ignore[attr-defined]
         last = views[-1][1] if views else None
         wanted = last is not None and (last.best is None or _risky(last.best, 0.010, 15.0))
-        stopped = bool(wanted and last.realignment is not None and loop.reorientations < max_reorientations)  # type: ignore[attr-defined]
+        stopped = bool(wanted and last.realignment is not None and loop.reorientations < max_reorientations)  # type: ignore[attr-defined,union-attr]
         first = 1
         if len(views) > 1 and views[0][1].target is not None:
             centred = views[0][0] @ centre_pose(views[0][1].target.point, standoff)
