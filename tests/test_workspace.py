@@ -16,7 +16,7 @@ import pytest
 from graspalign.camera import Camera
 from graspalign.pipeline import DetectConfig, detect, prepare_depth
 from graspalign.results import Grasp
-from graspalign.synthetic import Box, DepthNoise, Scene, render, top_down_pose
+from graspalign.synthetic import Box, DepthNoise, Prism, Scene, regular_polygon, render, top_down_pose
 from graspalign.workspace import find_workspace
 
 KINECT = Camera.from_fov(640, 480, 57)
@@ -161,3 +161,93 @@ def test_bin_best_grasp_is_on_the_object_inside(bin_scene):
 def test_a_table_without_walls_finds_no_wall(finger_scene):
     z = prepare_depth(finger_scene.depth, KINECT)
     assert find_workspace(z, KINECT).walls == ()
+
+
+# --------------------------------------------------------------------- a bin standing wholly inside the view
+# A bin on a larger table, all of it in view (the simulated setup 3): a 10 mm floor slab raised above the
+# table, walls 80 mm above the floor, rim and walls away from the image border.
+IN_W, IN_L, IN_H, IN_T, IN_FLOOR = 0.30, 0.22, 0.08, 0.008, 0.010
+
+
+def _box_bin(x0: float = 0.0) -> tuple[Box, ...]:
+    h = IN_H + IN_FLOOR
+    return (
+        Box((IN_W + 2 * IN_T, IN_L + 2 * IN_T, IN_FLOOR), (x0, 0.0, IN_FLOOR / 2)),
+        Box((IN_W + 2 * IN_T, IN_T, h), (x0, IN_L / 2 + IN_T / 2, h / 2)),
+        Box((IN_W + 2 * IN_T, IN_T, h), (x0, -IN_L / 2 - IN_T / 2, h / 2)),
+        Box((IN_T, IN_L, h), (x0 + IN_W / 2 + IN_T / 2, 0.0, h / 2)),
+        Box((IN_T, IN_L, h), (x0 - IN_W / 2 - IN_T / 2, 0.0, h / 2)),
+    )
+
+
+def _round_bin(radius: float = 0.13, n: int = 20) -> tuple[Box, ...]:
+    """A round bin: a disc-like floor slab and ``n`` wall segments on a circle (a polygonal tube)."""
+    h = IN_H + IN_FLOOR
+    seg = 2 * radius * math.tan(math.pi / n) + 0.004  # a little overlap closes the corners
+    walls = tuple(
+        Box.on_table(
+            (IN_T, seg, h), (radius + IN_T / 2) * math.cos(a), (radius + IN_T / 2) * math.sin(a), math.degrees(a)
+        )
+        for a in (2 * math.pi * k / n for k in range(n))
+    )
+    floor = Prism.upright(regular_polygon(n, (radius + IN_T) / math.cos(math.pi / n), 180.0 / n), IN_FLOOR)
+    return (floor, *walls)
+
+
+# Objects on the floor, lower than the rim: a box and a lying-flat block.
+IN_OBJ = (
+    Box.on_table((0.045, 0.07, 0.035), 0.04, -0.02, 25.0, z0=IN_FLOOR),
+    Box.on_table((0.05, 0.03, 0.02), -0.07, 0.04, -10.0, z0=IN_FLOOR),
+)
+
+
+@pytest.mark.parametrize("kind", ["box", "round"])
+def test_a_bin_wholly_inside_the_view_is_found_and_its_floor_is_the_support(kind):
+    walls = _box_bin() if kind == "box" else _round_bin()
+    pose = top_down_pose(0.70)
+    r = render(Scene((*IN_OBJ, *walls)), KINECT, pose, noise=DepthNoise(), rng=3)
+    n_obj = len(IN_OBJ)
+    rim = r.labels >= n_obj + 1  # the wall segments (label n_obj is the floor slab)
+    # The bin touches no image border: the walls along the sides find nothing there.
+    assert not rim[:3].any() and not rim[-3:].any() and not rim[:, :3].any() and not rim[:, -3:].any()
+    # Without the automatic workspace the rim is the highest thing in view and wins.
+    off = detect(r.depth, KINECT, config=OFF)
+    assert off.target is not None and _label_at(r, off.target.pixel) >= n_obj + 1
+    z = prepare_depth(r.depth, KINECT)
+    ws = find_workspace(z, KINECT)
+    assert ws.container is not None
+    # The support is the floor: world up, 10 mm above the table.
+    up_cam = pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    assert float(ws.support.normal @ up_cam) > math.cos(math.radians(2.0))
+    assert ws.container.floor_height == pytest.approx(IN_FLOOR, abs=0.003)
+    floor_pt = pose[:3, :3].T @ (np.array([0.0, 0.0, IN_FLOOR]) - pose[:3, 3])
+    assert abs(float(ws.support.normal @ floor_pt + ws.support.offset)) < 0.003
+    # No wall, rim or table pixel is allowed; the floor and the objects well inside the walls are.
+    assert not ws.mask[rim].any()
+    assert not ws.mask[r.labels == -1].any()
+    xs, ys = KINECT.rays()
+    pts = np.stack([xs[None, :] * r.exact_depth, ys[:, None] * r.exact_depth, r.exact_depth], -1)
+    world = pts @ pose[:3, :3].T + pose[:3, 3]
+    if kind == "box":
+        deep = (np.abs(world[..., 0]) < IN_W / 2 - 0.03) & (np.abs(world[..., 1]) < IN_L / 2 - 0.03)
+    else:
+        deep = np.hypot(world[..., 0], world[..., 1]) < 0.13 - 0.03
+    deep &= r.labels <= n_obj
+    assert ws.mask[deep].mean() > 0.98
+    # The best grasp lies on an object inside and closes across its narrow side.
+    det = detect(r.depth, KINECT)
+    assert det.workspace["container"]["floor_height"] == pytest.approx(IN_FLOOR, abs=0.003)
+    assert det.grasps and _label_at(r, det.best.pixel) in range(n_obj)
+    k = _label_at(r, det.best.pixel)
+    narrow = int(np.argmin(IN_OBJ[k].size[:2]))
+    assert _closing_across(det.best, pose, IN_OBJ[k], narrow) < 10.0
+    assert det.best.width == pytest.approx(IN_OBJ[k].size[narrow], abs=0.005)
+
+
+def test_a_large_flat_object_on_a_table_is_no_container():
+    # A wide low tray-less box: its outline is its own top, not a rim above a floor.
+    slab = Box.on_table((0.30, 0.22, 0.03), 0.0, 0.0, 5.0)
+    top = Box.on_table((0.05, 0.04, 0.03), 0.02, 0.0, 0.0, z0=0.03)
+    r = render(Scene((slab, top)), KINECT, top_down_pose(0.7), noise=DepthNoise(), rng=4)
+    ws = find_workspace(prepare_depth(r.depth, KINECT), KINECT)
+    assert ws.container is None

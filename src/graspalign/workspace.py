@@ -29,7 +29,7 @@ from ._linalg import cross3, plane_lsq
 from .camera import Camera, cached_rays
 from .target import SupportPlane, TargetConfig, _seeded_rng, fit_support_plane, height_map
 
-__all__ = ["Wall", "Workspace", "WorkspaceConfig", "find_walls", "find_workspace"]
+__all__ = ["Container", "Wall", "Workspace", "WorkspaceConfig", "find_container", "find_walls", "find_workspace"]
 
 SIDES = ("top", "bottom", "left", "right")
 
@@ -56,6 +56,14 @@ class WorkspaceConfig:
         wall_margin: pixels closer than this to a wall's plane (m), or beyond it, are outside.
         wall_band, wall_region_fraction: a region with this fraction of its pixels closer than ``wall_band`` (m)
             to a wall is taken as part of the wall (curved walls, corners) and excluded.
+        container_min_area: a container standing inside the view covers at least this fraction of the valid
+            (subsampled) pixels.
+        container_max_tilt_deg: its floor is at most this far from parallel to the surrounding support (deg).
+        container_min_rim: the outline of its region (its rim) stands at least this high above its floor (m),
+        container_rim_spread, container_rim_fraction: at one height: at least this fraction of the outline
+            lies within this distance (m) of the outline's median height.
+        container_margin_px: the floor's outline is shrunk by this many pixels (the walls' foot).
+        container_min_outline: at least this fraction of the region's outline lies off the image border.
         seed: RNG seed of the wall RANSAC.
     """
 
@@ -75,6 +83,13 @@ class WorkspaceConfig:
     wall_margin: float = 0.03
     wall_band: float = 0.05
     wall_region_fraction: float = 0.6
+    container_min_area: float = 0.05
+    container_max_tilt_deg: float = 10.0
+    container_min_rim: float = 0.02
+    container_rim_fraction: float = 0.8
+    container_margin_px: int = 8
+    container_min_outline: float = 0.5
+    container_rim_spread: float = 0.012
     seed: int = 0
 
 
@@ -116,6 +131,8 @@ class Workspace:
         excluded_regions: regions above the support touching the image border that were excluded (auto only).
         roi: the ROI ``(x0, y0, x1, y1)`` when given.
         border_regions_kept: every region above the support touched the border, so none was excluded.
+        container: a container standing wholly inside the view (:func:`find_container`): its floor is the
+            ``support`` and the allowed pixels are its floor's outline; ``None`` when none was found.
     """
 
     source: str
@@ -125,6 +142,7 @@ class Workspace:
     excluded_regions: int = 0
     roi: tuple[int, int, int, int] | None = None
     border_regions_kept: bool = False
+    container: Container | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"source": self.source}
@@ -137,7 +155,31 @@ class Workspace:
             out["excluded_regions"] = int(self.excluded_regions)
             if self.border_regions_kept:
                 out["border_regions_kept"] = True
+            if self.container is not None:
+                out["container"] = self.container.to_json()
         return out
+
+
+@dataclass(frozen=True)
+class Container:
+    """A container standing wholly inside the view (a bin on a table).
+
+    Attributes:
+        floor_height: its floor's height above the surrounding support at the floor's centroid (m).
+        rim_fraction: the fraction of its region's outline standing ``container_min_rim`` above the floor.
+        floor_px: full-resolution pixels inside its floor's (shrunk) outline.
+    """
+
+    floor_height: float
+    rim_fraction: float
+    floor_px: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "floor_height": round(float(self.floor_height), 4),
+            "rim_fraction": round(float(self.rim_fraction), 3),
+            "floor_px": int(self.floor_px),
+        }
 
 
 def _points(z: np.ndarray, cam: Camera, vs: np.ndarray, us: np.ndarray) -> np.ndarray:
@@ -325,6 +367,128 @@ def lowest_support(
     return plane
 
 
+def find_container(
+    z: np.ndarray,
+    cam: Camera,
+    support: SupportPlane,
+    labels: np.ndarray,
+    stats: np.ndarray,
+    candidates: np.ndarray,
+    stride: int,
+    target: TargetConfig,
+    config: WorkspaceConfig,
+) -> tuple[SupportPlane, np.ndarray, Container] | None:
+    """A container standing wholly inside the view: a large region above ``support`` (the table) that holds
+    a floor parallel to the support whose outline is a rim standing above that floor.
+
+    Args:
+        z: float32 ``(H, W)`` depth (m), 0 invalid.
+        cam: its camera.
+        support: the surrounding support plane (the table).
+        labels, stats: ``cv2.connectedComponentsWithStats`` of the above-support pixels on the subsampled grid.
+        candidates: bool per label: regions that may be a container (not touching the image border).
+        stride: the subsampling of ``labels``.
+        target: the support fit's parameters (used for the floor).
+        config: the container parameters.
+    Returns:
+        ``(floor, allowed, container)``: the floor plane, the bool ``labels``-shaped allowed pixels (the
+        floor's convex outline shrunk by ``container_margin_px``), what was found; ``None`` when no region
+        passes the tests. The largest region is tried first.
+    """
+    s = stride
+    n_valid = int(np.count_nonzero(z[::s, ::s] > 0))
+    area = stats[:, cv2.CC_STAT_AREA]
+    order = [int(k) for k in np.argsort(-area, kind="stable") if k and candidates[k]]
+    max_dot = math.cos(math.radians(config.container_max_tilt_deg))
+    h, w = z.shape
+    for k in order:
+        if area[k] < config.container_min_area * max(n_valid, 1):
+            break
+        region = (labels == k).view(np.uint8)
+        # The region's convex outline filled: a floor lower than the table's min_height leaves a hole in it,
+        # and a container running out of the view is closed by the image border.
+        rv, ru = np.nonzero(region)
+        filled = np.zeros_like(region)
+        cv2.fillConvexPoly(filled, cv2.convexHull(np.stack([ru, rv], axis=1).astype(np.int32)), 1)
+        big = cv2.resize(filled, (filled.shape[1] * s, filled.shape[0] * s), interpolation=cv2.INTER_NEAREST)
+        floor = fit_support_plane(z, cam, np.ascontiguousarray(big[:h, :w]).view(bool), target)
+        if floor is None or abs(float(floor.normal @ support.normal)) < max_dot:
+            continue
+        hf = height_map(z, cam, floor, stride=s)
+        # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
+        # The image border is no part of the outline: a container may run out of the view on some sides.
+        outline = (filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8), borderValue=1) == 0)
+        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8)) == 0)))
+        n_out = int(np.count_nonzero(outline))
+        if n_out < config.container_min_outline * max(n_all, 1):
+            continue  # mostly the image border: walls along the border are find_walls' case
+        h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
+        # A rim stands at one height above its floor (a pile's outline does not).
+        h_out = h_max[outline]
+        rim_h = float(np.median(h_out))
+        rim = float(np.count_nonzero(np.abs(h_out - rim_h) < config.container_rim_spread)) / max(n_out, 1)
+        if rim_h < config.container_min_rim or rim < config.container_rim_fraction:
+            continue
+        # The floor: its inliers inside the outline, the largest connected part, its convex hull shrunk.
+        thr = target.support_threshold
+        with np.errstate(invalid="ignore"):
+            on_floor = ((np.abs(hf) < thr) & (filled > 0)).view(np.uint8)
+        nf, flab, fstats, _ = cv2.connectedComponentsWithStats(on_floor, connectivity=8, ltype=cv2.CV_32S)
+        if nf < 2:
+            continue
+        kf = 1 + int(np.argmax(fstats[1:, cv2.CC_STAT_AREA]))
+        fv, fu = np.nonzero(flab == kf)
+        hull = cv2.convexHull(np.stack([fu, fv], axis=1).astype(np.int32))
+        allowed = np.zeros_like(region)
+        cv2.fillConvexPoly(allowed, hull, 1)
+        r = -(-config.container_margin_px // s)
+        if r:
+            allowed = cv2.erode(allowed, np.ones((2 * r + 1, 2 * r + 1), np.uint8))
+        if not allowed.any():
+            continue
+        pts_c = _points(z, cam, fv * s, fu * s).mean(axis=0)
+        floor_height = float(support.height(pts_c[None])[0])
+        container = Container(floor_height, rim, int(np.count_nonzero(allowed)) * s * s)
+        return floor, allowed.view(bool), container
+    return None
+
+
+def _container_workspace(
+    z: np.ndarray,
+    cam: Camera,
+    plane: SupportPlane,
+    above_s: np.ndarray,
+    s: int,
+    target: TargetConfig,
+    config: WorkspaceConfig,
+) -> Workspace | None:
+    """The workspace of a container standing wholly inside the view (:func:`find_container`), or ``None``."""
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, connectivity=8, ltype=cv2.CV_32S)
+    b = max(1, -(-config.border_px // s))
+    hs_h, hs_w = labels.shape
+    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
+    touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
+    cand = np.ones(len(stats), bool)
+    cand[0] = False
+    found = find_container(z, cam, plane, labels, stats, cand, s, target, config)
+    if found is None:
+        return None
+    floor, allowed_s, container = found
+    # Its walls, fitted as along the image sides, with the floor as the support; pixels near them are out.
+    hf = height_map(z, cam, floor, stride=s)
+    with np.errstate(invalid="ignore"):
+        above_f = hf > target.min_height
+    walls = find_walls(z, cam, floor, hf, above_f, s, config)
+    if walls:
+        allowed_s = allowed_s & (_wall_distance(z, cam, floor, walls, s) > config.wall_margin)
+    h, w = z.shape
+    big = cv2.resize(allowed_s.view(np.uint8), (hs_w * s, hs_h * s), interpolation=cv2.INTER_NEAREST)
+    allowed = np.ascontiguousarray(big[:h, :w]).view(bool)
+    n_excl = int(np.count_nonzero(touches[1:]))
+    return Workspace("auto", allowed, floor, walls, n_excl, container=container)
+
+
 def find_workspace(
     z: np.ndarray,
     cam: Camera,
@@ -356,6 +520,9 @@ def find_workspace(
     hs = height_map(z, cam, plane, stride=s)
     with np.errstate(invalid="ignore"):
         above_s = hs > target.min_height
+    container = _container_workspace(z, cam, plane, above_s, s, target, config)
+    if container is not None:
+        return container
     walls = find_walls(z, cam, plane, hs, above_s, s, config)
     inside = None
     if walls:
@@ -365,7 +532,7 @@ def find_workspace(
     # A closing, not an opening: the fragments of a robot part (split by lost depth or thin links) belong
     # to the region that enters from the border.
     lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, 8, cv2.CV_32S)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, connectivity=8, ltype=cv2.CV_32S)
     b = max(1, -(-config.border_px // s))
     hs_h, hs_w = labels.shape
     x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
