@@ -36,20 +36,9 @@ test: $(VENV)/.test-installed
 	$(BIN)/python -m pytest -n $(WORKERS) -q
 	GRASPALIGN_NO_C=1 $(BIN)/python -m pytest -n $(WORKERS) -q -p no:cacheprovider $(NUMPY_TESTS)
 
-# Files `make lint` does not format-check yet (being edited on other branches): `ruff format FILE` on one,
-# then take it off this list. The goal is an empty list; pyproject.toml lists the modules mypy skips for now.
-FORMAT_PENDING := src/graspalign/workspace.py src/graspalign/heaps.py src/graspalign/pipeline.py \
-    src/graspalign/config.py src/graspalign/overlay.py src/graspalign/results.py \
-    src/graspalign/grasp_search.py src/graspalign/collision.py src/graspalign/tbeam.py \
-    tests/test_workspace.py tests/test_heaps.py tests/test_real_workspace.py tests/test_thin_objects.py \
-    benchmarks/bench_workspace.py
-comma := ,
-empty :=
-space := $(empty) $(empty)
-
 lint: $(VENV)/.test-installed
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check --extend-exclude "$(subst $(space),$(comma),$(strip $(FORMAT_PENDING)))" src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy src
 
 bench: $(VENV)/.test-installed

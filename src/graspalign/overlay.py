@@ -70,8 +70,7 @@ def overlay_scale(width: int, height: int) -> int:
     return int(min(_MAX_SCALE, max(1, math.ceil(_TARGET_SIZE / max(width, height, 1)))))
 
 
-def colorize_depth(depth: np.ndarray, scale: int = 1,
-                   roi: tuple[int, int, int, int] | None = None) -> np.ndarray:
+def colorize_depth(depth: np.ndarray, scale: int = 1, roi: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """Colour-map a depth image: BGR uint8 ``(scale * H, scale * W, 3)``.
 
     The valid depths (finite, > 0, metres) are stretched between their 0.5th and 99.5th percentiles, taken
@@ -90,7 +89,7 @@ def colorize_depth(depth: np.ndarray, scale: int = 1,
     if roi is not None:
         region = np.zeros_like(valid)
         x0, y0, x1, y1 = roi
-        region[max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = True
+        region[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
         region &= valid
         if not region.any():
             region = valid
@@ -103,7 +102,10 @@ def colorize_depth(depth: np.ndarray, scale: int = 1,
         img = cv2.applyColorMap(g8, cv2.COLORMAP_BONE)
         img[~valid] = 0
     if scale > 1:
-        img = cv2.resize(img, (z.shape[1] * scale, z.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
+        # uint8 in, uint8 out (OpenCV's stubs type the result as any numeric array)
+        img = np.asarray(
+            cv2.resize(img, (z.shape[1] * scale, z.shape[0] * scale), interpolation=cv2.INTER_NEAREST), np.uint8
+        )
     return img
 
 
@@ -144,8 +146,14 @@ def _project(camera: Camera, pts: np.ndarray) -> np.ndarray | None:
     return camera.project(pts)
 
 
-def _text(img: np.ndarray, lines: list[str], org: tuple[int, int], fs: float,
-          colors: list[tuple[int, int, int]], anchor_bottom: bool = False) -> None:
+def _text(
+    img: np.ndarray,
+    lines: list[str],
+    org: tuple[int, int],
+    fs: float,
+    colors: list[tuple[int, int, int]],
+    anchor_bottom: bool = False,
+) -> None:
     """Lines of text on a translucent dark box whose top-left (or bottom-left) corner is ``org``."""
     th = max(1, round(fs * 2))
     sizes = [cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, fs, th) for t in lines]
@@ -238,8 +246,10 @@ def _header(det: Detection, gripper: Gripper) -> list[str]:
         head = "no object above the support plane"
     elif det.best is not None:
         b = det.best
-        head = (f"{n} grasp{'s' if n != 1 else ''} | best width {b.width * 1e3:.1f} mm, opening "
-                f"{b.opening * 1e3:.0f}/{gripper.max_opening * 1e3:.0f} mm, score {b.score:.2f}")
+        head = (
+            f"{n} grasp{'s' if n != 1 else ''} | best width {b.width * 1e3:.1f} mm, opening "
+            f"{b.opening * 1e3:.0f}/{gripper.max_opening * 1e3:.0f} mm, score {b.score:.2f}"
+        )
     elif det.realignment is not None:
         head = f"0 grasps | realign: tilt {det.realignment.tilt_deg:.1f} deg"
     else:
@@ -267,9 +277,15 @@ def _draw_workspace(img: np.ndarray, det: Detection, s: int) -> None:
     cv2.drawContours(img, cnts, -1, (0, 200, 255), 1, cv2.LINE_AA)
 
 
-def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | None = None,
-                   gripper: Gripper | None = None, *, roi: tuple[int, int, int, int] | None = None,
-                   scale: int | None = None) -> np.ndarray:
+def render_overlay(
+    depth: np.ndarray,
+    detection: Detection,
+    camera: Camera | None = None,
+    gripper: Gripper | None = None,
+    *,
+    roi: tuple[int, int, int, int] | None = None,
+    scale: int | None = None,
+) -> np.ndarray:
     """Draw ``detection`` on the colour-mapped ``depth`` (see the module docstring).
 
     Args:
@@ -290,8 +306,9 @@ def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | Non
     if z.ndim == 3 and z.shape[2] == 1:
         z = z[..., 0]
     if z.ndim != 2 or z.shape != (detection.height, detection.width):
-        raise InputError(f"depth of shape {z.shape} does not match the detection's "
-                         f"{detection.width}x{detection.height} image")
+        raise InputError(
+            f"depth of shape {z.shape} does not match the detection's {detection.width}x{detection.height} image"
+        )
     h, w = z.shape
     cam = camera or Camera.from_fov(w, h, 57.0)
     if (cam.width, cam.height) != (w, h):
@@ -309,14 +326,20 @@ def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | Non
     _draw_workspace(img, detection, s)
     _draw_rejections(img, detection, s)
     if detection.contour is not None and len(detection.contour) >= 2:
-        cv2.polylines(img, [_to_out(detection.contour, s)], True, CONTOUR_COLOR, _thick(s), cv2.LINE_AA,
-                      _SHIFT)
+        cv2.polylines(img, [_to_out(detection.contour, s)], True, CONTOUR_COLOR, _thick(s), cv2.LINE_AA, _SHIFT)
     if detection.target is not None:
         c = _to_out(np.asarray(detection.target.pixel, dtype=np.float64), s)
         arm = (4 * s + 2) * _ONE
         for d in ((arm, 0), (0, arm)):
-            cv2.line(img, (c[0] - d[0], c[1] - d[1]), (c[0] + d[0], c[1] + d[1]), CONTOUR_COLOR,
-                     _thick(s), cv2.LINE_AA, _SHIFT)
+            cv2.line(
+                img,
+                (c[0] - d[0], c[1] - d[1]),
+                (c[0] + d[0], c[1] + d[1]),
+                CONTOUR_COLOR,
+                _thick(s),
+                cv2.LINE_AA,
+                _SHIFT,
+            )
     for g in detection.grasps[1:][::-1]:
         _draw_grasp(img, g, cam, grip, s, best=False)
     if detection.best is not None:
@@ -328,15 +351,28 @@ def render_overlay(depth: np.ndarray, detection: Detection, camera: Camera | Non
     reasons = [r for r in REASON_COLORS if r != "too_tilted"]
     if any(r.reason == "too_tilted" for r in detection.rejections):
         reasons.append("too_tilted")
-    _text(img, ["rejected:", *reasons], (0, img.shape[0]), fs * 0.85,
-          [(200, 200, 200)] + [REASON_COLORS[r] for r in reasons], anchor_bottom=True)
+    _text(
+        img,
+        ["rejected:", *reasons],
+        (0, img.shape[0]),
+        fs * 0.85,
+        [(200, 200, 200)] + [REASON_COLORS[r] for r in reasons],
+        anchor_bottom=True,
+    )
     return img
 
 
-def save_overlay(path: str | os.PathLike[str], depth: np.ndarray | DepthImage, detection: Detection,
-                 camera: Camera | None = None, gripper: Gripper | None = None, *,
-                 roi: tuple[int, int, int, int] | None = None, scale: int | None = None,
-                 protect: Iterable[str | os.PathLike[str]] = ()) -> Path:
+def save_overlay(
+    path: str | os.PathLike[str],
+    depth: np.ndarray | DepthImage,
+    detection: Detection,
+    camera: Camera | None = None,
+    gripper: Gripper | None = None,
+    *,
+    roi: tuple[int, int, int, int] | None = None,
+    scale: int | None = None,
+    protect: Iterable[str | os.PathLike[str]] = (),
+) -> Path:
     """Render the overlay (:func:`render_overlay`) and write it atomically; the extension picks the format.
 
     ``depth`` may be the :class:`~graspalign.depth_io.DepthImage` that ``load_depth`` returned: its file is then

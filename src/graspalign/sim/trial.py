@@ -325,7 +325,7 @@ def run_scene(cfg: RunConfig, run_index: int = 0) -> list[Attempt]:
                         T_world_grasp,
                         loop.grasp.opening,
                         scene.object_bodies[target_inst],
-                        **({} if follow is None else {"on_step": follow}),
+                        on_step=follow,
                     )
                     success, outcome_reason = out.success, out.reason
                     if robot is not None and follow is not None:
