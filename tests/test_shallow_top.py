@@ -15,8 +15,8 @@ from graspalign.synthetic import Box, top_down_pose
 
 
 def _ridge_block() -> list[Box]:
-    body = Box((0.10, 0.05, 0.020), center=(0.0, 0.0, 0.010))
-    ridge = Box((0.10, 0.020, 0.006), center=(0.0, 0.0, 0.023))
+    body = Box((0.10, 0.05, 0.020), centre=(0.0, 0.0, 0.010))
+    ridge = Box((0.10, 0.020, 0.006), centre=(0.0, 0.0, 0.023))
     return [body, ridge]
 
 

@@ -657,15 +657,21 @@ def support_as_plane(
         return z
     rx, ry = cached_rays(cam)
     nr = normal[0] * rx[None, x0:x1] + normal[1] * ry[y0:y1, None] + normal[2]  # n @ (x/z, y/z, 1)
-    zb = z[y0:y1, x0:x1].astype(np.float64)
-    h = zb * nr + offset  # height above the support (m)
+    zb = z[y0:y1, x0:x1]
+    h = zb * nr  # float64: the float32 depths widen exactly
+    h += offset  # height above the support (m)
     sel = (zb > 0) & (h > 0) & (h < tol) & (nr < 0)
     if not sel.any():
         return z
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = -offset / nr  # the ray p = t (x, y, 1) meets the plane
+        t = (-offset / nr).astype(z.dtype)  # the ray p = t (x, y, 1) meets the plane
+    # Select t where ``sel`` by bit masks: the values of np.where(sel, t, zb), in a third of its time (about
+    # half the pixels of a table scene are selected, which makes np.where's branches slow).
+    bits = np.negative(sel.view(np.uint8), dtype=np.uint8).astype(np.uint32) * np.uint32(0x01010101)
     out = z.copy()
-    out[y0:y1, x0:x1] = np.where(sel, t, zb).astype(z.dtype)
+    ob = out[y0:y1, x0:x1].view(np.uint32)
+    ob &= ~bits
+    ob |= t.view(np.uint32) & bits
     return out
 
 
