@@ -472,9 +472,29 @@ def _reassign(rng: np.random.Generator) -> dict[str, Any]:
     raise AssertionError("no window with two planes in 200 draws")
 
 
+def _support_as_plane(rng: np.random.Generator) -> dict[str, Any]:
+    """A box scene, a plane near its table (tilted a little, offset by up to +-8 mm) and a random box."""
+    cam = Camera(160, 120, 150.0, 150.0, 80.0 + float(rng.uniform(-5, 5)), 60.0)
+    z = _depth_box(rng, h=cam.height, w=cam.width)
+    tilt, az = np.radians(rng.uniform(0.0, 20.0)), rng.uniform(0, 2 * np.pi)
+    n = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
+    zc = float(np.median(z[z > 0])) if (z > 0).any() else 0.7
+    x0, x1 = sorted(int(v) for v in rng.integers(0, cam.width + 1, 2))
+    y0, y1 = sorted(int(v) for v in rng.integers(0, cam.height + 1, 2))
+    return {
+        "z": z,
+        "cam": cam,
+        "normal": n,
+        "offset": float(zc + rng.uniform(-0.008, 0.008)),
+        "box": (x0, y0, x1 + 1 if x1 < cam.width else x1, y1 + 1 if y1 < cam.height else y1),
+        "tol": float(rng.choice([0.003, 0.005, 0.02])),
+    }
+
+
 INPUTS: dict[str, Gen] = {
     "_linalg.centred": _centred,
     "collision.levels": _levels,
+    "collision.support_as_plane": _support_as_plane,
     "depthprep.clean": _clean,
     "realign.side_windows": _side_windows,
     "_linalg.plane_lsq": _plane_lsq,

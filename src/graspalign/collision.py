@@ -645,16 +645,10 @@ def unknown_as_top(z: np.ndarray, cam: Camera, surf: Surface, box: tuple[int, in
     return out
 
 
-def support_as_plane(
-    z: np.ndarray, cam: Camera, normal: np.ndarray, offset: float, box: tuple[int, int, int, int], tol: float
+def _support_as_plane_numpy(
+    *, z: np.ndarray, cam: Camera, normal: np.ndarray, offset: float, box: tuple[int, int, int, int], tol: float
 ) -> np.ndarray:
-    """``z`` with every valid pixel of ``box = (x0, y0, x1, y1)`` that lies less than ``tol`` (m) above the
-    support plane ``normal @ p + offset = 0`` (camera frame, normal towards the camera) set to the plane's
-    depth along its ray (m): the support's sensor noise removed for the collision check. Returns ``z`` itself
-    when no pixel changes; ``tol <= 0`` disables."""
     x0, y0, x1, y1 = box
-    if tol <= 0 or x1 <= x0 or y1 <= y0:
-        return z
     rx, ry = cached_rays(cam)
     nr = normal[0] * rx[None, x0:x1] + normal[1] * ry[y0:y1, None] + normal[2]  # n @ (x/z, y/z, 1)
     zb = z[y0:y1, x0:x1]
@@ -665,14 +659,48 @@ def support_as_plane(
         return z
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (-offset / nr).astype(z.dtype)  # the ray p = t (x, y, 1) meets the plane
-    # Select t where ``sel`` by bit masks: the values of np.where(sel, t, zb), in a third of its time (about
-    # half the pixels of a table scene are selected, which makes np.where's branches slow).
-    bits = np.negative(sel.view(np.uint8), dtype=np.uint8).astype(np.uint32) * np.uint32(0x01010101)
     out = z.copy()
-    ob = out[y0:y1, x0:x1].view(np.uint32)
-    ob &= ~bits
-    ob |= t.view(np.uint32) & bits
+    out[y0:y1, x0:x1] = np.where(sel, t, zb)
     return out
+
+
+def _support_as_plane_c(
+    ext: ModuleType,
+    *,
+    z: np.ndarray,
+    cam: Camera,
+    normal: np.ndarray,
+    offset: float,
+    box: tuple[int, int, int, int],
+    tol: float,
+) -> np.ndarray | None:
+    """collision.c ``support_as_plane`` (float32 C-contiguous depth of the camera's size)."""
+    if z.dtype != np.float32 or not z.flags.c_contiguous or z.shape != (cam.height, cam.width):
+        return None
+    rx, ry = cached_rays(cam)
+    x0, y0, x1, y1 = box
+    out = z.copy()
+    n = [float(c) for c in normal]
+    changed = ext.support_as_plane(
+        z, rx, ry, n[0], n[1], n[2], float(offset), x0, y0, x1, y1, float(tol), out, cam.height, cam.width
+    )
+    return out if changed else z
+
+
+_support_as_plane = dispatch("collision.support_as_plane", _support_as_plane_numpy, _support_as_plane_c)
+
+
+def support_as_plane(
+    z: np.ndarray, cam: Camera, normal: np.ndarray, offset: float, box: tuple[int, int, int, int], tol: float
+) -> np.ndarray:
+    """``z`` with every valid pixel of ``box = (x0, y0, x1, y1)`` that lies less than ``tol`` (m) above the
+    support plane ``normal @ p + offset = 0`` (camera frame, normal towards the camera) set to the plane's
+    depth along its ray (m): the support's sensor noise removed for the collision check. Returns ``z`` itself
+    when no pixel changes; ``tol <= 0`` disables."""
+    x0, y0, x1, y1 = box
+    if tol <= 0 or x1 <= x0 or y1 <= y0:
+        return z
+    return _support_as_plane(z=z, cam=cam, normal=normal, offset=offset, box=box, tol=tol)
 
 
 def evaluate_candidates(

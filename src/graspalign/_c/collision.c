@@ -354,4 +354,57 @@ fail:
     return NULL;
 }
 
-PyMethodDef graspalign_collision_methods[] = {{"levels", levels, METH_VARARGS, levels_doc}, {NULL, NULL, 0, NULL}};
+
+/* support_as_plane(z, rx, ry, nx, ny, nz, offset, x0, y0, x1, y1, tol, out, h, w) -> changed:
+ * out (a copy of z) with every pixel of the box [y0, y1) x [x0, x1) where z > 0, 0 < z * nr + offset < tol
+ * and nr < 0 (nr = nx * rx[u] + ny * ry[v] + nz, the plane normal along the pixel's ray) set to
+ * (float)(-offset / nr), the plane's depth along the ray; returns how many pixels changed. The same float64
+ * operations in the same order as the reference (no contraction: -ffp-contract=off).
+ * Reference: collision._support_as_plane_numpy; the wrapper collision._support_as_plane_c. */
+static PyObject *support_as_plane(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer zb, rxb, ryb, ob;
+    double nx, ny, nz, offset, tol;
+    Py_ssize_t x0, y0, x1, y1, h, w;
+    if (!PyArg_ParseTuple(args, "y*y*y*dddd" "nnnn" "dw*nn", &zb, &rxb, &ryb, &nx, &ny, &nz, &offset, &x0, &y0, &x1,
+                          &y1, &tol, &ob, &h, &w))
+        return NULL;
+    Py_ssize_t changed = 0;
+    if (h < 1 || w < 1 || x0 < 0 || y0 < 0 || x1 > w || y1 > h || check_len(&zb, h * w * 4, "z") < 0 ||
+        check_len(&ob, h * w * 4, "out") < 0 || check_len(&rxb, w * 8, "rx") < 0 || check_len(&ryb, h * 8, "ry") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "support_as_plane: bad size");
+        goto done;
+    }
+    {
+        const float *z = (const float *)zb.buf;
+        const double *rx = (const double *)rxb.buf, *ry = (const double *)ryb.buf;
+        float *out = (float *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t v = y0; v < y1; v++) {
+            const double byv = ny * ry[v];
+            for (Py_ssize_t u = x0; u < x1; u++) {
+                const double nr = nx * rx[u] + byv + nz;
+                const float zi = z[v * w + u];
+                const double hh = (double)zi * nr + offset;
+                if (zi > 0.0f && hh > 0.0 && hh < tol && nr < 0.0) {
+                    out[v * w + u] = (float)(-offset / nr);
+                    changed++;
+                }
+            }
+        }
+        Py_END_ALLOW_THREADS
+    }
+done:
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&rxb);
+    PyBuffer_Release(&ryb);
+    PyBuffer_Release(&ob);
+    if (PyErr_Occurred())
+        return NULL;
+    return PyLong_FromSsize_t(changed);
+}
+
+PyMethodDef graspalign_collision_methods[] = {{"levels", levels, METH_VARARGS, levels_doc},
+                                                {"support_as_plane", support_as_plane, METH_VARARGS, NULL},
+                                                {NULL, NULL, 0, NULL}};
