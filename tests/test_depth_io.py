@@ -419,8 +419,11 @@ def test_the_camera_stored_in_an_npz_is_used_when_none_is_given(tmp_path):
     assert img.camera == cam
     det = ga.detect(img, None)
     assert det.best is not None and abs(det.best.width - 0.040) <= 0.006
-    assert _doc(det) == _doc(ga.detect(z, cam))
+    assert _doc(det) == _doc(ga.detect(z, cam)) == _doc(ga.detect(img))  # the camera argument may be left out
     assert _same_realignment(ga.realign(img, None), ga.realign(z, cam))
+    assert _same_realignment(ga.realign(img), ga.realign(z, cam))
+    with pytest.raises(InputError, match="camera is None"):  # an array carries no intrinsics
+        ga.detect(z)
     other = Camera.from_fov(320, 240, 70.0)  # a wider lens: each pixel spans more, the box measures 52 mm
     assert abs(ga.detect(img, other).best.width - 0.040 * cam.fx / other.fx) <= 0.006
 

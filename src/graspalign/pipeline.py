@@ -19,7 +19,7 @@ import numpy as np
 from .camera import Camera
 from .config import DetectConfig
 from .contour import Contour, ContourConfig, extract_contour
-from .depth_io import depth_and_camera
+from .depth_io import DepthImage, depth_and_camera
 from .depthprep import MAX_DEPTH, prepare_depth, prepare_view
 from .grasp_search import TargetGrasps, add_times, grasps_on_target
 from .gripper import Gripper
@@ -138,8 +138,8 @@ def _target_view_on(view: _TargetView, mask: np.ndarray, cfg: DetectConfig) -> _
 
 
 def detect(
-    depth: np.ndarray,
-    camera: Camera,
+    depth: np.ndarray | DepthImage,
+    camera: Camera | None = None,
     gripper: Gripper | None = None,
     roi: Box | None = None,
     mask: np.ndarray | None = None,
@@ -288,8 +288,8 @@ def _detection(
 
 
 def realign_detection(
-    depth: np.ndarray,
-    camera: Camera,
+    depth: np.ndarray | DepthImage,
+    camera: Camera | None = None,
     roi: Box | None = None,
     mask: np.ndarray | None = None,
     config: DetectConfig | None = None,
@@ -304,8 +304,8 @@ def realign_detection(
 
 
 def realign(
-    depth: np.ndarray,
-    camera: Camera,
+    depth: np.ndarray | DepthImage,
+    camera: Camera | None = None,
     gripper: Gripper | None = None,
     roi: Box | None = None,
     mask: np.ndarray | None = None,
