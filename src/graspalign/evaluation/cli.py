@@ -11,7 +11,7 @@ import argparse
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -272,19 +272,44 @@ def add_evaluate_report_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def _evaluate(config: Callable[[], Any], args: argparse.Namespace) -> tuple[Any, dict[str, Any]] | int:
+    """``(cfg, summary)`` of a run of ``config()`` (an EvalConfig or a ClutterConfig: :func:`~.runner.evaluate`
+    dispatches on its protocol), or the exit code after one line on stderr (2: bad input, 130: interrupted)."""
+    from .runner import evaluate
+
+    try:
+        cfg = config()
+        summary = evaluate(
+            cfg,
+            args.out,
+            workers=args.workers,
+            backend=args.backend,
+            resume=args.resume,
+            ray_address=args.ray_address,
+            progress=not args.quiet,
+        )
+    except InputError as exc:
+        print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"graspalign evaluate: interrupted; continue with --resume --out {args.out}", file=sys.stderr)
+        return 130
+    return cfg, summary
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
     """Execute ``evaluate``; prints a short summary to stderr. Returns the exit code."""
     from ..gripper import load_gripper
     from .protocol import EvalConfig
-    from .runner import evaluate
 
     if args.protocol == "clutter-removal":
         return _run_clutter(args)
     if args.setup is None:
         print("graspalign evaluate: error: --setup is required (or --protocol clutter-removal)", file=sys.stderr)
         return 2
-    try:
-        cfg = EvalConfig(
+
+    def config() -> EvalConfig:
+        return EvalConfig(
             setup=args.setup,
             objects=args.objects,
             trials=args.trials,
@@ -304,21 +329,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
             robot=args.robot,
             workspace=args.workspace,
         )
-        summary = evaluate(
-            cfg,
-            args.out,
-            workers=args.workers,
-            backend=args.backend,
-            resume=args.resume,
-            ray_address=args.ray_address,
-            progress=not args.quiet,
-        )
-    except InputError as exc:
-        print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"graspalign evaluate: interrupted; continue with --resume --out {args.out}", file=sys.stderr)
-        return 130
+
+    ran = _evaluate(config, args)
+    if isinstance(ran, int):
+        return ran
+    cfg, summary = ran
     o = summary["overall"]
     per = ", ".join(f"{k} {v['successes']}/{v['attempts']}" for k, v in summary["per_object"].items())
     rate = "n/a" if o["rate"] is None else f"{100 * o['rate']:.0f} %"
@@ -341,7 +356,6 @@ def run_evaluate(args: argparse.Namespace) -> int:
 def _run_clutter(args: argparse.Namespace) -> int:
     from ..gripper import load_gripper
     from .clutter import ClutterConfig
-    from .runner import evaluate
 
     faults = {
         "--noise-scale": args.noise_scale != 1.0,
@@ -363,8 +377,9 @@ def _run_clutter(args: argparse.Namespace) -> int:
     if args.scene is None:
         print("graspalign evaluate: error: --protocol clutter-removal needs --scene pile|packed", file=sys.stderr)
         return 2
-    try:
-        cfg = ClutterConfig(
+
+    def config() -> ClutterConfig:
+        return ClutterConfig(
             scene=args.scene,
             objects=args.objects,
             trials=args.trials,
@@ -376,21 +391,11 @@ def _run_clutter(args: argparse.Namespace) -> int:
             render_backend=args.render,
             keep_images=2 if args.keep_images is None else args.keep_images,
         )
-        summary = evaluate(
-            cfg,  # type: ignore[arg-type]  # evaluate dispatches a ClutterConfig on its protocol field (make_tasks)
-            args.out,
-            workers=args.workers,
-            backend=args.backend,
-            resume=args.resume,
-            ray_address=args.ray_address,
-            progress=not args.quiet,
-        )
-    except InputError as exc:
-        print(f"graspalign evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"graspalign evaluate: interrupted; continue with --resume --out {args.out}", file=sys.stderr)
-        return 130
+
+    ran = _evaluate(config, args)
+    if isinstance(ran, int):
+        return ran
+    cfg, summary = ran
     g, d = summary["gsr"], summary["dr"]
 
     def pct(st: dict[str, Any]) -> str:
