@@ -1,4 +1,4 @@
-"""Latency of grasp detection and realignment on one core (issue 4).
+"""Latency of grasp detection and realignment on one core.
 
 Measures, on 640x480 Kinect-like frames (ray-cast scenes with Kinect v1 noise, and the real gqcnn PrimeSense
 frames when ``../shared/data/real`` exists):

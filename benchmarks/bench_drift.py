@@ -1,4 +1,4 @@
-"""How much the machine's speed drifts while it measures (issue 4: numbers on a shared machine).
+"""How much the machine's speed drifts while it measures (numbers on a shared machine).
 
 Alternates the fixed reference workload ``_common.speed_probe`` with ``detect`` on the synthetic
 benchmark scenes for ``--seconds``, then prints the range of both and their correlation. A high

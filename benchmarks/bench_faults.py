@@ -1,4 +1,4 @@
-"""Sensor-fault study (issue 5): grasp success in the MuJoCo simulation against depth noise, pixel dropout,
+"""Sensor-fault study: grasp success in the MuJoCo simulation against depth noise, pixel dropout,
 clustered dropout (holes), focal-length error and hand-eye (camera pose) error.
 
 For each condition it runs the paper's protocol through :func:`graspalign.evaluation.evaluate` with the

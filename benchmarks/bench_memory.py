@@ -1,4 +1,4 @@
-"""Peak memory (max RSS) of one ``graspalign detect`` process on a 1280x720 frame (issue 4; target < 300 MB).
+"""Peak memory (max RSS) of one ``graspalign detect`` process on a 1280x720 frame (target < 300 MB).
 
 The frame (the demo ``clutter`` scene ray cast with Kinect noise, ``Camera.from_fov(1280, 720, 57)``) is
 written to ``DIR/mem_1280x720.npy``; the child's peak resident set size comes from ``os.wait4`` (the

@@ -1,4 +1,4 @@
-"""The realignment's plane estimate against Open3D ``PointCloud.segment_plane`` (issue 4).
+"""The realignment's plane estimate against Open3D ``PointCloud.segment_plane``.
 
 Both run on the same local point set, the back-projected window around the z_min seed that
 :func:`graspalign.planes.find_planes` fits (:func:`graspalign.planes.window_points` with the target
@@ -53,7 +53,7 @@ import numpy as np
 
 from graspalign.planes import PlaneConfig, find_planes, window_points
 
-TARGET_RATIO = 10.0  # issue 4: at least 10x faster than segment_plane with 1000 iterations
+TARGET_RATIO = 10.0  # the goal: at least 10x faster than segment_plane with 1000 iterations
 
 
 def load_open3d() -> tuple[ModuleType | None, str | None]:

@@ -1,4 +1,4 @@
-"""The fast paths of issue 4 give the same bits as the straightforward numpy they replace.
+"""The fast paths give the same bits as the straightforward numpy they replace.
 
 Each fast helper is checked against the plain numpy expression it stands for, on random inputs that
 include the awkward cases (ties, even/odd sizes, NaN, +-inf, -0.0, values just below the depth limit,
