@@ -22,10 +22,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from ._native import dispatch
 from .errors import InputError
 from .gripper import Gripper
 
@@ -72,6 +73,7 @@ UR5E_LIMITS = ((-TWO_PI, TWO_PI),) * 2 + ((-math.pi, math.pi),) + ((-TWO_PI, TWO
 REASONS = ("ok", "no_ik", "joint_limit", "self_collision", "collision")
 IK_TOL = 1e-9  # m and rotation-matrix entries: a closed-form solution must reproduce the pose this well
 CARTESIAN_STEP = 0.01  # m between the IK samples of a straight approach or lift
+UNIQUE_TOL = 1e-9  # rad: solutions closer than this in every joint are one (singular branches repeat)
 BRANCH_JUMP = 0.5  # rad: a joint moving more between two samples means the IK branch was lost
 
 
@@ -209,7 +211,8 @@ class UR5e:
         self._check_structure()
         q1, q2, q3, q4, q5, q6 = np.moveaxis(q, -1, 0)
         q23 = q2 + q3
-        rows = self._fk_trig(
+        rows = _fk_trig(
+            self.dh,
             np.cos(q1),
             np.sin(q1),
             np.cos(q2),
@@ -229,48 +232,6 @@ class UR5e:
                 out[..., i, j] = rows[i][j]
         out[..., 3, 3] = 1.0
         return out
-
-    def _fk_trig(
-        self,
-        c1: Any,
-        s1: Any,
-        c2: Any,
-        s2: Any,
-        c23: Any,
-        s23: Any,
-        c234: Any,
-        s234: Any,
-        c5: Any,
-        s5: Any,
-        c6: Any,
-        s6: Any,
-    ) -> list[list[Any]]:
-        """The top three rows of :meth:`fk` (``rows[i][j]``, arrays broadcastable to the inputs' common shape) from
-        the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6."""
-        (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = self.dh
-        # Frame 4 in frame 1: rotation Rz(q234) Rx(pi/2), origin (x, y, d4); frame 6 in frame 4: R46, p46.
-        x = a2 * c2 + a3 * c23
-        y = a2 * s2 + a3 * s23
-        # R14 = [[c234, 0, s234], [s234, 0, -c234], [0, 1, 0]]; R46 rows: [c5c6, -c5s6, -s5], [s5c6, -s5s6, c5],
-        # [-s6, -c6, 0]; p46 = (-d6 s5, d6 c5, d5).
-        r46 = ((c5 * c6, -c5 * s6, -s5), (s5 * c6, -s5 * s6, c5), (-s6, -c6))
-        r16 = [
-            [c234 * r46[0][j] + s234 * r46[2][j] for j in range(2)] + [-c234 * s5],
-            [s234 * r46[0][j] - c234 * r46[2][j] for j in range(2)] + [-s234 * s5],
-            list(r46[1]),
-        ]
-        p46x, p46y = -d6 * s5, d6 * c5
-        p16 = (x + c234 * p46x + s234 * d5, y + s234 * p46x - c234 * d5, d4 + p46y)
-        # Frame 1 in the base: R01 = [[c1, 0, s1], [s1, 0, -c1], [0, 1, 0]], origin (0, 0, d1).
-        rows = [
-            [c1 * r16[0][j] + s1 * r16[2][j] for j in range(3)],
-            [s1 * r16[0][j] - c1 * r16[2][j] for j in range(3)],
-            r16[1],
-        ]
-        rows[0].append(c1 * p16[0] + s1 * p16[2])
-        rows[1].append(s1 * p16[0] - c1 * p16[2])
-        rows[2] = [*rows[2], d1 + p16[1]]
-        return rows
 
     def _check_structure(self) -> None:
         """The closed forms assume the UR's structure: only d1, a2, a3, d4, d5, d6 and these alphas."""
@@ -296,102 +257,7 @@ class UR5e:
         if T.ndim == 2:
             T = T[None]
         self._check_structure()
-        (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = self.dh
-        n = T.shape[0]
-        px, py, pz = T[:, 0, 3], T[:, 1, 3], T[:, 2, 3]
-        xs, ys, zs = T[:, :3, 0], T[:, :3, 1], T[:, :3, 2]  # flange axes in the base frame, (n, 3)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # q1: the wrist centre P05 = P06 - d6 z6 lies d4 off the plane of the arm (the base cylinder).
-            wx, wy = px - d6 * zs[:, 0], py - d6 * zs[:, 1]
-            r = np.hypot(wx, wy)
-            c = d4 / r
-            exists1 = (r > 0) & (c <= 1.0 + 1e-12)
-            phi = np.arccos(np.clip(c, -1.0, 1.0))
-            psi = np.arctan2(wy, wx)
-            q1 = _wrap1(np.stack([psi + phi + np.pi / 2, psi - phi + np.pi / 2], axis=1))  # (n, 2)
-            s1, c1 = np.sin(q1), np.cos(q1)
-            # q5: the flange position's component along the shoulder axis.
-            c5 = (px[:, None] * s1 - py[:, None] * c1 - d4) / d6
-            exists5 = np.abs(c5) <= 1.0 + 1e-12
-            a5 = np.arccos(np.clip(c5, -1.0, 1.0))
-        q5 = np.stack([a5, -a5], axis=2)  # (n, 2, 2)
-        s5, cq5 = np.sin(q5), np.cos(q5)
-        s1b, c1b = s1[:, :, None], c1[:, :, None]
-        # q6: the base frame's x and y axes seen in the flange frame (rows of R06).
-        Xx, Xy = xs[:, 0, None, None], ys[:, 0, None, None]
-        Yx, Yy = xs[:, 1, None, None], ys[:, 1, None, None]
-        sg = np.where(s5 >= 0, 1.0, -1.0)
-        num_y = (-Xy * s1b + Yy * c1b) * sg
-        num_x = (Xx * s1b - Yx * c1b) * sg
-        q6 = np.where(np.abs(s5) < 1e-10, 0.0, np.arctan2(num_y, num_x))
-        s6, c6 = np.sin(q6), np.cos(q6)
-
-        # Frame 4 origin in the base: P04 = P06 + d5 (s6 x6 + c6 y6) - d6 z6; then in frame 1.
-        def ax(m: np.ndarray, k: int) -> np.ndarray:
-            return m[:, k, None, None]
-
-        p4x = px[:, None, None] + d5 * (s6 * ax(xs, 0) + c6 * ax(ys, 0)) - d6 * ax(zs, 0)
-        p4y = py[:, None, None] + d5 * (s6 * ax(xs, 1) + c6 * ax(ys, 1)) - d6 * ax(zs, 1)
-        p4z = pz[:, None, None] + d5 * (s6 * ax(xs, 2) + c6 * ax(ys, 2)) - d6 * ax(zs, 2)
-        x = c1b * p4x + s1b * p4y
-        y = p4z - d1
-        # Frame 4's x axis in the base: R06 (c5 c6, -c5 s6, -s5); in frame 1.
-        vx = cq5 * c6 * ax(xs, 0) - cq5 * s6 * ax(ys, 0) - s5 * ax(zs, 0)
-        vy = cq5 * c6 * ax(xs, 1) - cq5 * s6 * ax(ys, 1) - s5 * ax(zs, 1)
-        vz = cq5 * c6 * ax(xs, 2) - cq5 * s6 * ax(ys, 2) - s5 * ax(zs, 2)
-        col0x, col0y = (c1b * vx + s1b * vy)[..., None], vz[..., None]
-        with np.errstate(invalid="ignore"):
-            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-            exists3 = np.abs(c3) <= 1.0 + 1e-12
-            a3c = np.arccos(np.clip(c3, -1.0, 1.0))
-        q3 = np.stack([a3c, -a3c], axis=3)  # (n, 2, 2, 2)
-        sa3 = np.sin(a3c)
-        s3 = np.stack([sa3, -sa3], axis=3)
-        cc3 = np.cos(a3c)[..., None]
-        q2 = _wrap1(np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * cc3))
-        # q4: the planar links turn about z1 by q2 + q3 + q4, and frame 4's x axis is at angle q2 + q3 + q4.
-        ang = _wrap1(_wrap1(np.arctan2(col0y, col0x) - q2 - q3))
-        shape = (n, 2, 2, 2)
-        q = np.stack(
-            [
-                np.broadcast_to(q1[:, :, None, None], shape),
-                q2,
-                q3,
-                np.broadcast_to(ang, shape),
-                np.broadcast_to(q5[..., None], shape),
-                np.broadcast_to(q6[..., None], shape),
-            ],
-            axis=-1,
-        ).reshape(n, 8, 6)
-        exists = np.broadcast_to(
-            exists1[:, None, None, None] & exists5[:, :, None, None] & exists3[..., None], shape
-        ).reshape(n, 8)
-        q = np.where(exists[..., None], q, np.nan)
-        # Verify every branch against the forward kinematics, from the same cosines and sines (q4 enters only
-        # through q2 + q3 + q4, whose direction is (col0x, col0y)).
-        h = np.hypot(col0x, col0y)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            c2, s2 = np.cos(q2), np.sin(q2)
-            rows = self._fk_trig(
-                c1b[..., None],
-                s1b[..., None],
-                c2,
-                s2,
-                c2 * cc3 - s2 * s3,  # cos(q2 + q3)
-                s2 * cc3 + c2 * s3,  # sin(q2 + q3)
-                col0x / h,
-                col0y / h,
-                cq5[..., None],
-                s5[..., None],
-                c6[..., None],
-                s6[..., None],
-            )
-            err: np.ndarray = np.zeros(shape)
-            for i in range(3):
-                for j in range(4):
-                    np.maximum(err, np.abs(rows[i][j] - T[:, i, j, None, None, None]), out=err)
-        ok = exists & (err.reshape(n, 8) <= tol)
-        return q, ok
+        return _ik_branches(T=T, dh=self.dh, tol=float(tol))
 
     def within_limits(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Shift each angle of ``q`` (..., 6) by a multiple of 2 pi into the joint limits where possible.
@@ -399,17 +265,7 @@ class UR5e:
         Returns ``(q_lim, ok)``: ``q_lim`` the shifted angles (the value nearest the original that lies inside
         the limits, else the original), ``ok`` (...) bool: every joint fits.
         """
-        q = np.asarray(q, dtype=np.float64)
-        lo = np.array([lim[0] for lim in self.limits])
-        hi = np.array([lim[1] for lim in self.limits])
-        out = q.copy()
-        fits = (q >= lo) & (q <= hi)
-        for shift in (TWO_PI, -TWO_PI):
-            cand = q + shift
-            take = ~fits & (cand >= lo) & (cand <= hi)
-            out = np.where(take, cand, out)
-            fits |= take
-        return out, np.all(fits, axis=-1)
+        return _within_limits(np.asarray(q, dtype=np.float64), self.limits)
 
     def ik(self, T: np.ndarray, tol: float = IK_TOL) -> np.ndarray | list[np.ndarray]:
         """All closed-form joint solutions of flange pose(s) ``T`` in the base frame, within the joint limits.
@@ -421,11 +277,11 @@ class UR5e:
         """
         T = _poses(T)
         q, ok = self.ik_all(T, tol)
-        q, fits = self.within_limits(np.where(ok[..., None], q, 0.0))
-        ok &= fits
+        sol, counts = _solutions(q=q, ok=ok, limits=self.limits)
         if T.ndim == 2:
-            return _unique_rows(q[0][ok[0]])
-        return [_unique_rows(qi[oi]) for qi, oi in zip(q, ok, strict=True)]
+            return sol
+        ends = np.cumsum(counts).tolist()
+        return [sol[i:j] for i, j in zip([0, *ends[:-1]], ends, strict=True)]
 
     def nearest(self, solutions: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The solutions (k, 6) shifted by multiples of 2 pi within the limits to lie nearest ``q_ref`` (6,),
@@ -465,13 +321,255 @@ class UR5e:
         return np.any(d < r[i] + r[j] + margin, axis=-1)
 
 
-def _unique_rows(q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+def _unique_rows(q: np.ndarray, tol: float = UNIQUE_TOL) -> np.ndarray:
     """Rows of ``q`` (k, 6) without the duplicates that singular branches produce (first kept)."""
     keep: list[int] = []
     for i in range(len(q)):
         if not any(np.max(np.abs(q[i] - q[j])) <= tol for j in keep):
             keep.append(i)
     return q[keep]
+
+
+def _fk_trig(
+    dh: tuple[tuple[float, float, float], ...],
+    c1: Any,
+    s1: Any,
+    c2: Any,
+    s2: Any,
+    c23: Any,
+    s23: Any,
+    c234: Any,
+    s234: Any,
+    c5: Any,
+    s5: Any,
+    c6: Any,
+    s6: Any,
+) -> list[list[Any]]:
+    """The top three rows of :meth:`UR5e.fk` for the DH table ``dh`` (``rows[i][j]``, arrays broadcastable to the
+    inputs' common shape) from the cosines and sines of q1, q2, q2+q3, q2+q3+q4, q5, q6."""
+    (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = dh
+    # Frame 4 in frame 1: rotation Rz(q234) Rx(pi/2), origin (x, y, d4); frame 6 in frame 4: R46, p46.
+    x = a2 * c2 + a3 * c23
+    y = a2 * s2 + a3 * s23
+    # R14 = [[c234, 0, s234], [s234, 0, -c234], [0, 1, 0]]; R46 rows: [c5c6, -c5s6, -s5], [s5c6, -s5s6, c5],
+    # [-s6, -c6, 0]; p46 = (-d6 s5, d6 c5, d5).
+    r46 = ((c5 * c6, -c5 * s6, -s5), (s5 * c6, -s5 * s6, c5), (-s6, -c6))
+    r16 = [
+        [c234 * r46[0][j] + s234 * r46[2][j] for j in range(2)] + [-c234 * s5],
+        [s234 * r46[0][j] - c234 * r46[2][j] for j in range(2)] + [-s234 * s5],
+        list(r46[1]),
+    ]
+    p46x, p46y = -d6 * s5, d6 * c5
+    p16 = (x + c234 * p46x + s234 * d5, y + s234 * p46x - c234 * d5, d4 + p46y)
+    # Frame 1 in the base: R01 = [[c1, 0, s1], [s1, 0, -c1], [0, 1, 0]], origin (0, 0, d1).
+    rows = [
+        [c1 * r16[0][j] + s1 * r16[2][j] for j in range(3)],
+        [s1 * r16[0][j] - c1 * r16[2][j] for j in range(3)],
+        r16[1],
+    ]
+    rows[0].append(c1 * p16[0] + s1 * p16[2])
+    rows[1].append(s1 * p16[0] - c1 * p16[2])
+    rows[2] = [*rows[2], d1 + p16[1]]
+    return rows
+
+
+class _Branches(NamedTuple):
+    """:meth:`UR5e.ik_all`'s result: ``q`` (n, 8, 6) rad (NaN where a branch does not exist), ``ok`` (n, 8)."""
+
+    q: np.ndarray
+    ok: np.ndarray
+
+
+def _ik_branches_numpy(*, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float) -> _Branches:
+    """:meth:`UR5e.ik_all` for flange poses ``T`` (n, 4, 4) float64 of a UR-type DH table ``dh`` (checked by
+    the caller), vectorised over the poses and the 8 branches (the reference of robot.c ``ik_branches``)."""
+    (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = dh
+    n = T.shape[0]
+    px, py, pz = T[:, 0, 3], T[:, 1, 3], T[:, 2, 3]
+    xs, ys, zs = T[:, :3, 0], T[:, :3, 1], T[:, :3, 2]  # flange axes in the base frame, (n, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # q1: the wrist centre P05 = P06 - d6 z6 lies d4 off the plane of the arm (the base cylinder).
+        wx, wy = px - d6 * zs[:, 0], py - d6 * zs[:, 1]
+        r = np.hypot(wx, wy)
+        c = d4 / r
+        exists1 = (r > 0) & (c <= 1.0 + 1e-12)
+        phi = np.arccos(np.clip(c, -1.0, 1.0))
+        psi = np.arctan2(wy, wx)
+        q1 = _wrap1(np.stack([psi + phi + np.pi / 2, psi - phi + np.pi / 2], axis=1))  # (n, 2)
+        s1, c1 = np.sin(q1), np.cos(q1)
+        # q5: the flange position's component along the shoulder axis.
+        c5 = (px[:, None] * s1 - py[:, None] * c1 - d4) / d6
+        exists5 = np.abs(c5) <= 1.0 + 1e-12
+        a5 = np.arccos(np.clip(c5, -1.0, 1.0))
+    q5 = np.stack([a5, -a5], axis=2)  # (n, 2, 2)
+    s5, cq5 = np.sin(q5), np.cos(q5)
+    s1b, c1b = s1[:, :, None], c1[:, :, None]
+    # q6: the base frame's x and y axes seen in the flange frame (rows of R06).
+    Xx, Xy = xs[:, 0, None, None], ys[:, 0, None, None]
+    Yx, Yy = xs[:, 1, None, None], ys[:, 1, None, None]
+    sg = np.where(s5 >= 0, 1.0, -1.0)
+    num_y = (-Xy * s1b + Yy * c1b) * sg
+    num_x = (Xx * s1b - Yx * c1b) * sg
+    q6 = np.where(np.abs(s5) < 1e-10, 0.0, np.arctan2(num_y, num_x))
+    s6, c6 = np.sin(q6), np.cos(q6)
+
+    # Frame 4 origin in the base: P04 = P06 + d5 (s6 x6 + c6 y6) - d6 z6; then in frame 1.
+    def ax(m: np.ndarray, k: int) -> np.ndarray:
+        return m[:, k, None, None]
+
+    p4x = px[:, None, None] + d5 * (s6 * ax(xs, 0) + c6 * ax(ys, 0)) - d6 * ax(zs, 0)
+    p4y = py[:, None, None] + d5 * (s6 * ax(xs, 1) + c6 * ax(ys, 1)) - d6 * ax(zs, 1)
+    p4z = pz[:, None, None] + d5 * (s6 * ax(xs, 2) + c6 * ax(ys, 2)) - d6 * ax(zs, 2)
+    x = c1b * p4x + s1b * p4y
+    y = p4z - d1
+    # Frame 4's x axis in the base: R06 (c5 c6, -c5 s6, -s5); in frame 1.
+    vx = cq5 * c6 * ax(xs, 0) - cq5 * s6 * ax(ys, 0) - s5 * ax(zs, 0)
+    vy = cq5 * c6 * ax(xs, 1) - cq5 * s6 * ax(ys, 1) - s5 * ax(zs, 1)
+    vz = cq5 * c6 * ax(xs, 2) - cq5 * s6 * ax(ys, 2) - s5 * ax(zs, 2)
+    col0x, col0y = (c1b * vx + s1b * vy)[..., None], vz[..., None]
+    with np.errstate(invalid="ignore"):
+        c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+        exists3 = np.abs(c3) <= 1.0 + 1e-12
+        a3c = np.arccos(np.clip(c3, -1.0, 1.0))
+    q3 = np.stack([a3c, -a3c], axis=3)  # (n, 2, 2, 2)
+    sa3 = np.sin(a3c)
+    s3 = np.stack([sa3, -sa3], axis=3)
+    cc3 = np.cos(a3c)[..., None]
+    q2 = _wrap1(np.arctan2(y, x)[..., None] - np.arctan2(a3 * s3, a2 + a3 * cc3))
+    # q4: the planar links turn about z1 by q2 + q3 + q4, and frame 4's x axis is at angle q2 + q3 + q4.
+    ang = _wrap1(_wrap1(np.arctan2(col0y, col0x) - q2 - q3))
+    shape = (n, 2, 2, 2)
+    q = np.stack(
+        [
+            np.broadcast_to(q1[:, :, None, None], shape),
+            q2,
+            q3,
+            np.broadcast_to(ang, shape),
+            np.broadcast_to(q5[..., None], shape),
+            np.broadcast_to(q6[..., None], shape),
+        ],
+        axis=-1,
+    ).reshape(n, 8, 6)
+    exists = np.broadcast_to(
+        exists1[:, None, None, None] & exists5[:, :, None, None] & exists3[..., None], shape
+    ).reshape(n, 8)
+    q = np.where(exists[..., None], q, np.nan)
+    # Verify every branch against the forward kinematics, from the same cosines and sines (q4 enters only
+    # through q2 + q3 + q4, whose direction is (col0x, col0y)).
+    h = np.hypot(col0x, col0y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c2, s2 = np.cos(q2), np.sin(q2)
+        rows = _fk_trig(
+            dh,
+            c1b[..., None],
+            s1b[..., None],
+            c2,
+            s2,
+            c2 * cc3 - s2 * s3,  # cos(q2 + q3)
+            s2 * cc3 + c2 * s3,  # sin(q2 + q3)
+            col0x / h,
+            col0y / h,
+            cq5[..., None],
+            s5[..., None],
+            c6[..., None],
+            s6[..., None],
+        )
+        err: np.ndarray = np.zeros(shape)
+        for i in range(3):
+            for j in range(4):
+                np.maximum(err, np.abs(rows[i][j] - T[:, i, j, None, None, None]), out=err)
+    ok = exists & (err.reshape(n, 8) <= tol)
+    return _Branches(q, ok)
+
+
+def _ik_branches_c(
+    ext: Any, *, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float
+) -> _Branches | None:
+    """robot.c ``ik_branches``: the same operations pose by pose, branch by branch."""
+    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4) and T.flags.c_contiguous):
+        return None
+    n = T.shape[0]
+    q = np.empty((n, 8, 6))
+    ok = np.empty((n, 8), dtype=bool)
+    (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = dh
+    ext.ik_branches(
+        T, n, float(d1), float(a2), float(a3), float(d4), float(d5), float(d6), float(tol), q, ok.view(np.uint8)
+    )
+    return _Branches(q, ok)
+
+
+_ik_branches = dispatch("robot.ik_branches", _ik_branches_numpy, _ik_branches_c)
+
+
+def _within_limits(q: np.ndarray, limits: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`UR5e.within_limits` of ``q`` (..., 6) float64 for the six ``(low, high)`` ``limits``."""
+    lo = np.array([lim[0] for lim in limits])
+    hi = np.array([lim[1] for lim in limits])
+    out = q.copy()
+    fits = (q >= lo) & (q <= hi)
+    for shift in (TWO_PI, -TWO_PI):
+        cand = q + shift
+        take = ~fits & (cand >= lo) & (cand <= hi)
+        out = np.where(take, cand, out)
+        fits |= take
+    return out, np.all(fits, axis=-1)
+
+
+class _Solutions(NamedTuple):
+    """:meth:`UR5e.ik`'s solutions of n poses: ``q`` (m, 6) rad, pose by pose, ``counts`` (n,) int64 per pose."""
+
+    q: np.ndarray
+    counts: np.ndarray
+
+
+def _solutions_numpy(*, q: np.ndarray, ok: np.ndarray, limits: Sequence[tuple[float, float]]) -> _Solutions:
+    """The verified branches ``ok`` (n, 8) of ``q`` (n, 8, 6) shifted into the joint ``limits``
+    (:func:`_within_limits`), those that fit, without the duplicates that singular branches produce
+    (:func:`_unique_rows` pose by pose, vectorised over the poses). Reference of robot.c ``solutions``."""
+    lim, fits = _within_limits(np.where(ok[..., None], q, 0.0), limits)
+    ok = ok & fits
+    keep = np.zeros_like(ok)
+    for i in range(ok.shape[1]):
+        dup = np.zeros(len(ok), dtype=bool)
+        for j in range(i):
+            dup |= keep[:, j] & (np.max(np.abs(lim[:, i] - lim[:, j]), axis=-1) <= UNIQUE_TOL)
+        keep[:, i] = ok[:, i] & ~dup
+    return _Solutions(lim[keep], np.count_nonzero(keep, axis=1).astype(np.int64))
+
+
+def _solutions_c(
+    ext: Any, *, q: np.ndarray, ok: np.ndarray, limits: Sequence[tuple[float, float]]
+) -> _Solutions | None:
+    """robot.c ``solutions``: the same comparisons row by row."""
+    if not (
+        q.dtype == np.float64
+        and q.ndim == 3
+        and q.shape[1:] == (8, 6)
+        and q.flags.c_contiguous
+        and ok.dtype == bool
+        and ok.shape == q.shape[:2]
+        and ok.flags.c_contiguous
+        and len(limits) == 6
+    ):
+        return None
+    n = q.shape[0]
+    out = np.empty((8 * n, 6))
+    counts = np.empty(n, dtype=np.int64)
+    bounds = np.array(limits, dtype=np.float64).reshape(6, 2)
+    m = ext.solutions(
+        q,
+        ok.view(np.uint8),
+        n,
+        np.ascontiguousarray(bounds[:, 0]),
+        np.ascontiguousarray(bounds[:, 1]),
+        UNIQUE_TOL,
+        out,
+        counts,
+    )
+    return _Solutions(out[:m].copy(), counts)
+
+
+_solutions = dispatch("robot.solutions", _solutions_numpy, _solutions_c)
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
