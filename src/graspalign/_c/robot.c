@@ -1,0 +1,258 @@
+/* Kernels of graspalign.robot: the UR arm's closed-form inverse kinematics (ik_branches) and the selection of
+ * its solutions within the joint limits (solutions). Each kernel's comment names its numpy reference; the
+ * operations are the reference's, in its order (numpy's float64 sin, cos, arccos, arctan2 and hypot are the C
+ * library's here: tests/test_kernel_registry.py compares the bits). */
+#include "kernels.h"
+
+#define GA_TWO_PI (2.0 * GA_PI)
+
+/* robot._wrap1: x - 2 pi (x > pi) + 2 pi (x <= -pi), the products and sums as numpy forms them (so -0.0 becomes
+ * +0.0 as there). */
+static inline double wrap1(double x) { return x - GA_TWO_PI * (double)(x > GA_PI) + GA_TWO_PI * (double)(x <= -GA_PI); }
+
+/* np.clip(x, -1.0, 1.0) (NaN stays NaN). */
+static inline double clip1(double x) { return x < -1.0 ? -1.0 : (x > 1.0 ? 1.0 : x); }
+
+/* Whether |rows[i][j] - T[i][j]| <= tol for the 12 entries of robot._fk_trig (the reference's running
+ * np.maximum then "<= tol": NaN anywhere fails both). */
+typedef struct {
+    double d1, a2, a3, d4, d5, d6;
+} Dh;
+
+static inline int fk_matches(const Dh *dh, const double *T, double tol, double c1, double s1, double c2, double s2,
+                             double c23, double s23, double c234, double s234, double c5, double s5, double c6,
+                             double s6)
+{
+    double x = dh->a2 * c2 + dh->a3 * c23;
+    double y = dh->a2 * s2 + dh->a3 * s23;
+    double r46[3][3] = {{c5 * c6, -c5 * s6, -s5}, {s5 * c6, -s5 * s6, c5}, {-s6, -c6, 0.0}};
+    double r16[3][3];
+    for (int j = 0; j < 2; j++) {
+        r16[0][j] = c234 * r46[0][j] + s234 * r46[2][j];
+        r16[1][j] = s234 * r46[0][j] - c234 * r46[2][j];
+    }
+    r16[0][2] = -c234 * s5;
+    r16[1][2] = -s234 * s5;
+    r16[2][0] = r46[1][0];
+    r16[2][1] = r46[1][1];
+    r16[2][2] = r46[1][2];
+    double p46x = -dh->d6 * s5, p46y = dh->d6 * c5;
+    double p16[3] = {x + c234 * p46x + s234 * dh->d5, y + s234 * p46x - c234 * dh->d5, dh->d4 + p46y};
+    double rows[3][4];
+    for (int j = 0; j < 3; j++) {
+        rows[0][j] = c1 * r16[0][j] + s1 * r16[2][j];
+        rows[1][j] = s1 * r16[0][j] - c1 * r16[2][j];
+        rows[2][j] = r16[1][j];
+    }
+    rows[0][3] = c1 * p16[0] + s1 * p16[2];
+    rows[1][3] = s1 * p16[0] - c1 * p16[2];
+    rows[2][3] = dh->d1 + p16[1];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 4; j++)
+            if (!(fabs(rows[i][j] - T[4 * i + j]) <= tol))
+                return 0;
+    return 1;
+}
+
+/* The 8 branches of one pose T (4, 4) row-major into q (8, 6) and ok (8): robot._ik_branches_numpy for one
+ * pose, branch index 4 i1 + 2 i5 + i3 (shoulder, wrist, elbow). */
+static void ik_pose(const Dh *dh, const double *T, double tol, double *q, unsigned char *ok)
+{
+    const double px = T[3], py = T[7], pz = T[11];
+    const double xs[3] = {T[0], T[4], T[8]}, ys[3] = {T[1], T[5], T[9]}, zs[3] = {T[2], T[6], T[10]};
+    const double wx = px - dh->d6 * zs[0], wy = py - dh->d6 * zs[1];
+    const double r = hypot(wx, wy);
+    const double c = dh->d4 / r;
+    const int exists1 = (r > 0) & (c <= 1.0 + 1e-12);
+    const double phi = acos(clip1(c));
+    const double psi = atan2(wy, wx);
+    const double half_pi = GA_PI / 2;
+    for (int i1 = 0; i1 < 2; i1++) {
+        const double q1 = wrap1(i1 == 0 ? psi + phi + half_pi : psi - phi + half_pi);
+        const double s1 = sin(q1), c1 = cos(q1);
+        const double c5 = (px * s1 - py * c1 - dh->d4) / dh->d6;
+        const int exists5 = fabs(c5) <= 1.0 + 1e-12;
+        const double a5 = acos(clip1(c5));
+        for (int i5 = 0; i5 < 2; i5++) {
+            const double q5 = i5 == 0 ? a5 : -a5;
+            const double s5 = sin(q5), cq5 = cos(q5);
+            const double sg = s5 >= 0 ? 1.0 : -1.0;
+            const double num_y = (-ys[0] * s1 + ys[1] * c1) * sg;
+            const double num_x = (xs[0] * s1 - xs[1] * c1) * sg;
+            const double q6 = fabs(s5) < 1e-10 ? 0.0 : atan2(num_y, num_x);
+            const double s6 = sin(q6), c6 = cos(q6);
+            const double p4x = px + dh->d5 * (s6 * xs[0] + c6 * ys[0]) - dh->d6 * zs[0];
+            const double p4y = py + dh->d5 * (s6 * xs[1] + c6 * ys[1]) - dh->d6 * zs[1];
+            const double p4z = pz + dh->d5 * (s6 * xs[2] + c6 * ys[2]) - dh->d6 * zs[2];
+            const double x = c1 * p4x + s1 * p4y;
+            const double y = p4z - dh->d1;
+            const double vx = cq5 * c6 * xs[0] - cq5 * s6 * ys[0] - s5 * zs[0];
+            const double vy = cq5 * c6 * xs[1] - cq5 * s6 * ys[1] - s5 * zs[1];
+            const double vz = cq5 * c6 * xs[2] - cq5 * s6 * ys[2] - s5 * zs[2];
+            const double col0x = c1 * vx + s1 * vy, col0y = vz;
+            const double c3 = (x * x + y * y - dh->a2 * dh->a2 - dh->a3 * dh->a3) / (2.0 * dh->a2 * dh->a3);
+            const int exists3 = fabs(c3) <= 1.0 + 1e-12;
+            const double a3c = acos(clip1(c3));
+            const double sa3 = sin(a3c), cc3 = cos(a3c);
+            const double at_yx = atan2(y, x), at_col = atan2(col0y, col0x);
+            const double h = hypot(col0x, col0y);
+            const double c234 = col0x / h, s234 = col0y / h;
+            for (int i3 = 0; i3 < 2; i3++) {
+                const double q3 = i3 == 0 ? a3c : -a3c, s3 = i3 == 0 ? sa3 : -sa3;
+                const double q2 = wrap1(at_yx - atan2(dh->a3 * s3, dh->a2 + dh->a3 * cc3));
+                const double ang = wrap1(wrap1(at_col - q2 - q3));
+                const int b = 4 * i1 + 2 * i5 + i3;
+                const int exists = exists1 & exists5 & exists3;
+                double *qb = q + 6 * b;
+                if (exists) {
+                    qb[0] = q1;
+                    qb[1] = q2;
+                    qb[2] = q3;
+                    qb[3] = ang;
+                    qb[4] = q5;
+                    qb[5] = q6;
+                } else {
+                    for (int k = 0; k < 6; k++)
+                        qb[k] = NAN;
+                }
+                const double c2 = cos(q2), s2 = sin(q2);
+                ok[b] = (unsigned char)(exists
+                                        && fk_matches(dh, T, tol, c1, s1, c2, s2, c2 * cc3 - s2 * s3,
+                                                      s2 * cc3 + c2 * s3, c234, s234, cq5, s5, c6, s6));
+            }
+        }
+    }
+}
+
+/* ik_branches(T, n, d1, a2, a3, d4, d5, d6, tol, q, ok): the 8 closed-form branches of the n poses T float64
+ * (n, 4, 4) of a UR-type DH table into q float64 (n, 8, 6) (NaN where a branch does not exist) and ok uint8
+ * (n, 8) (the branch exists and reproduces T within tol).
+ * Reference: robot._ik_branches_numpy; the wrapper robot._ik_branches_c. */
+static PyObject *ik_branches(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer tb, qb, ob;
+    Py_ssize_t n;
+    Dh dh;
+    double tol;
+    if (!PyArg_ParseTuple(args, "y*ndddddddw*w*", &tb, &n, &dh.d1, &dh.a2, &dh.a3, &dh.d4, &dh.d5, &dh.d6, &tol, &qb,
+                          &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (n < 0 || check_len(&tb, n * 16 * 8, "T") < 0 || check_len(&qb, n * 48 * 8, "q") < 0
+        || check_len(&ob, n * 8, "ok") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "ik_branches: bad size");
+        goto done;
+    }
+    {
+        const double *T = (const double *)tb.buf;
+        double *q = (double *)qb.buf;
+        unsigned char *ok = (unsigned char *)ob.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < n; i++)
+            ik_pose(&dh, T + 16 * i, tol, q + 48 * i, ok + 8 * i);
+        Py_END_ALLOW_THREADS
+        Py_INCREF(Py_None);
+        ret = Py_None;
+    }
+done:
+    PyBuffer_Release(&tb);
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
+/* solutions(q, ok, n, lo, hi, tol, out, counts) -> m: the branches ok uint8 (n, 8) of q float64 (n, 8, 6),
+ * each angle shifted by +2 pi, else -2 pi, into [lo, hi] (float64 (6,)) where it lies outside, those whose six
+ * angles fit, without the rows within tol in every angle of an earlier kept row of their pose, into out float64
+ * (8 n, 6) pose by pose; counts int64 (n,) per pose; m rows in all.
+ * Reference: robot._solutions_numpy (robot._within_limits on np.where(ok, q, 0), then the vectorised
+ * robot._unique_rows); the wrapper robot._solutions_c. */
+static PyObject *solutions(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer qb, okb, lob, hib, outb, cb;
+    Py_ssize_t n;
+    double tol;
+    if (!PyArg_ParseTuple(args, "y*y*ny*y*dw*w*", &qb, &okb, &n, &lob, &hib, &tol, &outb, &cb))
+        return NULL;
+    PyObject *ret = NULL;
+    if (n < 0 || check_len(&qb, n * 48 * 8, "q") < 0 || check_len(&okb, n * 8, "ok") < 0
+        || check_len(&lob, 6 * 8, "lo") < 0 || check_len(&hib, 6 * 8, "hi") < 0
+        || check_len(&outb, n * 48 * 8, "out") < 0 || check_len(&cb, n * 8, "counts") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "solutions: bad size");
+        goto done;
+    }
+    {
+        const double *q = (const double *)qb.buf, *lo = (const double *)lob.buf, *hi = (const double *)hib.buf;
+        const unsigned char *ok = (const unsigned char *)okb.buf;
+        double *out = (double *)outb.buf;
+        int64_t *counts = (int64_t *)cb.buf;
+        Py_ssize_t m = 0;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double *first = out + 6 * m; /* this pose's kept rows */
+            int64_t k = 0;
+            for (int b = 0; b < 8; b++) {
+                if (!ok[8 * i + b])
+                    continue;
+                const double *qr = q + 48 * i + 6 * b;
+                double *row = out + 6 * m;
+                int fits_all = 1;
+                for (int j = 0; j < 6; j++) {
+                    double v = qr[j], w = v;
+                    int fits = v >= lo[j] && v <= hi[j];
+                    if (!fits) {
+                        double cand = v + GA_TWO_PI;
+                        if (cand >= lo[j] && cand <= hi[j]) {
+                            w = cand;
+                            fits = 1;
+                        }
+                    }
+                    if (!fits) {
+                        double cand = v + -GA_TWO_PI;
+                        if (cand >= lo[j] && cand <= hi[j]) {
+                            w = cand;
+                            fits = 1;
+                        }
+                    }
+                    row[j] = w;
+                    fits_all &= fits;
+                }
+                if (!fits_all)
+                    continue;
+                int dup = 0;
+                for (int64_t r = 0; r < k && !dup; r++) {
+                    const double *kr = first + 6 * r;
+                    double d = 0.0; /* np.max(np.abs(row - kept)): a NaN propagates (and is no duplicate) */
+                    for (int j = 0; j < 6; j++) {
+                        double e = fabs(row[j] - kr[j]);
+                        d = (e > d || e != e) ? e : d;
+                    }
+                    dup = d <= tol;
+                }
+                if (dup)
+                    continue;
+                k++;
+                m++;
+            }
+            counts[i] = k;
+        }
+        Py_END_ALLOW_THREADS
+        ret = PyLong_FromSsize_t(m);
+    }
+done:
+    PyBuffer_Release(&qb);
+    PyBuffer_Release(&okb);
+    PyBuffer_Release(&lob);
+    PyBuffer_Release(&hib);
+    PyBuffer_Release(&outb);
+    PyBuffer_Release(&cb);
+    return ret;
+}
+
+PyMethodDef graspalign_robot_methods[] = {
+    {"ik_branches", ik_branches, METH_VARARGS, "ik_branches(...): the UR arm's 8 closed-form IK branches per pose."},
+    {"solutions", solutions, METH_VARARGS, "solutions(...) -> int: the branches within the joint limits, unique."},
+    {NULL, NULL, 0, NULL},
+};
