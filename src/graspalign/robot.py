@@ -566,7 +566,7 @@ def _solutions_c(
         out,
         counts,
     )
-    return _Solutions(out[:m].copy(), counts)
+    return _Solutions(out[:m], counts)  # a view: ik slices it per pose anyway
 
 
 _solutions = dispatch("robot.solutions", _solutions_numpy, _solutions_c)

@@ -1,7 +1,7 @@
 /* Kernels of graspalign.robot: the UR arm's closed-form inverse kinematics (ik_branches) and the selection of
  * its solutions within the joint limits (solutions). Each kernel's comment names its numpy reference; the
  * operations are the reference's, in its order (numpy's float64 sin, cos, arccos, arctan2 and hypot are the C
- * library's here: tests/test_kernel_registry.py compares the bits). */
+ * library's: tests/test_kernel_registry.py compares the bits). */
 #include "kernels.h"
 
 #define GA_TWO_PI (2.0 * GA_PI)
@@ -54,8 +54,19 @@ static inline int fk_matches(const Dh *dh, const double *T, double tol, double c
     return 1;
 }
 
+/* Branch b's six angles NaN and not ok: np.where(exists, q, np.nan) where the branch does not exist. */
+static inline void no_branch(double *q, unsigned char *ok, int b)
+{
+    for (int k = 0; k < 6; k++)
+        q[6 * b + k] = NAN;
+    ok[b] = 0;
+}
+
 /* The 8 branches of one pose T (4, 4) row-major into q (8, 6) and ok (8): robot._ik_branches_numpy for one
- * pose, branch index 4 i1 + 2 i5 + i3 (shoulder, wrist, elbow). */
+ * pose, branch index 4 i1 + 2 i5 + i3 (shoulder, wrist, elbow). The second wrist and elbow branches negate an
+ * angle: the C library's sin and atan2 are odd and cos even (exactly), so their values are the first branch's
+ * with the sign changed. Branches that do not exist are not computed (their result is NaN and not ok either
+ * way). */
 static void ik_pose(const Dh *dh, const double *T, double tol, double *q, unsigned char *ok)
 {
     const double px = T[3], py = T[7], pz = T[11];
@@ -63,7 +74,11 @@ static void ik_pose(const Dh *dh, const double *T, double tol, double *q, unsign
     const double wx = px - dh->d6 * zs[0], wy = py - dh->d6 * zs[1];
     const double r = hypot(wx, wy);
     const double c = dh->d4 / r;
-    const int exists1 = (r > 0) & (c <= 1.0 + 1e-12);
+    if (!((r > 0) & (c <= 1.0 + 1e-12))) {
+        for (int b = 0; b < 8; b++)
+            no_branch(q, ok, b);
+        return;
+    }
     const double phi = acos(clip1(c));
     const double psi = atan2(wy, wx);
     const double half_pi = GA_PI / 2;
@@ -71,11 +86,15 @@ static void ik_pose(const Dh *dh, const double *T, double tol, double *q, unsign
         const double q1 = wrap1(i1 == 0 ? psi + phi + half_pi : psi - phi + half_pi);
         const double s1 = sin(q1), c1 = cos(q1);
         const double c5 = (px * s1 - py * c1 - dh->d4) / dh->d6;
-        const int exists5 = fabs(c5) <= 1.0 + 1e-12;
+        if (!(fabs(c5) <= 1.0 + 1e-12)) {
+            for (int b = 4 * i1; b < 4 * i1 + 4; b++)
+                no_branch(q, ok, b);
+            continue;
+        }
         const double a5 = acos(clip1(c5));
+        const double sa5 = sin(a5), cq5 = cos(a5);
         for (int i5 = 0; i5 < 2; i5++) {
-            const double q5 = i5 == 0 ? a5 : -a5;
-            const double s5 = sin(q5), cq5 = cos(q5);
+            const double q5 = i5 == 0 ? a5 : -a5, s5 = i5 == 0 ? sa5 : -sa5;
             const double sg = s5 >= 0 ? 1.0 : -1.0;
             const double num_y = (-ys[0] * s1 + ys[1] * c1) * sg;
             const double num_x = (xs[0] * s1 - xs[1] * c1) * sg;
@@ -86,39 +105,38 @@ static void ik_pose(const Dh *dh, const double *T, double tol, double *q, unsign
             const double p4z = pz + dh->d5 * (s6 * xs[2] + c6 * ys[2]) - dh->d6 * zs[2];
             const double x = c1 * p4x + s1 * p4y;
             const double y = p4z - dh->d1;
+            const double c3 = (x * x + y * y - dh->a2 * dh->a2 - dh->a3 * dh->a3) / (2.0 * dh->a2 * dh->a3);
+            const int b0 = 4 * i1 + 2 * i5;
+            if (!(fabs(c3) <= 1.0 + 1e-12)) {
+                no_branch(q, ok, b0);
+                no_branch(q, ok, b0 + 1);
+                continue;
+            }
             const double vx = cq5 * c6 * xs[0] - cq5 * s6 * ys[0] - s5 * zs[0];
             const double vy = cq5 * c6 * xs[1] - cq5 * s6 * ys[1] - s5 * zs[1];
             const double vz = cq5 * c6 * xs[2] - cq5 * s6 * ys[2] - s5 * zs[2];
             const double col0x = c1 * vx + s1 * vy, col0y = vz;
-            const double c3 = (x * x + y * y - dh->a2 * dh->a2 - dh->a3 * dh->a3) / (2.0 * dh->a2 * dh->a3);
-            const int exists3 = fabs(c3) <= 1.0 + 1e-12;
             const double a3c = acos(clip1(c3));
             const double sa3 = sin(a3c), cc3 = cos(a3c);
             const double at_yx = atan2(y, x), at_col = atan2(col0y, col0x);
+            const double at_elbow = atan2(dh->a3 * sa3, dh->a2 + dh->a3 * cc3);
             const double h = hypot(col0x, col0y);
             const double c234 = col0x / h, s234 = col0y / h;
             for (int i3 = 0; i3 < 2; i3++) {
                 const double q3 = i3 == 0 ? a3c : -a3c, s3 = i3 == 0 ? sa3 : -sa3;
-                const double q2 = wrap1(at_yx - atan2(dh->a3 * s3, dh->a2 + dh->a3 * cc3));
+                const double q2 = wrap1(at_yx - (i3 == 0 ? at_elbow : -at_elbow));
                 const double ang = wrap1(wrap1(at_col - q2 - q3));
-                const int b = 4 * i1 + 2 * i5 + i3;
-                const int exists = exists1 & exists5 & exists3;
+                const int b = b0 + i3;
                 double *qb = q + 6 * b;
-                if (exists) {
-                    qb[0] = q1;
-                    qb[1] = q2;
-                    qb[2] = q3;
-                    qb[3] = ang;
-                    qb[4] = q5;
-                    qb[5] = q6;
-                } else {
-                    for (int k = 0; k < 6; k++)
-                        qb[k] = NAN;
-                }
+                qb[0] = q1;
+                qb[1] = q2;
+                qb[2] = q3;
+                qb[3] = ang;
+                qb[4] = q5;
+                qb[5] = q6;
                 const double c2 = cos(q2), s2 = sin(q2);
-                ok[b] = (unsigned char)(exists
-                                        && fk_matches(dh, T, tol, c1, s1, c2, s2, c2 * cc3 - s2 * s3,
-                                                      s2 * cc3 + c2 * s3, c234, s234, cq5, s5, c6, s6));
+                ok[b] = (unsigned char)fk_matches(dh, T, tol, c1, s1, c2, s2, c2 * cc3 - s2 * s3, s2 * cc3 + c2 * s3,
+                                                  c234, s234, cq5, s5, c6, s6);
             }
         }
     }
@@ -223,13 +241,11 @@ static PyObject *solutions(PyObject *Py_UNUSED(self), PyObject *args)
                     continue;
                 int dup = 0;
                 for (int64_t r = 0; r < k && !dup; r++) {
+                    /* np.max(np.abs(row - kept)) <= tol: every difference <= tol (a NaN is not) */
                     const double *kr = first + 6 * r;
-                    double d = 0.0; /* np.max(np.abs(row - kept)): a NaN propagates (and is no duplicate) */
-                    for (int j = 0; j < 6; j++) {
-                        double e = fabs(row[j] - kr[j]);
-                        d = (e > d || e != e) ? e : d;
-                    }
-                    dup = d <= tol;
+                    dup = 1;
+                    for (int j = 0; j < 6 && dup; j++)
+                        dup = fabs(row[j] - kr[j]) <= tol;
                 }
                 if (dup)
                     continue;
