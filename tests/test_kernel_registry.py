@@ -492,39 +492,44 @@ def _support_as_plane(rng: np.random.Generator) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ robot
-def _arm_poses(rng: np.random.Generator) -> np.ndarray:
+def _arm_poses(rng: np.random.Generator, tol: float) -> np.ndarray:
     """(n, 4, 4) flange poses: the arm's own (with singular wrists and a stretched elbow among them), poses
-    scaled beyond the reach, on the base axis, and with a random rotation."""
+    scaled beyond the reach, on the base axis, with a random rotation, and moved by about ``tol`` (where the
+    verification's decision is close)."""
     from graspalign.robot import UR5e
 
     n = int(rng.integers(1, 400))
     q = rng.uniform(-math.pi, math.pi, (n, 6))
-    kind = rng.integers(0, 6, n)
+    kind = rng.integers(0, 7, n)
     q[kind == 1, 4] = rng.choice([0.0, math.pi, -math.pi], int((kind == 1).sum()))
     q[kind == 2, 2] = 0.0
     T = UR5e().fk(q)
     T[kind == 3, :3, 3] *= rng.uniform(0.3, 2.5, (int((kind == 3).sum()), 1))
     T[kind == 4, :2, 3] = rng.uniform(-0.05, 0.05, (int((kind == 4).sum()), 2))
     T[kind == 5, :3, :3] = np.linalg.qr(rng.normal(size=(int((kind == 5).sum()), 3, 3)))[0]
+    m = int((kind == 6).sum())
+    T[kind == 6, rng.integers(0, 3, m), rng.integers(0, 4, m)] += (
+        tol * rng.choice([-1, 1], m) * rng.uniform(0.999, 1.001, m)
+    )
     return T
 
 
 def _ik_branches(rng: np.random.Generator) -> dict[str, Any]:
     from graspalign.robot import UR5E_DH
 
-    return {"T": _arm_poses(rng), "dh": UR5E_DH, "tol": float(rng.choice([1e-9, 1e-12, 1e-6]))}
+    tol = float(rng.choice([1e-9, 1e-12, 1e-6]))
+    return {"T": _arm_poses(rng, tol), "dh": UR5E_DH, "tol": tol}
 
 
-def _solutions(rng: np.random.Generator) -> dict[str, Any]:
-    from graspalign.robot import UR5E_DH, UR5E_LIMITS, _ik_branches_numpy
+def _ik(rng: np.random.Generator) -> dict[str, Any]:
+    from graspalign.robot import UR5E_LIMITS
 
-    q, ok = _ik_branches_numpy(T=_arm_poses(rng), dh=UR5E_DH, tol=1e-9)
-    lim = (
-        UR5E_LIMITS
-        if rng.random() < 0.5
-        else tuple((-float(rng.uniform(0.5, 7)), float(rng.uniform(0.5, 7))) for _ in range(6))
-    )
-    return {"q": q, "ok": ok, "limits": lim}
+    kw = _ik_branches(rng)
+    if rng.random() < 0.5:
+        kw["limits"] = tuple((-float(rng.uniform(0.5, 7)), float(rng.uniform(0.5, 7))) for _ in range(6))
+    else:
+        kw["limits"] = UR5E_LIMITS
+    return kw
 
 
 INPUTS: dict[str, Gen] = {
@@ -534,7 +539,7 @@ INPUTS: dict[str, Gen] = {
     "depthprep.clean": _clean,
     "realign.side_windows": _side_windows,
     "robot.ik_branches": _ik_branches,
-    "robot.solutions": _solutions,
+    "robot.ik": _ik,
     "_linalg.plane_lsq": _plane_lsq,
     "contour.fit_line": _fit_line,
     "contour.first_indices": _first_indices,

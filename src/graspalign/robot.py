@@ -276,8 +276,8 @@ class UR5e:
         vectorised over the batch (:meth:`ik_all` returns the padded (n, 8, 6) form).
         """
         T = _poses(T)
-        q, ok = self.ik_all(T, tol)
-        sol, counts = _solutions(q=q, ok=ok, limits=self.limits)
+        self._check_structure()
+        sol, counts = _ik(T=T[None] if T.ndim == 2 else T, dh=self.dh, tol=float(tol), limits=self.limits)
         if T.ndim == 2:
             return sol
         ends = np.cumsum(counts).tolist()
@@ -486,8 +486,9 @@ def _ik_branches_c(
     ext: Any, *, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float
 ) -> _Branches | None:
     """robot.c ``ik_branches``: the same operations pose by pose, branch by branch."""
-    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4) and T.flags.c_contiguous):
+    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4)):
         return None
+    T = np.ascontiguousarray(T)
     n = T.shape[0]
     q = np.empty((n, 8, 6))
     ok = np.empty((n, 8), dtype=bool)
@@ -525,7 +526,7 @@ class _Solutions(NamedTuple):
 def _solutions_numpy(*, q: np.ndarray, ok: np.ndarray, limits: Sequence[tuple[float, float]]) -> _Solutions:
     """The verified branches ``ok`` (n, 8) of ``q`` (n, 8, 6) shifted into the joint ``limits``
     (:func:`_within_limits`), those that fit, without the duplicates that singular branches produce
-    (:func:`_unique_rows` pose by pose, vectorised over the poses). Reference of robot.c ``solutions``."""
+    (:func:`_unique_rows` pose by pose, vectorised over the poses)."""
     lim, fits = _within_limits(np.where(ok[..., None], q, 0.0), limits)
     ok = ok & fits
     keep = np.zeros_like(ok)
@@ -537,29 +538,42 @@ def _solutions_numpy(*, q: np.ndarray, ok: np.ndarray, limits: Sequence[tuple[fl
     return _Solutions(lim[keep], np.count_nonzero(keep, axis=1).astype(np.int64))
 
 
-def _solutions_c(
-    ext: Any, *, q: np.ndarray, ok: np.ndarray, limits: Sequence[tuple[float, float]]
+def _ik_numpy(
+    *, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float, limits: Sequence[tuple[float, float]]
+) -> _Solutions:
+    """:meth:`UR5e.ik`'s solutions of the flange poses ``T`` (n, 4, 4): :func:`_ik_branches_numpy`, then
+    :func:`_solutions_numpy`. The reference of robot.c ``ik_solutions``."""
+    q, ok = _ik_branches_numpy(T=T, dh=dh, tol=tol)
+    return _solutions_numpy(q=q, ok=ok, limits=limits)
+
+
+def _ik_c(
+    ext: Any,
+    *,
+    T: np.ndarray,
+    dh: tuple[tuple[float, float, float], ...],
+    tol: float,
+    limits: Sequence[tuple[float, float]],
 ) -> _Solutions | None:
-    """robot.c ``solutions``: the same comparisons row by row."""
-    if not (
-        q.dtype == np.float64
-        and q.ndim == 3
-        and q.shape[1:] == (8, 6)
-        and q.flags.c_contiguous
-        and ok.dtype == bool
-        and ok.shape == q.shape[:2]
-        and ok.flags.c_contiguous
-        and len(limits) == 6
-    ):
+    """robot.c ``ik_solutions``: both steps pose by pose, without the (n, 8, 6) branches in between."""
+    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4) and len(limits) == 6):
         return None
-    n = q.shape[0]
+    T = np.ascontiguousarray(T)
+    n = T.shape[0]
     out = np.empty((8 * n, 6))
     counts = np.empty(n, dtype=np.int64)
     bounds = np.array(limits, dtype=np.float64).reshape(6, 2)
-    m = ext.solutions(
-        q,
-        ok.view(np.uint8),
+    (d1, _, _), (_, a2, _), (_, a3, _), (d4, _, _), (d5, _, _), (d6, _, _) = dh
+    m = ext.ik_solutions(
+        T,
         n,
+        float(d1),
+        float(a2),
+        float(a3),
+        float(d4),
+        float(d5),
+        float(d6),
+        float(tol),
         np.ascontiguousarray(bounds[:, 0]),
         np.ascontiguousarray(bounds[:, 1]),
         UNIQUE_TOL,
@@ -569,7 +583,7 @@ def _solutions_c(
     return _Solutions(out[:m], counts)  # a view: ik slices it per pose anyway
 
 
-_solutions = dispatch("robot.solutions", _solutions_numpy, _solutions_c)
+_ik = dispatch("robot.ik", _ik_numpy, _ik_c)
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
