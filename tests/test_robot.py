@@ -96,6 +96,25 @@ def test_single_pose_gives_k_by_6_and_generic_pose_has_8_solutions():
     assert len({tuple(np.round(r, 6)) for r in s}) == 8
 
 
+def test_batch_ik_gives_each_poses_own_solutions_and_a_wrist_singularity_no_duplicates():
+    arm = UR5e()
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-np.pi, np.pi, size=(40, 6))
+    q[::4, 4] = 0.0  # wrist singular: q4 and q6 turn about one axis, the closed form's two wrist branches meet
+    T = np.array([dh_product(qi)[-1] for qi in q])
+    batch = arm.ik(T)
+    assert len(batch) == len(T) and arm.ik(np.zeros((0, 4, 4))) == []
+    for i, (qi, Ti, s) in enumerate(zip(q, T, batch, strict=True)):
+        single = arm.ik(Ti)
+        assert s.shape == single.shape and np.array_equal(s, single)
+        if i % 4 and abs(math.sin(qi[2])) > 0.05:  # away from the singularities q is one of them (modulo 2 pi)
+            assert np.abs((s - qi + np.pi) % (2 * np.pi) - np.pi).max(axis=1).min() < 1e-7
+        for sj in s:
+            assert np.max(np.abs(dh_product(sj)[-1] - Ti)) < 1e-9
+        # no two solutions are the same configuration
+        assert len({tuple(np.round(r, 7)) for r in s}) == len(s)
+
+
 def test_a_pose_beyond_the_reach_has_no_solution():
     rng = np.random.default_rng(2)
     arm = UR5e()

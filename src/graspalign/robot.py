@@ -280,8 +280,8 @@ class UR5e:
         sol, counts = _ik(T=T[None] if T.ndim == 2 else T, dh=self.dh, tol=float(tol), limits=self.limits)
         if T.ndim == 2:
             return sol
-        ends = np.cumsum(counts).tolist()
-        return [sol[i:j] for i, j in zip([0, *ends[:-1]], ends, strict=True)]
+        bounds = [0, *np.cumsum(counts).tolist()]
+        return [sol[i:j] for i, j in zip(bounds[:-1], bounds[1:], strict=True)]
 
     def nearest(self, solutions: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The solutions (k, 6) shifted by multiples of 2 pi within the limits to lie nearest ``q_ref`` (6,),
