@@ -4,7 +4,8 @@ The paper's system is a UR5e with a parallel gripper and an eye-in-hand camera (
 :class:`UR5e` has the forward kinematics (the product of the standard Denavit-Hartenberg transforms
 ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``) and the closed-form inverse kinematics (Hawkins, *Analytic Inverse
 Kinematics for the Universal Robots UR-5/UR-10 Arms*, 2013): up to 8 solutions per pose, vectorised over a
-batch of poses, each verified against the forward kinematics. :class:`Tool` holds the two offsets from the
+batch of poses, each verified against the forward kinematics; where the compiled kernels are built they run it
+(``_c/robot.c``, bit-identical), the numpy code here being their reference. :class:`Tool` holds the two offsets from the
 flange (to the grasp frame and to the camera's optical frame). :func:`reachable` tells for each grasp whether
 its pre-grasp, grasp and lift poses, and for each realignment view whether its camera pose, have an inverse
 kinematics solution within the joint limits whose links (capsules) hit neither each other, nor the points of
@@ -17,6 +18,7 @@ robot); the *flange frame* is DH frame 6 (z out of the tool flange). Poses are 4
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Sequence
@@ -281,7 +283,7 @@ class UR5e:
         if T.ndim == 2:
             return sol
         bounds = [0, *np.cumsum(counts).tolist()]
-        return [sol[i:j] for i, j in zip(bounds[:-1], bounds[1:], strict=True)]
+        return [sol[i:j] for i, j in itertools.pairwise(bounds)]
 
     def nearest(self, solutions: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """The solutions (k, 6) shifted by multiples of 2 pi within the limits to lie nearest ``q_ref`` (6,),
