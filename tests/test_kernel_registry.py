@@ -492,18 +492,18 @@ def _support_as_plane(rng: np.random.Generator) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ robot
-def _arm_poses(rng: np.random.Generator, tol: float) -> np.ndarray:
-    """(n, 4, 4) flange poses: the arm's own (with singular wrists and a stretched elbow among them), poses
-    scaled beyond the reach, on the base axis, with a random rotation, and moved by about ``tol`` (where the
-    verification's decision is close)."""
+def _arm_poses(rng: np.random.Generator, tol: float, dh: tuple[tuple[float, float, float], ...]) -> np.ndarray:
+    """(n, 4, 4) flange poses of the arm with the DH table ``dh``: its own (with singular wrists and a stretched
+    elbow among them), poses scaled beyond the reach, on the base axis, with a random rotation, moved by about
+    ``tol`` (where the verification's decision is close), and with a scaled rotation part."""
     from graspalign.robot import UR5e
 
     n = int(rng.integers(1, 400))
     q = rng.uniform(-math.pi, math.pi, (n, 6))
-    kind = rng.integers(0, 7, n)
+    kind = rng.integers(0, 8, n)
     q[kind == 1, 4] = rng.choice([0.0, math.pi, -math.pi], int((kind == 1).sum()))
     q[kind == 2, 2] = 0.0
-    T = UR5e().fk(q)
+    T = UR5e(dh=dh).fk(q)
     T[kind == 3, :3, 3] *= rng.uniform(0.3, 2.5, (int((kind == 3).sum()), 1))
     T[kind == 4, :2, 3] = rng.uniform(-0.05, 0.05, (int((kind == 4).sum()), 2))
     T[kind == 5, :3, :3] = np.linalg.qr(rng.normal(size=(int((kind == 5).sum()), 3, 3)))[0]
@@ -511,6 +511,7 @@ def _arm_poses(rng: np.random.Generator, tol: float) -> np.ndarray:
     T[kind == 6, rng.integers(0, 3, m), rng.integers(0, 4, m)] += (
         tol * rng.choice([-1, 1], m) * rng.uniform(0.999, 1.001, m)
     )
+    T[kind == 7, :3, :3] *= 10.0 ** rng.uniform(-3, 3, (int((kind == 7).sum()), 1, 1))  # not a rotation
     return T
 
 
@@ -518,7 +519,9 @@ def _ik_branches(rng: np.random.Generator) -> dict[str, Any]:
     from graspalign.robot import UR5E_DH
 
     tol = float(rng.choice([1e-9, 1e-12, 1e-6]))
-    return {"T": _arm_poses(rng, tol), "dh": UR5E_DH, "tol": tol}
+    scale = 1.0 if rng.random() < 0.5 else float(rng.uniform(0.5, 2.0))  # a smaller or larger UR
+    dh = tuple((d * scale, a * scale, alpha) for d, a, alpha in UR5E_DH)
+    return {"T": _arm_poses(rng, tol, dh), "dh": dh, "tol": tol}
 
 
 def _ik(rng: np.random.Generator) -> dict[str, Any]:
