@@ -516,7 +516,10 @@ def _arm_poses(rng: np.random.Generator, tol: float, dh: tuple[tuple[float, floa
 
 
 def _ik_branches(rng: np.random.Generator) -> dict[str, Any]:
-    from graspalign.robot import UR5E_DH
+    from graspalign.robot import UR5E_DH, _numpy_trig_is_libm
+
+    if _native.kernels is not None and not _numpy_trig_is_libm(_native.kernels):
+        pytest.skip("numpy's float64 sin/cos/arccos/arctan2/hypot are not the C library's here: the IK kernels decline")
 
     tol = float(rng.choice([1e-9, 1e-12, 1e-6]))
     scale = 1.0 if rng.random() < 0.5 else float(rng.uniform(0.5, 2.0))  # a smaller or larger UR

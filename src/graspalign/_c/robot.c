@@ -338,8 +338,45 @@ done:
     return ret;
 }
 
+/* trig_probe(x, y, n, out): out float64 (5, n) = sin x, cos x, acos y, atan2(y, x), hypot(x, y) of x, y float64
+ * (n,): the C library's values, for robot._numpy_trig_is_libm (the kernels above give numpy's bits only where
+ * numpy's float64 functions are these; numpy's own SIMD versions, e.g. with AVX-512, differ in the last bit). */
+static PyObject *trig_probe(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer xb, yb, ob;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &xb, &yb, &n, &ob))
+        return NULL;
+    PyObject *ret = NULL;
+    if (n < 0 || check_len(&xb, n * 8, "x") < 0 || check_len(&yb, n * 8, "y") < 0
+        || check_len(&ob, 5 * n * 8, "out") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "trig_probe: bad size");
+        goto done;
+    }
+    {
+        const double *x = (const double *)xb.buf, *y = (const double *)yb.buf;
+        double *o = (double *)ob.buf;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            o[i] = sin(x[i]);
+            o[n + i] = cos(x[i]);
+            o[2 * n + i] = acos(y[i]);
+            o[3 * n + i] = atan2(y[i], x[i]);
+            o[4 * n + i] = hypot(x[i], y[i]);
+        }
+        Py_INCREF(Py_None);
+        ret = Py_None;
+    }
+done:
+    PyBuffer_Release(&xb);
+    PyBuffer_Release(&yb);
+    PyBuffer_Release(&ob);
+    return ret;
+}
+
 PyMethodDef graspalign_robot_methods[] = {
     {"ik_branches", ik_branches, METH_VARARGS, "ik_branches(...): the UR arm's 8 closed-form IK branches per pose."},
     {"ik_solutions", ik_solutions, METH_VARARGS, "ik_solutions(...) -> int: the IK solutions within the limits."},
+    {"trig_probe", trig_probe, METH_VARARGS, "trig_probe(x, y, n, out): the C library's sin, cos, acos, atan2, hypot."},
     {NULL, NULL, 0, NULL},
 };
