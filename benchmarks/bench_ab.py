@@ -8,13 +8,19 @@ Two comparisons (one core, as the other benchmarks):
 * ``--numpy``: the compiled kernels against the numpy reference paths (``_native.kernels = None``, what
   ``GRASPALIGN_NO_C=1`` selects), alternately in the same process.
 
+With ``--against``, both packages run the detection that commits before the automatic workspace (19cf62f),
+the heap search (363bbaf) and the support-noise flattening (5f570ad) knew: ``auto_workspace=False``,
+``HeapConfig(objects=1, rescue=False)``, ``CollisionConfig(support_noise=0)``, each set only where the
+package's config has the field (``--current-defaults``: each package's own defaults instead). The A/B then
+measures the code, not the later features.
+
 The two variants alternate call by call (and swap order every round), so a slow spell of a shared machine
 lands on both alike. Prints per-scene medians (ms) and the median per-call ratio B/A with its quartiles.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_ab.py --numpy [--rounds 40] [--cpu]
-    .venv/bin/python benchmarks/bench_ab.py --against /tmp/old/src [--rounds 40] [--cpu]
+    .venv/bin/python benchmarks/bench_ab.py --against /tmp/old/src [--rounds 40] [--cpu] [--current-defaults]
 """
 
 from __future__ import annotations
@@ -54,10 +60,34 @@ def _load_old(src: str) -> Any:
     return importlib.import_module("graspalign_old.pipeline"), importlib.import_module("graspalign_old.camera")
 
 
-def _bits(x: Any) -> Any:
-    """A hashable bit-exact form of a result (timings left out)."""
+# Later features switched off (field -> value), where a package's config has the field.
+_LEGACY = {"auto_workspace": False}
+_LEGACY_HEAP = {"objects": 1, "rescue": False}
+_LEGACY_COLLISION = {"support_noise": 0.0}
+
+
+def _legacy_config(pipeline: Any) -> Any:
+    """The package's DetectConfig with the later features off (None: its defaults already are that)."""
+    config_cls = pipeline.DetectConfig
+    cfg = config_cls()
+    names = {f.name for f in dataclasses.fields(cfg)}
+    changes: dict[str, Any] = {k: v for k, v in _LEGACY.items() if k in names}
+    for field, legacy in (("heap", _LEGACY_HEAP), ("collision", _LEGACY_COLLISION)):
+        if field in names:
+            sub = getattr(cfg, field)
+            sub_names = {f.name for f in dataclasses.fields(sub)}
+            kw = {k: v for k, v in legacy.items() if k in sub_names}
+            if kw:
+                changes[field] = dataclasses.replace(sub, **kw)
+    return dataclasses.replace(cfg, **changes) if changes else None
+
+
+def _bits(x: Any, fields: set[str] | None = None) -> Any:
+    """A hashable bit-exact form of a result (timings left out; of a dataclass only the ``fields`` named,
+    default all)."""
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return tuple((f.name, _bits(getattr(x, f.name))) for f in dataclasses.fields(x) if f.name != "timing_ms")
+        names = [f.name for f in dataclasses.fields(x) if f.name != "timing_ms"]
+        return tuple((n, _bits(getattr(x, n))) for n in names if fields is None or n in fields)
     if isinstance(x, np.ndarray):
         return (x.dtype.str, x.shape, x.tobytes())
     if isinstance(x, (list, tuple)):
@@ -69,6 +99,17 @@ def _bits(x: Any) -> Any:
     return repr(x)
 
 
+def _same(a: Any, b: Any) -> bool:
+    """Whether two results agree bit for bit on what both versions report: a field only one version's result
+    class has (e.g. ``Detection.workspace``, added later) is left out, at every level."""
+    if dataclasses.is_dataclass(a) and dataclasses.is_dataclass(b):
+        common = {f.name for f in dataclasses.fields(a)} & {f.name for f in dataclasses.fields(b)} - {"timing_ms"}
+        return all(_same(getattr(a, n), getattr(b, n)) for n in sorted(common))
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(_bits(a) == _bits(b))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     group = ap.add_mutually_exclusive_group(required=True)
@@ -76,6 +117,11 @@ def main() -> None:
     group.add_argument("--numpy", action="store_true", help="A: the compiled kernels, B: the numpy references")
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--cpu", action="store_true", help="time by the process's CPU time instead of wall time")
+    ap.add_argument(
+        "--current-defaults",
+        action="store_true",
+        help="with --against: each package's own defaults (else both with the later features off)",
+    )
     args = ap.parse_args()
     frames = C.synthetic_frames() + C.real_frames()[0]
     ext = _native.kernels
@@ -93,6 +139,7 @@ def main() -> None:
         variants = {"compiled": compiled, "numpy": numpy_only}
         mods = {"compiled": new_pipeline, "numpy": new_pipeline}
         cams = {name: [f.camera for f in frames] for name in variants}
+        configs: dict[str, Any] = {name: None for name in variants}
     else:
         old_pipeline, old_camera = _load_old(args.against)
         variants = {"old": lambda: None, "new": lambda: None}
@@ -102,13 +149,20 @@ def main() -> None:
             return old_camera.Camera(**{f.name: getattr(c, f.name) for f in dataclasses.fields(c) if f.init})
 
         cams = {"old": [old_cam(f.camera) for f in frames], "new": [f.camera for f in frames]}
+        configs = {name: None if args.current_defaults else _legacy_config(mods[name]) for name in variants}
+        print(
+            "configs: "
+            + ("each package's defaults" if args.current_defaults else "later features off")
+            + "; "
+            + ", ".join(f"{k}: {'defaults' if c is None else 'changed'}" for k, c in configs.items())
+        )
         mismatches = 0
         for i, f in enumerate(frames):
             for fn in ("detect", "realign"):
                 kw = {"roi": f.roi} if fn == "detect" else {}
-                a = getattr(old_pipeline, fn)(f.depth, cams["old"][i], **kw)
-                b = getattr(new_pipeline, fn)(f.depth, cams["new"][i], **kw)
-                if _bits(a) != _bits(b):
+                a = getattr(old_pipeline, fn)(f.depth, cams["old"][i], config=configs["old"], **kw)
+                b = getattr(new_pipeline, fn)(f.depth, cams["new"][i], config=configs["new"], **kw)
+                if not _same(a, b):
                     mismatches += 1
                     print(f"DIFFERENT: {fn} on {f.name}")
         print(f"bit-identical: {2 * len(frames) - mismatches}/{2 * len(frames)} detect/realign results")
@@ -121,12 +175,12 @@ def main() -> None:
         for i, f in enumerate(frames):
             for v in names if r % 2 == 0 else names[::-1]:
                 variants[v]()
-                cam, mod = cams[v][i], mods[v]
+                cam, mod, cfg = cams[v][i], mods[v], configs[v]
                 t = pc()
-                mod.detect(f.depth, cam, roi=f.roi)
+                mod.detect(f.depth, cam, roi=f.roi, config=cfg)
                 ms[("detect", v)].append((f.name, (pc() - t) * 1e3))
                 t = pc()
-                mod.realign(f.depth, cam)
+                mod.realign(f.depth, cam, config=cfg)
                 ms[("realign", v)].append((f.name, (pc() - t) * 1e3))
     if ext is not None:
         _native.kernels = ext
