@@ -16,6 +16,7 @@ The numpy paths run when the extension is missing or when the environment variab
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,20 +69,38 @@ _MODULES = ("_linalg", "collision", "contour", "depthprep", "planes", "realign",
 
 def dispatch(name: str, reference: Callable[..., T], compiled: Callable[..., T | None]) -> Callable[..., T]:
     """The function an algorithm calls for the step ``name``: the compiled wrapper's result when the extension
-    is loaded and the wrapper accepts the inputs, else the reference's. Registers the pair in REGISTRY."""
+    is loaded and the wrapper accepts the inputs, else the reference's. Registers the pair in REGISTRY.
+
+    The function has the reference's keyword-only signature written out (generated once here), so a call
+    passes its arguments on by name without packing them into a dict twice (``**kw``: about 2 us a call of
+    13 arguments, against 0.3 us)."""
     if name in REGISTRY:
         raise ValueError(f"kernel {name!r} registered twice")
+    params = list(inspect.signature(reference).parameters.values())
+    if any(p.kind is not p.KEYWORD_ONLY or p.name.startswith("_") or p.name == "kernels" for p in params):
+        raise TypeError(f"kernel {name!r}: the reference must take keyword-only arguments (not _x or kernels)")
     REGISTRY[name] = Kernel(name, reference, compiled)
-
-    def call(**kw: Any) -> T:
-        ext = kernels
-        if ext is not None:
-            r = compiled(ext, **kw)
-            if r is not None:
-                return r
-        return reference(**kw)
-
-    call.__name__ = call.__qualname__ = name.rpartition(".")[2]
+    defaults = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
+    signature = ", ".join(p.name + (f"=_defaults[{p.name!r}]" if p.name in defaults else "") for p in params)
+    passed = ", ".join(f"{p.name}={p.name}" for p in params)
+    fn = name.rpartition(".")[2]
+    if not fn.isidentifier():
+        raise ValueError(f"kernel {name!r}: the part after the last dot must be an identifier")
+    # `kernels` is read from this module's globals at each call: tests may set it to None.
+    source = (
+        f"def _make(_reference, _compiled, _defaults):\n"
+        f"    def {fn}({'*, ' + signature if params else ''}):\n"
+        f"        _ext = kernels\n"
+        f"        if _ext is not None:\n"
+        f"            _r = _compiled(_ext, {passed})\n"
+        f"            if _r is not None:\n"
+        f"                return _r\n"
+        f"        return _reference({passed})\n"
+        f"    return {fn}\n"
+    )
+    namespace: dict[str, Any] = {}
+    exec(compile(source, f"<dispatch {name}>", "exec"), globals(), namespace)
+    call: Callable[..., T] = namespace["_make"](reference, compiled, defaults)
     call.__doc__ = reference.__doc__
     return call
 
