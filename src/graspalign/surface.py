@@ -86,12 +86,19 @@ def _points(z: np.ndarray, mask: np.ndarray, gx: np.ndarray, gy: np.ndarray, r0:
     return np.stack([zz * gx[cc], zz * gy[rr], zz], axis=1)
 
 
+# The guards compare dtypes by identity (numpy's native dtypes are singletons; a byte-swapped or otherwise
+# unusual dtype then runs the reference): a third of the time of ``==`` with a type, on every kernel call.
+_BOOL = np.dtype(bool)
+_F32 = np.dtype(np.float32)
+
+
 def _is_mask(m: np.ndarray, shape: tuple[int, ...]) -> bool:
-    return m.dtype == bool and m.shape == shape and m.flags.c_contiguous
+    """A C-ordered bool array of ``shape``: the kernels read it as bytes (0/1) without a uint8 view."""
+    return m.dtype is _BOOL and m.shape == shape and m.flags.c_contiguous
 
 
 def _is_z32(z: np.ndarray) -> bool:
-    return z.dtype == np.float32 and z.ndim == 2 and z.flags.c_contiguous
+    return z.dtype is _F32 and z.ndim == 2 and z.flags.c_contiguous
 
 
 def _is_float32_threshold(x: object) -> bool:
@@ -113,7 +120,7 @@ def _below_c(ext: Any, *, z: np.ndarray, allowed: np.ndarray, band: Band, tol: n
     if not (_is_z32(z) and _is_mask(allowed, z.shape) and band.ax.shape == (w,) and band.ay.shape == (h,)):
         return None
     out = np.empty((h, w), bool)
-    ext.surface_below(z, allowed.view(np.uint8), h, w, band.ax, band.ay, float(band.nc), float(tol), out.view(np.uint8))
+    ext.surface_below(z, allowed, h, w, band.ax, band.ay, float(band.nc), float(tol), out)
     return out
 
 
@@ -136,7 +143,7 @@ def _step_cut_c(ext: Any, *, z: np.ndarray, valid: np.ndarray, edge: float) -> n
     if not (_is_z32(z) and _is_mask(valid, z.shape) and _is_float32_threshold(edge)):
         return None
     out = np.empty(z.shape, bool)
-    ext.step_free(z, valid.view(np.uint8), z.shape[0], z.shape[1], float(np.float32(edge)), out.view(np.uint8))
+    ext.step_free(z, valid, z.shape[0], z.shape[1], float(np.float32(edge)), out)
     return out
 
 
@@ -168,7 +175,7 @@ def _fit_pixels_c(
     h, w = z.shape
     if not (_is_z32(z) and _is_mask(mask, z.shape) and gx.shape == (w,) and gy.shape == (h,)):
         return None
-    r = ext.grid_plane(z, mask.view(np.uint8), h, w, gx, gy, *rows, *cols)
+    r = ext.grid_plane(z, mask, h, w, gx, gy, *rows, *cols)
     return None if r is None else _towards_camera(Plane(np.array(r[:3]), np.array(r[3:])))
 
 
@@ -217,7 +224,7 @@ def _seed_plane_c(
     h, w = z.shape
     if not (_is_z32(z) and _is_mask(mask, z.shape) and gx.shape == (w,) and gy.shape == (h,)):
         return None
-    r = ext.window_plane(z, mask.view(np.uint8), h, w, gx, gy, *rows, *cols, float(tol))
+    r = ext.window_plane(z, mask, h, w, gx, gy, *rows, *cols, float(tol))
     return None if r is None else Plane(np.array(r[:3]), np.array(r[3:]))
 
 
@@ -347,11 +354,11 @@ def _grow_c(
     ):
         return None
     surf, sp = np.empty((h, w), bool), np.empty((h, w), bool)
-    prev = b"" if previous is None else previous.view(np.uint8)
+    prev = b"" if previous is None else previous
     r = ext.grow_surface(
         z,
-        valid.view(np.uint8),
-        region.view(np.uint8),
+        valid,
+        region,
         h,
         w,
         band.ax,
@@ -361,8 +368,8 @@ def _grow_c(
         float(np.float32(edge)),
         seed[0],
         seed[1],
-        surf.view(np.uint8),
-        sp.view(np.uint8),
+        surf,
+        sp,
         prev,
         gx,
         gy,
@@ -372,7 +379,7 @@ def _grow_c(
         return None
     pixels, n_sp, i0, i1, j0, j1, same, ok, fit = r
     same = bool(same)
-    if ok and z_fit.dtype == np.float32 and n_sp >= 6 and not same:  # the kernel's fit read the same depth
+    if ok and z_fit.dtype is _F32 and n_sp >= 6 and not same:  # the kernel's fit read the same depth
         return Growth(
             surf,
             sp,
@@ -438,19 +445,19 @@ def _rim_c(
     out = np.empty((b1 - b0, a1 - a0), bool)
     ext.surface_rim(
         z,
-        valid.view(np.uint8),
+        valid,
         h,
         w,
         band.ax,
         band.ay,
         float(band.nc),
         float(tol),
-        surface.view(np.uint8),
+        surface,
         b0,
         b1,
         a0,
         a1,
-        out.view(np.uint8),
+        out,
     )
     return out
 

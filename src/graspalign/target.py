@@ -192,13 +192,18 @@ def _seeded_rng(seed: object) -> np.random.Generator:
     return gen
 
 
+# The guards compare dtypes by identity (numpy's native dtypes are singletons; an unusual dtype then runs the
+# reference): a third of the time of ``==`` with a type, on every kernel call.
+_BOOL, _F32, _F64, _I32, _I64 = (np.dtype(t) for t in (bool, np.float32, np.float64, np.int32, np.int64))
+
+
 def _is_mask_of(allowed: np.ndarray | None, depth: np.ndarray) -> bool:
     """Whether the kernels can read ``allowed`` as a C-ordered bool mask of ``depth``'s shape (or ``None``)."""
-    return allowed is None or (allowed.dtype == bool and allowed.shape == depth.shape and allowed.flags.c_contiguous)
+    return allowed is None or (allowed.dtype is _BOOL and allowed.shape == depth.shape and allowed.flags.c_contiguous)
 
 
 def _is_z32(depth: np.ndarray) -> bool:
-    return depth.dtype == np.float32 and depth.ndim == 2 and depth.flags.c_contiguous
+    return depth.dtype is _F32 and depth.ndim == 2 and depth.flags.c_contiguous
 
 
 def _support_points_numpy(
@@ -231,7 +236,8 @@ def _support_points_c(
         and stride >= 1
         and gx.shape == (ws,)
         and gy.shape == (hs,)
-        and gx.dtype == gy.dtype == np.float64
+        and gx.dtype is _F64
+        and gy.dtype is _F64
     ):
         return None
     buf = np.empty((hs * ws, 3))
@@ -266,7 +272,7 @@ def _points_median_z_c(ext: Any, *, points: np.ndarray) -> float | None:
         points.ndim == 2
         and points.shape[1] == 3
         and len(points) >= 1
-        and points.dtype == np.float64
+        and points.dtype is _F64
         and points.flags.c_contiguous
     ):
         return None
@@ -320,10 +326,11 @@ def _support_fit_c(
     if not (
         points.ndim == 2
         and points.shape[1] == 3
-        and points.dtype == np.float64
+        and points.dtype is _F64
         and points.flags.c_contiguous
         and type(thr) is float
-        and draws.dtype == probe.dtype == np.int64
+        and draws.dtype is _I64
+        and probe.dtype is _I64
         and draws.ndim == 2
         and draws.shape[1] == 3
         and draws.flags.c_contiguous
@@ -541,10 +548,10 @@ def _label_top_c(
 ) -> LabelTop | None:
     """target.c ``label_percentile``: without the gathers."""
     if not (
-        heights.dtype == np.float32
+        heights.dtype is _F32
         and heights.ndim == 2
         and heights.flags.c_contiguous
-        and labels.dtype == np.int32
+        and labels.dtype is _I32
         and labels.ndim == 2
         and labels.flags.c_contiguous
         and type(q) in (int, float)
@@ -568,7 +575,7 @@ def _label_top(
     """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
     (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none). ``labels`` covers ``hs`` from column,
     row ``origin`` on (and the box)."""
-    x, y, w, h = (int(v) for v in stats_row[:4])
+    x, y, w, h = stats_row[:4].tolist()  # Python ints
     return _label_top_dispatch(heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=origin)
 
 
