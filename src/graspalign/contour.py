@@ -21,6 +21,10 @@ from ._native import dispatch
 
 __all__ = ["Contour", "ContourConfig", "extract_contour"]
 
+# Kernel guards compare dtypes by identity (numpy's native dtypes are singletons; an unusual dtype then runs
+# the reference): a third of the time of ``==`` with a type, on every kernel call.
+_F64, _I32, _I64 = (np.dtype(t) for t in (np.float64, np.int32, np.int64))
+
 
 @dataclass(frozen=True)
 class ContourConfig:
@@ -90,7 +94,7 @@ def _fit_line_c(ext: Any, *, points: np.ndarray) -> Line | None:
         points.ndim == 2
         and points.shape[1] == 2
         and len(points) >= 2
-        and points.dtype == np.float64
+        and points.dtype is _F64
         and points.flags.c_contiguous
     ):
         return None
@@ -143,7 +147,8 @@ def _first_indices_numpy(*, boundary: np.ndarray, approx: np.ndarray) -> np.ndar
 def _first_indices_c(ext: Any, *, boundary: np.ndarray, approx: np.ndarray) -> np.ndarray | None:
     """contour.c ``first_matches``: a scan for the first exact match (None: some point has none)."""
     if not (
-        boundary.dtype == approx.dtype == np.int32
+        boundary.dtype is _I32
+        and approx.dtype is _I32
         and boundary.flags.c_contiguous
         and approx.flags.c_contiguous
         and boundary.ndim == approx.ndim == 2
@@ -217,9 +222,9 @@ def _polygon_c(ext: Any, *, bpts: np.ndarray, order: np.ndarray, eps: float) -> 
     n = len(order)
     if not (
         n >= 3
-        and order.dtype == np.int64
+        and order.dtype is _I64
         and order.flags.c_contiguous
-        and bpts.dtype == np.float64
+        and bpts.dtype is _F64
         and bpts.flags.c_contiguous
         and bpts.ndim == 2
         and bpts.shape[1] == 2

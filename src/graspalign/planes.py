@@ -69,6 +69,10 @@ __all__ = [
     "window_points",
 ]
 
+# Kernel guards compare dtypes by identity (numpy's native dtypes are singletons; an unusual dtype then runs
+# the reference): a third of the time of ``==`` with a type, on every kernel call.
+_BOOL, _F64, _I64 = (np.dtype(t) for t in (bool, np.float64, np.int64))
+
 
 @dataclass(frozen=True)
 class PlaneConfig:
@@ -379,9 +383,9 @@ def _window_points_c(
     h, w = z.shape
     if not (
         (lim is None or type(lim) is float)
-        and z.dtype == np.float64
+        and z.dtype is _F64
         and z.flags.c_contiguous
-        and valid.dtype == bool
+        and valid.dtype is _BOOL
         and valid.shape == z.shape
         and valid.flags.c_contiguous
         and xs.shape == (w,)
@@ -678,7 +682,9 @@ def _centred_triangle_planes_c(
     """planes.c ``triangle_planes``: the same float64 operations per triangle, without ~40 small numpy calls."""
     m = off_i.shape[1]
     if not (
-        off_i.dtype == off_j.dtype == draws.dtype == np.int64
+        off_i.dtype is _I64
+        and off_j.dtype is _I64
+        and draws.dtype is _I64
         and off_i.shape == off_j.shape == (3, m)
         and off_i.flags.c_contiguous
         and off_j.flags.c_contiguous
@@ -767,7 +773,7 @@ def _fit_numpy(*, sums: np.ndarray, win: _Window) -> _Fit:
 def _fit_c(ext: Any, *, sums: np.ndarray, win: _Window) -> _Fit | None:
     """planes.c ``fit``: the same double operations, ~3x faster than Python floats (None: the eigenvector
     needs LAPACK)."""
-    if not (sums.dtype == np.float64 and sums.shape == (10,) and sums.flags.c_contiguous):
+    if not (sums.dtype is _F64 and sums.shape == (10,) and sums.flags.c_contiguous):
         return None
     r = ext.fit(sums, *win.anchor.tolist(), win.unit)
     return None if r is None else _fit_of(r)
@@ -797,17 +803,17 @@ def _selected_sums_numpy(*, moments: np.ndarray, selected: np.ndarray) -> np.nda
 def _selected_sums_c(ext: Any, *, moments: np.ndarray, selected: np.ndarray) -> np.ndarray | None:
     """planes.c ``column_sums``: the same sums, without the copy."""
     if not (
-        moments.dtype == np.float64
+        moments.dtype is _F64
         and moments.ndim == 2
         and moments.flags.c_contiguous
-        and selected.dtype == bool
+        and selected.dtype is _BOOL
         and selected.flags.c_contiguous
         and 1 <= moments.shape[0] <= 16
         and selected.shape == (moments.shape[1],)
     ):
         return None
     out = np.empty(moments.shape[0])
-    ext.column_sums(moments, moments.shape[0], moments.shape[1], selected.view(np.uint8), out)
+    ext.column_sums(moments, moments.shape[0], moments.shape[1], selected, out)
     return out
 
 
@@ -885,7 +891,7 @@ def _extract_c(ext: Any, *, win: _Window, cfg: PlaneConfig, thr: float, min_coun
     r = ext.extract(
         mom,
         win.n_points,
-        lattice.view(np.uint8),
+        lattice,
         hyp,
         hyp.shape[1],
         thr,
@@ -1002,7 +1008,7 @@ def _reassign_c(
     r = ext.reassign(
         mom,
         win.n_points,
-        np.array([s for s, _, _ in planes]).view(np.uint8),
+        np.array([s for s, _, _ in planes]),
         len(planes),
         fin,
         np.array([e for _, _, e in planes], np.int32),

@@ -41,6 +41,10 @@ from .results import Realignment
 
 __all__ = ["choose_plane", "edge_window_counts", "look_along", "new_side_counts", "realign", "realign_target"]
 
+# Kernel guards compare dtypes by identity (numpy's native dtypes are singletons; an unusual dtype then runs
+# the reference): a third of the time of ``==`` with a type, on every kernel call.
+_BOOL, _F32 = (np.dtype(t) for t in (bool, np.float32))
+
 
 def _vec3(a: object, name: str) -> tuple[float, float, float]:
     v = np.asarray(a, dtype=np.float64)
@@ -264,10 +268,10 @@ def _side_windows_c(
     x0, y0, x1, y1 = box
     au, av = anchor
     if not (
-        z.dtype == np.float32
+        z.dtype is _F32
         and z.ndim == 2
         and z.flags.c_contiguous
-        and component.dtype == bool
+        and component.dtype is _BOOL
         and component.shape == z.shape
         and component.flags.c_contiguous
         and 0 <= x0 < x1 <= z.shape[1]
@@ -282,7 +286,7 @@ def _side_windows_c(
     sat = np.empty((bh + 1, bw + 1), np.int32)
     qualifies = ext.side_windows(
         z,
-        component.view(np.uint8),
+        component,
         z.shape[1],
         x0,
         y0,
