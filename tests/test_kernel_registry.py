@@ -563,3 +563,33 @@ def test_dispatch_falls_back_to_the_reference(monkeypatch: pytest.MonkeyPatch) -
         assert f(x=5) == 6 and calls[-1] == "ref"
     finally:
         del _native.REGISTRY["test.fallback"]
+
+
+def test_dispatch_has_the_reference_signature(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The dispatcher takes the reference's keyword-only arguments (defaults included) by name, passes them on
+    unchanged to the wrapper and the reference, and refuses a reference it could not pass them to."""
+    import inspect
+
+    seen: list[tuple[str, int, int]] = []
+
+    def ref(*, x: int, y: int = 3) -> int:
+        seen.append(("ref", x, y))
+        return x * y
+
+    def comp(ext: object, *, x: int, y: int = 3) -> int | None:
+        seen.append(("c", x, y))
+        return None if x < 0 else x * y + 1
+
+    f = _native.dispatch("test.signature", ref, comp)
+    try:
+        assert list(inspect.signature(f).parameters) == ["x", "y"]
+        monkeypatch.setattr(_native, "kernels", object())
+        assert f(x=2) == 7 and seen[-1] == ("c", 2, 3)
+        assert f(x=-2, y=5) == -10 and seen[-2:] == [("c", -2, 5), ("ref", -2, 5)]
+        with pytest.raises(TypeError):
+            f(2)  # keyword-only, as the reference
+    finally:
+        del _native.REGISTRY["test.signature"]
+    with pytest.raises(TypeError):
+        _native.dispatch("test.positional", lambda x: x, lambda ext, x: x)
+    assert "test.positional" not in _native.REGISTRY
