@@ -79,13 +79,13 @@ def dispatch(name: str, reference: Callable[..., T], compiled: Callable[..., T |
     params = list(inspect.signature(reference).parameters.values())
     if any(p.kind is not p.KEYWORD_ONLY or p.name.startswith("_") or p.name == "kernels" for p in params):
         raise TypeError(f"kernel {name!r}: the reference must take keyword-only arguments (not _x or kernels)")
+    fn = name.rpartition(".")[2]
+    if not fn.isidentifier():
+        raise ValueError(f"kernel {name!r}: the part after the last dot must be an identifier")
     REGISTRY[name] = Kernel(name, reference, compiled)
     defaults = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
     signature = ", ".join(p.name + (f"=_defaults[{p.name!r}]" if p.name in defaults else "") for p in params)
     passed = ", ".join(f"{p.name}={p.name}" for p in params)
-    fn = name.rpartition(".")[2]
-    if not fn.isidentifier():
-        raise ValueError(f"kernel {name!r}: the part after the last dot must be an identifier")
     # `kernels` is read from this module's globals at each call: tests may set it to None.
     source = (
         f"def _make(_reference, _compiled, _defaults):\n"
@@ -101,6 +101,7 @@ def dispatch(name: str, reference: Callable[..., T], compiled: Callable[..., T |
     namespace: dict[str, Any] = {}
     exec(compile(source, f"<dispatch {name}>", "exec"), globals(), namespace)
     call: Callable[..., T] = namespace["_make"](reference, compiled, defaults)
+    call.__qualname__ = fn
     call.__doc__ = reference.__doc__
     return call
 
