@@ -516,10 +516,7 @@ def _arm_poses(rng: np.random.Generator, tol: float, dh: tuple[tuple[float, floa
 
 
 def _ik_branches(rng: np.random.Generator) -> dict[str, Any]:
-    from graspalign.robot import UR5E_DH, _numpy_trig_is_libm
-
-    if _native.kernels is not None and not _numpy_trig_is_libm(_native.kernels):
-        pytest.skip("numpy's float64 sin/cos/arccos/arctan2/hypot are not the C library's here: the IK kernels decline")
+    from graspalign.robot import UR5E_DH
 
     tol = float(rng.choice([1e-9, 1e-12, 1e-6]))
     scale = 1.0 if rng.random() < 0.5 else float(rng.uniform(0.5, 2.0))  # a smaller or larger UR
@@ -571,6 +568,35 @@ INPUTS: dict[str, Gen] = {
 }
 
 
+# The IK kernels call the C library's trig functions where numpy calls its own; on CPUs where numpy's SIMD
+# versions differ in the last bit (AVX-512, numpy#23523) only the values can agree, not the bits.
+LIBM_TRIG = {"robot.ik_branches", "robot.ik"}
+
+
+def _numpy_trig_is_libm(ext: Any) -> bool:
+    from graspalign.robot import _numpy_trig_is_libm as probe
+
+    return probe(ext)
+
+
+def _near_ik(got: Any, want: Any, path: str) -> None:
+    """IK results that agree to 1e-9 rad, where the last-bit differences of sin/cos/atan2 may flip a branch's
+    verification or a duplicate test only for poses within ~1e-15 of their tolerance (at most 2 % of them)."""
+    if hasattr(got, "ok"):  # ik_branches: (n, 8, 6) angles and (n, 8) verified flags
+        same = got.ok == want.ok
+        assert same.mean() >= 0.98, f"{path}: {np.count_nonzero(~same)} branches verified differently"
+        both = got.ok & want.ok
+        np.testing.assert_allclose(got.q[both], want.q[both], rtol=0, atol=1e-9, err_msg=path)
+        return
+    same = got.counts == want.counts  # ik: solutions pose by pose and their counts
+    assert same.mean() >= 0.98, f"{path}: {np.count_nonzero(~same)} poses with another number of solutions"
+    ends_g, ends_w = np.cumsum(got.counts), np.cumsum(want.counts)
+    for i in np.flatnonzero(same):
+        a = got.q[ends_g[i] - got.counts[i] : ends_g[i]]
+        b = want.q[ends_w[i] - want.counts[i] : ends_w[i]]
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, err_msg=f"{path} pose {i}")
+
+
 def test_every_registered_kernel_has_an_input_generator() -> None:
     registered = set(_native.registry())
     assert registered == set(INPUTS), (
@@ -594,7 +620,10 @@ def test_kernel_gives_its_references_bits(monkeypatch: pytest.MonkeyPatch, name:
         if got is None:  # the kernel declined (e.g. the seed off the surface): the reference would run
             continue
         ran += 1
-        _same(got, want, f"{name} case {case}")
+        if name in LIBM_TRIG and not _numpy_trig_is_libm(ext):
+            _near_ik(got, want, f"{name} case {case}")
+        else:
+            _same(got, want, f"{name} case {case}")
     assert ran >= CASES // 2, f"{name}: the compiled wrapper ran on only {ran} of {CASES} inputs"
 
 

@@ -489,8 +489,9 @@ def _ik_branches_numpy(*, T: np.ndarray, dh: tuple[tuple[float, float, float], .
 def _numpy_trig_is_libm(ext: Any) -> bool:
     """Whether numpy's float64 sin, cos, arccos, arctan2 and hypot give the C library's bits (robot.c
     ``trig_probe``) on a fixed probe set: the compiled IK repeats numpy's operations with the C library's
-    functions, so it is bit-identical only then (numpy's own SIMD versions, e.g. on AVX-512 CPUs, differ in the
-    last bit; there the numpy references run). Checked once per extension module."""
+    functions, so it is bit-identical to the numpy reference only then (numpy's own SIMD versions, e.g. on
+    AVX-512 CPUs, differ in the last bit, numpy#23523). The kernels run either way (the 10,000-pose speed
+    goal needs them); the registry test compares bits where this holds and values to 1e-9 elsewhere."""
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.uniform(-10.0, 10.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
     y = np.concatenate([rng.uniform(-1.0, 1.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
@@ -504,7 +505,7 @@ def _ik_branches_c(
     ext: Any, *, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float
 ) -> _Branches | None:
     """robot.c ``ik_branches``: the same operations pose by pose, branch by branch."""
-    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4) and _numpy_trig_is_libm(ext)):
+    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4)):
         return None
     T = np.ascontiguousarray(T)
     n = T.shape[0]
@@ -574,13 +575,7 @@ def _ik_c(
     limits: Sequence[tuple[float, float]],
 ) -> _Solutions | None:
     """robot.c ``ik_solutions``: both steps pose by pose, without the (n, 8, 6) branches in between."""
-    if not (
-        T.dtype == np.float64
-        and T.ndim == 3
-        and T.shape[1:] == (4, 4)
-        and len(limits) == 6
-        and _numpy_trig_is_libm(ext)
-    ):
+    if not (T.dtype == np.float64 and T.ndim == 3 and T.shape[1:] == (4, 4) and len(limits) == 6):
         return None
     T = np.ascontiguousarray(T)
     n = T.shape[0]

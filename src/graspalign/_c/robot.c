@@ -1,8 +1,8 @@
 /* Kernels of graspalign.robot: the UR arm's closed-form inverse kinematics, all 8 branches of each pose
  * (ik_branches) and the solutions within the joint limits without duplicates (ik_solutions). Each kernel's
  * comment names its numpy reference; the values are the reference's, its operations in its order, with the C
- * library's sin, cos, acos, atan2 and hypot, which are numpy's float64 ones where the wrappers let the kernels
- * run (robot._numpy_trig_is_libm, with trig_probe below); tests/test_kernel_registry.py compares the bits. */
+ * library's sin, cos, acos, atan2 and hypot: numpy's float64 ones on most machines (robot._numpy_trig_is_libm,
+ * with trig_probe below), where tests/test_kernel_registry.py compares the bits; elsewhere it compares values. */
 #include "kernels.h"
 
 #define GA_TWO_PI (2.0 * GA_PI)
