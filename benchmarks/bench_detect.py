@@ -43,7 +43,22 @@ from graspalign.realign import realign as plane_realign
 from graspalign.results import Detection, Grasp
 from graspalign.synthetic import Box, DepthNoise, Scene, demo_scenes, render, to_world, top_down_pose
 
-STAGES = ("prepare", "support", "target", "surface", "contour", "tbeam", "collision", "realign", "total")
+# workspace: the automatic one (no ROI, no mask); free: the depth the collision check reads (lost depth
+# inside the top, the support's noise flattened); heap: the further objects tried after the z_min one.
+STAGES = (
+    "prepare",
+    "workspace",
+    "support",
+    "target",
+    "surface",
+    "free",
+    "contour",
+    "tbeam",
+    "collision",
+    "realign",
+    "heap",
+    "total",
+)
 RESOLUTIONS: tuple[tuple[int, int], ...] = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
 FACTORS: tuple[float, ...] = (1.0, 0.75, 0.5, 0.25)
 SECTIONS = ("detect", "realign", "planes", "resolution", "downsample", "memory", "simulation")

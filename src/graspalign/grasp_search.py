@@ -168,6 +168,7 @@ def grasps_on_target(
     ``silhouette`` (bool ``(H, W)``) replaces the target's above-support component there (a heap's object,
     :mod:`graspalign.heaps`)."""
     box = selection.bbox if selection.bbox is not None else (0, 0, cam.width, cam.height)
+    t_free = time.perf_counter()
     # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
     z_free = unknown_as_top(z, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z
     if plane is not None:
@@ -179,11 +180,12 @@ def grasps_on_target(
     grasps: list[Grasp] = []
     outline, surface_mask, n_surface, top_contour = None, None, 0, None
     rejections: list[Rejection] = []
-    timing: dict[str, float] = {}
+    timing: dict[str, float] = {"free": (time.perf_counter() - t_free) * 1e3}  # the depth the check reads
     if surf is not None:
         top = _grasps_in_region(z_free, cam, surf.mask, surf.normal, surf.point, box, grip, support_height, cfg)
         grasps, outline, top_contour = top.grasps, top.outline, top.contour
-        rejections, timing, surface_mask, n_surface = top.rejections, top.timing, surf.mask, surf.pixels
+        rejections, surface_mask, n_surface = top.rejections, surf.mask, surf.pixels
+        add_times(timing, top.timing)
     # Only shallow pinches on the top (a small top over a wider body: padlock, figure): the whole outline may
     # hold the object lower down, nearer its mass.
     top_depth = max((g.depth for g in grasps), default=0.0)

@@ -230,7 +230,7 @@ def find_walls(
     config = config or WorkspaceConfig()
     s = stride
     hs, ws = above.shape
-    rng = _seeded_rng(config.seed)
+    rng = None  # created at the first side that passes the cheap tests (the same draws, in the same order)
     ns = support.normal
     max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
     # The container's inside: the support point on the optical axis.
@@ -240,9 +240,9 @@ def find_walls(
     for side in SIDES:
         rows, cols = _side_band(side, hs, ws, config.wall_strip)
         band = above[rows, cols]
-        vv, uu = np.nonzero(band)
-        if vv.size < config.wall_min_points:
+        if np.count_nonzero(band) < config.wall_min_points:  # most sides: counting is cheaper than indexing
             continue
+        vv, uu = np.nonzero(band)
         vv = vv + rows.start
         uu = uu + cols.start
         # Cheap necessary conditions first: a band along the side that reaches down to the support.
@@ -253,6 +253,7 @@ def find_walls(
             continue
         vv, uu = vv * s, uu * s
         pts = _points(z, cam, vv, uu)
+        rng = rng or _seeded_rng(config.seed)
         idx = rng.integers(0, len(pts), size=(config.wall_iterations, 3))
         a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
         nrm = cross3(b - a, c - a)
@@ -344,14 +345,20 @@ def _wall_distance(
 
 
 def lowest_support(
-    z: np.ndarray, cam: Camera, plane: SupportPlane, target: TargetConfig, min_below: float = 0.15
+    z: np.ndarray,
+    cam: Camera,
+    plane: SupportPlane,
+    target: TargetConfig,
+    min_below: float = 0.15,
+    heights: np.ndarray | None = None,
 ) -> SupportPlane:
     """The support beneath ``plane``: while at least ``min_below`` of the valid (subsampled) pixels lie
     farther than 3 RANSAC thresholds below it, the plane fitted among those pixels (at most twice). In a
-    full bin the largest plane can be a big object's top; the floor is the lowest large plane."""
+    full bin the largest plane can be a big object's top; the floor is the lowest large plane.
+    ``heights``: ``height_map(z, cam, plane, stride=target.support_stride)`` when the caller has it."""
     s = max(1, target.support_stride)
-    for _ in range(2):
-        h = height_map(z, cam, plane, stride=s)
+    for i in range(2):
+        h = heights if i == 0 and heights is not None else height_map(z, cam, plane, stride=s)
         valid = np.isfinite(h)
         n_valid = int(np.count_nonzero(valid))
         with np.errstate(invalid="ignore"):
@@ -396,22 +403,31 @@ def find_container(
         passes the tests. The largest region is tried first.
     """
     s = stride
-    n_valid = int(np.count_nonzero(z[::s, ::s] > 0))
     area = stats[:, cv2.CC_STAT_AREA]
-    order = [int(k) for k in np.argsort(-area, kind="stable") if k and candidates[k]]
+    ok = candidates.copy()
+    ok[0] = False
+    n_valid = int(np.count_nonzero(z[::s, ::s] > 0))
+    # The regions of at least container_min_area of the valid pixels, largest first.
+    order = np.argsort(-area, kind="stable")
+    order = order[ok[order] & (area[order] >= config.container_min_area * max(n_valid, 1))]
+    if not order.size:
+        return None
     max_dot = math.cos(math.radians(config.container_max_tilt_deg))
     h, w = z.shape
-    for k in order:
-        if area[k] < config.container_min_area * max(n_valid, 1):
-            break
+    ss = max(1, target.support_stride)
+    # The floor fit reads its allowed mask on the support fit's grid only (every ss-th pixel):
+    # the hull's full-resolution mask is filled there, where nearest upsampling by s would put it.
+    rows, cols = np.arange(0, h, ss) // s, np.arange(0, w, ss) // s
+    for k in (int(k) for k in order):
         region = (labels == k).view(np.uint8)
         # The region's convex outline filled: a floor lower than the table's min_height leaves a hole in it,
         # and a container running out of the view is closed by the image border.
         rv, ru = np.nonzero(region)
         filled = np.zeros_like(region)
         cv2.fillConvexPoly(filled, cv2.convexHull(np.stack([ru, rv], axis=1).astype(np.int32)), 1)
-        big = cv2.resize(filled, (filled.shape[1] * s, filled.shape[0] * s), interpolation=cv2.INTER_NEAREST)
-        floor = fit_support_plane(z, cam, np.ascontiguousarray(big[:h, :w]).view(bool), target)
+        big = np.zeros((h, w), bool)
+        big[::ss, ::ss] = filled.view(bool)[np.ix_(rows, cols)]
+        floor = fit_support_plane(z, cam, big, target)
         if floor is None or abs(float(floor.normal @ support.normal)) < max_dot:
             continue
         hf = height_map(z, cam, floor, stride=s)
@@ -453,22 +469,33 @@ def find_container(
     return None
 
 
+def _regions(above_s: np.ndarray, border: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The regions above the support on the subsampled grid: ``(labels, stats, touches)``, 8-connected after a
+    3x3 closing (the fragments of a robot part split by lost depth or thin links belong together), and per
+    label whether its box comes closer than ``border`` pixels to the grid's border (label 0 never)."""
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    # BBDT gives the same labels and stats as the default algorithm, faster (as in target._components).
+    _, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(lab_img, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    hs_h, hs_w = labels.shape
+    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
+    touches = (x < border) | (y < border) | (x + bw > hs_w - border) | (y + bh > hs_h - border)
+    touches[0] = False
+    return labels, stats, touches
+
+
 def _container_workspace(
     z: np.ndarray,
     cam: Camera,
     plane: SupportPlane,
-    above_s: np.ndarray,
+    regions: tuple[np.ndarray, np.ndarray, np.ndarray],
     s: int,
     target: TargetConfig,
     config: WorkspaceConfig,
 ) -> Workspace | None:
-    """The workspace of a container standing wholly inside the view (:func:`find_container`), or ``None``."""
-    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, connectivity=8, ltype=cv2.CV_32S)
-    b = max(1, -(-config.border_px // s))
+    """The workspace of a container standing wholly inside the view (:func:`find_container`) among the
+    :func:`_regions` above the support, or ``None``."""
+    labels, stats, touches = regions
     hs_h, hs_w = labels.shape
-    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
-    touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
     cand = np.ones(len(stats), bool)
     cand[0] = False
     found = find_container(z, cam, plane, labels, stats, cand, s, target, config)
@@ -514,13 +541,20 @@ def find_workspace(
     plane = fit_support_plane(z, cam, None, target)
     if plane is None:
         return Workspace("auto")
-    plane = lowest_support(z, cam, plane, target)
     h, w = z.shape
     s = max(1, config.stride)
+    ss = max(1, target.support_stride)
     hs = height_map(z, cam, plane, stride=s)
+    # The support fit's grid is every (ss/s)-th pixel of this one: the same heights, bit for bit.
+    lower = lowest_support(z, cam, plane, target, heights=hs[:: ss // s, :: ss // s] if ss % s == 0 else None)
+    if lower is not plane:
+        plane = lower
+        hs = height_map(z, cam, plane, stride=s)
     with np.errstate(invalid="ignore"):
         above_s = hs > target.min_height
-    container = _container_workspace(z, cam, plane, above_s, s, target, config)
+    b = max(1, -(-config.border_px // s))
+    regions = _regions(above_s, b)
+    container = _container_workspace(z, cam, plane, regions, s, target, config)
     if container is not None:
         return container
     walls = find_walls(z, cam, plane, hs, above_s, s, config)
@@ -529,15 +563,10 @@ def find_workspace(
         wall_dist = _wall_distance(z, cam, plane, walls, s)
         inside = wall_dist > config.wall_margin
         above_s &= inside
-    # A closing, not an opening: the fragments of a robot part (split by lost depth or thin links) belong
-    # to the region that enters from the border.
-    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(lab_img, connectivity=8, ltype=cv2.CV_32S)
-    b = max(1, -(-config.border_px // s))
+        regions = _regions(above_s, b)  # a closing, not an opening: see _regions
+    labels, stats, touches = regions
+    touches = touches.copy()
     hs_h, hs_w = labels.shape
-    x, y, bw, bh = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
-    touches = (x < b) | (y < b) | (x + bw > hs_w - b) | (y + bh > hs_h - b)
-    touches[0] = False
     kept = False
     if walls:
         # A region lying mostly close to a wall is part of it (a curved wall's foot, a corner, the rim).

@@ -387,10 +387,17 @@ static PyObject *support_as_plane(PyObject *Py_UNUSED(self), PyObject *args)
                 const double nr = nx * rx[u] + byv + nz;
                 const float zi = z[v * w + u];
                 const double hh = (double)zi * nr + offset;
-                if (zi > 0.0f && hh > 0.0 && hh < tol && nr < 0.0) {
-                    out[v * w + u] = (float)(-offset / nr);
-                    changed++;
-                }
+                /* Branch-free: the support's noise makes hh > 0 a coin toss per pixel, and mispredicted
+                 * branches cost more than computing every pixel's plane depth. */
+                const uint32_t sel = (uint32_t)((zi > 0.0f) & (hh > 0.0) & (hh < tol) & (nr < 0.0));
+                const float t = (float)(-offset / nr);
+                uint32_t tb, zb32;
+                memcpy(&tb, &t, 4);
+                memcpy(&zb32, &zi, 4);
+                const uint32_t m = 0u - sel; /* all ones where selected: a bitwise select, no branch */
+                const uint32_t ob32 = (tb & m) | (zb32 & ~m);
+                memcpy(&out[v * w + u], &ob32, 4);
+                changed += (Py_ssize_t)sel;
             }
         }
         Py_END_ALLOW_THREADS
