@@ -735,12 +735,16 @@ def select_target(
     """
     s = max(1, int(config.selection_stride))
     hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
-    comps = _components(above)
-    if comps is None:
-        return None
     zref = _typical_depth(depth=depth)
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
+    # Fewer pixels above the support than one object needs (a heap's objects all tried): no component can
+    # be large enough, so the labelling is skipped.
+    if np.count_nonzero(above) < min_px:
+        return None
+    comps = _components(above)
+    if comps is None:
+        return None
     label, top = _highest_label(comps, hs, min_px, config.top_percentile)
     preferred = None
     if prefer_px is not None:
