@@ -6,6 +6,7 @@ Ground truth: ray-cast scenes the test builds (each pixel's shape label, the sha
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -82,8 +83,10 @@ def test_heap_grasps_the_next_highest_objects_instead_of_realigning(wide_scene):
     assert det.realignment is None and det.grasps
     labels = [_label(r, g) for g in det.grasps]
     assert 0 not in labels and len(set(labels)) == 3
-    # The z_min box offers none: the neighbours rank by their best grasp, each one's best first.
-    assert det.grasps[0].score == max(g.score for g in det.grasps)
+    # The z_min box offers none: the highest neighbour (the scene's tops) comes first, each one's best grasp
+    # before any second best.
+    tops = [s.size[2] if isinstance(s, Box) else s.centre[2] + s.height / 2 for s in BESIDE]
+    assert tops[labels[0] - 1] == max(tops[lab - 1] for lab in labels)
     assert len(set(labels[:3])) == 3
     for g, lab in zip(det.grasps, labels, strict=True):
         shape = BESIDE[lab - 1]
@@ -160,3 +163,21 @@ def test_interleave_takes_each_objects_best_before_any_second_best():
     out = interleave([a, b, c], 5)
     assert [g.position[0] for g in out] == [2, 4, 6, 3, 5]
     assert interleave([], 5) == () and len(interleave([a], 2)) == 2
+
+
+def test_stop_after_ends_the_candidate_evaluation_early():
+    # An upright cylinder alone (many placements around its circle), placements evaluated 8 at a time until
+    # enough grasps are accepted: top_k + 3 by default (all returned with top_k = 20), one with stop_after=1.
+    can = Cylinder.upright(0.025, 0.06)
+    lone = render(Scene((can,)), KINECT, POSE, noise=DepthNoise(), rng=6)
+    base = replace(PAPER, candidate_batch=8, top_k=20)
+    full = detect(lone.depth, KINECT, config=base)
+    one = detect(lone.depth, KINECT, config=replace(base, stop_after=1))
+    assert 1 <= len(one.grasps) <= 8 < len(full.grasps)
+
+    def evaluated(d):
+        return len(d.grasps) + sum(r.reason not in ("no_antipodal", "too_wide") for r in d.rejections)
+
+    assert evaluated(one) <= 8 < evaluated(full)
+    # The grasps found first still close across the cylinder.
+    assert one.grasps[0].width == pytest.approx(2 * can.radius, abs=0.005)

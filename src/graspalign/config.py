@@ -22,8 +22,10 @@ class DetectConfig:
 
     Attributes:
         top_k: number of grasps returned, best first.
-        candidate_batch: T-beam placements evaluated per batch; evaluation stops once top_k + 3 grasps are
-            accepted (placements are ordered by antipodality and centrality first).
+        candidate_batch: T-beam placements evaluated per batch; evaluation stops once ``stop_after`` grasps
+            are accepted (placements are ordered by antipodality and centrality first).
+        stop_after: grasps accepted before the evaluation stops (``None``: ``top_k + 3``; a heap's alternative
+            objects stop earlier, ``HeapConfig.alternative_stop``).
         fill_holes_px: invalid pixels with a valid neighbour within this radius are filled with the farthest
             neighbouring depth (Kinect shadows lie on the background side of an edge); 0 disables.
         downsample: image scale factor in (0, 1] applied before detection (the paper downsampled; 1 = off).
@@ -41,11 +43,13 @@ class DetectConfig:
         workspace: the automatic workspace's parameters.
         heap: how many objects of a heap are tried (:mod:`graspalign.heaps`): grasps from the next-highest
             objects when the z_min object offers none, before a realignment, and alternatives on other
-            objects; ``HeapConfig(objects=1)`` = the paper's single target.
+            objects (by default from up to three objects); ``HeapConfig(rescue=False, objects=1)`` = the paper's
+            single target.
     """
 
     top_k: int = 5
     candidate_batch: int = 12
+    stop_after: int | None = None
     fill_holes_px: int = 2
     downsample: float = 1.0
     realign_on_failure: bool = True

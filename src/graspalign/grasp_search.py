@@ -81,6 +81,7 @@ def _grasps_in_region(
     cands, wide = split_too_wide(cands, float(point[2]) / np.sqrt(cam.fx * cam.fy), grip.max_opening + 0.005)
     rejections += [Rejection(c.centre, float(np.arctan2(c.direction[1], c.direction[0])), "too_wide") for c in wide]
     found: list[Grasp] = []
+    enough = cfg.top_k + 3 if cfg.stop_after is None else max(1, cfg.stop_after)
     batch = max(8, cfg.candidate_batch)
     for b0 in range(0, len(cands), batch):
         got, rej = evaluate_candidates(
@@ -88,7 +89,7 @@ def _grasps_in_region(
         )
         found += got
         rejections += rej
-        if len(found) >= cfg.top_k + 3:
+        if len(found) >= enough:
             break
     timing["collision"] = (time.perf_counter() - t_c) * 1e3
     return _RegionGrasps(found, contour, contour.vertices, rejections, timing)

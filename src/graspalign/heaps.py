@@ -3,10 +3,12 @@
 The paper's protocol detects on the nearest object (z_min) only and realigns the camera when it offers no
 grasp. In a heap the z_min object is often the one that cannot be grasped (a box wider than the gripper
 every way, a sphere, a part wedged between others) while its neighbours can. :func:`detect_heap` detects on
-the z_min object, then on the next-highest objects with every object already tried masked out, and ranks
-the grasps by height and score (the z_min object's first when it offers any, else the objects by their best
-score; each object's best before any second best); the realignment is kept only when no object tried offers
-a grasp.
+the z_min object, then on the next-highest objects with every object already tried masked out. The
+*primary* object is the highest that offers a grasp (the z_min object when it offers any); its grasps are
+searched as on the z_min object, and its best grasp comes first. Up to ``objects - 1`` further objects that
+offer a grasp add *alternatives*: their search stops after ``alternative_stop`` accepted grasps (they are
+alternatives, and each costs about one more detection). The grasps are ranked each object's best before any
+second best, the objects by height; the realignment is kept only when no object tried offers a grasp.
 
 Objects of a heap touch, so the pixels above the support form one connected pile. An object tried is
 masked out as its *segment*: the parts of the pile cut apart by depth edges (:func:`depth_edges`: a jump
@@ -39,12 +41,15 @@ class HeapConfig:
     Attributes:
         rescue: when the z_min object offers no grasp, the next-highest objects are tried (up to
             ``max_targets``) before a realignment; off = the paper's protocol (realign on the z_min object).
-        objects: grasps are collected from up to this many objects even when the z_min object offers some
-            (alternatives on other objects among the top_k; the z_min object's best stays first); 1 = only
-            the z_min object's when it offers any. Each further object costs about one more detection.
+        objects: grasps are collected from up to this many objects (the primary one, see the module
+            docstring, and alternatives on others among the top_k; the primary's best stays first); 1 = only
+            the primary object's. Each further object costs about one more detection.
         max_targets: at most this many targets are tried (objects without a grasp count too).
-        extra_top_k: grasps kept per object after the first (at least ``ceil(top_k / objects)`` when the first
-            offers none).
+        extra_top_k: grasps kept per alternative object.
+        alternative_stop: an alternative object's candidate evaluation stops once this many grasps are
+            accepted (the primary object's at ``top_k + 3``).
+        alternative_tbeam: the T-beam placements on an alternative object (fewer again, evaluated in batches
+            of 8).
         edge_threshold: a depth jump of this much between neighbouring pixels separates objects (m at 1 m
             distance; scaled by ``max(1, z)^2`` like the sensor noise).
         grow_px: an object tried is masked out grown by this many pixels.
@@ -57,10 +62,12 @@ class HeapConfig:
     objects: int = 1
     max_targets: int = 6
     extra_top_k: int = 1
+    alternative_stop: int = 2
     edge_threshold: float = 0.005
     grow_px: int = 3
     same_object_radius: float = 0.015
     tbeam: TBeamConfig = field(default_factory=lambda: TBeamConfig(fractions=(0.5, 0.25, 0.75), sweep_directions=6))
+    alternative_tbeam: TBeamConfig = field(default_factory=lambda: TBeamConfig(fractions=(0.5,), sweep_directions=4))
 
 
 def depth_edges(z: np.ndarray, threshold: float) -> np.ndarray:
@@ -182,7 +189,7 @@ def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, 
     return tuple(out[:top_k])
 
 
-DetectOne = Callable[[np.ndarray, int, bool], tuple[Detection, np.ndarray | None]]
+DetectOne = Callable[[np.ndarray, int, int | None], tuple[Detection, np.ndarray | None]]
 
 
 def detect_heap(
@@ -197,10 +204,11 @@ def detect_heap(
     """Grasps on up to ``heap.objects`` objects of a heap (see the module docstring).
 
     Args:
-        detect_one: ``detect_one(mask, top_k, realign) -> (Detection, region)``: the detection of the highest
-            object inside the bool ``(H, W)`` ``mask`` (the pipeline's single-target detection, same support
-            plane), with its realignment when ``realign`` and it offers no grasp, and that object's
-            :func:`object_region` (``None`` when there is no target).
+        detect_one: ``detect_one(mask, top_k, stop) -> (Detection, region)``: the detection (without a
+            realignment) of the highest object inside the bool ``(H, W)`` ``mask`` (the pipeline's
+            single-target detection, same support plane), its candidate evaluation stopping once ``stop``
+            grasps are accepted (``None``: ``top_k + 3``), and that object's :func:`object_region` (``None``
+            when there is no target).
         allowed: bool ``(H, W)`` workspace, or ``None`` for every pixel.
         heap: how many objects to try.
         top_k: grasps returned.
@@ -211,8 +219,8 @@ def detect_heap(
         ``first`` when it is the only object, when it offers grasps and ``heap.objects <= 1``, or when it offers
         none and ``heap.rescue`` is off; else a :class:`Detection` whose grasps
         come from several objects (:func:`interleave`), whose target, surface and contour are those of the
-        best grasp's object, and whose realignment is the first object's when it had a grasp (the caller
-        asked for it then) or when no object offers one.
+        best grasp's (the primary) object, and whose realignment is the first object's when it had a grasp
+        (the caller asked for it then) or when no object offers one.
     """
     if first.target is None or (heap.objects <= 1 if first.grasps else not heap.rescue):
         return first
@@ -220,23 +228,20 @@ def detect_heap(
     tried = first_region()
     dets = [first]
     with_grasps = 1 if first.grasps else 0
-    # When the z_min object offers grasps, alternatives come from the next targets (objects in all, one more
-    # when one of them offers none); when it offers none, up to max_targets are tried.
+    # The primary object: the z_min one when it offers grasps, else the next-highest that does (searched
+    # alike). Then alternatives, objects in all: up to max_targets tried when the z_min object offers none,
+    # else at most one target more than needed.
     budget = min(heap.max_targets, heap.objects + 1) if first.grasps else heap.max_targets
     while with_grasps < max(1, heap.objects) and len(dets) < budget:
         mask = ~tried if allowed is None else allowed & ~tried
-        # Alternatives beside the z_min object's grasps need one each; without those, the top_k come from these.
-        k = heap.extra_top_k if first.grasps else max(heap.extra_top_k, -(-top_k // heap.objects))
-        d, region = detect_one(mask, k, False)
+        primary = with_grasps == 0
+        d, region = detect_one(mask, top_k if primary else heap.extra_top_k, None if primary else heap.alternative_stop)
         if d.target is None or region is None:
             break
         dets.append(d)
         with_grasps += bool(d.grasps)
         tried = tried | region
     per_object = [d.grasps for d in dets if d.grasps]
-    if not first.grasps:
-        # The z_min object offers none: the others by their best grasp's score (they were found by height).
-        per_object.sort(key=lambda gs: -max(g.score for g in gs))
     grasps = interleave(per_object, top_k)
     realignment = first.realignment
     if not grasps and realign_first is not None:

@@ -186,14 +186,17 @@ def detect(
             tv.z, tv.cam, tv.target.component, tv.target.bbox, None if tv.surf is None else tv.surf.mask, pts, cfg.heap
         )
 
-    def detect_one(allowed: np.ndarray, top_k: int, realign: bool) -> tuple[Detection, np.ndarray | None]:
+    def detect_one(allowed: np.ndarray, top_k: int, stop: int | None) -> tuple[Detection, np.ndarray | None]:
         tv = _target_view_on(view, allowed, cfg)
         if tv.target is None:
             return tv.no_target(camera), None
         # The silhouette fallback on this object's segments, not on the whole pile it touches.
         obj = region_of(tv)
-        c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
-        d = _detect_on(tv, camera, grip, c, None if realign else _never, silhouette=obj & tv.target.component)
+        if stop is None:  # the primary object
+            c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
+        else:  # an alternative: fewer placements, the first grasps found
+            c = replace(cfg, top_k=top_k, tbeam=cfg.heap.alternative_tbeam, stop_after=stop, candidate_batch=8)
+        d = _detect_on(tv, camera, grip, c, _never, silhouette=obj & tv.target.component)
         return d, add_discs(obj, tv.cam, tv.z, [(round(g.pixel[0]), round(g.pixel[1])) for g in d.grasps], cfg.heap)
 
     def realign_first() -> Realignment | None:
