@@ -177,7 +177,7 @@ def detect(
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
     # waits until no object offers a grasp.
     want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
-    first = _detect_on(view, camera, grip, cfg, lambda g: g is not None and want(g))
+    first, first_found = _detect_found(view, camera, grip, cfg, lambda g: g is not None and want(g))
 
     def region_of(tv: _TargetView, grasps: tuple[Grasp, ...] = ()) -> np.ndarray:
         assert tv.target is not None
@@ -209,7 +209,7 @@ def detect(
             view.cam,
             sel.seed_px,
             sel.component,
-            lambda: None if surf is None else extract_contour(surf.mask),
+            lambda: _top_contour(first_found, surf, cfg),
             cfg.planes,
             sel.bbox,
         )
@@ -236,6 +236,25 @@ def _detect_on(
 ) -> Detection:
     """:func:`detect` on the target of a view (``view.target`` not ``None``); ``silhouette`` (bool ``(H, W)``)
     replaces the target's above-support component in the silhouette fallback (a heap's object)."""
+    return _detect_found(view, camera, grip, cfg, realign_if, silhouette)[0]
+
+
+def _top_contour(found: TargetGrasps, surf: Surface | None, cfg: DetectConfig) -> Contour | None:
+    """The top's contour as traced for the grasps (when configured alike), for the realignment."""
+    if surf is None:
+        return None
+    return found.top_contour if cfg.contour == ContourConfig() else extract_contour(surf.mask)
+
+
+def _detect_found(
+    view: _TargetView,
+    camera: Camera,
+    grip: Gripper,
+    cfg: DetectConfig,
+    realign_if: Callable[[Grasp | None], bool] | None,
+    silhouette: np.ndarray | None = None,
+) -> tuple[Detection, TargetGrasps]:
+    """:func:`_detect_on`, and what the grasp search found."""
     selection, surf = view.target, view.surf
     assert selection is not None
     u, v = selection.seed_px
@@ -250,17 +269,17 @@ def _detect_on(
     want = realign_if(best[0] if best else None) if realign_if is not None else not best and cfg.realign_on_failure
     if want:
         t_r = time.perf_counter()
-
-        def contour_of() -> Contour | None:  # the top's contour as traced for the grasps, when configured alike
-            if surf is None:
-                return None
-            return found.top_contour if cfg.contour == ContourConfig() else extract_contour(surf.mask)
-
         realignment = realign_target(
-            view.z, view.cam, (u, v), selection.component, contour_of, cfg.planes, selection.bbox
+            view.z,
+            view.cam,
+            (u, v),
+            selection.component,
+            lambda: _top_contour(found, surf, cfg),
+            cfg.planes,
+            selection.bbox,
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
-    return _detection(camera, view, seed_point, best, realignment, found)
+    return _detection(camera, view, seed_point, best, realignment, found), found
 
 
 def _detection(
