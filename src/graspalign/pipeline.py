@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -20,15 +20,14 @@ from .camera import Camera
 from .config import DetectConfig
 from .contour import Contour, ContourConfig, extract_contour
 from .depth_io import DepthImage, depth_and_camera
-from .depthprep import MAX_DEPTH, prepare_depth, prepare_view
+from .depthprep import MAX_DEPTH, prepare_depth
 from .grasp_search import TargetGrasps, add_times, grasps_on_target
 from .gripper import Gripper
-from .heaps import add_discs, detect_heap, object_region
+from .heaps import add_discs, detect_heap
 from .realign import realign_target
 from .results import Detection, Grasp, Realignment, Target
 from .surface import Surface, segment_surface
-from .target import SupportPlane, TargetSelection, fit_support_plane, select_target
-from .workspace import Workspace, find_workspace
+from .targetview import TargetView, target_view, with_workspace
 
 __all__ = ["MAX_DEPTH", "DetectConfig", "detect", "prepare_depth", "realign", "realign_detection"]
 
@@ -48,93 +47,9 @@ _DEFAULT_CONFIG = DetectConfig()  # frozen all the way down: one instance serves
 Box = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, inclusive-exclusive
 
 
-@dataclass(frozen=True)
-class _TargetView:
-    """The stages every entry point shares: validated depth, support plane, target, top surface."""
-
-    z: np.ndarray
-    cam: Camera
-    scale: float
-    plane: SupportPlane | None
-    target: TargetSelection | None
-    surf: Surface | None
-    timing: dict[str, float]
-    t0: float
-    workspace: Workspace | None = None
-    allowed: np.ndarray | None = None
-
-    def no_target(self, camera: Camera) -> Detection:
-        """The result when no object stands above the support: no target, only the support's normal."""
-        self.timing["total"] = (time.perf_counter() - self.t0) * 1e3
-        normal = None if self.plane is None else self.plane.normal
-        det = Detection(camera.width, camera.height, None, (), support_normal=normal, timing_ms=self.timing)
-        return _with_workspace(det, self)
-
-
-def _with_workspace(det: Detection, view: _TargetView) -> Detection:
-    """``det`` saying what its workspace was (the overlay draws a found one's outline at full resolution)."""
-    ws = view.workspace
-    if ws is None:
-        return det
-    mask = ws.mask if ws.source == "auto" and view.scale == 1.0 else None
-    return replace(det, workspace=ws.to_json(), workspace_mask=mask)
-
-
-def _target_view(
-    depth: np.ndarray,
-    camera: Camera,
-    roi: Box | None,
-    mask: np.ndarray | None,
-    cfg: DetectConfig,
-    scale: float,
-    seed_px: tuple[int, int] | None,
-    surface: bool = True,
-) -> _TargetView:
-    """prepare -> workspace -> support plane -> target (z_min) -> top surface (unless ``surface`` is off),
-    timed per stage."""
-    timing: dict[str, float] = {}
-    t0 = time.perf_counter()
-    z, allowed, cam, seed_px = prepare_view(depth, camera, roi, mask, cfg.fill_holes_px, scale, seed_px)
-    # No ROI and no mask: the workspace found in the image (below), when configured.
-    source = "mask" if mask is not None else "roi" if roi is not None else "auto" if cfg.auto_workspace else None
-    t1 = time.perf_counter()
-    timing["prepare"] = (t1 - t0) * 1e3
-    ws = None
-    if source == "auto":  # the workspace's support plane is the one fitted on the whole image
-        ws = find_workspace(z, cam, cfg.target, cfg.workspace, keep_px=seed_px)
-        allowed, plane = ws.mask, ws.support
-        t_ws = time.perf_counter()
-        timing["workspace"] = (t_ws - t1) * 1e3
-        t1 = t_ws
-    else:
-        if source is not None:
-            ws = Workspace(source, None, roi=roi)
-        plane = fit_support_plane(z, cam, allowed, cfg.target)
-    t2 = time.perf_counter()
-    timing["support"] = (t2 - t1) * 1e3
-    selection = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
-    t3 = time.perf_counter()
-    timing["target"] = (t3 - t2) * 1e3
-    surf = None
-    if selection is not None and surface:
-        surf = segment_surface(z, cam, selection.seed_px, selection.component, cfg.surface, bbox=selection.bbox)
-        timing["surface"] = (time.perf_counter() - t3) * 1e3
-    return _TargetView(z, cam, float(scale), plane, selection, surf, timing, t0, ws, allowed)
-
-
-def _target_view_on(view: _TargetView, mask: np.ndarray, cfg: DetectConfig) -> _TargetView:
-    """Another target of the same view: the highest object inside ``mask`` (bool ``(H, W)``), with the same
-    depth and support plane (a heap's next object, :mod:`graspalign.heaps`)."""
-    t0 = time.perf_counter()
-    timing: dict[str, float] = {}
-    sel = select_target(view.z, view.cam, view.plane, mask, cfg.target)
-    t1 = time.perf_counter()
-    timing["target"] = (t1 - t0) * 1e3
-    surf = None
-    if sel is not None:
-        surf = segment_surface(view.z, view.cam, sel.seed_px, sel.component, cfg.surface, bbox=sel.bbox)
-        timing["surface"] = (time.perf_counter() - t1) * 1e3
-    return _TargetView(view.z, view.cam, view.scale, view.plane, sel, surf, timing, t0, view.workspace, mask)
+# The shared front end, under the names this module used before it moved to targetview.py.
+_TargetView = TargetView
+_target_view = target_view
 
 
 def detect(
@@ -167,67 +82,58 @@ def detect(
     """
     depth, camera = depth_and_camera(depth, camera, "detect")  # a DepthImage too; type and intrinsics checked
     cfg = config or _DEFAULT_CONFIG
-    view = _target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
+    view = target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
     grip = gripper or Gripper()
     if view.target is None:
         return view.no_target(camera)
     heap = (cfg.heap.objects > 1 or cfg.heap.rescue) and view.scale == 1.0
     if not heap:
-        return _with_workspace(_detect_on(view, camera, grip, cfg, realign_if), view)
+        return with_workspace(_detect_on(view, camera, grip, cfg, realign_if), view)
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
     # waits until no object offers a grasp.
     want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
     first, first_found = _detect_found(view, camera, grip, cfg, lambda g: g is not None and want(g))
 
-    def region_of(tv: _TargetView, grasps: tuple[Grasp, ...] = ()) -> np.ndarray:
-        assert tv.target is not None
-        pts = [tv.target.seed_px] + [(round(g.pixel[0]), round(g.pixel[1])) for g in grasps]
-        return object_region(
-            tv.z, tv.cam, tv.target.component, tv.target.bbox, None if tv.surf is None else tv.surf.mask, pts, cfg.heap
-        )
-
     def detect_one(allowed: np.ndarray, top_k: int, stop: int | None) -> tuple[Detection, np.ndarray | None]:
-        tv = _target_view_on(view, allowed, cfg)
+        tv = view.on(allowed, cfg)
         if tv.target is None:
             return tv.no_target(camera), None
         # The silhouette fallback on this object's segments, not on the whole pile it touches.
-        obj = region_of(tv)
+        obj = tv.object_region([], cfg.heap)
         if stop is None:  # the primary object
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
         else:  # an alternative: fewer placements, the first grasps found
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.alternative_tbeam, stop_after=stop, candidate_batch=8)
         d = _detect_on(tv, camera, grip, c, _never, silhouette=obj & tv.target.component)
-        return d, add_discs(obj, tv.cam, tv.z, [(round(g.pixel[0]), round(g.pixel[1])) for g in d.grasps], cfg.heap)
+        return d, add_discs(obj, tv.cam, tv.z, [_px(g) for g in d.grasps], cfg.heap)
 
     def realign_first() -> Realignment | None:
         sel, surf = view.target, view.surf
         if not want(None) or sel is None:
             return None
         t_r = time.perf_counter()
-        got = realign_target(
-            view.z,
-            view.cam,
-            sel.seed_px,
-            sel.component,
-            lambda: _top_contour(first_found, surf, cfg),
-            cfg.planes,
-            sel.bbox,
-        )
+        contour = lambda: _top_contour(first_found, surf, cfg)  # noqa: E731
+        got = realign_target(view.z, view.cam, sel.seed_px, sel.component, contour, cfg.planes, sel.bbox)
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
-    det = detect_heap(
-        detect_one, view.allowed, cfg.heap, cfg.top_k, first, lambda: region_of(view, first.grasps), realign_first
+    first_region = lambda: view.object_region([_px(g) for g in first.grasps], cfg.heap)  # noqa: E731
+    return with_workspace(
+        detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, first_region, realign_first), view
     )
-    return _with_workspace(det, view)
 
 
 def _never(_: Grasp | None) -> bool:
     return False
 
 
+def _px(g: Grasp) -> tuple[int, int]:
+    """A grasp's centre pixel ``(u, v)``, rounded."""
+    return round(g.pixel[0]), round(g.pixel[1])
+
+
 def _detect_on(
-    view: _TargetView,
+    view: TargetView,
     camera: Camera,
     grip: Gripper,
     cfg: DetectConfig,
@@ -247,7 +153,7 @@ def _top_contour(found: TargetGrasps, surf: Surface | None, cfg: DetectConfig) -
 
 
 def _detect_found(
-    view: _TargetView,
+    view: TargetView,
     camera: Camera,
     grip: Gripper,
     cfg: DetectConfig,
@@ -284,7 +190,7 @@ def _detect_found(
 
 def _detection(
     camera: Camera,
-    view: _TargetView,
+    view: TargetView,
     seed_point: np.ndarray,
     best: tuple[Grasp, ...],
     realignment: Realignment | None,
@@ -354,7 +260,7 @@ def _realign_detection(
     """:func:`realign_detection`; without ``with_surface`` the top surface is segmented only when the
     realignment needs it (no plane at the seed), and the result then reports no surface."""
     cfg = config or _DEFAULT_CONFIG
-    view = _target_view(depth, camera, roi, mask, cfg, 1.0, None, surface=with_surface)  # full resolution
+    view = target_view(depth, camera, roi, mask, cfg, 1.0, None, surface=with_surface)  # full resolution
     z, plane, selection, surf, timing = view.z, view.plane, view.target, view.surf, view.timing
     if selection is None:
         return view.no_target(camera)
@@ -385,4 +291,4 @@ def _realign_detection(
         support_normal=None if plane is None else plane.normal,
         timing_ms=timing,
     )
-    return _with_workspace(det, view)
+    return with_workspace(det, view)
