@@ -425,19 +425,20 @@ def find_container(
         rv, ru = np.nonzero(region)
         filled = np.zeros_like(region)
         cv2.fillConvexPoly(filled, cv2.convexHull(np.stack([ru, rv], axis=1).astype(np.int32)), 1)
+        # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
+        # The image border is no part of the outline: a container may run out of the view on some sides.
+        # (Tested first: it needs no floor.)
+        outline = (filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8), borderValue=1) == 0)
+        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8)) == 0)))
+        n_out = int(np.count_nonzero(outline))
+        if n_out < config.container_min_outline * max(n_all, 1):
+            continue  # mostly the image border: walls along the border are find_walls' case
         big = np.zeros((h, w), bool)
         big[::ss, ::ss] = filled.view(bool)[np.ix_(rows, cols)]
         floor = fit_support_plane(z, cam, big, target)
         if floor is None or abs(float(floor.normal @ support.normal)) < max_dot:
             continue
         hf = height_map(z, cam, floor, stride=s)
-        # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
-        # The image border is no part of the outline: a container may run out of the view on some sides.
-        outline = (filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8), borderValue=1) == 0)
-        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8)) == 0)))
-        n_out = int(np.count_nonzero(outline))
-        if n_out < config.container_min_outline * max(n_all, 1):
-            continue  # mostly the image border: walls along the border are find_walls' case
         h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
         # A rim stands at one height above its floor (a pile's outline does not).
         h_out = h_max[outline]
