@@ -27,7 +27,7 @@ import numpy as np
 
 from ._linalg import cross3, plane_lsq
 from .camera import Camera, cached_rays
-from .target import SupportPlane, TargetConfig, _seeded_rng, fit_support_plane, height_map
+from .target import SupportPlane, TargetConfig, _median, _seeded_rng, fit_support_plane, height_map
 
 __all__ = ["Container", "Wall", "Workspace", "WorkspaceConfig", "find_container", "find_walls", "find_workspace"]
 
@@ -442,7 +442,7 @@ def find_container(
         h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
         # A rim stands at one height above its floor (a pile's outline does not).
         h_out = h_max[outline]
-        rim_h = float(np.median(h_out))
+        rim_h = _median(h_out)  # np.median's value, without its first call's import of numpy.ma (~20 ms)
         rim = float(np.count_nonzero(np.abs(h_out - rim_h) < config.container_rim_spread)) / max(n_out, 1)
         if rim_h < config.container_min_rim or rim < config.container_rim_fraction:
             continue
