@@ -438,10 +438,15 @@ def find_container(
         floor = fit_support_plane(z, cam, big, target)
         if floor is None or abs(float(floor.normal @ support.normal)) < max_dot:
             continue
-        hf = height_map(z, cam, floor, stride=s)
+        # The floor's heights in the region's box grown by the rim test's 2 px reach (the hull lies in the box;
+        # outside the grid, the dilation sees nothing either way): the same values as on the whole grid.
+        bx, by, bw, bh = (int(v) for v in stats[k, :4])
+        gx0, gy0 = max(0, bx - 2), max(0, by - 2)
+        gx1, gy1 = min(filled.shape[1], bx + bw + 2), min(filled.shape[0], by + bh + 2)
+        hf = height_map(z, cam, floor, stride=s, box=(gx0 * s, gy0 * s, gx1 * s, gy1 * s))
         h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
         # A rim stands at one height above its floor (a pile's outline does not).
-        h_out = h_max[outline]
+        h_out = h_max[outline[gy0:gy1, gx0:gx1]]
         rim_h = _median(h_out)  # np.median's value, without its first call's import of numpy.ma (~20 ms)
         rim = float(np.count_nonzero(np.abs(h_out - rim_h) < config.container_rim_spread)) / max(n_out, 1)
         if rim_h < config.container_min_rim or rim < config.container_rim_fraction:
@@ -449,12 +454,13 @@ def find_container(
         # The floor: its inliers inside the outline, the largest connected part, its convex hull shrunk.
         thr = target.support_threshold
         with np.errstate(invalid="ignore"):
-            on_floor = ((np.abs(hf) < thr) & (filled > 0)).view(np.uint8)
+            on_floor = ((np.abs(hf) < thr) & (filled[gy0:gy1, gx0:gx1] > 0)).view(np.uint8)
         nf, flab, fstats, _ = cv2.connectedComponentsWithStats(on_floor, connectivity=8, ltype=cv2.CV_32S)
         if nf < 2:
             continue
         kf = 1 + int(np.argmax(fstats[1:, cv2.CC_STAT_AREA]))
         fv, fu = np.nonzero(flab == kf)
+        fv, fu = fv + gy0, fu + gx0
         hull = cv2.convexHull(np.stack([fu, fv], axis=1).astype(np.int32))
         allowed = np.zeros_like(region)
         cv2.fillConvexPoly(allowed, hull, 1)
