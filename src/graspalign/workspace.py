@@ -384,6 +384,7 @@ def find_container(
     stride: int,
     target: TargetConfig,
     config: WorkspaceConfig,
+    heights: np.ndarray | None = None,
 ) -> tuple[SupportPlane, np.ndarray, Container] | None:
     """A container standing wholly inside the view: a large region above ``support`` (the table) that holds
     a floor parallel to the support whose outline is a rim standing above that floor.
@@ -397,6 +398,8 @@ def find_container(
         stride: the subsampling of ``labels``.
         target: the support fit's parameters (used for the floor).
         config: the container parameters.
+        heights: the heights (m) above ``support`` on the ``labels`` grid (NaN invalid), when known: a region
+            whose inside does not lie below its outline is then passed over before its floor is fitted.
     Returns:
         ``(floor, allowed, container)``: the floor plane, the bool ``labels``-shaped allowed pixels (the
         floor's convex outline shrunk by ``container_margin_px``), what was found; ``None`` when no region
@@ -433,6 +436,13 @@ def find_container(
         n_out = int(np.count_nonzero(outline))
         if n_out < config.container_min_outline * max(n_all, 1):
             continue  # mostly the image border: walls along the border are find_walls' case
+        bx, by, bw, bh = (int(v) for v in stats[k, :4])
+        gx0, gy0 = max(0, bx - 2), max(0, by - 2)
+        gx1, gy1 = min(filled.shape[1], bx + bw + 2), min(filled.shape[0], by + bh + 2)
+        if heights is not None and not _hollow(
+            heights[gy0:gy1, gx0:gx1], filled[gy0:gy1, gx0:gx1], outline[gy0:gy1, gx0:gx1], config.container_min_rim
+        ):
+            continue  # a large flat top (a lying box) is no container: no floor fit for it
         big = np.zeros((h, w), bool)
         big[::ss, ::ss] = filled.view(bool)[np.ix_(rows, cols)]
         floor = fit_support_plane(z, cam, big, target)
@@ -440,9 +450,6 @@ def find_container(
             continue
         # The floor's heights in the region's box grown by the rim test's 2 px reach (the hull lies in the box;
         # outside the grid, the dilation sees nothing either way): the same values as on the whole grid.
-        bx, by, bw, bh = (int(v) for v in stats[k, :4])
-        gx0, gy0 = max(0, bx - 2), max(0, by - 2)
-        gx1, gy1 = min(filled.shape[1], bx + bw + 2), min(filled.shape[0], by + bh + 2)
         hf = height_map(z, cam, floor, stride=s, box=(gx0 * s, gy0 * s, gx1 * s, gy1 * s))
         h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
         # A rim stands at one height above its floor (a pile's outline does not).
@@ -476,6 +483,26 @@ def find_container(
     return None
 
 
+def _hollow(heights: np.ndarray, filled: np.ndarray, outline: np.ndarray, min_rim: float) -> bool:
+    """Whether a region's inside lies below its outline, measured on the table's ``heights`` (m, NaN
+    invalid): at least a fifth of the valid inside pixels of its filled convex outline stand more than
+    ``min_rim / 2`` below the median height of its valid outline pixels.
+
+    A necessary condition of :func:`find_container`'s rim test with a margin: the floor is parallel to the
+    table within the tilt the floor test allows and the rim stands ``min_rim`` above it, while a flat top
+    (the usual large region above a table: a lying box) is level with its own outline."""
+    valid = np.isfinite(heights)
+    rim = heights[outline & valid]
+    inside = (filled > 0) & ~outline & valid
+    n_in = int(np.count_nonzero(inside))
+    if n_in == 0 or rim.size == 0:
+        return True  # nothing seen: left to the floor fit and the rim test
+    rim_t = _median(rim)
+    with np.errstate(invalid="ignore"):
+        low = int(np.count_nonzero(inside & (heights < rim_t - 0.5 * min_rim)))
+    return low >= 0.2 * n_in
+
+
 def _regions(above_s: np.ndarray, border: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The regions above the support on the subsampled grid: ``(labels, stats, touches)``, 8-connected after a
     3x3 closing (the fragments of a robot part split by lost depth or thin links belong together), and per
@@ -498,6 +525,7 @@ def _container_workspace(
     s: int,
     target: TargetConfig,
     config: WorkspaceConfig,
+    heights: np.ndarray | None = None,
 ) -> Workspace | None:
     """The workspace of a container standing wholly inside the view (:func:`find_container`) among the
     :func:`_regions` above the support, or ``None``."""
@@ -505,7 +533,7 @@ def _container_workspace(
     hs_h, hs_w = labels.shape
     cand = np.ones(len(stats), bool)
     cand[0] = False
-    found = find_container(z, cam, plane, labels, stats, cand, s, target, config)
+    found = find_container(z, cam, plane, labels, stats, cand, s, target, config, heights)
     if found is None:
         return None
     floor, allowed_s, container = found
@@ -561,7 +589,7 @@ def find_workspace(
         above_s = hs > target.min_height
     b = max(1, -(-config.border_px // s))
     regions = _regions(above_s, b)
-    container = _container_workspace(z, cam, plane, regions, s, target, config)
+    container = _container_workspace(z, cam, plane, regions, s, target, config, hs)
     if container is not None:
         return container
     walls = find_walls(z, cam, plane, hs, above_s, s, config)
