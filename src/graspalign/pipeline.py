@@ -209,6 +209,7 @@ def detect(
             lambda: None if surf is None else extract_contour(surf.mask),
             cfg.planes,
             sel.bbox,
+            max_opening=grip.max_opening if cfg.slab_sides else None,
         )
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
@@ -254,7 +255,14 @@ def _detect_on(
             return found.top_contour if cfg.contour == ContourConfig() else extract_contour(surf.mask)
 
         realignment = realign_target(
-            view.z, view.cam, (u, v), selection.component, contour_of, cfg.planes, selection.bbox
+            view.z,
+            view.cam,
+            (u, v),
+            selection.component,
+            contour_of,
+            cfg.planes,
+            selection.bbox,
+            max_opening=grip.max_opening if cfg.slab_sides else None,
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
     return _detection(camera, view, seed_point, best, realignment, found)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 import cv2
@@ -39,7 +40,19 @@ from .errors import InputError
 from .planes import PlaneConfig, PlaneSet, find_planes
 from .results import Realignment
 
-__all__ = ["choose_plane", "edge_window_counts", "look_along", "new_side_counts", "realign", "realign_target"]
+__all__ = [
+    "SIDE_MIN_DEG",
+    "choose_plane",
+    "edge_window_counts",
+    "look_along",
+    "new_side_counts",
+    "realign",
+    "realign_target",
+    "side_plane",
+    "top_too_wide",
+]
+
+SIDE_MIN_DEG = 60.0  # a side face: its normal at least this far from the top's (a box's faces: 90 deg)
 
 
 def _vec3(a: object, name: str) -> tuple[float, float, float]:
@@ -355,8 +368,15 @@ def realign_target(
     contour_of: Callable[[], Contour | None],
     planes: PlaneConfig,
     bbox: tuple[int, int, int, int] | None = None,
+    *,
+    max_opening: float | None = None,
 ) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
+
+    Slabs (beyond the paper, when ``max_opening`` (m) is given): when the largest plane around the seed is a top
+    wider than ``max_opening`` every way (:func:`top_too_wide`), facing it again cannot offer a grasp; a
+    qualifying plane at least 60 deg from it (a side face: a tilted box's raised edge) is faced instead, so that
+    the grasp search runs across the slab's thickness (:func:`side_plane`).
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
     are searched again around points just inside the top's boundary (the middles of its longest edges, moved
@@ -373,6 +393,10 @@ def realign_target(
     """
     found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
     best = choose_plane(found)
+    if best is not None and max_opening is not None:
+        side = side_plane(found, cam, contour_of, max_opening)
+        if side is not None:
+            return side
     if best is not None:
         return best
     h, w = z.shape
@@ -403,3 +427,49 @@ def realign_target(
         if got is not None:
             found_r.append(got)
     return max(found_r, key=lambda q: q.plane.inliers) if found_r else None
+
+
+def top_too_wide(
+    contour: Contour | None, cam: Camera, normal: np.ndarray, point: np.ndarray, max_opening: float
+) -> bool:
+    """Whether the top outlined by ``contour`` (px) on the plane ``(normal, point)`` (camera frame, m) is wider
+    than ``max_opening`` (m) in every direction within its plane: the narrower side of its minimum-area
+    rectangle, measured on the plane (the pixel rays met with it)."""
+    if contour is None or len(contour.vertices) < 3:
+        return False
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    uv = np.asarray(contour.vertices, dtype=np.float64)
+    rays = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))])
+    den = rays @ n
+    if np.any(np.abs(den) < 1e-6):
+        return False
+    pts = rays * ((np.asarray(point, dtype=np.float64) @ n) / den)[:, None]
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    flat = np.column_stack([pts @ e1, pts @ e2]).astype(np.float32)
+    (_, _), (w, h), _ = cv2.minAreaRect(flat)
+    return bool(min(w, h) > max_opening)
+
+
+def side_plane(
+    found: PlaneSet, cam: Camera, contour_of: Callable[[], Contour | None], max_opening: float
+) -> Realignment | None:
+    """The realignment facing a side face of a slab whose top is too wide for the jaw, or ``None``.
+
+    The top is the plane with most inliers among ``found`` (the paper's choice); when it is wider than
+    ``max_opening`` (m) every way, the qualifying planes at least :data:`SIDE_MIN_DEG` from it are the slab's side
+    faces, and the one with most inliers is faced: seen square on, its width is the slab's thickness, and the
+    grasp search places the fingers on the top and bottom faces (the bottom finger reaches under a raised edge).
+    """
+    if len(found.planes) < 2:
+        return None
+    top = found.planes[0]
+    cos_side = math.cos(math.radians(SIDE_MIN_DEG))
+    sides = [p for p in found.planes[1:] if abs(float(p.normal @ top.normal)) <= cos_side]
+    if not sides:
+        return None
+    if not top_too_wide(contour_of(), cam, top.normal, top.point, max_opening):
+        return None
+    return choose_plane(replace(found, planes=tuple(sides), pixels=()))

@@ -9,6 +9,11 @@ the benchmark defines them:
   detection offered no grasp end the trial and are not grasp attempts);
 - declutter rate (DR): objects removed by grasps / objects placed (after the scene settled in the workspace).
 
+Beside them, not replacing the DR: ``left_at_end`` counts the objects left at the trials' ends that no
+parallel-jaw grasp can take in their final pose (:mod:`graspalign.sim.graspable`: wider than the opening
+along every closing axis whose two contacts a fingertip can reach above the table), and
+``dr_graspable_at_end`` is removed / (placed - those).
+
 Both with Wilson 95 % intervals (:func:`graspalign.evaluation.summary.rate_stats`). Task seeds come from
 ``SeedSequence(seed, spawn_key=(scene, objects_per_scene, trial))`` alone: the same scenes whatever the
 object set's path, the realignment budget (K = 0 / 1 / 3 ablations are paired) or the worker count.
@@ -250,6 +255,9 @@ def summarize_clutter(
     placed_hist: Counter = Counter()
     backends: set[str] = set()
     succ = att = removed = placed = wrong = no_grasp = 0
+    left = stuck = 0
+    stuck_kinds: Counter = Counter()
+    judged = True  # every completed trial says what it left (records written before the fields existed do not)
     for r in recs:
         name = str(r.get("object_set") or cfg.object_set_name)
         s = sets.setdefault(name, [0, 0, 0, 0])
@@ -275,6 +283,12 @@ def summarize_clutter(
                 s[2] += int(r.get("removed_total") or 0)
                 s[3] += int(r["placed"])
                 placed_hist[int(r["placed"])] += 1
+                if "left_ungraspable" in r:
+                    left += len(r.get("left_objects") or [])
+                    stuck += len(r["left_ungraspable"])
+                    stuck_kinds.update(r["left_ungraspable"])
+                else:
+                    judged = False
         if r.get("render_backend"):
             backends.add(str(r["render_backend"]))
     return {
@@ -292,6 +306,16 @@ def summarize_clutter(
         "tasks": {"total": int(total), "completed": len({r["task"] for r in recs})},
         "gsr": rate_stats(succ, att),
         "dr": _dr(removed, placed),
+        # Beside the DR, not instead of it: the objects left that no parallel jaw can take in their final pose
+        # (graspalign.sim.graspable) and the DR over the other objects placed.
+        "left_at_end": {
+            "objects": left,
+            "ungraspable": stuck,
+            "ungraspable_objects": {k: int(stuck_kinds[k]) for k in sorted(stuck_kinds)},
+        }
+        if judged
+        else None,
+        "dr_graspable_at_end": _dr(removed, placed - stuck) if judged else None,
         "rounds": {
             "total": len([r for r in recs if r.get("outcome") != "empty"]),
             "executed": att,

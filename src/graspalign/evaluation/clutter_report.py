@@ -133,6 +133,26 @@ def write_clutter_report(dirs: Sequence[Path], summaries: Sequence[dict[str, Any
         )
     md += [
         "",
+        "Objects left at the trials' ends that no parallel-jaw grasp can take in their final pose (wider than the "
+        "opening along every closing axis whose two contacts a fingertip reaches above the table, "
+        "`graspalign.sim.graspable`), and the DR over the other placed objects (the DR above stays the "
+        "benchmark's):",
+        "",
+        "| Evaluation | left at end | of them ungraspable | DR over graspable-at-end objects |",
+        "|---|---|---|---|",
+    ]
+    for d, s in zip(dirs, summaries, strict=True):
+        left, drg = s.get("left_at_end"), s.get("dr_graspable_at_end")
+        if left is None or drg is None:
+            md.append(f"| `{d.name}` | n/a | n/a | n/a |")
+            continue
+        kinds = ", ".join(f"{k} {n}" for k, n in left["ungraspable_objects"].items())
+        md.append(
+            f"| `{d.name}` | {left['objects']} | {left['ungraspable']}{f' ({kinds})' if kinds else ''} | "
+            f"{_ci(drg, 'removed', 'placed')} |"
+        )
+    md += [
+        "",
         "## Failure taxonomy",
         "",
         "Failed rounds by class (`no_grasp` ends its trial and is not a grasp "

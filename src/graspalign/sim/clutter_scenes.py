@@ -9,9 +9,10 @@ A 30 x 30 cm workspace centred on the origin of a table whose top is the plane z
   2 mm above the table, xy uniform in the central 14 x 14 cm; a pose that touches an object already placed is
   drawn again, up to 12 times, else the object is left out.
 
-After settling, objects whose origin left the workspace (or fell off the table) are taken out; the rest are
-the scene's *placed* objects, the denominator of the declutter rate. Scales (folder objects only; the paper's
-objects and the household shapes keep their sizes): pile 0.8-1.0, packed 0.7-0.9.
+After settling, objects whose origin left the workspace (or fell off the table) are taken out and the rest
+settle again, until none leaves (VGN's ``remove_and_wait``); the rest are the scene's *placed* objects, the
+denominator of the declutter rate. Scales (folder objects only; the paper's objects and the household shapes
+keep their sizes): pile 0.8-1.0, packed 0.7-0.9.
 
 Differences from VGN's PyBullet scenes: MuJoCo contacts and this project's friction model; VGN's packed loop
 allows 12 tries in total, here 12 per object; VGN's drop box is a URDF of its own, here four walls.
@@ -38,6 +39,7 @@ __all__ = [
     "ClutterScene",
     "build_clutter_scene",
     "in_workspace",
+    "remove_and_wait",
     "remove_outside",
 ]
 
@@ -91,6 +93,21 @@ def remove_outside(model: mujoco.MjModel, data: mujoco.MjData, instances: Sequen
     for i in gone:
         remove_object(model, data, i)
     return gone
+
+
+def remove_and_wait(
+    model: mujoco.MjModel, data: mujoco.MjData, instances: Sequence[str], max_time: float = DROP_SETTLE_S
+) -> list[str]:
+    """VGN's ``remove_and_wait``: take out the instances that left the workspace and let the rest settle again
+    (up to ``max_time`` s each time), until none leaves; returns those taken out. An object leaning on one
+    that was taken out falls before the next view, instead of being seen where nothing holds it."""
+    gone: list[str] = []
+    while True:
+        out = remove_outside(model, data, [i for i in instances if i not in gone])
+        if not out:
+            return gone
+        gone += out
+        settle(model, data, max_time=max_time)
 
 
 def _add_box(spec: mujoco.MjSpec) -> None:
@@ -198,7 +215,7 @@ def build_clutter_scene(
         data.mocap_pos[model.body("dropbox").mocapid[0]] = [0.0, 0.0, -5.0]
         mujoco.mj_forward(model, data)
     settled &= settle(model, data, max_time=FINAL_SETTLE_S)
-    gone = set(remove_outside(model, data, placed))
+    gone = set(remove_and_wait(model, data, placed))
     placed = [p for p in placed if p not in gone]
     return ClutterScene(
         spec, model, data, scene, dict(zip(names, items, strict=True)), bodies, tuple(placed), bool(settled)

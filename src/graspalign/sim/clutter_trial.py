@@ -7,7 +7,7 @@ target and grasp (centring the camera on it and realigning up to ``max_reorienta
 (approach, close, lift 10 cm, hold 1 s). A round succeeds when some object is lifted and held (any object:
 the benchmark's rule; one that is not the one targeted is counted as ``wrong_object``); the lifted objects
 are removed. A failed round leaves the scene as physics left it. After every round, objects that left the
-workspace are taken out (not counted as removed).
+workspace are taken out (not counted as removed) and the rest settle again (VGN's ``remove_and_wait``).
 
 The trial ends when the workspace is empty ("cleared"), after ``max_failures`` consecutive failed rounds
 ("failures"; the benchmark's 2), when detection offers no grasp after its realignments ("no_grasp"; such a
@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -33,7 +34,8 @@ from ..errors import InputError
 from ..gripper import Gripper
 from ..loop import LoopResult, grasp_loop
 from . import hand as hand_mod
-from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_outside
+from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
+from .graspable import body_parts_world, parallel_jaw_graspable
 from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
 from .object_sets import resolve_object_set
 from .objects import quat_to_matrix
@@ -104,6 +106,30 @@ def failure_class(reason: str, toppled_neighbours: list[str], target_toppled: bo
     if toppled_neighbours or (target_toppled and reason == "collision_on_approach"):
         return "toppled"
     return _MISSED.get(reason, "missed")
+
+
+COLUMN_HEIGHT = 0.30  # m: the workspace's column above the table that a tilted view may target (the pile's top)
+_COLUMN_TILT_DEG = 20.0
+
+
+def _column_mask(camera: Any, T_world_cam: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """The allowed pixels of a view: the workspace's floor as seen (rays through the polygon ``poly`` (K, 2)
+    on the table) and, for a view tilted more than 20 deg from straight down, also every ray through the
+    workspace's column up to :data:`COLUMN_HEIGHT`: seen obliquely (a realignment facing a box's side), an
+    object standing in the workspace appears far from its floor's image."""
+    mask = _workspace_mask(camera, T_world_cam, poly, 0.0)
+    if T_world_cam[2, 2] > -np.cos(np.radians(_COLUMN_TILT_DEG)):  # optical axis far from straight down
+        inv = np.linalg.inv(T_world_cam)
+        pts = [np.column_stack([poly, np.full(len(poly), z)]) for z in np.linspace(0.0, COLUMN_HEIGHT, 7)]
+        pc = np.vstack(pts) @ inv[:3, :3].T + inv[:3, 3]
+        pc = pc[pc[:, 2] > 1e-3]  # in front of the camera
+        if len(pc) >= 3:
+            uv = camera.project(pc).astype(np.float32)
+            hull = cv2.convexHull(uv)
+            col = np.zeros(mask.shape, np.uint8)
+            cv2.fillConvexPoly(col, np.round(hull.reshape(-1, 2) * 16).astype(np.int32), 1, shift=4)
+            mask |= col.astype(bool)
+    return mask
 
 
 def _up(model: mujoco.MjModel, data: mujoco.MjData, inst: str) -> np.ndarray:
@@ -187,7 +213,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 return depth
 
             def workspace(pose: np.ndarray) -> np.ndarray:
-                return _workspace_mask(camera, T0 @ pose, poly, 0.0)
+                return _column_mask(camera, T0 @ pose, poly)
 
             t_det = time.perf_counter()
             view_error = None
@@ -282,7 +308,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 if in_workspace(model, data, i)
                 and np.degrees(np.arccos(np.clip(_up(model, data, i) @ up0[i], -1, 1))) > TOPPLE_DEG
             ]
-            gone = remove_outside(model, data, still)
+            gone = remove_and_wait(model, data, still)
             success = bool(lifted)
             if success:
                 outcome = "success"
@@ -314,6 +340,15 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
             if failures >= cfg.max_failures:
                 end = "failures"
                 break
+        # What is left and which of it no parallel jaw can take where it lies (:mod:`.graspable`).
+        left = [scene.name_of(i) for i in remaining]
+        stuck = [
+            scene.name_of(i)
+            for i in remaining
+            if not parallel_jaw_graspable(
+                body_parts_world(model, data, scene.bodies[i]), 0.0, cfg.gripper, cfg.detect.collision.floor_margin
+            )
+        ]
     finally:
         sensor.close()
     if not rounds:
@@ -347,6 +382,8 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
         r.record["removed_total"] = removed
         r.record["remaining_after_trial"] = len(remaining)
         r.record["trial_end"] = end
+        r.record["left_objects"] = left
+        r.record["left_ungraspable"] = stuck
         r.record["last"] = r is rounds[-1]
     rounds[0].record["timing_s"]["scene_build"] = round(build_s, 4)
     if not cfg.keep_images:  # a failed round keeps the view of its grasp and its last view

@@ -1,0 +1,86 @@
+"""A flat box tilted with one end raised (leaning on something): its top is wider than the gripper every way,
+so facing the top again (the paper's largest plane) cannot offer a grasp; the realignment faces the raised
+end's side face instead, and from there the grasp closes across the box's thickness.
+
+Ground truth from the scene the test builds: a 200 x 140 x 40 mm box tilted 25 deg about the world y axis,
+its low edge on the table at z = 0 and its +x end raised, rendered with the Kinect noise model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from graspalign.config import DetectConfig
+from graspalign.loop import grasp_loop
+from graspalign.realign import top_too_wide
+from graspalign.synthetic import Box, DepthNoise, Scene, render, rot, shape_vertices, top_down_pose
+
+TILT = 25.0
+SIZE = (0.20, 0.14, 0.04)
+
+
+def _tilted_box() -> Box:
+    R = rot("y", -TILT)  # +x end up
+    box = Box(SIZE, centre=(0.0, 0.0, 0.0), rotation=R)
+    low = float(shape_vertices(box)[:, 2].min())
+    return Box(SIZE, centre=(0.0, 0.0, -low), rotation=R)
+
+
+def _deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+T0 = top_down_pose(0.7)
+
+
+def _view(box: Box, camera, seed: int):
+    def view(pose: np.ndarray) -> np.ndarray:
+        return render(Scene((box,)), camera, T0 @ pose, noise=DepthNoise(), rng=np.random.default_rng(seed)).depth
+
+    return view
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tilted_slab_is_faced_at_its_raised_side_and_grasped_across_its_thickness(seed, kinect, gripper, world_grasp):
+    box = _tilted_box()
+    res = grasp_loop(_view(box, kinect, seed), kinect, gripper, max_reorientations=1, standoff=0.5)
+    assert res.reorientations == 1 and res.grasp is not None
+    # The realigned camera looks at the raised end face square on (its outward normal, 25 deg above the horizon).
+    axis = T0[:3, :3] @ res.views[-1][0][:3, 2]
+    raised_side = box.R[:, 0]
+    assert _deg(axis, -raised_side) < 10.0, f"looks {_deg(axis, -raised_side):.1f} deg off the raised side"
+    wg = world_grasp(res.grasp, T0)
+    assert res.grasp.width == pytest.approx(SIZE[2], abs=0.008)  # across the 40 mm thickness
+    assert min(_deg(wg.closing, box.R[:, 2]), _deg(-wg.closing, box.R[:, 2])) < 10.0
+    assert wg.position[2] > 0.05  # at the raised end (the low edge is on the table)
+
+
+def test_without_slab_sides_the_top_is_faced_again_and_offers_nothing(kinect, gripper):
+    """The paper's choice (most inliers) on the same scene: the top face, which offers no grasp when faced."""
+    box = _tilted_box()
+    cfg = replace(DetectConfig(), slab_sides=False)
+    res = grasp_loop(_view(box, kinect, 0), kinect, gripper, max_reorientations=1, standoff=0.5, config=cfg)
+    assert res.reorientations == 1 and res.grasp is None
+    axis = T0[:3, :3] @ res.views[-1][0][:3, 2]
+    assert _deg(axis, -box.R[:, 2]) < 5.0
+
+
+def test_top_width_is_measured_on_its_plane(kinect):
+    """A 120 x 90 mm rectangle on a plane tilted 40 deg, 0.5 m away: wider than 85 mm every way, not than 95."""
+    from graspalign.contour import Contour
+
+    n = np.array([math.sin(math.radians(40)), 0.0, -math.cos(math.radians(40))])
+    e1 = np.cross(n, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    p0 = np.array([0.0, 0.0, 0.5])
+    corners = [p0 + a * 0.06 * e1 + b * 0.045 * e2 for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    uv = np.array([kinect.project(c[None])[0] for c in corners])
+    contour = Contour(uv, uv.astype(int), np.zeros_like(uv), np.ones(4))
+    assert top_too_wide(contour, kinect, n, p0, 0.085)
+    assert not top_too_wide(contour, kinect, n, p0, 0.095)
