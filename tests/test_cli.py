@@ -214,9 +214,11 @@ def test_detect_fills_realignment_when_a_tilted_plate_is_too_wide(tmp_path, caps
     doc = json.loads(out)
     assert doc["grasps"] == []
     r = doc["realignment"]
-    top_normal = to_camera(face_normals(plate)[2][None], np.diag([1.0, -1.0, -1.0, 1.0]))[0]
-    assert math.degrees(math.acos(min(1.0, np.dot(r["normal"], top_normal)))) < 5.0
-    assert abs(r["tilt_deg"] - 30.0) < 5.0
+    # Facing the too-wide top again offers nothing: the realignment faces the raised end's side, square on
+    # (the plate's -x face, tilted 30 deg up: 60 deg off the camera axis), to grasp across the 20 mm.
+    side = to_camera(-plate.R[:, 0][None], np.diag([1.0, -1.0, -1.0, 1.0]))[0]
+    assert math.degrees(math.acos(min(1.0, np.dot(r["normal"], side)))) < 5.0
+    assert abs(r["tilt_deg"] - 60.0) < 5.0
     assert "realign tilt" in err[0]
 
 

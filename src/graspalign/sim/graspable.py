@@ -86,8 +86,8 @@ def _geom_points(model: mujoco.MjModel, g: int) -> np.ndarray:
     G = mujoco.mjtGeom
     if t == G.mjGEOM_MESH:
         m = int(model.geom_dataid[g])
-        a, n = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
-        return np.asarray(model.mesh_vert[a : a + n], dtype=float)
+        adr, n = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
+        return np.asarray(model.mesh_vert[adr : adr + n], dtype=float)
     if t == G.mjGEOM_BOX:
         sx, sy, sz = size
         return np.array([[x, y, z] for x in (-sx, sx) for y in (-sy, sy) for z in (-sz, sz)])
