@@ -30,8 +30,9 @@ class DetectConfig:
         realign_on_failure: compute a realignment when no grasp is found.
         silhouette_fallback: when the top surface offers no grasp, try the object's whole silhouette
             (beyond the paper; off = the paper's top-surface-only detection, for ablations).
-        slab_sides: when the realigned-around top is wider than the gripper every way, face a side face of it
-            instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`; beyond the paper).
+        slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
+            way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
+            beyond the paper).
         unknown_inside_top: the collision check takes invalid pixels inside the convex hull of the top
             surface as that surface (beyond the paper). Invalid depth is otherwise free space, as it must be
             for the projector shadows that border every object; but a patch of lost depth that bites into

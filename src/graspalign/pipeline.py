@@ -262,7 +262,8 @@ def _detect_on(
             contour_of,
             cfg.planes,
             selection.bbox,
-            max_opening=grip.max_opening if cfg.slab_sides else None,
+            # a slab's side only when its top offers nothing (a risky grasp's realignment keeps the paper's)
+            max_opening=grip.max_opening if cfg.slab_sides and not best else None,
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
     return _detection(camera, view, seed_point, best, realignment, found)
