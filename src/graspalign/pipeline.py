@@ -113,7 +113,16 @@ def detect(
             return None
         t_r = time.perf_counter()
         contour = lambda: _top_contour(first_found, surf, cfg)  # noqa: E731
-        got = realign_target(view.z, view.cam, sel.seed_px, sel.component, contour, cfg.planes, sel.bbox)
+        got = realign_target(
+            view.z,
+            view.cam,
+            sel.seed_px,
+            sel.component,
+            contour,
+            cfg.planes,
+            sel.bbox,
+            max_opening=grip.max_opening if cfg.slab_sides else None,  # no object offered a grasp
+        )
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
@@ -183,6 +192,8 @@ def _detect_found(
             lambda: _top_contour(found, surf, cfg),
             cfg.planes,
             selection.bbox,
+            # a slab's side only when its top offers nothing (a risky grasp's realignment keeps the paper's)
+            max_opening=grip.max_opening if cfg.slab_sides and not best else None,
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
     return _detection(camera, view, seed_point, best, realignment, found), found
