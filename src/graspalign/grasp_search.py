@@ -24,7 +24,7 @@ from .surface import Surface
 from .target import SupportPlane, TargetSelection
 from .tbeam import order_candidates, place_tbeams, split_too_wide
 
-__all__ = ["SHALLOW_PINCH", "TargetGrasps", "add_times", "grasps_on_target"]
+__all__ = ["SHALLOW_PINCH", "SupportFlattened", "TargetGrasps", "add_times", "grasps_on_target"]
 
 # A top surface whose grasps all reach less than this beyond the gripper's minimum depth offers only pinches;
 # the whole silhouette is searched too, and its grasps replace the top's when they reach this much deeper (m).
@@ -122,6 +122,40 @@ def _under_top(grasps: list[Grasp], outline: np.ndarray | None, depth: float) ->
     ]
 
 
+class SupportFlattened:
+    """The depth image with the support's noise flattened (:func:`collision.support_as_plane`), shared by the
+    targets of one view (a heap's objects: same depth, same support plane) instead of flattened per target.
+
+    ``flattened(reach)`` returns the depth flattened at least inside ``reach = (x0, y0, x1, y1)``; it grows a
+    cached box to the union of the boxes asked for. ``support_as_plane`` is pixelwise and idempotent (a
+    flattened pixel is set to the same plane depth again), so every pixel of ``reach`` holds what flattening
+    the original depth in ``reach`` alone gives. A mutable cache of one view, not a result.
+    """
+
+    def __init__(self, z: np.ndarray, cam: Camera, plane: SupportPlane, tol: float) -> None:
+        self._z, self._cam, self._plane, self._tol = z, cam, plane, tol
+        self._flat = z
+        self._box: tuple[int, int, int, int] | None = None
+
+    def matches(self, z: np.ndarray, plane: SupportPlane | None, tol: float) -> bool:
+        """Whether this cache flattens ``z`` onto ``plane`` with ``tol`` (the same objects, not equal copies)."""
+        return z is self._z and plane is self._plane and tol == self._tol
+
+    def flattened(self, reach: tuple[int, int, int, int]) -> np.ndarray:
+        """The depth (float32 ``(H, W)``, m) with the support flattened inside ``reach`` (and the boxes asked
+        for before)."""
+        b = self._box
+        if b is not None and b[0] <= reach[0] and b[1] <= reach[1] and b[2] >= reach[2] and b[3] >= reach[3]:
+            return self._flat
+        box = (
+            reach if b is None else (min(b[0], reach[0]), min(b[1], reach[1]), max(b[2], reach[2]), max(b[3], reach[3]))
+        )
+        n = self._plane
+        self._flat = support_as_plane(self._flat, self._cam, n.normal, n.offset, box, self._tol)
+        self._box = box
+        return self._flat
+
+
 def _grown(box: tuple[int, int, int, int], cam: Camera, z: float, grip: Gripper) -> tuple[int, int, int, int]:
     """``box`` grown, at depth ``z`` (m), by the reach of the fingers and palm beyond a grasp centre inside
     it (half the stroke, a finger, the largest centre shift and margin), clipped to the image."""
@@ -162,21 +196,32 @@ def grasps_on_target(
     cfg: DetectConfig,
     *,
     silhouette: np.ndarray | None = None,
+    flat: SupportFlattened | None = None,
 ) -> TargetGrasps:
     """The grasps of paper 3.1 on the target's top surface ``surf`` (``None``: not found) in the prepared
     depth ``z``; beyond the paper, when the top surface offers none (a small knob, a curved or uneven top), on
     the object's whole silhouette, measured from a support-parallel plane at its top (``seed_point``, m).
     ``silhouette`` (bool ``(H, W)``) replaces the target's above-support component there (a heap's object,
-    :mod:`graspalign.heaps`)."""
+    :mod:`graspalign.heaps`). ``flat`` shares the support's flattening between the targets of one view (the
+    same result)."""
     box = selection.bbox if selection.bbox is not None else (0, 0, cam.width, cam.height)
     t_free = time.perf_counter()
     # The depth the collision check reads (the image itself unless lost depth lies inside the top's outline).
-    z_free = unknown_as_top(z, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z
+    tol = cfg.collision.support_noise
+    shared = flat is not None and plane is not None and flat.matches(z, plane, tol)
+    z_free = z
     if plane is not None:
         # The support's noise flattened where the fingers can reach (the box grown by the jaw's half-span
         # and the palm): a reading a few mm above the table is the table, not room-stealing material.
         reach = _grown(box, cam, float(seed_point[2]), grip)
-        z_free = support_as_plane(z_free, cam, plane.normal, plane.offset, reach, cfg.collision.support_noise)
+        if shared:  # flattened once per view; only valid pixels change, so lost depth is filled after it
+            assert flat is not None
+            z_free = flat.flattened(reach)
+    filled = unknown_as_top(z_free, cam, surf, box) if surf is not None and cfg.unknown_inside_top else z_free
+    if plane is not None and (filled is not z_free or not shared):
+        z_free = support_as_plane(filled, cam, plane.normal, plane.offset, reach, tol)  # the filled pixels too
+    else:
+        z_free = filled
     support_height = plane.height if plane is not None else None
     grasps: list[Grasp] = []
     outline, surface_mask, n_surface, top_contour = None, None, 0, None

@@ -21,7 +21,7 @@ from .config import DetectConfig
 from .contour import Contour, ContourConfig, extract_contour
 from .depth_io import DepthImage, depth_and_camera
 from .depthprep import MAX_DEPTH, prepare_depth
-from .grasp_search import TargetGrasps, add_times, grasps_on_target
+from .grasp_search import SupportFlattened, TargetGrasps, add_times, grasps_on_target
 from .gripper import Gripper
 from .heaps import add_discs, detect_heap
 from .realign import realign_target
@@ -92,7 +92,9 @@ def detect(
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
     # waits until no object offers a grasp.
     want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
-    first, first_found = _detect_found(view, camera, grip, cfg, lambda g: g is not None and want(g))
+    # The objects share the view's depth and support plane: the support is flattened once for all of them.
+    flat = None if view.plane is None else SupportFlattened(view.z, view.cam, view.plane, cfg.collision.support_noise)
+    first, first_found = _detect_found(view, camera, grip, cfg, lambda g: g is not None and want(g), flat=flat)
 
     def detect_one(allowed: np.ndarray, top_k: int, stop: int | None) -> tuple[Detection, np.ndarray | None]:
         tv = view.on(allowed, cfg)
@@ -104,7 +106,7 @@ def detect(
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
         else:  # an alternative: fewer placements, the first grasps found
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.alternative_tbeam, stop_after=stop, candidate_batch=8)
-        d = _detect_on(tv, camera, grip, c, _never, silhouette=obj & tv.target.component)
+        d = _detect_on(tv, camera, grip, c, _never, silhouette=obj & tv.target.component, flat=flat)
         return d, add_discs(obj, tv.cam, tv.z, [_px(g) for g in d.grasps], cfg.heap)
 
     def realign_first() -> Realignment | None:
@@ -139,10 +141,12 @@ def _detect_on(
     cfg: DetectConfig,
     realign_if: Callable[[Grasp | None], bool] | None,
     silhouette: np.ndarray | None = None,
+    flat: SupportFlattened | None = None,
 ) -> Detection:
     """:func:`detect` on the target of a view (``view.target`` not ``None``); ``silhouette`` (bool ``(H, W)``)
-    replaces the target's above-support component in the silhouette fallback (a heap's object)."""
-    return _detect_found(view, camera, grip, cfg, realign_if, silhouette)[0]
+    replaces the target's above-support component in the silhouette fallback (a heap's object); ``flat``: the
+    view's support flattening, shared between its targets."""
+    return _detect_found(view, camera, grip, cfg, realign_if, silhouette, flat)[0]
 
 
 def _top_contour(found: TargetGrasps, surf: Surface | None, cfg: DetectConfig) -> Contour | None:
@@ -159,6 +163,7 @@ def _detect_found(
     cfg: DetectConfig,
     realign_if: Callable[[Grasp | None], bool] | None,
     silhouette: np.ndarray | None = None,
+    flat: SupportFlattened | None = None,
 ) -> tuple[Detection, TargetGrasps]:
     """:func:`_detect_on`, and what the grasp search found."""
     selection, surf = view.target, view.surf
@@ -166,7 +171,7 @@ def _detect_found(
     u, v = selection.seed_px
     seed_point = view.cam.backproject_pixel(u, v, view.z[v, u])
     found = grasps_on_target(
-        view.z, view.cam, view.plane, selection, surf, seed_point, grip, cfg, silhouette=silhouette
+        view.z, view.cam, view.plane, selection, surf, seed_point, grip, cfg, silhouette=silhouette, flat=flat
     )
     timing = view.timing
     add_times(timing, found.timing)
