@@ -127,9 +127,10 @@ class SupportFlattened:
     targets of one view (a heap's objects: same depth, same support plane) instead of flattened per target.
 
     ``flattened(reach)`` returns the depth flattened at least inside ``reach = (x0, y0, x1, y1)``; it grows a
-    cached box to the union of the boxes asked for. ``support_as_plane`` is pixelwise and idempotent (a
-    flattened pixel is set to the same plane depth again), so every pixel of ``reach`` holds what flattening
-    the original depth in ``reach`` alone gives. A mutable cache of one view, not a result.
+    cached box to the union of the boxes asked for, flattening only the strips it gains. ``support_as_plane``
+    is pixelwise and idempotent (a flattened pixel is set to the same plane depth again), so every pixel of
+    ``reach`` holds what flattening the original depth in ``reach`` alone gives; the collision check reads
+    only ``reach``. A mutable cache of one view, not a result.
     """
 
     def __init__(self, z: np.ndarray, cam: Camera, plane: SupportPlane, tol: float) -> None:
@@ -147,11 +148,15 @@ class SupportFlattened:
         b = self._box
         if b is not None and b[0] <= reach[0] and b[1] <= reach[1] and b[2] >= reach[2] and b[3] >= reach[3]:
             return self._flat
-        box = (
-            reach if b is None else (min(b[0], reach[0]), min(b[1], reach[1]), max(b[2], reach[2]), max(b[3], reach[3]))
-        )
         n = self._plane
-        self._flat = support_as_plane(self._flat, self._cam, n.normal, n.offset, box, self._tol)
+        if b is None:
+            strips, box = [reach], reach
+        else:  # only the strips of the union box not flattened yet (above, below, left, right of the cached one)
+            box = (min(b[0], reach[0]), min(b[1], reach[1]), max(b[2], reach[2]), max(b[3], reach[3]))
+            x0, y0, x1, y1 = box
+            strips = [(x0, y0, x1, b[1]), (x0, b[3], x1, y1), (x0, b[1], b[0], b[3]), (b[2], b[1], x1, b[3])]
+        for strip in strips:  # support_as_plane returns empty boxes unchanged
+            self._flat = support_as_plane(self._flat, self._cam, n.normal, n.offset, strip, self._tol)
         self._box = box
         return self._flat
 
