@@ -181,3 +181,40 @@ def test_stop_after_ends_the_candidate_evaluation_early():
     assert evaluated(one) <= 8 < evaluated(full)
     # The grasps found first still close across the cylinder.
     assert one.grasps[0].width == pytest.approx(2 * can.radius, abs=0.005)
+
+
+def test_shared_support_flattening_flattens_each_box_as_on_its_own():
+    """The support flattening shared by a heap's objects (grasp_search.SupportFlattened): whatever boxes were
+    asked for before, every pixel of the box asked for is the plane's depth along its ray when the test put it
+    0-5 mm above a tilted plane, and keeps its depth when higher, below the plane or invalid; bit for bit what
+    flattening the original depth in that box alone gives."""
+    from graspalign.collision import support_as_plane
+    from graspalign.grasp_search import SupportFlattened
+    from graspalign.target import SupportPlane
+
+    cam = Camera.from_fov(160, 120, 60.0)
+    n = np.array([0.15, -0.25, -1.0])
+    n /= np.linalg.norm(n)
+    offset = float(-n @ np.array([0.0, 0.0, 0.6]))  # through (0, 0, 0.6) m, normal towards the camera
+    plane = SupportPlane(n, offset, 1.0)
+    tol = 0.005
+    rng = np.random.default_rng(3)
+    # Heights above the plane away from the limits 0 and tol: below, on the noise band, above (m).
+    h = rng.choice([-0.003, -0.001, 0.001, 0.002, 0.004, 0.008, 0.03], size=(cam.height, cam.width))
+    uu, vv = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    nr = n[0] * (uu - cam.cx) / cam.fx + n[1] * (vv - cam.cy) / cam.fy + n[2]  # n @ (x/z, y/z, 1)
+    z = ((h - offset) / nr).astype(np.float32)  # t (n @ r) + offset = h along each ray
+    z[rng.random(z.shape) < 0.05] = 0.0  # invalid
+    on_plane = (-offset / nr).astype(np.float32)
+    band = (z > 0) & (h > 0) & (h < tol)
+    z0 = z.copy()
+    flat = SupportFlattened(z, cam, plane, tol)
+    boxes = [(20, 10, 90, 70), (60, 40, 150, 110), (30, 20, 80, 60), (0, 0, 160, 30), (100, 0, 160, 120)]
+    for x0, y0, x1, y1 in boxes:
+        out = flat.flattened((x0, y0, x1, y1))
+        b = np.s_[y0:y1, x0:x1]
+        assert np.allclose(out[b][band[b]], on_plane[b][band[b]], rtol=0, atol=1e-6)
+        assert np.array_equal(out[b][~band[b]], z[b][~band[b]])
+        assert np.array_equal(out[b], support_as_plane(z, cam, n, offset, (x0, y0, x1, y1), tol)[b])
+    assert flat.flattened((40, 30, 70, 50)) is out  # inside what was flattened: no further work
+    assert np.array_equal(z, z0) and flat.matches(z, plane, tol)  # the input is never written
