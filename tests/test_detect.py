@@ -358,7 +358,7 @@ def test_lost_depth_inside_the_top_becomes_the_top_plane_and_nothing_else_change
     depth (exact render: the top is 0.65 - 0.06 = 0.59 m away); invalid pixels elsewhere stay invalid; an
     image without lost depth inside the top is passed through as the same array."""
     from graspalign.collision import unknown_as_top
-    from graspalign.pipeline import _target_view
+    from graspalign.targetview import target_view as _target_view
 
     box = Box.on_table((0.07, 0.045, 0.06), yaw_deg=30.0)
     r = render_scene([box], noise=False)

@@ -47,11 +47,6 @@ _DEFAULT_CONFIG = DetectConfig()  # frozen all the way down: one instance serves
 Box = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, inclusive-exclusive
 
 
-# The shared front end, under the names this module used before it moved to targetview.py.
-_TargetView = TargetView
-_target_view = target_view
-
-
 def detect(
     depth: np.ndarray | DepthImage,
     camera: Camera | None = None,
@@ -88,7 +83,7 @@ def detect(
         return view.no_target(camera)
     heap = (cfg.heap.objects > 1 or cfg.heap.rescue) and view.scale == 1.0
     if not heap:
-        return with_workspace(_detect_on(view, camera, grip, cfg, realign_if), view)
+        return with_workspace(_detect_found(view, camera, grip, cfg, realign_if)[0], view)
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
     # waits until no object offers a grasp.
     want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
@@ -106,7 +101,7 @@ def detect(
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.tbeam)
         else:  # an alternative: fewer placements, the first grasps found
             c = replace(cfg, top_k=top_k, tbeam=cfg.heap.alternative_tbeam, stop_after=stop, candidate_batch=8)
-        d = _detect_on(tv, camera, grip, c, _never, silhouette=obj & tv.target.component, flat=flat)
+        d = _detect_found(tv, camera, grip, c, _never, obj & tv.target.component, flat)[0]
         return d, add_discs(obj, tv.cam, tv.z, [_px(g) for g in d.grasps], cfg.heap)
 
     def realign_first() -> Realignment | None:
@@ -143,21 +138,6 @@ def _px(g: Grasp) -> tuple[int, int]:
     return round(g.pixel[0]), round(g.pixel[1])
 
 
-def _detect_on(
-    view: TargetView,
-    camera: Camera,
-    grip: Gripper,
-    cfg: DetectConfig,
-    realign_if: Callable[[Grasp | None], bool] | None,
-    silhouette: np.ndarray | None = None,
-    flat: SupportFlattened | None = None,
-) -> Detection:
-    """:func:`detect` on the target of a view (``view.target`` not ``None``); ``silhouette`` (bool ``(H, W)``)
-    replaces the target's above-support component in the silhouette fallback (a heap's object); ``flat``: the
-    view's support flattening, shared between its targets."""
-    return _detect_found(view, camera, grip, cfg, realign_if, silhouette, flat)[0]
-
-
 def _top_contour(found: TargetGrasps, surf: Surface | None, cfg: DetectConfig) -> Contour | None:
     """The top's contour as traced for the grasps (when configured alike), for the realignment."""
     if surf is None:
@@ -174,7 +154,9 @@ def _detect_found(
     silhouette: np.ndarray | None = None,
     flat: SupportFlattened | None = None,
 ) -> tuple[Detection, TargetGrasps]:
-    """:func:`_detect_on`, and what the grasp search found."""
+    """:func:`detect` on the target of a view (``view.target`` not ``None``), and what the grasp search found;
+    ``silhouette`` (bool ``(H, W)``) replaces the target's above-support component in the silhouette fallback
+    (a heap's object); ``flat``: the view's support flattening, shared between its targets."""
     selection, surf = view.target, view.surf
     assert selection is not None
     u, v = selection.seed_px
