@@ -347,6 +347,25 @@ def synthetic_frames(camera: Camera = KINECT, noise_seed: int = 0) -> list[Frame
     return frames
 
 
+def segmask_objects(depth: np.ndarray, segmask: np.ndarray, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
+    """Ground-truth object labels of a gqcnn frame: int ``(H, W)`` (0: none), the hand-made bool ``segmask`` cut
+    where neighbouring ``depth`` values (m, 0 invalid) differ by more than ``jump`` (m), touching objects of a
+    heap apart; 4-connected parts under ``min_px`` pixels are dropped. Shared by ``bench_workspace.py`` and
+    ``tests/test_real_workspace.py``."""
+    cut = ~(depth > 0)
+    dv, dh = np.abs(np.diff(depth, axis=0)) > jump, np.abs(np.diff(depth, axis=1)) > jump
+    cut[:-1] |= dv
+    cut[1:] |= dv
+    cut[:, :-1] |= dh
+    cut[:, 1:] |= dh
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((segmask & ~cut).view(np.uint8), connectivity=4)
+    keep = np.zeros(n, np.int32)
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)
+    big = big[big > 0]
+    keep[big] = np.arange(1, len(big) + 1)
+    return keep[lab]
+
+
 def real_frames(root: Path = REAL_DIR) -> tuple[list[Frame], str | None]:
     """The gqcnn PrimeSense 640x480 frames (``single_object/depth_*.npy``, ``clutter/depth_*.npy``) with
     ROI :data:`REAL_ROI`, loaded outside any timing; ``([], reason)`` when the data is absent."""

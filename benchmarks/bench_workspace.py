@@ -109,22 +109,6 @@ def table(res: dict[str, Any]) -> str:
     )
 
 
-def _objects(d: np.ndarray, seg: np.ndarray, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
-    import cv2
-
-    cut = ~(d > 0)
-    dv, dh = np.abs(np.diff(d, axis=0)) > jump, np.abs(np.diff(d, axis=1)) > jump
-    cut[:-1] |= dv
-    cut[1:] |= dv
-    cut[:, :-1] |= dh
-    cut[:, 1:] |= dh
-    n, lab, st, _ = cv2.connectedComponentsWithStats((seg & ~cut).view(np.uint8), connectivity=4)
-    keep = np.zeros(n, np.int32)
-    big = [i for i in range(1, n) if st[i, cv2.CC_STAT_AREA] >= min_px]
-    keep[big] = np.arange(1, len(big) + 1)
-    return keep[lab]
-
-
 def accuracy() -> str:
     import cv2
 
@@ -143,7 +127,7 @@ def accuracy() -> str:
         d = np.load(p).astype(np.float32)
         d = d[..., 0] if d.ndim == 3 else d
         m = cv2.imread(str(p.with_name(p.name.replace("depth", "segmask").replace(".npy", ".png"))), 0) > 0
-        lab = cv2.dilate(_objects(d, m).astype(np.float32), np.ones((9, 9), np.uint8)).astype(int)  # 4 px
+        lab = cv2.dilate(C.segmask_objects(d, m).astype(np.float32), np.ones((9, 9), np.uint8)).astype(int)  # 4 px
         near = cv2.dilate(m.view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
         row: list[object] = [f"{p.parent.name}/{p.stem}"]
         for cfg in (CONFIGS["plain"], CONFIGS["default"], CONFIGS["objects3"]):

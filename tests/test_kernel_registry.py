@@ -11,6 +11,7 @@ comparison cannot pass by running the reference twice.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import struct
 from collections.abc import Callable
@@ -573,10 +574,19 @@ INPUTS: dict[str, Gen] = {
 LIBM_TRIG = {"robot.ik_branches", "robot.ik"}
 
 
+@functools.cache
 def _numpy_trig_is_libm(ext: Any) -> bool:
-    from graspalign.robot import _numpy_trig_is_libm as probe
-
-    return probe(ext)
+    """Whether numpy's float64 sin, cos, arccos, arctan2 and hypot give the C library's bits (robot.c
+    ``trig_probe``) on a fixed probe set: the compiled IK repeats numpy's operations with the C library's
+    functions, so it is bit-identical to the numpy reference only then (numpy's own SIMD versions, e.g. on
+    AVX-512 CPUs, differ in the last bit, numpy#23523)."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-10.0, 10.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
+    y = np.concatenate([rng.uniform(-1.0, 1.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
+    out = np.empty((5, len(x)))
+    ext.trig_probe(x, y, len(x), out)
+    want = np.stack([np.sin(x), np.cos(x), np.arccos(y), np.arctan2(y, x), np.hypot(x, y)])
+    return out.tobytes() == want.tobytes()
 
 
 def _near_ik(got: Any, want: Any, path: str) -> None:

@@ -4,11 +4,12 @@ PrimeSense (640x480): single objects and clutter on a tilted table, the robot's 
 bottom 140 mm above it. PhoXi (516x386): two heaps in a bin whose walls run along the image border.
 Ground truth: the hand-made segmasks shipped with the frames, split into objects where the depth jumps by
 more than 1 cm between neighbouring pixels (touching objects of a heap; parts under 40 pixels dropped),
-built here from the depth and the segmask alone.
+built from the depth and the segmask alone (``benchmarks/_common.segmask_objects``).
 """
 
 from __future__ import annotations
 
+import sys
 from functools import cache
 from pathlib import Path
 
@@ -22,6 +23,10 @@ from graspalign.gripper import Gripper
 from graspalign.heaps import HeapConfig
 from graspalign.pipeline import detect
 from graspalign.results import Detection
+
+# The benchmark scripts' helpers are top-level modules of benchmarks/ (as in tests/test_benchmarks.py).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _common import segmask_objects  # the ground truth bench_workspace.py reports, too
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 PRIME, PHOXI = REAL / "gqcnn-primesense", REAL / "gqcnn-phoxi"
@@ -49,21 +54,9 @@ def segmask(frame: Path) -> np.ndarray:
     return (m if m.ndim == 2 else m[..., 0]) > 0
 
 
-def objects(frame: Path, jump: float = 0.01, min_px: int = 40) -> np.ndarray:
-    """Int ``(H, W)`` object labels (0: none): the segmask cut where neighbouring depths differ by > ``jump``."""
-    d = _depth(frame)
-    cut = ~(d > 0)
-    dv, dh = np.abs(np.diff(d, axis=0)) > jump, np.abs(np.diff(d, axis=1)) > jump
-    cut[:-1] |= dv
-    cut[1:] |= dv
-    cut[:, :-1] |= dh
-    cut[:, 1:] |= dh
-    n, lab, stats, _ = cv2.connectedComponentsWithStats((segmask(frame) & ~cut).view(np.uint8), connectivity=4)
-    keep = np.zeros(n, np.int32)
-    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)
-    big = big[big > 0]
-    keep[big] = np.arange(1, len(big) + 1)
-    return keep[lab]
+def objects(frame: Path) -> np.ndarray:
+    """Int ``(H, W)`` object labels (0: none): the segmask cut where neighbouring depths differ by > 1 cm."""
+    return segmask_objects(_depth(frame), segmask(frame))
 
 
 OBJECTS3 = DetectConfig(heap=HeapConfig(objects=3))  # alternatives from up to three objects

@@ -18,7 +18,6 @@ robot); the *flange frame* is DH frame 6 (z out of the tool flange). Poses are 4
 
 from __future__ import annotations
 
-import functools
 import itertools
 import json
 import math
@@ -485,22 +484,6 @@ def _ik_branches_numpy(*, T: np.ndarray, dh: tuple[tuple[float, float, float], .
     return _Branches(q, ok)
 
 
-@functools.cache
-def _numpy_trig_is_libm(ext: Any) -> bool:
-    """Whether numpy's float64 sin, cos, arccos, arctan2 and hypot give the C library's bits (robot.c
-    ``trig_probe``) on a fixed probe set: the compiled IK repeats numpy's operations with the C library's
-    functions, so it is bit-identical to the numpy reference only then (numpy's own SIMD versions, e.g. on
-    AVX-512 CPUs, differ in the last bit, numpy#23523). The kernels run either way (the 10,000-pose speed
-    goal needs them); the registry test compares bits where this holds and values to 1e-9 elsewhere."""
-    rng = np.random.default_rng(0)
-    x = np.concatenate([rng.uniform(-10.0, 10.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
-    y = np.concatenate([rng.uniform(-1.0, 1.0, 2048), rng.uniform(-1e-3, 1e-3, 64)])
-    out = np.empty((5, len(x)))
-    ext.trig_probe(x, y, len(x), out)
-    want = np.stack([np.sin(x), np.cos(x), np.arccos(y), np.arctan2(y, x), np.hypot(x, y)])
-    return out.tobytes() == want.tobytes()
-
-
 def _ik_branches_c(
     ext: Any, *, T: np.ndarray, dh: tuple[tuple[float, float, float], ...], tol: float
 ) -> _Branches | None:
@@ -905,7 +888,13 @@ def step_branch(
 ) -> np.ndarray | None:
     """The solution for one flange pose (4, 4) within the limits nearest ``q_prev`` (6,) rad, or ``None`` when
     there is none or it is more than ``max_jump`` rad away in some joint (the IK branch of ``q_prev`` is lost)."""
-    sol, fits = arm.within_limits(arm.ik(T_flange))  # type: ignore[arg-type]
+    return _nearest_on_branch(arm, arm.ik(T_flange), q_prev, max_jump)  # type: ignore[arg-type]
+
+
+def _nearest_on_branch(arm: UR5e, sol: np.ndarray, q_prev: np.ndarray, max_jump: float) -> np.ndarray | None:
+    """Of one pose's IK solutions ``sol`` (k, 6) rad, the one within the limits nearest ``q_prev``, or ``None``
+    when there is none or it is more than ``max_jump`` rad away in some joint."""
+    sol, fits = arm.within_limits(sol)
     near = arm.nearest(sol[fits], q_prev) if np.any(fits) else sol[:0]
     if not len(near) or np.max(np.abs(near[0] - q_prev)) > max_jump:
         return None
@@ -931,11 +920,10 @@ def follow_line(
     T[:, :3, 3] = T_a[:3, 3] + np.linspace(0.0, 1.0, n + 1)[1:, None] * (T_b[:3, 3] - T_a[:3, 3])
     out, q = [], q0
     for sol in arm.ik(np.stack([base_from_frame @ t @ tcp_from_flange for t in T])):
-        sol, fits = arm.within_limits(sol)
-        near = arm.nearest(sol[fits], q) if np.any(fits) else sol[:0]
-        if not len(near) or np.max(np.abs(near[0] - q)) > max_jump:
+        nxt = _nearest_on_branch(arm, sol, q, max_jump)
+        if nxt is None:
             return None
-        q = near[0]
+        q = nxt
         out.append(q)
     return out
 

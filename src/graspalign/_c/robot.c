@@ -1,8 +1,8 @@
 /* Kernels of graspalign.robot: the UR arm's closed-form inverse kinematics, all 8 branches of each pose
  * (ik_branches) and the solutions within the joint limits without duplicates (ik_solutions). Each kernel's
  * comment names its numpy reference; the values are the reference's, its operations in its order, with the C
- * library's sin, cos, acos, atan2 and hypot: numpy's float64 ones on most machines (robot._numpy_trig_is_libm,
- * with trig_probe below), where tests/test_kernel_registry.py compares the bits; elsewhere it compares values. */
+ * library's sin, cos, acos, atan2 and hypot: numpy's float64 ones on most machines, where
+ * tests/test_kernel_registry.py (probing with trig_probe below) compares the bits; elsewhere it compares values. */
 #include "kernels.h"
 
 #define GA_TWO_PI (2.0 * GA_PI)
@@ -339,7 +339,7 @@ done:
 }
 
 /* trig_probe(x, y, n, out): out float64 (5, n) = sin x, cos x, acos y, atan2(y, x), hypot(x, y) of x, y float64
- * (n,): the C library's values, for robot._numpy_trig_is_libm (the kernels above give numpy's bits only where
+ * (n,): the C library's values, for the registry test's probe (the kernels above give numpy's bits only where
  * numpy's float64 functions are these; numpy's own SIMD versions, e.g. with AVX-512, differ in the last bit). */
 static PyObject *trig_probe(PyObject *Py_UNUSED(self), PyObject *args)
 {
