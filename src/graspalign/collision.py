@@ -62,6 +62,10 @@ class CollisionConfig:
         max_centre_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
         min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
+        pad_margin: the pad footprints are grown by this on every side for the free-space check (m): the
+            pixel grid (about 0.85 mm at 0.5 m) and the rounding of each sample to its nearest pixel otherwise
+            leave a neighbour's edge less than a pixel beyond a pad's corner unseen, and the pad clips it on
+            the way down. 0 checks the bare footprint.
         slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
             when, within ``slope_window`` outside a contact, the surface is still less than ``slope_window``
             below the contact level: the contact is on a face steeper than 45 deg from vertical (a lying
@@ -82,6 +86,7 @@ class CollisionConfig:
     max_centre_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
     palm_margin: float = 0.005
+    pad_margin: float = 0.0015
     min_width: float = 0.003
     slope_window: float = 0.004
     slope_max_depth: float = 0.020
@@ -363,10 +368,12 @@ def _pad_gaps(
     """The pad footprints, deepest depth first per candidate: the gap per side ``(C, L)`` (m, NaN where not
     tried or blocked) and the deepest accepted depth index ``(C,)`` (-1: none); blocked pads are marked in
     ``code``. The pads open as wide as the free space and the stroke allow (up to ``max_gap`` per side: slack
-    for calibration error, the dominant fault), else the preferred gap, else the smallest one."""
+    for calibration error, the dominant fault), else the preferred gap, else the smallest one. Each footprint
+    is grown by ``pad_margin`` on every side (``fingertip`` also samples the lanes beyond the side edges)."""
     room = (gripper.max_opening - width) / 2.0
     dpref = gripper.clearance / 2.0
     ft = gripper.finger_thickness
+    pm = config.pad_margin
     gap = np.full(d.shape, np.nan)
     first = np.full(len(d), -1)
     todo = live.copy()
@@ -380,8 +387,9 @@ def _pad_gaps(
         g_i = np.full(idx.size, np.nan)
         for g in (np.minimum(config.max_gap, room_i), np.minimum(dpref, room_i), np.full(idx.size, config.min_gap)):
             lo_p, lo_m = sp_i + g, sm_i - g
-            in_p = (s >= lo_p[:, None]) & (s <= (lo_p + ft)[:, None])
-            in_m = (s >= (lo_m - ft)[:, None]) & (s <= lo_m[:, None])
+            # Each pad's closing-axis extent, grown by the margin on both faces.
+            in_p = (s >= (lo_p - pm)[:, None]) & (s <= (lo_p + ft + pm)[:, None])
+            in_m = (s >= (lo_m - ft - pm)[:, None]) & (s <= (lo_m + pm)[:, None])
             free = ~(blocked & in_p).any(axis=-1) & ~(blocked & in_m).any(axis=-1)
             g_i = np.where(np.isnan(g_i) & free, g, g_i)
         found = ~np.isnan(g_i)
@@ -438,7 +446,8 @@ class _Layout:
     lanes across the pads and ``ext (E,)`` the palm's extra lanes (it is wider than the pads); ``palm_in
     (S,)`` the samples under the palm; ``sp3 (S3,)``, ``pl (P,)``: the palm underside's 5 mm grid with a
     5 mm margin (the palm meets walls and whole objects, not specks); ``depth_fractions (L,)`` the grasp depths as
-    fractions of the deepest, deepest first. Read-only: cached per gripper and configuration.
+    fractions of the deepest, deepest first; ``rim (R,)`` the lanes ``pad_margin`` beyond the pads' side
+    edges (empty without a margin). Read-only: cached per gripper and configuration.
     """
 
     s: np.ndarray
@@ -448,6 +457,7 @@ class _Layout:
     sp3: np.ndarray
     pl: np.ndarray
     depth_fractions: np.ndarray
+    rim: np.ndarray
 
 
 @functools.lru_cache(maxsize=32)
@@ -459,6 +469,7 @@ def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
     pad = np.linspace(-gripper.finger_width / 2.0, gripper.finger_width / 2.0, config.lanes)
     extra = np.linspace(gripper.finger_width / 2.0, palm_j / 2.0, 3)[1:]
     rim = palm_j / 2.0 + config.palm_margin
+    pad_rim = gripper.finger_width / 2.0 + config.pad_margin
     lay = _Layout(
         s,
         pad,
@@ -467,6 +478,7 @@ def _layout(gripper: Gripper, config: CollisionConfig) -> _Layout:
         np.ascontiguousarray(s[np.abs(s) <= palm_c / 2.0 + config.palm_margin][::5]),
         np.linspace(-rim, rim, 5),
         np.linspace(1.0, 0.0, config.levels),
+        np.array([-pad_rim, pad_rim]) if config.pad_margin > 0 else np.zeros(0),
     )
     for a in vars(lay).values():
         a.flags.writeable = False
@@ -517,7 +529,12 @@ def _levels_numpy(geo: _Geometry, gripper: Gripper, config: CollisionConfig) -> 
         t, _ = _sample(
             depth, camera, g0[idx], cl[idx], jaw[idx], a, s, pad_lanes, depths[idx, li : li + 1], n, top_point
         )
-        return t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
+        tip = t[:, 0].max(axis=1)  # (n, S): the highest of the pad lanes
+        if geo.lay.rim.size:  # the lanes beyond the pads' side edges, at the top and at the fingertip
+            k = np.concatenate([np.zeros((idx.size, 1)), depths[idx, li : li + 1]], axis=1)
+            t, _ = _sample(depth, camera, g0[idx], cl[idx], jaw[idx], a, s, geo.lay.rim, k, n, top_point)
+            tip = np.maximum(tip, t.max(axis=(1, 2)))
+        return tip
 
     # Width and contacts from what lies under the top-plane samples (the camera sees down the descent);
     # finger collisions from both the top and the fingertip projections (occluded space counts as full).
@@ -565,6 +582,7 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel:
             gripper.clearance / 2.0,
             gripper.finger_thickness,
             config.min_gap,
+            config.pad_margin,
         ],
         f64,
     )
@@ -603,6 +621,7 @@ def _levels_c(geo: _Geometry, gripper: Gripper, config: CollisionConfig, kernel:
         mid,
         gap,
         contact,
+        lay.rim,
     )
     return _Levels(code, first, sp, sm, width, mid, gap, contact)
 

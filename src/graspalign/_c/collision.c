@@ -134,21 +134,22 @@ static Py_ssize_t nbytes(PyObject *obj) {
 
 PyDoc_STRVAR(levels_doc,
 "levels(depth, tx, ty, xs, ys, cam, g0, cl, jaw, gcl, a, s, pad, ext, palm_in, sp3, pl, depths, palm_k, live,\n"
-"       par, code, first, sp, sm, width, mid, gap, contact)\n\n"
+"       par, code, first, sp, sm, width, mid, gap, contact, rim)\n\n"
 "collision._sample + collision._levels for C candidates at L grasp depths (see collision.py).\n"
 "Reference: collision._levels_numpy; the wrapper collision._levels_c.");
 
 static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
-    PyObject *o[29];
-    if (!PyArg_UnpackTuple(args, "levels", 29, 29, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+    PyObject *o[30];
+    if (!PyArg_UnpackTuple(args, "levels", 30, 30, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
                            &o[9], &o[10], &o[11], &o[12], &o[13], &o[14], &o[15], &o[16], &o[17], &o[18], &o[19],
-                           &o[20], &o[21], &o[22], &o[23], &o[24], &o[25], &o[26], &o[27], &o[28]))
+                           &o[20], &o[21], &o[22], &o[23], &o[24], &o[25], &o[26], &o[27], &o[28], &o[29]))
         return NULL;
     Bufs bs = {.n = 0};
     float *work = NULL;
     Py_ssize_t W = nbytes(o[1]) / 4, H = nbytes(o[2]) / 4, C = nbytes(o[9]) / 8, S = nbytes(o[11]) / 8;
     Py_ssize_t J = nbytes(o[12]) / 8, E = nbytes(o[13]) / 8, S3 = nbytes(o[15]) / 8, P = nbytes(o[16]) / 8;
-    if (W < 0 || H < 0 || C < 0 || S < 0 || J < 0 || E < 0 || S3 < 0 || P < 0) return NULL;
+    Py_ssize_t R = nbytes(o[29]) / 8;
+    if (W < 0 || H < 0 || C < 0 || S < 0 || J < 0 || E < 0 || S3 < 0 || P < 0 || R < 0) return NULL;
     Py_ssize_t L = C > 0 ? nbytes(o[17]) / 8 / C : 0;
     if (S < 3 || J < 1) {
         PyErr_SetString(PyExc_ValueError, "levels: need at least 3 samples and 1 lane");
@@ -174,7 +175,7 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
     BORROW(depths, const double, o[17], C * L, 0)
     BORROW(palm_k, const double, o[18], C * L, 0)
     BORROW(live, const uint8_t, o[19], C, 0)
-    BORROW(par, const double, o[20], 14, 0)
+    BORROW(par, const double, o[20], 15, 0)
     BORROW(code, int8_t, o[21], C * L, 1)
     BORROW(first, int64_t, o[22], C, 1)
     BORROW(o_sp, double, o[23], C * L, 1)
@@ -183,10 +184,12 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
     BORROW(o_mid, double, o[26], C * L, 1)
     BORROW(o_gap, double, o[27], C * L, 1)
     BORROW(contact, double, o[28], C, 1)
+    BORROW(rim, const double, o[29], R, 0)
 
     const double tol = par[0], finger_length = par[1], half_step = par[2], min_width = par[3], sw = par[4];
     const double sw06 = par[5], slope_max_depth = par[6], two_min_gap = par[7], max_opening = par[8];
     const double max_center_shift = par[9], max_gap = par[10], dpref = par[11], ft = par[12], min_gap = par[13];
+    const double pm = par[14]; /* pad_margin: each pad footprint grown by it on every side */
     Cam cam = {depth, H, W, tx, ty, xs, ys, camp[0], camp[1], camp[2], camp[3], camp[4], camp[0] == camp[1]};
     const float a[3] = {(float)a64[0], (float)a64[1], (float)a64[2]};
     const Py_ssize_t i0 = S / 2;
@@ -289,8 +292,9 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
                  * fingertip projections at this depth. */
                 const float kf = (float)d, lim = (float)(-d);
                 const double gs[3] = {max_gap < room ? max_gap : room, dpref < room ? dpref : room, min_gap};
-                /* Blocked samples (the top or a pad lane above the fingertip level), sampled only where a
-                 * pad of one of the three gaps can be. */
+                /* Blocked samples (the top or a pad lane above the fingertip level; the rim lanes beyond the
+                 * pads' side edges at the top and at the fingertip), sampled only where a pad of one of the
+                 * three gaps, grown by the margin, can be. */
                 double gmin = gs[0], gmax = gs[0];
                 for (int k = 1; k < 3; k++) {
                     if (gs[k] < gmin) gmin = gs[k];
@@ -298,21 +302,27 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
                 }
                 for (Py_ssize_t i = 0; i < S; i++) {
                     const double si = s[i];
-                    /* Outside every window [sp + g, sp + g + ft] and [sm - g - ft, sm - g] (g in gs): never read. */
-                    if (!((si >= sp + gmin && si <= sp + gmax + ft) || (si >= sm - gmax - ft && si <= sm - gmin))) {
+                    /* Outside every window [sp + g - pm, sp + g + ft + pm] and [sm - g - ft - pm, sm - g + pm]
+                     * (g in gs): never read. */
+                    if (!((si >= (sp + gmin) - pm && si <= ((sp + gmax) + ft) + pm) ||
+                          (si >= ((sm - gmax) - ft) - pm && si <= (sm - gmin) + pm))) {
                         tip[i] = 0.0f;
                         continue;
                     }
                     int blocked = prof[i] > lim;
                     for (Py_ssize_t jl = 0; jl < J && !blocked; jl++)
                         blocked = sample(&cam, g, cc, jj, a, (float)si, (float)pad[jl], kf, NULL, NULL, NULL) > lim;
+                    for (Py_ssize_t r = 0; r < R && !blocked; r++)
+                        blocked = sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], 0.0f, NULL, NULL, NULL) > lim ||
+                                  sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], kf, NULL, NULL, NULL) > lim;
                     tip[i] = (float)blocked;
                 }
                 for (int k = 0; k < 3 && isnan(gap); k++) {
-                    const double lo_p = sp + gs[k], lo_m = sm - gs[k], hi_p = lo_p + ft, lo_mm = lo_m - ft;
+                    const double lo_p = sp + gs[k], lo_m = sm - gs[k];
+                    const double a_p = lo_p - pm, b_p = (lo_p + ft) + pm, a_m = (lo_m - ft) - pm, b_m = lo_m + pm;
                     int free_ = 1;
                     for (Py_ssize_t i = 0; i < S && free_; i++)
-                        if (tip[i] != 0.0f && ((s[i] >= lo_p && s[i] <= hi_p) || (s[i] >= lo_mm && s[i] <= lo_m)))
+                        if (tip[i] != 0.0f && ((s[i] >= a_p && s[i] <= b_p) || (s[i] >= a_m && s[i] <= b_m)))
                             free_ = 0;
                     if (free_) gap = gs[k];
                 }
