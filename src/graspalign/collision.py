@@ -62,10 +62,10 @@ class CollisionConfig:
         max_centre_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
         min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
-        pad_margin: the pad footprints are grown by this on every side for the free-space check (m): the
-            pixel grid (about 0.85 mm at 0.5 m) and the rounding of each sample to its nearest pixel otherwise
-            leave a neighbour's edge less than a pixel beyond a pad's corner unseen, and the pad clips it on
-            the way down. 0 checks the bare footprint.
+        pad_margin: the pad footprints are grown by this on every side for the free-space check (m): a
+            pixel and a half at the 0.5 m view (0.85 mm pixels), one and a bit at 0.7 m. Each sample reads its
+            nearest pixel, so without it a neighbour's edge less than a pixel beyond a pad's corner can go
+            unseen, and the pad clips it on the way down. 0 checks the bare footprint.
         slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
             when, within ``slope_window`` outside a contact, the surface is still less than ``slope_window``
             below the contact level: the contact is on a face steeper than 45 deg from vertical (a lying
