@@ -292,38 +292,30 @@ static PyObject *levels(PyObject *Py_UNUSED(self), PyObject *args) {
                  * fingertip projections at this depth. */
                 const float kf = (float)d, lim = (float)(-d);
                 const double gs[3] = {max_gap < room ? max_gap : room, dpref < room ? dpref : room, min_gap};
-                /* Blocked samples (the top or a pad lane above the fingertip level; the rim lanes beyond the
-                 * pads' side edges at the top and at the fingertip), sampled only where a pad of one of the
-                 * three gaps, grown by the margin, can be. */
-                double gmin = gs[0], gmax = gs[0];
-                for (int k = 1; k < 3; k++) {
-                    if (gs[k] < gmin) gmin = gs[k];
-                    if (gs[k] > gmax) gmax = gs[k];
-                }
-                for (Py_ssize_t i = 0; i < S; i++) {
-                    const double si = s[i];
-                    /* Outside every window [sp + g - pm, sp + g + ft + pm] and [sm - g - ft - pm, sm - g + pm]
-                     * (g in gs): never read. */
-                    if (!((si >= (sp + gmin) - pm && si <= ((sp + gmax) + ft) + pm) ||
-                          (si >= ((sm - gmax) - ft) - pm && si <= (sm - gmin) + pm))) {
-                        tip[i] = 0.0f;
-                        continue;
-                    }
-                    int blocked = prof[i] > lim;
-                    for (Py_ssize_t jl = 0; jl < J && !blocked; jl++)
-                        blocked = sample(&cam, g, cc, jj, a, (float)si, (float)pad[jl], kf, NULL, NULL, NULL) > lim;
-                    for (Py_ssize_t r = 0; r < R && !blocked; r++)
-                        blocked = sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], 0.0f, NULL, NULL, NULL) > lim ||
-                                  sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], kf, NULL, NULL, NULL) > lim;
-                    tip[i] = (float)blocked;
-                }
+                /* Whether sample i is blocked (the top or a pad lane above the fingertip level; the rim lanes
+                 * beyond the pads' side edges at the top and at the fingertip), sampled lazily: tip[i] < 0 is
+                 * not yet known. The widest gap is tried first and is usually free, so most of the narrower
+                 * gaps' windows are never sampled. */
+                for (Py_ssize_t i = 0; i < S; i++) tip[i] = -1.0f;
                 for (int k = 0; k < 3 && isnan(gap); k++) {
                     const double lo_p = sp + gs[k], lo_m = sm - gs[k];
                     const double a_p = lo_p - pm, b_p = (lo_p + ft) + pm, a_m = (lo_m - ft) - pm, b_m = lo_m + pm;
                     int free_ = 1;
-                    for (Py_ssize_t i = 0; i < S && free_; i++)
-                        if (tip[i] != 0.0f && ((s[i] >= a_p && s[i] <= b_p) || (s[i] >= a_m && s[i] <= b_m)))
-                            free_ = 0;
+                    for (Py_ssize_t i = 0; i < S && free_; i++) {
+                        const double si = s[i];
+                        if (!((si >= a_p && si <= b_p) || (si >= a_m && si <= b_m))) continue;
+                        if (tip[i] < 0.0f) {
+                            int blocked = prof[i] > lim;
+                            for (Py_ssize_t jl = 0; jl < J && !blocked; jl++)
+                                blocked = sample(&cam, g, cc, jj, a, (float)si, (float)pad[jl], kf, NULL, NULL, NULL) > lim;
+                            for (Py_ssize_t r = 0; r < R && !blocked; r++)
+                                blocked =
+                                    sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], 0.0f, NULL, NULL, NULL) > lim ||
+                                    sample(&cam, g, cc, jj, a, (float)si, (float)rim[r], kf, NULL, NULL, NULL) > lim;
+                            tip[i] = (float)blocked;
+                        }
+                        if (tip[i] != 0.0f) free_ = 0;
+                    }
                     if (free_) gap = gs[k];
                 }
                 if (isnan(gap)) cd = COLLISION;
