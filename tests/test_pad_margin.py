@@ -46,7 +46,7 @@ def _closest(scenes, noise, config, render_scene, kinect, gripper, world_grasp, 
 
 @pytest.mark.parametrize("noise", [False, True], ids=["exact", "kinect"])
 def test_no_pad_within_a_millimetre_of_a_neighbour(noise, render_scene, kinect, gripper, world_grasp, pad_collides):
-    """With the default 1.5 mm margin, no accepted grasp of 80 scenes brings a pad within 1 mm of the
+    """With the default 1 mm margin, no accepted grasp of 80 scenes brings a pad within 1 mm of the
     neighbour; with the margin off, some come within 0.5 mm: a corner between the pixels the check read (in
     physics, the pad clips the neighbour on the way down)."""
     scenes = _scenes(80, 0)

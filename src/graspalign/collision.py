@@ -9,7 +9,8 @@ that profile come, per candidate grasp depth:
 
 * the object's width at the fingertip level (contacts where the profile drops below it),
 * the jaw centre midway between the contacts (eq. 1, so closing does not push the object),
-* the finger footprints: collision-free when nothing in them rises above the fingertip level,
+* the finger footprints: collision-free when nothing in them, grown by ``pad_margin``, rises above the
+  fingertip level,
 * the floor limit: fingertips never go below the support plane.
 
 A neighbour closer than a finger blocks a deep grasp; a shallower pinch above it is tried next.
@@ -62,10 +63,10 @@ class CollisionConfig:
         max_centre_shift: largest shift of the jaw centre from the T-beam centre to centre it (m).
         min_width: narrower objects (m) are not grasped: a few pixels of noise, nothing to hold.
         palm_margin: the palm footprint is grown by this for the collision check (m): calibration slack.
-        pad_margin: the pad footprints are grown by this on every side for the free-space check (m): a
-            pixel and a half at the 0.5 m view (0.85 mm pixels), one and a bit at 0.7 m. Each sample reads its
-            nearest pixel, so without it a neighbour's edge less than a pixel beyond a pad's corner can go
-            unseen, and the pad clips it on the way down. 0 checks the bare footprint.
+        pad_margin: the pad footprints are grown by this on every side for the free-space check (m): about
+            a pixel at the 0.5 m view (0.85 mm). Each sample reads its nearest pixel, so without it a
+            neighbour's edge less than a pixel beyond a pad's corner can go unseen, and the pad clips it on the
+            way down. 0 checks the bare footprint.
         slope_window, slope_max_depth: a grasp no deeper than ``slope_max_depth`` is rejected as "sloped"
             when, within ``slope_window`` outside a contact, the surface is still less than ``slope_window``
             below the contact level: the contact is on a face steeper than 45 deg from vertical (a lying
@@ -86,7 +87,7 @@ class CollisionConfig:
     max_centre_shift: float = 0.02
     max_approach_tilt_deg: float = 30.0
     palm_margin: float = 0.005
-    pad_margin: float = 0.0015
+    pad_margin: float = 0.001
     min_width: float = 0.003
     slope_window: float = 0.004
     slope_max_depth: float = 0.020
