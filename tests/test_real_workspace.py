@@ -9,6 +9,7 @@ built from the depth and the segmask alone (``benchmarks/_common.segmask_objects
 
 from __future__ import annotations
 
+import json
 import sys
 from functools import cache
 from pathlib import Path
@@ -156,3 +157,23 @@ def test_clutter_and_heaps_top_five_on_three_distinct_objects(frame):
     labels = objects(frame)
     objs = {_object_at(labels, g.pixel) for g in det.grasps[:5]} - {0}
     assert len(objs) >= 3, [_object_at(labels, g.pixel) for g in det.grasps]
+
+
+@pytest.mark.parametrize("frame", HEAPS or [pytest.param(None, marks=pytest.mark.skip(reason="no real frames"))])
+def test_cli_detect_gives_three_distinct_objects_in_the_top_five_of_a_heap(frame, capsys):
+    # What a user sees with `graspalign detect` and its defaults: the command asks for grasps on up to three
+    # objects (cli.CLI_OBJECTS); `--objects 1` is the API's default, the best object's grasps only.
+    from graspalign.cli import main
+
+    labels = objects(frame)
+    got = {}
+    for extra in ([], ["--objects", "1"]):
+        assert main(["detect", str(frame), "--intrinsics", str(_intrinsics(frame)), "--no-timing", "-q", *extra]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["workspace"]["source"] == "auto"
+        got[len(extra)] = doc["grasps"]
+    distinct = {_object_at(labels, g["pixel"]) for g in got[0][:5]} - {0}
+    assert len(distinct) >= 3, [_object_at(labels, g["pixel"]) for g in got[0]]
+    api = detect_frame(frame)  # the API's defaults: what --objects 1 gives, grasp for grasp
+    assert [g["pixel"] for g in got[2]] == [[round(p, 2) for p in g.pixel] for g in api.grasps]
+    assert got[0][0] == got[2][0]  # the best grasp is the same either way

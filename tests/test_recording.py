@@ -21,7 +21,8 @@ from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
 import graspalign as ga
-from graspalign.cli import main
+from graspalign.cli import CLI_OBJECTS, main
+from graspalign.heaps import HeapConfig
 from graspalign.pipeline import DetectConfig, detect, realign_detection
 from graspalign.recording import RecordingWarning, depth_topics, iter_recording
 from graspalign.synthetic import DepthNoise, demo_scenes, render
@@ -167,7 +168,9 @@ def _core(doc: dict) -> dict:
 
 
 def _expected(depth: np.ndarray, cam: ga.Camera, roi=None) -> dict:
-    return _core(detect(depth, cam, ga.Gripper(), roi=roi, config=DetectConfig(top_k=5)).to_dict())
+    # The command line's defaults: the API's with grasps from up to CLI_OBJECTS objects of a heap.
+    cfg = DetectConfig(top_k=5, heap=HeapConfig(objects=CLI_OBJECTS))
+    return _core(detect(depth, cam, ga.Gripper(), roi=roi, config=cfg).to_dict())
 
 
 def _docs(out: Path, stem: str) -> list[dict]:

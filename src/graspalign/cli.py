@@ -34,11 +34,23 @@ from .gripper import PRESETS, Gripper, load_gripper
 from .results import Detection
 
 if TYPE_CHECKING:  # the pipeline is imported lazily: `graspalign --help` stays fast
-    pass
+    from .pipeline import DetectConfig
 
-__all__ = ["DEFAULT_FOV_DEG", "DemoRow", "build_parser", "format_table", "main", "run_demo"]
+__all__ = [
+    "CLI_OBJECTS",
+    "DEFAULT_FOV_DEG",
+    "DemoRow",
+    "build_parser",
+    "detect_config",
+    "format_table",
+    "main",
+    "run_demo",
+]
 
 DEFAULT_FOV_DEG = 57.0  # Kinect v1 horizontal field of view, used when no intrinsics are given
+# A person or script reading the command's top-k wants choices on several objects of a heap; the API's default
+# (one object) serves the closed loop, which takes the best grasp only and pays 4-8 ms per further object.
+CLI_OBJECTS = 3
 DEMO_SEED = 0
 # The table in the gqcnn PrimeSense frames (640x480): it spans the whole width; the two robot fingers
 # rise into the view below row ~355 and the top rows see the far table edge at a grazing angle.
@@ -166,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common.add_argument("--mask", metavar="FILE", help="workspace mask (.png or .npy, non-zero = allowed)")
     common.add_argument("--top-k", metavar="N", type=_positive_int, default=5, help="grasps returned (default 5)")
+    common.add_argument(
+        "--objects",
+        metavar="N",
+        type=_positive_int,
+        default=CLI_OBJECTS,
+        help=f"in a heap, grasps from up to N objects: the best object's best grasp first, then each further "
+        f"object's best, by height (default {CLI_OBJECTS}; 1 = the best object's only, the API's default)",
+    )
     common.add_argument("--out", metavar="DIR", help="write DIR/<stem>.json per input instead of stdout")
     common.add_argument(
         "--overlay",
@@ -277,11 +297,21 @@ class _Options:
     roi: tuple[int, int, int, int] | None
     mask: str | None
     top_k: int
+    objects: int
     out: Path | None
     overlay: bool
     quiet: bool
     no_timing: bool = False
     base_from_camera: np.ndarray | None = None  # (4, 4) with --robot ur5e
+
+
+def detect_config(opts: _Options) -> DetectConfig:
+    """The detection parameters of the command line: the API's defaults with ``--top-k`` grasps from up to
+    ``--objects`` objects of a heap (:class:`graspalign.heaps.HeapConfig`)."""
+    from .heaps import HeapConfig
+    from .pipeline import DetectConfig
+
+    return DetectConfig(top_k=opts.top_k, heap=HeapConfig(objects=opts.objects))
 
 
 def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) -> tuple[Camera, str | None]:
@@ -376,13 +406,13 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
     line) on bad input. ``protect``: the option files, never to be written over (as is ``src``)."""
     from .depth_io import load_depth, load_mask
     from .fileio import atomic_write_json
-    from .pipeline import DetectConfig, detect, realign_detection
+    from .pipeline import detect, realign_detection
 
     try:
         img = load_depth(src, depth_scale=opts.depth_scale)
         cam, note = _camera_for(img.depth.shape, img.K, opts)
         mask = load_mask(opts.mask, img.depth.shape) if opts.mask is not None else None
-        cfg = DetectConfig(top_k=opts.top_k)
+        cfg = detect_config(opts)
         if opts.mode == "detect":
             det = detect(img.depth, cam, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
         else:
@@ -459,6 +489,7 @@ def _options(args: argparse.Namespace) -> _Options:
         args.roi,
         args.mask,
         args.top_k,
+        args.objects,
         out,
         args.overlay,
         args.quiet,
