@@ -421,8 +421,14 @@ def find_container(
     # The floor fit reads its allowed mask on the support fit's grid only (every ss-th pixel):
     # the hull's full-resolution mask is filled there, where nearest upsampling by s would put it.
     rows, cols = np.arange(0, h, ss) // s, np.arange(0, w, ss) // s
+    hs_h, hs_w = labels.shape
     for k in (int(k) for k in order):
-        region = (labels == k).view(np.uint8)
+        # Everything below reads the region's box grown by 2 px (the erosions reach 1 px, the rim's dilation
+        # 2 px; the hull lies in the box), which ends where the grid does: the same values as on the grid.
+        bx, by, bw, bh = (int(v) for v in stats[k, :4])
+        gx0, gy0 = max(0, bx - 2), max(0, by - 2)
+        gx1, gy1 = min(hs_w, bx + bw + 2), min(hs_h, by + bh + 2)
+        region = (labels[gy0:gy1, gx0:gx1] == k).view(np.uint8)
         # The region's convex outline filled: a floor lower than the table's min_height leaves a hole in it,
         # and a container running out of the view is closed by the image border.
         rv, ru = np.nonzero(region)
@@ -436,15 +442,12 @@ def find_container(
         n_out = int(np.count_nonzero(outline))
         if n_out < config.container_min_outline * max(n_all, 1):
             continue  # mostly the image border: walls along the border are find_walls' case
-        bx, by, bw, bh = (int(v) for v in stats[k, :4])
-        gx0, gy0 = max(0, bx - 2), max(0, by - 2)
-        gx1, gy1 = min(filled.shape[1], bx + bw + 2), min(filled.shape[0], by + bh + 2)
-        if heights is not None and not _hollow(
-            heights[gy0:gy1, gx0:gx1], filled[gy0:gy1, gx0:gx1], outline[gy0:gy1, gx0:gx1], config.container_min_rim
-        ):
+        if heights is not None and not _hollow(heights[gy0:gy1, gx0:gx1], filled, outline, config.container_min_rim):
             continue  # a large flat top (a lying box) is no container: no floor fit for it
+        full = np.zeros(labels.shape, np.uint8)
+        full[gy0:gy1, gx0:gx1] = filled
         big = np.zeros((h, w), bool)
-        big[::ss, ::ss] = filled.view(bool)[np.ix_(rows, cols)]
+        big[::ss, ::ss] = full.view(bool)[np.ix_(rows, cols)]
         floor = fit_support_plane(z, cam, big, target)
         if floor is None or abs(float(floor.normal @ support.normal)) < max_dot:
             continue
@@ -453,7 +456,7 @@ def find_container(
         hf = height_map(z, cam, floor, stride=s, box=(gx0 * s, gy0 * s, gx1 * s, gy1 * s))
         h_max = cv2.dilate(np.nan_to_num(hf, nan=-1.0).astype(np.float32), np.ones((5, 5), np.uint8))
         # A rim stands at one height above its floor (a pile's outline does not).
-        h_out = h_max[outline[gy0:gy1, gx0:gx1]]
+        h_out = h_max[outline]
         rim_h = _median(h_out)  # np.median's value, without its first call's import of numpy.ma (~20 ms)
         rim = float(np.count_nonzero(np.abs(h_out - rim_h) < config.container_rim_spread)) / max(n_out, 1)
         if rim_h < config.container_min_rim or rim < config.container_rim_fraction:
@@ -461,7 +464,7 @@ def find_container(
         # The floor: its inliers inside the outline, the largest connected part, its convex hull shrunk.
         thr = target.support_threshold
         with np.errstate(invalid="ignore"):
-            on_floor = ((np.abs(hf) < thr) & (filled[gy0:gy1, gx0:gx1] > 0)).view(np.uint8)
+            on_floor = ((np.abs(hf) < thr) & (filled > 0)).view(np.uint8)
         nf, flab, fstats, _ = cv2.connectedComponentsWithStats(on_floor, connectivity=8, ltype=cv2.CV_32S)
         if nf < 2:
             continue
@@ -469,7 +472,7 @@ def find_container(
         fv, fu = np.nonzero(flab == kf)
         fv, fu = fv + gy0, fu + gx0
         hull = cv2.convexHull(np.stack([fu, fv], axis=1).astype(np.int32))
-        allowed = np.zeros_like(region)
+        allowed = np.zeros(labels.shape, np.uint8)
         cv2.fillConvexPoly(allowed, hull, 1)
         r = -(-config.container_margin_px // s)
         if r:
