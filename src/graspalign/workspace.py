@@ -437,8 +437,10 @@ def find_container(
         # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
         # The image border is no part of the outline: a container may run out of the view on some sides.
         # (Tested first: it needs no floor.)
-        outline = (filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8), borderValue=1) == 0)
-        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, np.ones((3, 3), np.uint8)) == 0)))
+        k3 = np.ones((3, 3), np.uint8)
+        outline = (filled > 0) & (cv2.erode(filled, k3, borderValue=1) == 0)
+        # The whole outline, along the image border too (a border of 0s erodes the pixels next to it).
+        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, k3, borderValue=0) == 0)))
         n_out = int(np.count_nonzero(outline))
         if n_out < config.container_min_outline * max(n_all, 1):
             continue  # mostly the image border: walls along the border are find_walls' case
