@@ -41,7 +41,6 @@ __all__ = [
     "DEFAULT_FOV_DEG",
     "DemoRow",
     "build_parser",
-    "detect_config",
     "format_table",
     "main",
     "run_demo",
@@ -305,7 +304,7 @@ class _Options:
     base_from_camera: np.ndarray | None = None  # (4, 4) with --robot ur5e
 
 
-def detect_config(opts: _Options) -> DetectConfig:
+def _detect_config(opts: _Options) -> DetectConfig:
     """The detection parameters of the command line: the API's defaults with ``--top-k`` grasps from up to
     ``--objects`` objects of a heap (:class:`graspalign.heaps.HeapConfig`)."""
     from .heaps import HeapConfig
@@ -412,7 +411,7 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
         img = load_depth(src, depth_scale=opts.depth_scale)
         cam, note = _camera_for(img.depth.shape, img.K, opts)
         mask = load_mask(opts.mask, img.depth.shape) if opts.mask is not None else None
-        cfg = detect_config(opts)
+        cfg = _detect_config(opts)
         if opts.mode == "detect":
             det = detect(img.depth, cam, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
         else:

@@ -120,7 +120,7 @@ def run_recording(
     ``--write-bag B``: a ROS 2 bag ``B`` (``B/<stem>`` for several recordings). A frame without any valid
     depth pixel is listed in the index with an ``error`` and no file, and does not stop the run.
     """
-    from .cli import _error, _prefixed, detect_config
+    from .cli import _detect_config, _error, _prefixed
     from .depth_io import load_mask
     from .pipeline import detect, realign_detection
     from .recording import ResultBagWriter, iter_recording
@@ -131,7 +131,7 @@ def run_recording(
             "--intrinsics FILE overrides it)"
         )
         return False
-    cfg = detect_config(opts)
+    cfg = _detect_config(opts)
     out = opts.out
     index_path = None if out is None else out / (INDEX_NAME if n_recordings == 1 else f"{stem}.{INDEX_NAME}")
     n = n_grasped = n_blank = 0

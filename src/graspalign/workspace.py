@@ -474,7 +474,7 @@ def find_container(
         fv, fu = np.nonzero(flab == kf)
         fv, fu = fv + gy0, fu + gx0
         hull = cv2.convexHull(np.stack([fu, fv], axis=1).astype(np.int32))
-        allowed = np.zeros(labels.shape, np.uint8)
+        allowed: np.ndarray = np.zeros(labels.shape, np.uint8)
         cv2.fillConvexPoly(allowed, hull, 1)
         r = -(-config.container_margin_px // s)
         if r:
