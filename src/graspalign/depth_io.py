@@ -105,18 +105,23 @@ def working_distance(depth: np.ndarray) -> float | None:
     h, w = depth.shape
     for sample in (depth[:: -(-h // _GRID), :: -(-w // _GRID)], depth):
         if sample.dtype == np.float32:
-            z = sample
+            z = sample.ravel()  # a compact copy of the grid (a view of a contiguous whole image)
         else:
             with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
-                z = sample.astype(np.float32)
-        z = z[(z > 0) & (z < _MAX_VALID_DEPTH)].astype(np.float64)  # NaN fails both comparisons
+                z = sample.astype(np.float32).ravel()
+        ok = z > 0
+        ok &= z < _MAX_VALID_DEPTH  # NaN fails both comparisons
+        z = z[ok]
         n = z.size
         if n:
+            # np.median's value without its overhead: the middle order statistics (float32 widen exactly, so
+            # partitioning before widening picks the same values), their mean in float64.
             k = n // 2
             if n % 2:
-                return float(np.partition(z, k)[k])
-            part = np.partition(z, (k - 1, k))  # np.median's mean of the two middle values, without its overhead
-            return float((part[k - 1] + part[k]) / 2.0)
+                z.partition(k)
+                return float(z[k])
+            z.partition((k - 1, k))
+            return (float(z[k - 1]) + float(z[k])) / 2.0
     return None
 
 
@@ -133,7 +138,9 @@ def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> t
         InputError: a type other than those accepted (the message names the type received and the accepted
             ones), no camera, or a pixel footprint outside :data:`~graspalign.camera.FOOTPRINT_RANGE`.
     """
-    if isinstance(depth, DepthImage):
+    if isinstance(depth, np.ndarray):
+        pass  # the usual input, none of the types below (os.PathLike's ABC check alone costs ~1 us a call)
+    elif isinstance(depth, DepthImage):
         if camera is None:
             camera = depth.camera
             if camera is None:

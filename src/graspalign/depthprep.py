@@ -56,6 +56,9 @@ def check_depth(depth: np.ndarray, camera: Camera | None) -> np.ndarray:
     return d
 
 
+_F32 = np.dtype(np.float32)  # compared by identity (numpy's native dtypes are singletons)
+
+
 class Cleaned(NamedTuple):
     """A :func:`prepare_depth` image and whether its holes are filled (as :func:`fill_holes` with the radius
     asked for fills them; with radius 0: whether it has none)."""
@@ -87,8 +90,11 @@ def _clean_c(ext: Any, *, depth: np.ndarray, fill_radius: int) -> Cleaned | None
     d = depth
     if not (d.ndim == 2 and type(fill_radius) is int):
         return None
-    with np.errstate(invalid="ignore", over="ignore"):
-        z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
+    if d.dtype is _F32 and d.flags.c_contiguous:  # the usual input: no conversion (and no errstate to enter)
+        z = d
+    else:
+        with np.errstate(invalid="ignore", over="ignore"):
+            z = np.ascontiguousarray(d, dtype=np.float32)
     out = np.empty(z.shape, np.float32) if z is d else z
     h, w = z.shape
     r = max(0, fill_radius)

@@ -43,6 +43,7 @@ def __getattr__(name: str) -> Any:
 
 
 _DEFAULT_CONFIG = DetectConfig()  # frozen all the way down: one instance serves every call without a config
+_DEFAULT_GRIPPER = Gripper()  # frozen, validated once (its checks cost ~7 us a call)
 
 Box = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, inclusive-exclusive
 
@@ -78,7 +79,7 @@ def detect(
     depth, camera = depth_and_camera(depth, camera, "detect")  # a DepthImage too; type and intrinsics checked
     cfg = config or _DEFAULT_CONFIG
     view = target_view(depth, camera, roi, mask, cfg, float(cfg.downsample), seed_px)
-    grip = gripper or Gripper()
+    grip = gripper or _DEFAULT_GRIPPER
     if view.target is None:
         return view.no_target(camera)
     heap = (cfg.heap.objects > 1 or cfg.heap.rescue) and view.scale == 1.0

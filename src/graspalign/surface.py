@@ -15,7 +15,7 @@ import numpy as np
 
 from ._linalg import Plane, dot3, plane_distance, plane_lsq
 from ._native import dispatch
-from .camera import Camera
+from .camera import Camera, cached_rays
 
 __all__ = ["Surface", "SurfaceConfig", "segment_surface"]
 
@@ -490,8 +490,12 @@ def _box(depth: np.ndarray, camera: Camera, region: np.ndarray, bbox: tuple[int,
     z32 = np.ascontiguousarray(depth[y0:y1, x0:x1], dtype=np.float32)
     z_fit = z32 if depth.dtype == np.float32 else depth[y0:y1, x0:x1].astype(np.float64)
     valid = (z_fit > 0) & reg
-    gx = (np.arange(x0, x1) - camera.cx) / camera.fx
-    gy = (np.arange(y0, y1) - camera.cy) / camera.fy
+    if depth.shape == (camera.height, camera.width):  # the camera's ray tables: the same (u - cx) / fx values
+        xs, ys = cached_rays(camera)
+        gx, gy = xs[x0:x1], ys[y0:y1]
+    else:
+        gx = (np.arange(x0, x1) - camera.cx) / camera.fx
+        gy = (np.arange(y0, y1) - camera.cy) / camera.fy
     return _Box(x0, y0, z32, z_fit, valid, reg, gx, gy)
 
 

@@ -250,15 +250,28 @@ def _support_points_c(
 _support_points_dispatch = dispatch("target.support_points", _support_points_numpy, _support_points_c)
 
 
+@functools.lru_cache(maxsize=16)
+def _strided_rays(camera: Camera, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every ``s``-th column's and row's ray slope, ``(u - cx) / fx`` and ``(v - cy) / fy`` (the same float64
+    operations as :func:`camera.cached_rays`, whose every ``s``-th element they are): compact read-only
+    copies, computed once per camera and stride."""
+    xs, ys = cached_rays(camera)
+    gx, gy = xs[::s].copy(), ys[::s].copy()
+    gx.flags.writeable = gy.flags.writeable = False
+    return gx, gy
+
+
 def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, s: int) -> np.ndarray:
     """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order
     (``allowed`` ``None``: every pixel)."""
-    h, w = depth.shape
-    hs, ws = -(-h // s), -(-w // s)
     # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
     # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
-    gx = (np.arange(ws) * s - camera.cx) / camera.fx
-    gy = (np.arange(hs) * s - camera.cy) / camera.fy
+    if depth.shape == (camera.height, camera.width):
+        gx, gy = _strided_rays(camera, s)
+    else:  # a depth image of another size than the camera's (the tables' length follows the image)
+        h, w = depth.shape
+        gx = (np.arange(-(-w // s)) * s - camera.cx) / camera.fx
+        gy = (np.arange(-(-h // s)) * s - camera.cy) / camera.fy
     return _support_points_dispatch(depth=depth, allowed=allowed, stride=s, gx=gx, gy=gy)
 
 
@@ -747,7 +760,7 @@ def select_target(
     min_px = max(4, int(config.min_object_area / px_area))
     # Fewer pixels above the support than one object needs (a heap's objects all tried): no component can
     # be large enough, so the labelling is skipped.
-    if np.count_nonzero(above) < min_px:
+    if cv2.countNonZero(above) < min_px:  # above: uint8 0/1 (cv2's count is ~2x cheaper than numpy's here)
         return None
     comps = _components(above)
     if comps is None:
