@@ -59,7 +59,7 @@ def _grasps_in_region(
     reads."""
     timing: dict[str, float] = {}
     t_a = time.perf_counter()
-    contour = extract_contour(region, cfg.contour)
+    contour = extract_contour(region, cfg.contour, bbox=box)  # searched in the box only (same contour)
     t_b = time.perf_counter()
     timing["contour"] = (t_b - t_a) * 1e3
     if contour is None:
