@@ -169,7 +169,7 @@ def prepare_view(
     """
     # At full resolution the C kernel fills the holes while it validates (else fill_holes after resizing).
     full = type(scale) in (int, float) and scale == 1.0 and type(fill_radius) is int
-    z, filled = clean_depth(check_depth(depth, camera), fill_radius if full else 0)
+    z, filled = _clean(depth=check_depth(depth, camera), fill_radius=fill_radius if full else 0)  # clean_depth
     allowed = None if roi is None and mask is None else workspace_mask(z.shape, roi, mask)
     f = float(scale)
     if not (0.0 < f <= 1.0):

@@ -659,7 +659,7 @@ def _hypotheses(win: _Window, cfg: PlaneConfig) -> np.ndarray:
     else:  # numpy draws 64-bit integers: not for a window of a few thousand points
         k, u = _draws(cfg.seed, n, t, 4 * t)
         off_i, off_j = _offsets_from(u, n_fan, cfg.triangle_px, win.scale)
-    return _centred_triangle_planes(win, off_i, off_j, k)
+    return _centred_triangle_planes_dispatch(win=win, off_i=off_i, off_j=off_j, draws=k)
 
 
 _NO_DRAWS = np.empty(0, dtype=np.int64)
@@ -978,15 +978,9 @@ def _extract_numpy(*, win: _Window, cfg: PlaneConfig, thr: float, min_count: int
 
 
 # Greedy RANSAC extraction of at most max_planes planes with disjoint inliers within thr (window units) of
-# their plane, per plane in extraction order.
-_extract_dispatch = dispatch("planes.extract", _extract_numpy, _extract_c)
-
-
-def _extract(win: _Window, cfg: PlaneConfig, thr: float, min_count: int) -> list[_Extracted]:
-    """Greedy RANSAC extraction of at most ``max_planes`` planes with disjoint inliers within ``thr``
-    (window units) of their plane: per plane in extraction order, its inlier mask, last fit and whether that
-    fit is of exactly the mask."""
-    return _extract_dispatch(win=win, cfg=cfg, thr=thr, min_count=min_count)
+# their plane: per plane in extraction order, its inlier mask, last fit and whether that fit is of exactly the
+# mask.
+_extract = dispatch("planes.extract", _extract_numpy, _extract_c)
 
 
 class _Reassigned(NamedTuple):
@@ -1071,14 +1065,8 @@ def _reassign_numpy(
 # shrink below min_count are dropped. Greedy extraction gives the first plane every point within the
 # threshold, including a band of its neighbour along their common edge, which biases its fit (~2 deg at a
 # ridge); this removes that bias.
-_reassign_dispatch = dispatch("planes.reassign", _reassign_numpy, _reassign_c)
-
-
-def _reassign(
-    win: _Window, cfg: PlaneConfig, thr: float, min_count: int, planes: list[_Extracted]
-) -> list[_Reassigned]:
-    """k-planes polish of the greedy ``planes``: per plane, its mask and the fit of exactly that mask."""
-    return _reassign_dispatch(win=win, cfg=cfg, thr=thr, min_count=min_count, planes=planes)
+# k-planes polish of the greedy planes: per plane, its mask and the fit of exactly that mask.
+_reassign = dispatch("planes.reassign", _reassign_numpy, _reassign_c)
 
 
 # ------------------------------------------------------------------------------------------------ public
@@ -1194,10 +1182,12 @@ def ransac_planes(
     if n_pts < min_count:
         return _finish([], win, config, thr, pixels)
     thr_u = thr / win.unit
-    greedy = _extract(win, config, thr_u, min_count)
+    greedy = _extract(win=win, cfg=config, thr=thr_u, min_count=min_count)
     found = [
         (Plane(f.h[:3].copy(), f.centroid, f.inliers, f.rms), inlier_mask)
-        for inlier_mask, f in (_reassign(win, config, thr_u, min_count, greedy) if greedy else ())
+        for inlier_mask, f in (
+            _reassign(win=win, cfg=config, thr=thr_u, min_count=min_count, planes=greedy) if greedy else ()
+        )
     ]
     return _finish(found, win, config, thr, pixels)
 

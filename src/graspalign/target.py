@@ -582,16 +582,6 @@ def _label_top_c(
 _label_top_dispatch = dispatch("target.label_top", _label_top_numpy, _label_top_c)
 
 
-def _label_top(
-    hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float, origin: tuple[int, int] = (0, 0)
-) -> LabelTop:
-    """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
-    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none). ``labels`` covers ``hs`` from column,
-    row ``origin`` on (and the box)."""
-    x, y, w, h = stats_row[:4].tolist()  # Python ints
-    return _label_top_dispatch(heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=origin)
-
-
 def _typical_depth_numpy(*, depth: np.ndarray) -> float:
     sub = depth[::8, ::8]
     valid_z = sub[sub > 0]
@@ -645,7 +635,10 @@ def _highest_label(comps: _Components, hs: np.ndarray, min_px: int, q: float) ->
     for lab in np.nonzero(comps.stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
         if lab == 0:
             continue
-        count, top = _label_top(hs, comps.labels, comps.stats[lab], int(lab), q, comps.origin)
+        x, y, w, h = comps.stats[lab, :4].tolist()  # Python ints
+        count, top = _label_top_dispatch(
+            heights=hs, labels=comps.labels, box=(x, y, w, h), label=int(lab), q=q, origin=comps.origin
+        )
         if count < min_px:
             continue
         if top > best_h:
@@ -672,7 +665,10 @@ def _preferred_label(
     labels = comps.labels
     lab = int(labels[li, lj]) if 0 <= li < labels.shape[0] and 0 <= lj < labels.shape[1] else 0
     if lab > 0 and comps.stats[lab, cv2.CC_STAT_AREA] >= min_px:
-        count, top = _label_top(hs, labels, comps.stats[lab], lab, q, comps.origin)
+        x, y, w, h = comps.stats[lab, :4].tolist()  # Python ints
+        count, top = _label_top_dispatch(
+            heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=comps.origin
+        )
         if count:
             return lab, top
     return None
@@ -729,7 +725,9 @@ def _full_resolution_component(
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy : oy + hh, ox : ox + ww] = cu[:hh, :ww]
     up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
-    up &= _height_above(depth, camera, plane, allowed, min_height, 1, (x0, y0, x1, y1)).above.view(bool)
+    up &= _height_above_dispatch(
+        depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height, stride=1, box=(x0, y0, x1, y1)
+    ).above.view(bool)
     comp = np.zeros((H, W), dtype=bool)
     comp[y0:y1, x0:x1] = up
     return comp, (x0, y0, x1, y1)
@@ -754,7 +752,10 @@ def select_target(
     camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed.
     """
     s = max(1, int(config.selection_stride))
-    hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
+    full = (0, 0, depth.shape[1], depth.shape[0])
+    hs, above = _height_above_dispatch(
+        depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=config.min_height, stride=s, box=full
+    )
     zref = _typical_depth(depth=depth)
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
