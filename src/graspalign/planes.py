@@ -195,6 +195,9 @@ class PlaneSet:
 
 def kinect_sigma(z: float | np.ndarray, config: PlaneConfig = PlaneConfig()) -> float | np.ndarray:
     """Axial depth noise std (m) at depth ``z`` (m): ``noise_a + noise_b (z - noise_z0)^2``."""
+    if isinstance(z, float):  # a Python or numpy float64: the same double operations without numpy's 0-d arrays
+        d = float(z) - config.noise_z0
+        return np.float64(config.noise_a + config.noise_b * d**2)
     return config.noise_a + config.noise_b * (np.asarray(z, dtype=np.float64) - config.noise_z0) ** 2
 
 
