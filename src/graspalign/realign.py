@@ -93,6 +93,14 @@ def look_along(normal: np.ndarray, point: np.ndarray, standoff: float, up_hint: 
     ux, uy, uz = _vec3(up_hint, "up_hint")
     if isinstance(standoff, bool) or not (math.isfinite(float(standoff)) and float(standoff) > 0):
         raise InputError(f"standoff must be a positive distance in metres, got {standoff!r}")
+    return _look_along((nx, ny, nz), (px, py, pz), float(standoff), (ux, uy, uz))
+
+
+def _look_along(
+    normal: tuple[float, float, float], point: tuple[float, float, float], s: float, up: tuple[float, float, float]
+) -> np.ndarray:
+    """:func:`look_along` of finite Python floats and a positive ``s`` (the standoff)."""
+    (nx, ny, nz), (px, py, pz), (ux, uy, uz) = normal, point, up
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     if not nn > 0:
         raise InputError("normal must be non-zero")
@@ -104,7 +112,6 @@ def look_along(normal: np.ndarray, point: np.ndarray, standoff: float, up_hint: 
         raise InputError("up_hint is parallel to the normal: the camera's roll is undefined")
     yx, yy, yz = yx / ly, yy / ly, yz / ly
     xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx  # x = y cross z
-    s = float(standoff)
     return np.array(
         [
             [xx, yx, zx, px - s * zx],
@@ -169,12 +176,17 @@ def choose_plane(found: PlaneSet, *, standoff: float | None = None, min_tilt_deg
     if not candidates:
         return None
     best = candidates[0]
-    dist = float(standoff) if standoff is not None else math.hypot(*best.point.tolist())
+    point = best.point.tolist()
+    dist = float(standoff) if standoff is not None else math.hypot(*point)
     # New optical axis z_new = -normal. Up hint whose projection makes the new x axis the projection of
     # the old x axis (minimal roll): with up = x_old x z_new = (0, -z_new_z, z_new_y), -y = up / |up|
     # and x = y x z = proj(x_old) / |proj(x_old)|.
-    ny, nz = float(best.normal[1]), float(best.normal[2])
-    pose = look_along(best.normal, best.point, dist, np.array([0.0, nz, -ny]))
+    nx, ny, nz = best.normal.tolist()
+    # A fitted plane's finite floats (a finite sum: none is inf or NaN) pass look_along's checks: skip them.
+    if math.isfinite(nx + ny + nz + point[0] + point[1] + point[2] + dist) and dist > 0:
+        pose = _look_along((nx, ny, nz), (point[0], point[1], point[2]), dist, (0.0, nz, -ny))
+    else:  # look_along raises the error
+        pose = look_along(best.normal, best.point, dist, np.array([0.0, nz, -ny]))
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, -nz))))
     return Realignment(best, pose, tilt, candidates)
 

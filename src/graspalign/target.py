@@ -674,6 +674,14 @@ def _preferred_label(
     return None
 
 
+@functools.lru_cache(maxsize=8)
+def _ones(k: int) -> np.ndarray:
+    """The ``k x k`` uint8 structuring element of ones (read-only, made once per size)."""
+    out = np.ones((k, k), np.uint8)
+    out.flags.writeable = False
+    return out
+
+
 def _plateau_seed(
     depth: np.ndarray, cc: np.ndarray, hs_box: np.ndarray, top: float, band: float, s: int, corner: tuple[int, int]
 ) -> tuple[int, int]:
@@ -684,7 +692,7 @@ def _plateau_seed(
     with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
         plateau = (cc & (hs_box >= top - band)).view(np.uint8)
     k = max(3, 5 // s * 2 - 1)
-    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc8
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, _ones(k)) & cc8
     padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
     vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
@@ -724,7 +732,7 @@ def _full_resolution_component(
     oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy : oy + hh, ox : ox + ww] = cu[:hh, :ww]
-    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
+    up = cv2.dilate(up, _ones(2 * s + 1)).view(bool)
     up &= _height_above_dispatch(
         depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height, stride=1, box=(x0, y0, x1, y1)
     ).above.view(bool)
