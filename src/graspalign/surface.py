@@ -572,7 +572,7 @@ def segment_surface(
     # The seed window: rows wr0..wr1 and columns wc0..wc1 (inclusive-exclusive) of the box.
     window = (max(0, seed[0] - r), min(hb, seed[0] + r + 1), max(0, seed[1] - r), min(wb, seed[1] + r + 1))
     wr0, wr1, wc0, wc1 = window
-    if np.count_nonzero(box.valid[wr0:wr1, wc0:wc1]) < 6:
+    if cv2.countNonZero(box.valid[wr0:wr1, wc0:wc1].view(np.uint8)) < 6:  # cv2's count: one C call
         return None
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
     tol32 = np.float32(tol)
@@ -599,4 +599,4 @@ def segment_surface(
     cv2.drawContours(filled, cnts, -1, 1, thickness=cv2.FILLED)
     mask = np.zeros(depth.shape, dtype=bool)
     mask[y0 + b0 : y0 + b1, x0 + a0 : x0 + a1] = filled.view(bool)
-    return Surface(mask=mask, normal=plane.normal, point=plane.point, pixels=int(np.count_nonzero(filled)))
+    return Surface(mask=mask, normal=plane.normal, point=plane.point, pixels=cv2.countNonZero(filled))

@@ -632,7 +632,7 @@ def _highest_label(comps: _Components, hs: np.ndarray, min_px: int, q: float) ->
     """The label (-1: none) of the component of at least ``min_px`` pixels and finite heights whose
     percentile ``q`` of the heights ``hs`` is highest, and that height."""
     best_label, best_h = -1, -np.inf
-    for lab in np.nonzero(comps.stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
+    for lab in (comps.stats[:, cv2.CC_STAT_AREA] >= min_px).nonzero()[0]:  # methods: no fromnumeric frames
         if lab == 0:
             continue
         x, y, w, h = comps.stats[lab, :4].tolist()  # Python ints
@@ -695,7 +695,7 @@ def _plateau_seed(
     plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, _ones(k)) & cc8
     padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    vy, ux = np.unravel_index(int(dist.argmax()), dist.shape)
     x, y = corner
     return int((x + ux) * s), int((y + vy) * s)
 
@@ -728,7 +728,7 @@ def _full_resolution_component(
     x0, y0 = max(0, x * s - s), max(0, y * s - s)
     x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
     up = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cu = np.repeat(cc.view(np.uint8), s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
+    cu = cc.view(np.uint8).repeat(s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
     oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy : oy + hh, ox : ox + ww] = cu[:hh, :ww]
