@@ -90,6 +90,9 @@ class DepthImage:
 
 # ------------------------------------------------------------------------------------- the API's inputs
 _GRID = 32  # the working distance: the median of at most _GRID x _GRID sampled pixels (~1 % of a detect call)
+# The float32 bounds of the valid depths in a sorted array (NaN sorts last): the first value >= the smallest
+# positive float32 is the first > 0, the first >= MAX_DEPTH the first invalid one above.
+_VALID_BOUNDS = np.array([np.nextafter(np.float32(0.0), np.float32(1.0)), np.float32(_MAX_VALID_DEPTH)], np.float32)
 _DEPTH_TYPES = "a numpy array (H, W) of metres or the DepthImage that graspalign.load_depth returns"
 
 
@@ -103,26 +106,38 @@ def working_distance(depth: np.ndarray) -> float | None:
     ``ceil(H / 32)``-th row and ``ceil(W / 32)``-th column (from row and column 0), or of the whole image
     when none of those is valid; ``None`` without a valid pixel. ``depth``: 2-D real array."""
     h, w = depth.shape
-    for sample in (depth[:: -(-h // _GRID), :: -(-w // _GRID)], depth):
-        if sample.dtype == np.float32:
-            z = sample.ravel()  # a compact copy of the grid (a view of a contiguous whole image)
-        else:
-            with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
-                z = sample.astype(np.float32).ravel()
-        ok = z > 0
-        ok &= z < _MAX_VALID_DEPTH  # NaN fails both comparisons
-        z = z[ok]
-        n = z.size
-        if n:
-            # np.median's value without its overhead: the middle order statistics (float32 widen exactly, so
-            # partitioning before widening picks the same values), their mean in float64.
-            k = n // 2
-            if n % 2:
-                z.partition(k)
-                return float(z[k])
-            z.partition((k - 1, k))
-            return (float(z[k - 1]) + float(z[k])) / 2.0
-    return None
+    grid = depth[:: -(-h // _GRID), :: -(-w // _GRID)]
+    # The grid's float32 values sorted (NaN last): the valid ones are one run, found by two bisections, and
+    # np.median's value is the middle of that run (one sort of <= 1024 values instead of masks, a boolean
+    # gather and a partition: ~2x cheaper, and every API call pays it).
+    z = _as_float32(grid).flatten()
+    z.sort()
+    lo, hi = z.searchsorted(_VALID_BOUNDS).tolist()
+    if hi > lo:
+        return _middle(z, lo, hi - lo)
+    z = _as_float32(depth).ravel()
+    z = z[(z > 0) & (z < _MAX_VALID_DEPTH)]  # NaN fails both comparisons
+    if not z.size:
+        return None
+    k = z.size // 2
+    z.partition((k - 1, k) if z.size % 2 == 0 else k)  # partitioned order statistics: sorted at k - 1 and k
+    return _middle(z, 0, z.size)
+
+
+def _as_float32(a: np.ndarray) -> np.ndarray:
+    if a.dtype == np.float32:
+        return a
+    with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
+        return a.astype(np.float32)
+
+
+def _middle(z: np.ndarray, lo: int, n: int) -> float:
+    """np.median of the ``n >= 1`` float32 values from ``lo`` on, in order at the middle one(s) of ``z``: the
+    middle value, or the float64 mean of the middle two (float32 widens exactly)."""
+    k = lo + n // 2
+    if n % 2:
+        return float(z.item(k))
+    return (z.item(k - 1) + z.item(k)) / 2.0
 
 
 def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> tuple[Any, Camera]:
