@@ -90,6 +90,9 @@ class DepthImage:
 
 # ------------------------------------------------------------------------------------- the API's inputs
 _GRID = 32  # the working distance: the median of at most _GRID x _GRID sampled pixels (~1 % of a detect call)
+# The float32 bounds of the valid depths in a sorted array (NaN sorts last): the first value >= the smallest
+# positive float32 is the first > 0, the first >= MAX_DEPTH the first invalid one above.
+_VALID_BOUNDS = np.array([np.nextafter(np.float32(0.0), np.float32(1.0)), np.float32(_MAX_VALID_DEPTH)], np.float32)
 _DEPTH_TYPES = "a numpy array (H, W) of metres or the DepthImage that graspalign.load_depth returns"
 
 
@@ -103,21 +106,38 @@ def working_distance(depth: np.ndarray) -> float | None:
     ``ceil(H / 32)``-th row and ``ceil(W / 32)``-th column (from row and column 0), or of the whole image
     when none of those is valid; ``None`` without a valid pixel. ``depth``: 2-D real array."""
     h, w = depth.shape
-    for sample in (depth[:: -(-h // _GRID), :: -(-w // _GRID)], depth):
-        if sample.dtype == np.float32:
-            z = sample
-        else:
-            with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
-                z = sample.astype(np.float32)
-        z = z[(z > 0) & (z < _MAX_VALID_DEPTH)].astype(np.float64)  # NaN fails both comparisons
-        n = z.size
-        if n:
-            k = n // 2
-            if n % 2:
-                return float(np.partition(z, k)[k])
-            part = np.partition(z, (k - 1, k))  # np.median's mean of the two middle values, without its overhead
-            return float((part[k - 1] + part[k]) / 2.0)
-    return None
+    grid = depth[:: -(-h // _GRID), :: -(-w // _GRID)]
+    # The grid's float32 values sorted (NaN last): the valid ones are one run, found by two bisections, and
+    # np.median's value is the middle of that run (one sort of <= 1024 values instead of masks, a boolean
+    # gather and a partition: ~2x cheaper, and every API call pays it).
+    z = _as_float32(grid).flatten()
+    z.sort()
+    lo, hi = z.searchsorted(_VALID_BOUNDS).tolist()
+    if hi > lo:
+        return _middle(z, lo, hi - lo)
+    z = _as_float32(depth).ravel()
+    z = z[(z > 0) & (z < _MAX_VALID_DEPTH)]  # NaN fails both comparisons
+    if not z.size:
+        return None
+    k = z.size // 2
+    z.partition((k - 1, k) if z.size % 2 == 0 else k)  # partitioned order statistics: sorted at k - 1 and k
+    return _middle(z, 0, z.size)
+
+
+def _as_float32(a: np.ndarray) -> np.ndarray:
+    if a.dtype == np.float32:
+        return a
+    with np.errstate(all="ignore"):  # values beyond float32 become inf: invalid, as in the pipeline
+        return a.astype(np.float32)
+
+
+def _middle(z: np.ndarray, lo: int, n: int) -> float:
+    """np.median of the ``n >= 1`` float32 values from ``lo`` on, in order at the middle one(s) of ``z``: the
+    middle value, or the float64 mean of the middle two (float32 widens exactly)."""
+    k = lo + n // 2
+    if n % 2:
+        return float(z.item(k))
+    return (z.item(k - 1) + z.item(k)) / 2.0
 
 
 def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> tuple[Any, Camera]:
@@ -133,7 +153,9 @@ def depth_and_camera(depth: object, camera: object, caller: str = "detect") -> t
         InputError: a type other than those accepted (the message names the type received and the accepted
             ones), no camera, or a pixel footprint outside :data:`~graspalign.camera.FOOTPRINT_RANGE`.
     """
-    if isinstance(depth, DepthImage):
+    if isinstance(depth, np.ndarray):
+        pass  # the usual input, none of the types below (os.PathLike's ABC check alone costs ~1 us a call)
+    elif isinstance(depth, DepthImage):
         if camera is None:
             camera = depth.camera
             if camera is None:

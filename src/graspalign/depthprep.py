@@ -56,6 +56,9 @@ def check_depth(depth: np.ndarray, camera: Camera | None) -> np.ndarray:
     return d
 
 
+_F32 = np.dtype(np.float32)  # compared by identity (numpy's native dtypes are singletons)
+
+
 class Cleaned(NamedTuple):
     """A :func:`prepare_depth` image and whether its holes are filled (as :func:`fill_holes` with the radius
     asked for fills them; with radius 0: whether it has none)."""
@@ -87,8 +90,11 @@ def _clean_c(ext: Any, *, depth: np.ndarray, fill_radius: int) -> Cleaned | None
     d = depth
     if not (d.ndim == 2 and type(fill_radius) is int):
         return None
-    with np.errstate(invalid="ignore", over="ignore"):
-        z = d if d.dtype == np.float32 and d.flags.c_contiguous else np.ascontiguousarray(d, dtype=np.float32)
+    if d.dtype is _F32 and d.flags.c_contiguous:  # the usual input: no conversion (and no errstate to enter)
+        z = d
+    else:
+        with np.errstate(invalid="ignore", over="ignore"):
+            z = np.ascontiguousarray(d, dtype=np.float32)
     out = np.empty(z.shape, np.float32) if z is d else z
     h, w = z.shape
     r = max(0, fill_radius)
@@ -163,7 +169,7 @@ def prepare_view(
     """
     # At full resolution the C kernel fills the holes while it validates (else fill_holes after resizing).
     full = type(scale) in (int, float) and scale == 1.0 and type(fill_radius) is int
-    z, filled = clean_depth(check_depth(depth, camera), fill_radius if full else 0)
+    z, filled = _clean(depth=check_depth(depth, camera), fill_radius=fill_radius if full else 0)  # clean_depth
     allowed = None if roi is None and mask is None else workspace_mask(z.shape, roi, mask)
     f = float(scale)
     if not (0.0 < f <= 1.0):

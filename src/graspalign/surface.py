@@ -15,7 +15,7 @@ import numpy as np
 
 from ._linalg import Plane, dot3, plane_distance, plane_lsq
 from ._native import dispatch
-from .camera import Camera
+from .camera import Camera, cached_rays
 
 __all__ = ["Surface", "SurfaceConfig", "segment_surface"]
 
@@ -490,8 +490,12 @@ def _box(depth: np.ndarray, camera: Camera, region: np.ndarray, bbox: tuple[int,
     z32 = np.ascontiguousarray(depth[y0:y1, x0:x1], dtype=np.float32)
     z_fit = z32 if depth.dtype == np.float32 else depth[y0:y1, x0:x1].astype(np.float64)
     valid = (z_fit > 0) & reg
-    gx = (np.arange(x0, x1) - camera.cx) / camera.fx
-    gy = (np.arange(y0, y1) - camera.cy) / camera.fy
+    if depth.shape == (camera.height, camera.width):  # the camera's ray tables: the same (u - cx) / fx values
+        xs, ys = cached_rays(camera)
+        gx, gy = xs[x0:x1], ys[y0:y1]
+    else:
+        gx = (np.arange(x0, x1) - camera.cx) / camera.fx
+        gy = (np.arange(y0, y1) - camera.cy) / camera.fy
     return _Box(x0, y0, z32, z_fit, valid, reg, gx, gy)
 
 
@@ -568,7 +572,7 @@ def segment_surface(
     # The seed window: rows wr0..wr1 and columns wc0..wc1 (inclusive-exclusive) of the box.
     window = (max(0, seed[0] - r), min(hb, seed[0] + r + 1), max(0, seed[1] - r), min(wb, seed[1] + r + 1))
     wr0, wr1, wc0, wc1 = window
-    if np.count_nonzero(box.valid[wr0:wr1, wc0:wc1]) < 6:
+    if cv2.countNonZero(box.valid[wr0:wr1, wc0:wc1].view(np.uint8)) < 6:  # cv2's count: one C call
         return None
     tol = config.tolerance * max(1.0, zs) ** 2 + config.curvature_tolerance
     tol32 = np.float32(tol)
@@ -595,4 +599,4 @@ def segment_surface(
     cv2.drawContours(filled, cnts, -1, 1, thickness=cv2.FILLED)
     mask = np.zeros(depth.shape, dtype=bool)
     mask[y0 + b0 : y0 + b1, x0 + a0 : x0 + a1] = filled.view(bool)
-    return Surface(mask=mask, normal=plane.normal, point=plane.point, pixels=int(np.count_nonzero(filled)))
+    return Surface(mask=mask, normal=plane.normal, point=plane.point, pixels=cv2.countNonZero(filled))

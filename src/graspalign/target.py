@@ -250,15 +250,28 @@ def _support_points_c(
 _support_points_dispatch = dispatch("target.support_points", _support_points_numpy, _support_points_c)
 
 
+@functools.lru_cache(maxsize=16)
+def _strided_rays(camera: Camera, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every ``s``-th column's and row's ray slope, ``(u - cx) / fx`` and ``(v - cy) / fy`` (the same float64
+    operations as :func:`camera.cached_rays`, whose every ``s``-th element they are): compact read-only
+    copies, computed once per camera and stride."""
+    xs, ys = cached_rays(camera)
+    gx, gy = xs[::s].copy(), ys[::s].copy()
+    gx.flags.writeable = gy.flags.writeable = False
+    return gx, gy
+
+
 def _support_points(depth: np.ndarray, camera: Camera, allowed: np.ndarray | None, s: int) -> np.ndarray:
     """``(N, 3)`` camera-frame points (m) of the valid, allowed pixels of ``depth[::s, ::s]``, raster order
     (``allowed`` ``None``: every pixel)."""
-    h, w = depth.shape
-    hs, ws = -(-h // s), -(-w // s)
     # camera.backproject_pixels(us * s, vs * s, z) with its per-pixel ray slopes taken from row/column tables
     # (the same float64 operations, (u - cx) / fx * z), written straight into the (N, 3) array.
-    gx = (np.arange(ws) * s - camera.cx) / camera.fx
-    gy = (np.arange(hs) * s - camera.cy) / camera.fy
+    if depth.shape == (camera.height, camera.width):
+        gx, gy = _strided_rays(camera, s)
+    else:  # a depth image of another size than the camera's (the tables' length follows the image)
+        h, w = depth.shape
+        gx = (np.arange(-(-w // s)) * s - camera.cx) / camera.fx
+        gy = (np.arange(-(-h // s)) * s - camera.cy) / camera.fy
     return _support_points_dispatch(depth=depth, allowed=allowed, stride=s, gx=gx, gy=gy)
 
 
@@ -569,16 +582,6 @@ def _label_top_c(
 _label_top_dispatch = dispatch("target.label_top", _label_top_numpy, _label_top_c)
 
 
-def _label_top(
-    hs: np.ndarray, labels: np.ndarray, stats_row: np.ndarray, lab: int, q: float, origin: tuple[int, int] = (0, 0)
-) -> LabelTop:
-    """``(count, top)``: how many finite heights the component ``lab`` has inside its box ``stats_row[:4]``
-    (x, y, w, h) and their :func:`_percentile` ``q`` (NaN when none). ``labels`` covers ``hs`` from column,
-    row ``origin`` on (and the box)."""
-    x, y, w, h = stats_row[:4].tolist()  # Python ints
-    return _label_top_dispatch(heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=origin)
-
-
 def _typical_depth_numpy(*, depth: np.ndarray) -> float:
     sub = depth[::8, ::8]
     valid_z = sub[sub > 0]
@@ -629,10 +632,13 @@ def _highest_label(comps: _Components, hs: np.ndarray, min_px: int, q: float) ->
     """The label (-1: none) of the component of at least ``min_px`` pixels and finite heights whose
     percentile ``q`` of the heights ``hs`` is highest, and that height."""
     best_label, best_h = -1, -np.inf
-    for lab in np.nonzero(comps.stats[:, cv2.CC_STAT_AREA] >= min_px)[0]:
+    for lab in (comps.stats[:, cv2.CC_STAT_AREA] >= min_px).nonzero()[0]:  # methods: no fromnumeric frames
         if lab == 0:
             continue
-        count, top = _label_top(hs, comps.labels, comps.stats[lab], int(lab), q, comps.origin)
+        x, y, w, h = comps.stats[lab, :4].tolist()  # Python ints
+        count, top = _label_top_dispatch(
+            heights=hs, labels=comps.labels, box=(x, y, w, h), label=int(lab), q=q, origin=comps.origin
+        )
         if count < min_px:
             continue
         if top > best_h:
@@ -659,10 +665,21 @@ def _preferred_label(
     labels = comps.labels
     lab = int(labels[li, lj]) if 0 <= li < labels.shape[0] and 0 <= lj < labels.shape[1] else 0
     if lab > 0 and comps.stats[lab, cv2.CC_STAT_AREA] >= min_px:
-        count, top = _label_top(hs, labels, comps.stats[lab], lab, q, comps.origin)
+        x, y, w, h = comps.stats[lab, :4].tolist()  # Python ints
+        count, top = _label_top_dispatch(
+            heights=hs, labels=labels, box=(x, y, w, h), label=lab, q=q, origin=comps.origin
+        )
         if count:
             return lab, top
     return None
+
+
+@functools.lru_cache(maxsize=8)
+def _ones(k: int) -> np.ndarray:
+    """The ``k x k`` uint8 structuring element of ones (read-only, made once per size)."""
+    out = np.ones((k, k), np.uint8)
+    out.flags.writeable = False
+    return out
 
 
 def _plateau_seed(
@@ -675,10 +692,10 @@ def _plateau_seed(
     with np.errstate(invalid="ignore"):  # NaN (invalid) is below any band, like the -inf it used to become
         plateau = (cc & (hs_box >= top - band)).view(np.uint8)
     k = max(3, 5 // s * 2 - 1)
-    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)) & cc8
+    plateau = cv2.morphologyEx(plateau, cv2.MORPH_CLOSE, _ones(k)) & cc8
     padded = cv2.copyMakeBorder(plateau, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    vy, ux = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    vy, ux = np.unravel_index(int(dist.argmax()), dist.shape)
     x, y = corner
     return int((x + ux) * s), int((y + vy) * s)
 
@@ -711,12 +728,14 @@ def _full_resolution_component(
     x0, y0 = max(0, x * s - s), max(0, y * s - s)
     x1, y1 = min(W, (x + w) * s + s), min(H, (y + h) * s + s)
     up = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cu = np.repeat(cc.view(np.uint8), s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
+    cu = cc.view(np.uint8).repeat(s, axis=1).repeat(s, axis=0)  # each pixel -> s x s (columns first: cheaper)
     oy, ox = y * s - y0, x * s - x0
     hh, ww = min(cu.shape[0], up.shape[0] - oy), min(cu.shape[1], up.shape[1] - ox)
     up[oy : oy + hh, ox : ox + ww] = cu[:hh, :ww]
-    up = cv2.dilate(up, np.ones((2 * s + 1, 2 * s + 1), np.uint8)).view(bool)
-    up &= _height_above(depth, camera, plane, allowed, min_height, 1, (x0, y0, x1, y1)).above.view(bool)
+    up = cv2.dilate(up, _ones(2 * s + 1)).view(bool)
+    up &= _height_above_dispatch(
+        depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=min_height, stride=1, box=(x0, y0, x1, y1)
+    ).above.view(bool)
     comp = np.zeros((H, W), dtype=bool)
     comp[y0:y1, x0:x1] = up
     return comp, (x0, y0, x1, y1)
@@ -741,13 +760,16 @@ def select_target(
     camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed.
     """
     s = max(1, int(config.selection_stride))
-    hs, above = _height_above(depth, camera, plane, allowed, config.min_height, s)
+    full = (0, 0, depth.shape[1], depth.shape[0])
+    hs, above = _height_above_dispatch(
+        depth=depth, camera=camera, plane=plane, allowed=allowed, min_height=config.min_height, stride=s, box=full
+    )
     zref = _typical_depth(depth=depth)
     px_area = (zref * s / camera.fx) * (zref * s / camera.fy)
     min_px = max(4, int(config.min_object_area / px_area))
     # Fewer pixels above the support than one object needs (a heap's objects all tried): no component can
     # be large enough, so the labelling is skipped.
-    if np.count_nonzero(above) < min_px:
+    if cv2.countNonZero(above) < min_px:  # above: uint8 0/1 (cv2's count is ~2x cheaper than numpy's here)
         return None
     comps = _components(above)
     if comps is None:
