@@ -9,10 +9,10 @@ Two comparisons (one core, as the other benchmarks):
   ``GRASPALIGN_NO_C=1`` selects), alternately in the same process.
 
 With ``--against``, both packages run the detection that commits before the automatic workspace (19cf62f),
-the heap search (363bbaf) and the support-noise flattening (5f570ad) knew: ``auto_workspace=False``,
-``HeapConfig(objects=1, rescue=False)``, ``CollisionConfig(support_noise=0)``, each set only where the
-package's config has the field (``--current-defaults``: each package's own defaults instead). The A/B then
-measures the code, not the later features.
+the heap search (363bbaf), the support-noise flattening (5f570ad) and the pads' margin (0a24de0) knew:
+``auto_workspace=False``, ``HeapConfig(objects=1, rescue=False)``, ``CollisionConfig(support_noise=0,
+pad_margin=0)``, each set only where the package's config has the field (``--current-defaults``: each
+package's own defaults instead). The A/B then measures the code, not the later features.
 
 The two variants alternate call by call (and swap order every round), so a slow spell of a shared machine
 lands on both alike. Prints per-scene medians (ms) and the median per-call ratio B/A with its quartiles.
@@ -63,7 +63,7 @@ def _load_old(src: str) -> Any:
 # Later features switched off (field -> value), where a package's config has the field.
 _LEGACY = {"auto_workspace": False}
 _LEGACY_HEAP = {"objects": 1, "rescue": False}
-_LEGACY_COLLISION = {"support_noise": 0.0}
+_LEGACY_COLLISION = {"support_noise": 0.0, "pad_margin": 0.0}
 
 
 def _legacy_config(pipeline: Any) -> Any:
