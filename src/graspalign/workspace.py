@@ -430,10 +430,11 @@ def find_container(
         gx1, gy1 = min(hs_w, bx + bw + 2), min(hs_h, by + bh + 2)
         region = (labels[gy0:gy1, gx0:gx1] == k).view(np.uint8)
         # The region's convex outline filled: a floor lower than the table's min_height leaves a hole in it,
-        # and a container running out of the view is closed by the image border.
-        rv, ru = np.nonzero(region)
+        # and a container running out of the view is closed by the image border. The hull of its outer
+        # boundary pixels (every pixel on the hull is one) is the hull of all its pixels.
+        boundary, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         filled = np.zeros_like(region)
-        cv2.fillConvexPoly(filled, cv2.convexHull(np.stack([ru, rv], axis=1).astype(np.int32)), 1)
+        cv2.fillConvexPoly(filled, cv2.convexHull(np.concatenate(boundary)), 1)
         # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
         # The image border is no part of the outline: a container may run out of the view on some sides.
         # (Tested first: it needs no floor.)
