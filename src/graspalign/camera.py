@@ -197,6 +197,7 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
     """Parse the three accepted JSON layouts (see :func:`load_camera`)."""
     if not isinstance(d, dict):
         raise InputError(f"{path}: intrinsics must be a JSON object")
+    args: tuple[float, ...] | None  # width, height (ints), fx, fy, cx, cy
     if "intrinsic_matrix" in d:  # Open3D PinholeCameraIntrinsic: 9 numbers, column-major
         m = d["intrinsic_matrix"]
         if not isinstance(m, list) or len(m) != 9 or not all(finite_real(x) is not None for x in m):
@@ -206,23 +207,12 @@ def camera_from_dict(d: object, path: str = "<intrinsics>") -> Camera:
         if any(abs(x) > 1e-9 for x in off):
             raise InputError(f"{path}: 'intrinsic_matrix' is not a column-major pinhole matrix without skew")
         args = (_int(d, "width", path), _int(d, "height", path), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
-    elif "_fx" in d:  # gqcnn / autolab_core CameraIntrinsics .intr
+    elif "_fx" in d or "fx" in d:
+        p = "_" if "_fx" in d else ""  # gqcnn / autolab_core CameraIntrinsics .intr: the same keys with a "_"
         args = (
-            _int(d, "_width", path),
-            _int(d, "_height", path),
-            _num(d, "_fx", path),
-            _num(d, "_fy", path),
-            _num(d, "_cx", path),
-            _num(d, "_cy", path),
-        )
-    elif "fx" in d:
-        args = (
-            _int(d, "width", path),
-            _int(d, "height", path),
-            _num(d, "fx", path),
-            _num(d, "fy", path),
-            _num(d, "cx", path),
-            _num(d, "cy", path),
+            _int(d, p + "width", path),
+            _int(d, p + "height", path),
+            *(_num(d, p + key, path) for key in ("fx", "fy", "cx", "cy")),
         )
     else:
         args = None

@@ -32,6 +32,8 @@ from .target import SupportPlane, TargetConfig, _median, _seeded_rng, fit_suppor
 __all__ = ["Container", "Wall", "Workspace", "WorkspaceConfig", "find_container", "find_walls", "find_workspace"]
 
 SIDES = ("top", "bottom", "left", "right")
+_K3 = np.ones((3, 3), np.uint8)  # the 3x3 structuring element of the closings and erosions below
+_K3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -438,10 +440,9 @@ def find_container(
         # The outline is a rim: within 2 px inward, something stands container_min_rim above the floor.
         # The image border is no part of the outline: a container may run out of the view on some sides.
         # (Tested first: it needs no floor.)
-        k3 = np.ones((3, 3), np.uint8)
-        outline = (filled > 0) & (cv2.erode(filled, k3, borderValue=1) == 0)
+        outline = (filled > 0) & (cv2.erode(filled, _K3, borderValue=1) == 0)
         # The whole outline, along the image border too (a border of 0s erodes the pixels next to it).
-        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, k3, borderValue=0) == 0)))
+        n_all = int(np.count_nonzero((filled > 0) & (cv2.erode(filled, _K3, borderValue=0) == 0)))
         n_out = int(np.count_nonzero(outline))
         if n_out < config.container_min_outline * max(n_all, 1):
             continue  # mostly the image border: walls along the border are find_walls' case
@@ -513,7 +514,7 @@ def _regions(above_s: np.ndarray, border: int) -> tuple[np.ndarray, np.ndarray, 
     """The regions above the support on the subsampled grid: ``(labels, stats, touches)``, 8-connected after a
     3x3 closing (the fragments of a robot part split by lost depth or thin links belong together), and per
     label whether its box comes closer than ``border`` pixels to the grid's border (label 0 never)."""
-    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    lab_img = cv2.morphologyEx(above_s.view(np.uint8), cv2.MORPH_CLOSE, _K3)
     # BBDT gives the same labels and stats as the default algorithm, faster (as in target._components).
     _, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(lab_img, 8, cv2.CV_32S, cv2.CCL_BBDT)
     hs_h, hs_w = labels.shape
