@@ -13,6 +13,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from _fuzz import awkward_depth  # the shared generator (tests/_fuzz.py)
 
 from graspalign import _linalg, _native, contour, depthprep, pipeline, planes, surface, target
 from graspalign.camera import Camera
@@ -48,36 +49,12 @@ def _bits(x: np.ndarray) -> np.ndarray:
     return x.view(np.uint8) if x.dtype == bool else x.view(f"u{x.dtype.itemsize}")
 
 
-def _awkward(rng: np.random.Generator, shape: tuple[int, int], hole_frac: float) -> np.ndarray:
-    d = rng.uniform(0.2, 3.0, shape)
-    specials = np.array(
-        [
-            0.0,
-            -0.0,
-            -1.0,
-            np.nan,
-            np.inf,
-            -np.inf,
-            100.0,
-            np.nextafter(100.0, 0.0),
-            np.float32(100.0) - 1e-6,
-            1e-30,
-            1e-45,
-            1e30,
-            99.99999999999,
-        ]
-    )
-    pick = rng.random(shape) < hole_frac
-    d[pick] = rng.choice(specials, size=int(pick.sum()))
-    return d
-
-
 @pytest.mark.parametrize("seed", range(12))
 @pytest.mark.parametrize("kind", ["f4", "f8", ">f4", "f4-fortran", "u2"])
 def test_prepare_and_fill_match_numpy(monkeypatch: pytest.MonkeyPatch, seed: int, kind: str) -> None:
     rng = np.random.default_rng(seed)
     shape = (int(rng.integers(2, 70)), int(rng.integers(2, 70)))
-    d = _awkward(rng, shape, float(rng.choice([0.0, 0.01, 0.2, 0.6, 0.97])))
+    d = awkward_depth(rng, shape, float(rng.choice([0.0, 0.01, 0.2, 0.6, 0.97])))
     if kind == "u2":
         d = np.nan_to_num(d * 1000, nan=0, posinf=0, neginf=0).clip(0, 60000).astype(np.uint16)
     else:

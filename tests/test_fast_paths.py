@@ -12,6 +12,7 @@ import threading
 import cv2
 import numpy as np
 import pytest
+from _fuzz import awkward_depth  # the shared generator (tests/_fuzz.py)
 
 from graspalign import target
 from graspalign.collision import _window_median
@@ -26,35 +27,12 @@ def _prepare_reference(d: np.ndarray) -> np.ndarray:
     return z
 
 
-def _awkward_depth(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    d = rng.uniform(0.2, 3.0, shape)
-    specials = np.array(
-        [
-            0.0,
-            -0.0,
-            -1.0,
-            np.nan,
-            np.inf,
-            -np.inf,
-            MAX_DEPTH,
-            np.nextafter(MAX_DEPTH, 0.0),
-            np.float32(MAX_DEPTH) - 1e-6,
-            1e-30,
-            1e30,
-            99.99999999999,
-        ]
-    )
-    pick = rng.random(shape) < 0.2
-    d[pick] = rng.choice(specials, size=int(pick.sum()))
-    return d
-
-
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("kind", ["f8", "f4", ">f4", "f4-fortran", "f2", "i2", "u2"])
 def test_prepare_depth_matches_the_numpy_reference(seed: int, kind: str) -> None:
     rng = np.random.default_rng(seed)
     shape = (int(rng.integers(2, 40)), int(rng.integers(2, 40)))
-    d = _awkward_depth(rng, shape)
+    d = awkward_depth(rng, shape)
     if kind.startswith("f4"):
         d = d.astype(np.float32)
         if kind == "f4-fortran":
