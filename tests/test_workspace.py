@@ -163,6 +163,32 @@ def test_a_table_without_walls_finds_no_wall(finger_scene):
     assert find_workspace(z, KINECT).walls == ()
 
 
+@pytest.mark.parametrize("height", [0.008, 0.016])
+@pytest.mark.parametrize("y", [0.30, -0.30])
+def test_a_low_strip_along_the_border_is_no_wall(height, y):
+    # A board a few mm high along the image's top or bottom edge (a strip of the support read too high
+    # looks the same): its points lie near a line, which steep planes fit as well as flat ones. It rises
+    # less than a rim, so it is no wall; it is a region at the border, so it is no target either.
+    strip = Box((1.0, 0.12, height), (0.0, y, height / 2))
+    r = render(Scene((OBJ, strip)), KINECT, top_down_pose(0.7), noise=DepthNoise(), rng=0)
+    h = r.labels.shape[0]
+    assert (r.labels[0 if y > 0 else h - 1] == 1).all()  # the strip runs along the whole edge
+    ws = find_workspace(prepare_depth(r.depth, KINECT), KINECT)
+    assert ws.walls == ()
+    assert ws.excluded_regions >= 1  # what of it stands above the support's noise
+    det = detect(r.depth, KINECT)
+    assert _label_at(r, det.target.pixel) == 0
+    assert det.grasps and all(_label_at(r, g.pixel) == 0 for g in det.grasps)
+
+
+def test_a_rim_high_board_along_the_border_is_a_wall():
+    # The same board 30 mm high rises as a tray's rim does: its face is fitted as a wall.
+    strip = Box((1.0, 0.12, 0.03), (0.0, 0.30, 0.015))
+    r = render(Scene((OBJ, strip)), KINECT, top_down_pose(0.7), noise=DepthNoise(), rng=0)
+    ws = find_workspace(prepare_depth(r.depth, KINECT), KINECT)
+    assert [w.side for w in ws.walls] == ["top"]
+
+
 # --------------------------------------------------------------------- a bin standing wholly inside the view
 # A bin on a larger table, all of it in view (the simulated setup 3): a 10 mm floor slab raised above the
 # table, walls 80 mm above the floor, rim and walls away from the image border.

@@ -6,8 +6,8 @@ walls and rim. Those stand above the support plane, and the highest of them woul
 
 1. the support plane (table or bin floor) fitted on the whole image (:func:`target.fit_support_plane`);
 2. containers: along each image side, a RANSAC plane among the pixels standing above the support, accepted
-   as a *wall* when it is steep to the support, spans at least half of that side and reaches down to the
-   support (a floating robot part does not). Everything on a wall or beyond it (rim, outside) is excluded,
+   as a *wall* when it is steep to the support, spans at least half of that side, reaches down to the
+   support (a floating robot part does not) and rises from it as a container's rim does. Everything on a wall or beyond it (rim, outside) is excluded,
    so the bin floor is the support and its walls bound the workspace;
 3. every region above the support that touches the image border is excluded: the robot, its fingers and
    cables enter the view from outside, and an object cut by the frame cannot be measured across anyway.
@@ -52,6 +52,9 @@ class WorkspaceConfig:
         wall_min_tilt_deg: a wall is at least this steep to the support (deg).
         wall_min_span: its inliers span at least this fraction of the side's length.
         wall_max_foot: its lowest inliers (5th percentile) stand at most this high above the support (m).
+        wall_min_rise: its highest inliers (95th percentile) stand at least this high above the support (m),
+            as a container's rim does (``container_min_rim``): a strip of the support read a few mm too high
+            at the image's edge (lens distortion, a slightly curved table) is no wall.
         wall_min_points: smallest number of inliers of a wall.
         wall_candidates: the best this many hypotheses of a side are tested in turn.
         wall_min_view_deg: the camera's lines of sight meet a wall at least this steeply (deg).
@@ -79,6 +82,7 @@ class WorkspaceConfig:
     wall_min_tilt_deg: float = 50.0
     wall_min_span: float = 0.5
     wall_max_foot: float = 0.025
+    wall_min_rise: float = 0.02
     wall_min_points: int = 40
     wall_candidates: int = 4
     wall_min_view_deg: float = 10.0
@@ -251,8 +255,9 @@ def find_walls(
         along = uu if side in ("top", "bottom") else vv
         if _bins(along, ws if side in ("top", "bottom") else hs) < config.wall_min_span * 16:
             continue
-        if float(heights[vv, uu].min()) > config.wall_max_foot:
-            continue
+        hb = heights[vv, uu]
+        if float(hb.min()) > config.wall_max_foot or float(hb.max()) < config.wall_min_rise:
+            continue  # nothing near the support, or nothing as high as a rim: no inlier set can pass
         vv, uu = vv * s, uu * s
         pts = _points(z, cam, vv, uu)
         rng = rng or _seeded_rng(config.seed)
@@ -307,8 +312,12 @@ def _check_wall(
         return None
     q = pts[inl]
     hi = support.height(q)
-    if float(np.partition(hi, len(hi) // 20)[len(hi) // 20]) > config.wall_max_foot:  # the 5th percentile
+    k5, k95 = len(hi) // 20, len(hi) - 1 - len(hi) // 20
+    hi = np.partition(hi, (k5, k95))
+    if float(hi[k5]) > config.wall_max_foot:  # the 5th percentile
         return None  # floating above the support: a robot part, not a container's wall
+    if float(hi[k95]) < config.wall_min_rise:  # the 95th percentile
+        return None  # level with the support: a strip of it read too high, not a wall
     n2, c2 = plane_lsq(np.ascontiguousarray(q))  # one least-squares refinement
     if abs(float(n2 @ ns)) <= max_dot:
         n, d = n2, -float(n2 @ c2)
