@@ -7,8 +7,9 @@ walls and rim. Those stand above the support plane, and the highest of them woul
 1. the support plane (table or bin floor) fitted on the whole image (:func:`target.fit_support_plane`);
 2. containers: along each image side, a RANSAC plane among the pixels standing above the support, accepted
    as a *wall* when it is steep to the support, spans at least half of that side, reaches down to the
-   support (a floating robot part does not) and rises from it as a container's rim does. Everything on a wall or beyond it (rim, outside) is excluded,
-   so the bin floor is the support and its walls bound the workspace;
+   support (a floating robot part does not) and rises from it as a container's rim does. Everything on a
+   wall or beyond it (rim, outside) is excluded, so the bin floor is the support and its walls bound the
+   workspace;
 3. every region above the support that touches the image border is excluded: the robot, its fingers and
    cables enter the view from outside, and an object cut by the frame cannot be measured across anyway.
 
@@ -201,13 +202,11 @@ def _bins(along: np.ndarray, length: int) -> int:
 
 
 def _side_band(side: str, h: int, w: int, frac: float) -> tuple[slice, slice]:
-    bh, bw = max(2, round(frac * h)), max(2, round(frac * w))
-    return {
-        "top": (slice(0, bh), slice(0, w)),
-        "bottom": (slice(h - bh, h), slice(0, w)),
-        "left": (slice(0, h), slice(0, bw)),
-        "right": (slice(0, h), slice(w - bw, w)),
-    }[side]
+    if side in ("top", "bottom"):
+        bh = max(2, round(frac * h))
+        return (slice(0, bh) if side == "top" else slice(h - bh, h)), slice(0, w)
+    bw = max(2, round(frac * w))
+    return slice(0, h), (slice(0, bw) if side == "left" else slice(w - bw, w))
 
 
 def find_walls(
@@ -260,6 +259,12 @@ def find_walls(
             continue  # nothing near the support, or nothing as high as a rim: no inlier set can pass
         vv, uu = vv * s, uu * s
         pts = _points(z, cam, vv, uu)
+        # Per point, what the tests of a hypothesis count among its inliers: the bin along the side, and
+        # whether it stands low enough for a wall's foot and high enough for its rim.
+        long_side = side in ("top", "bottom")
+        bins = (uu if long_side else vv) * 16 // z.shape[1 if long_side else 0]
+        hp = support.height(pts)
+        low, high = hp <= config.wall_max_foot, hp >= config.wall_min_rise
         rng = rng or _seeded_rng(config.seed)
         idx = rng.integers(0, len(pts), size=(config.wall_iterations, 3))
         a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
@@ -278,7 +283,7 @@ def find_walls(
         # The best hypotheses in turn (a curved wall or a pile beside it can win the count with a plane
         # that fails the tests below): the first that passes is the wall.
         for k in np.argsort(-counts, kind="stable")[: config.wall_candidates]:
-            wall = _check_wall(pts, uu, vv, side, z.shape, support, nrm[k], float(off[k]), inside_pt, config)
+            wall = _check_wall(pts, bins, low, high, side, support, nrm[k], float(off[k]), inside_pt, config)
             if wall is not None:
                 walls.append(wall)
                 break
@@ -287,18 +292,20 @@ def find_walls(
 
 def _check_wall(
     pts: np.ndarray,
-    uu: np.ndarray,
-    vv: np.ndarray,
+    bins: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
     side: str,
-    shape: tuple[int, int],
     support: SupportPlane,
     n: np.ndarray,
     d: float,
     inside_pt: np.ndarray,
     config: WorkspaceConfig,
 ) -> Wall | None:
-    """The wall of a plane hypothesis ``n @ p + d = 0`` among a side's points ``pts`` (pixels ``uu, vv``),
-    refined by least squares, or ``None`` when it fails a wall's tests (module docstring)."""
+    """The wall of a plane hypothesis ``n @ p + d = 0`` among a side's points ``pts``, refined by least
+    squares, or ``None`` when it fails a wall's tests (module docstring). Per point: ``bins`` its bin of 16
+    along the side, ``low``/``high`` whether it stands within ``wall_max_foot`` of the support / at least
+    ``wall_min_rise`` above it."""
     ns = support.normal
     max_dot = math.cos(math.radians(config.wall_min_tilt_deg))
     # The cheap tests first (a side's hypotheses mostly fail them), the least-squares refinement last.
@@ -307,17 +314,16 @@ def _check_wall(
     if count < config.wall_min_points:
         return None
     # A wall is a band along the side: its inliers fill at least wall_min_span of 16 bins along it.
-    along = (uu if side in ("top", "bottom") else vv)[inl]
-    if _bins(along, shape[1] if side in ("top", "bottom") else shape[0]) < config.wall_min_span * 16:
+    if np.count_nonzero(np.bincount(bins[inl], minlength=16)) < config.wall_min_span * 16:
         return None
-    q = pts[inl]
-    hi = support.height(q)
-    k5, k95 = len(hi) // 20, len(hi) - 1 - len(hi) // 20
-    hi = np.partition(hi, (k5, k95))
-    if float(hi[k5]) > config.wall_max_foot:  # the 5th percentile
+    # The 5th percentile of the inliers' heights is at most wall_max_foot when at least count // 20 + 1 of
+    # them are (the same for the 95th percentile and wall_min_rise): counted, not sorted.
+    need = count // 20 + 1
+    if np.count_nonzero(low & inl) < need:
         return None  # floating above the support: a robot part, not a container's wall
-    if float(hi[k95]) < config.wall_min_rise:  # the 95th percentile
+    if np.count_nonzero(high & inl) < need:
         return None  # level with the support: a strip of it read too high, not a wall
+    q = pts[inl]
     n2, c2 = plane_lsq(np.ascontiguousarray(q))  # one least-squares refinement
     if abs(float(n2 @ ns)) <= max_dot:
         n, d = n2, -float(n2 @ c2)
