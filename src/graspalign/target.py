@@ -48,6 +48,11 @@ class TargetConfig:
         top_percentile: the object's height is this percentile of its pixel heights (robust z_min).
         plateau_band: pixels within this of the top height form the top plateau holding the seed (m).
         selection_stride: subsampling of the image for finding object components (speed).
+        thin_walls: when the speckle opening leaves no object, the components are found again without it. A
+            thin-walled object (a dish's rim, a tape roll lying flat) is narrower than the opening's reach
+            (a ``selection_stride``-pixel wall vanishes under it) and would otherwise leave "no object above
+            the support" while it stands there. Only the first target of a view (a heap's further objects
+            leave fringes around the ones masked out that the opening must remove).
         seed: RNG seed of the RANSAC.
     """
 
@@ -60,6 +65,7 @@ class TargetConfig:
     top_percentile: float = 95.0
     plateau_band: float = 0.005
     selection_stride: int = 2
+    thin_walls: bool = True
     seed: int = 0
 
 
@@ -610,15 +616,17 @@ class _Components(NamedTuple):
     origin: tuple[int, int]
 
 
-def _components(above: np.ndarray) -> _Components | None:
+def _components(above: np.ndarray, opened: bool = True) -> _Components | None:
     # Open and label only the box around the pixels above the support, from an even origin and with a 2-pixel
     # margin: the opening reaches one pixel and BBDT labels 2x2 blocks, so the components, their labels
     # and stats (offset by the origin) are those of the whole image (tests/test_target.py checks it).
+    # ``opened=False`` labels the pixels as they are (thin walls; see TargetConfig.thin_walls).
     bx, by, bw, bh = cv2.boundingRect(above)
     if bw == 0:
         return None
     ox, oy = max(0, bx - 2) & ~1, max(0, by - 2) & ~1
-    above = cv2.morphologyEx(above[oy : by + bh + 2, ox : bx + bw + 2], cv2.MORPH_OPEN, _K3)
+    box = above[oy : by + bh + 2, ox : bx + bw + 2]
+    above = cv2.morphologyEx(box, cv2.MORPH_OPEN, _K3) if opened else np.ascontiguousarray(box)
     # BBDT gives the same labels and stats as the default (Spaghetti) algorithm, ~3x faster with stats.
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(above, 8, cv2.CV_32S, cv2.CCL_BBDT)
     if n_lab <= 1:
@@ -748,6 +756,7 @@ def select_target(
     allowed: np.ndarray | None,
     config: TargetConfig = TargetConfig(),
     prefer_px: tuple[int, int] | None = None,
+    thin_walls: bool = False,
 ) -> TargetSelection | None:
     """The object standing highest above the support inside ``allowed`` (bool ``(H, W)``; ``None``: the whole
     image), or ``None`` when there is none.
@@ -757,7 +766,9 @@ def select_target(
     heights, so single noisy pixels cannot win; the seed is the innermost pixel of its top plateau.
     Components are found on an image subsampled by ``selection_stride`` (speed), then the chosen one is
     traced at full resolution inside its bounding box. With ``prefer_px`` (e.g. the point a realigned
-    camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed.
+    camera was aimed at), the object under that pixel is chosen and the pixel itself is the seed. With
+    ``thin_walls`` (the first target of a view, when ``config.thin_walls``), the components are found again
+    without the opening when it leaves none that qualifies.
     """
     s = max(1, int(config.selection_stride))
     full = (0, 0, depth.shape[1], depth.shape[0])
@@ -771,16 +782,19 @@ def select_target(
     # be large enough, so the labelling is skipped.
     if cv2.countNonZero(above) < min_px:  # above: uint8 0/1 (cv2's count is ~2x cheaper than numpy's here)
         return None
-    comps = _components(above)
-    if comps is None:
-        return None
-    label, top = _highest_label(comps, hs, min_px, config.top_percentile)
-    preferred = None
-    if prefer_px is not None:
-        preferred = _preferred_label(comps, hs, min_px, config.top_percentile, prefer_px, depth.shape, s)
-        if preferred is not None:
-            label, top = preferred
-    if label < 0:
+    label, top, preferred = -1, -np.inf, None
+    for opened in (True, False) if thin_walls else (True,):
+        comps = _components(above, opened)
+        if comps is None:
+            continue
+        label, top = _highest_label(comps, hs, min_px, config.top_percentile)
+        if prefer_px is not None:
+            preferred = _preferred_label(comps, hs, min_px, config.top_percentile, prefer_px, depth.shape, s)
+            if preferred is not None:
+                label, top = preferred
+        if label >= 0:
+            break
+    if label < 0 or comps is None:
         return None
     x, y, w, h = comps.stats[label, :4]
     ox, oy = comps.origin

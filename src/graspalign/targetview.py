@@ -127,7 +127,7 @@ def target_view(
         plane = fit_support_plane(z, cam, allowed, cfg.target)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
-    selection = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px)
+    selection = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px, thin_walls=cfg.target.thin_walls)
     t3 = time.perf_counter()
     timing["target"] = (t3 - t2) * 1e3
     surf = None
