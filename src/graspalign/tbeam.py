@@ -83,7 +83,9 @@ def _exits(
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]) / den
         s = (w[..., 0] * dirs[:, 1:2] - w[..., 1] * dirs[:, 0:1]) / den
-    facing = dirs @ contour.normals.T > 0
+    # Fixed-order products instead of ``dirs @ normals.T``: BLAS may fuse them (FMA), the compiled kernel not.
+    nrm = contour.normals
+    facing = dirs[:, 0:1] * nrm[None, :, 0] + dirs[:, 1:2] * nrm[None, :, 1] > 0
     ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (s >= -1e-9) & (s <= 1 + 1e-9) & facing
     if skip is not None:
         ok[np.arange(len(skip)), skip] = False
