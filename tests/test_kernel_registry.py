@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import pytest
 
-from graspalign import _native, collision, planes
+from graspalign import _native, collision, contour, planes
 from graspalign.camera import Camera
 from graspalign.collision import CollisionConfig
 from graspalign.gripper import Gripper
@@ -171,6 +171,74 @@ def _polygon(rng: np.random.Generator) -> dict[str, Any]:
     boundary, approx, eps = _contour_of(rng)
     order = np.sort([int(np.flatnonzero((boundary == p).all(axis=1))[0]) for p in approx]).astype(np.int64)
     return {"bpts": boundary.astype(np.float64), "order": order, "eps": eps}
+
+
+def _tbeam_vertices(rng: np.random.Generator) -> np.ndarray:
+    """(N >= 3, 2) polygon vertices (pixels): traced contours of boxes, ellipses and polygons with notches
+    (convex and concave, as extract_contour gives them), regular polygons, stars, random star-shaped
+    polygons, triangles (some with two vertices equal or all three on a line) and a few clockwise ones."""
+    kind = int(rng.integers(0, 6))
+    if kind == 0:
+        m = np.zeros((120, 160), np.uint8)
+        c = (float(rng.uniform(60, 100)), float(rng.uniform(45, 75)))
+        size = (float(rng.uniform(3, 90)), float(rng.uniform(3, 70)))
+        if rng.random() < 0.5:
+            cv2.fillPoly(m, [np.round(cv2.boxPoints((c, size, float(rng.uniform(0, 180))))).astype(np.int32)], 1)
+        else:
+            axes = (int(size[0] / 2) + 1, int(size[1] / 2) + 1)
+            cv2.ellipse(m, (int(c[0]), int(c[1])), axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        if rng.random() < 0.5:  # a notch: concave
+            x, y = int(rng.integers(40, 120)), int(rng.integers(30, 90))
+            cv2.rectangle(m, (x, y), (x + int(rng.integers(2, 40)), y + int(rng.integers(2, 40))), 0, -1)
+        found = contour.extract_contour(m.view(bool))
+        if found is not None:
+            return found.vertices
+        kind = 1
+    if kind in (1, 2, 3):
+        k = int(rng.integers(3, 9)) if kind == 1 else int(rng.integers(3, 9)) * (2 if kind == 2 else 1)
+        ang = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(k) / k
+        if kind == 3:  # star-shaped with random angles and radii
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        r = float(rng.uniform(2, 60)) * (rng.uniform(0.2, 1.0, k) if kind == 3 else np.ones(k))
+        if kind == 2:  # a star: alternate radii
+            r[1::2] *= rng.uniform(0.2, 0.7)
+        v = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+        v += rng.normal(0, float(rng.choice([0.0, 0.3])), v.shape)
+    else:
+        v = rng.uniform(-40, 40, (3, 2))
+        if kind == 5 and rng.random() < 0.5:
+            v[2] = v[1]  # a zero-length edge
+        elif kind == 5:
+            v[2] = v[0] + rng.uniform(-2, 2) * (v[1] - v[0])  # on one line
+    return v[::-1].copy() if rng.random() < 0.05 else v
+
+
+def _tbeam_place(rng: np.random.Generator) -> dict[str, Any]:
+    """The arguments of tbeam._place: a polygon at a random place and scale (pixels, or 0.01, 1e-150, 1e6 or
+    1e150 of them) with its outward normals and edge lengths, and a T-beam configuration (fractions, sweep,
+    dedupe radii that merge many placements or none)."""
+    from graspalign import tbeam
+
+    scale = float(rng.choice([1.0] * 6 + [0.01, 1e-150, 1e6, 1e150]))
+    v = _tbeam_vertices(rng) * scale + rng.uniform(-200, 200, 2) * scale
+    v = np.ascontiguousarray(v)
+    normals = contour._edge_normals(v)
+    lengths = np.linalg.norm(np.concatenate([v[1:], v[:1]]) - v, axis=1)
+    fractions = [(0.5,), (0.5, 0.3, 0.7, 0.15, 0.85), (0.5, 0.25, 0.75), (), (0.0, 1.0, 0.5)]
+    ang, dd = tbeam._sweep(int(rng.choice([0, 4, 6, 7, 12, 36])))
+    return {
+        "vertices": v,
+        "normals": normals,
+        "lengths": lengths,
+        "fractions": np.array(fractions[int(rng.integers(0, len(fractions)))], np.float64),
+        "min_edge_px": float(rng.choice([0.0, 6.0, 20.0, np.inf])) * scale,
+        "cos_max": math.cos(math.radians(float(rng.choice([5.0, 20.0, 20.0, 45.0, 89.0])))),
+        "sweep_angles": ang,
+        "sweep_directions": dd,
+        "dedupe_px": float(rng.choice([0.0, 2.0, 2.0, 15.0, 1e9])) * scale,
+        "dedupe_tol": math.radians(float(rng.choice([0.0, 6.0, 6.0, 30.0, 90.0]))),
+        "vertex_antipodality": float(rng.choice([0.95, 0.3, 1.0])),
+    }
 
 
 def _below(rng: np.random.Generator) -> dict[str, Any]:
@@ -566,6 +634,7 @@ INPUTS: dict[str, Gen] = {
     "target.height_above": _height_above,
     "target.label_top": _label_top,
     "target.typical_depth": _typical_depth,
+    "tbeam.place": _tbeam_place,
 }
 
 

@@ -64,7 +64,7 @@ class Kernel:
 REGISTRY: dict[str, Kernel] = {}
 
 # The modules that register kernels (imported by registry()).
-_MODULES = ("_linalg", "collision", "contour", "depthprep", "planes", "realign", "robot", "surface", "target")
+_MODULES = ("_linalg", "collision", "contour", "depthprep", "planes", "realign", "robot", "surface", "target", "tbeam")
 
 
 def dispatch(name: str, reference: Callable[..., T], compiled: Callable[..., T | None]) -> Callable[..., T]:

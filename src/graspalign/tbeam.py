@@ -15,9 +15,11 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._native import dispatch
 from .contour import Contour
 
 __all__ = ["BeamCandidate", "TBeamConfig", "order_candidates", "place_tbeams", "ray_polygon_exit", "split_too_wide"]
@@ -73,10 +75,11 @@ class BeamCandidate:
 
 
 def _exits(
-    origins: np.ndarray, dirs: np.ndarray, contour: Contour, skip: np.ndarray | None = None
+    origins: np.ndarray, dirs: np.ndarray, vertices: np.ndarray, normals: np.ndarray, skip: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised :func:`ray_polygon_exit` for ``(P, 2)`` rays: distances ``(P,)`` (inf: none) and edges."""
-    a = contour.vertices
+    """Vectorised :func:`ray_polygon_exit` for ``(P, 2)`` rays against the polygon ``vertices`` (edge i from
+    vertex i to i + 1, outward unit ``normals``): distances ``(P,)`` (inf: none) and edges."""
+    a = vertices
     e = np.concatenate([a[1:], a[:1]]) - a  # (E, 2): next vertex - vertex (np.roll without its overhead)
     den = dirs[:, 0:1] * e[None, :, 1] - dirs[:, 1:2] * e[None, :, 0]  # (P, E)
     w = a[None, :, :] - origins[:, None, :]
@@ -84,8 +87,7 @@ def _exits(
         t = (w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]) / den
         s = (w[..., 0] * dirs[:, 1:2] - w[..., 1] * dirs[:, 0:1]) / den
     # Fixed-order products instead of ``dirs @ normals.T``: BLAS may fuse them (FMA), the compiled kernel not.
-    nrm = contour.normals
-    facing = dirs[:, 0:1] * nrm[None, :, 0] + dirs[:, 1:2] * nrm[None, :, 1] > 0
+    facing = dirs[:, 0:1] * normals[None, :, 0] + dirs[:, 1:2] * normals[None, :, 1] > 0
     ok = (np.abs(den) > 1e-12) & (t > 1e-6) & (s >= -1e-9) & (s <= 1 + 1e-9) & facing
     if skip is not None:
         ok[np.arange(len(skip)), skip] = False
@@ -105,7 +107,8 @@ def ray_polygon_exit(
     t, j = _exits(
         np.asarray(origin, float)[None],
         np.asarray(direction, float)[None],
-        contour,
+        contour.vertices,
+        contour.normals,
         None if skip is None else np.array([skip]),
     )
     return None if not np.isfinite(t[0]) else (float(t[0]), int(j[0]))
@@ -114,34 +117,67 @@ def ray_polygon_exit(
 @functools.lru_cache(maxsize=8)
 def _sweep(n: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``n`` sweep angles in [0, pi) (rad) and their unit directions ``(n, 2)``; read-only, cached."""
-    ang = np.pi * np.arange(n) / n
+    ang = np.pi * np.arange(max(n, 0)) / max(n, 1)
     dd = np.stack([np.cos(ang), np.sin(ang)], axis=1)
     ang.flags.writeable = dd.flags.writeable = False
     return ang, dd
 
 
-def place_tbeams(
-    contour: Contour, config: TBeamConfig = TBeamConfig()
-) -> tuple[list[BeamCandidate], list[tuple[tuple[float, float], float]]]:
-    """All T-beam placements with an antipodal edge, and the placements without one.
+# Kernel guards compare dtypes by identity (numpy's native dtypes are singletons).
+_F64 = np.dtype(np.float64)
 
-    Returns ``(candidates, no_antipodal)`` where ``no_antipodal`` lists ``((u, v), angle)`` for overlays.
-    Candidates are deduplicated; the closing direction is canonicalised to ``du > 0`` (or ``dv > 0``).
+# BeamCandidate.source by the placements' source codes.
+_SOURCES = ("edge", "vertex", "sweep")
+_EDGE, _VERTEX, _SWEEP = range(3)
+
+
+class Placements(NamedTuple):
+    """The kept T-beam placements, most antipodal first, and the ones without an antipodal edge (pixels).
+
+    Attributes:
+        centres: ``(K, 2)`` grasp centres G ``(u, v)``.
+        directions: ``(K, 2)`` unit closing directions, canonical (``du > 0``, or ``du == 0`` and ``dv >= 0``).
+        widths: ``(K,)`` distances between the two edges.
+        antipodality: ``(K,)`` as :attr:`BeamCandidate.antipodality`.
+        sources: ``(K,)`` int8 index into ``("edge", "vertex", "sweep")``.
+        missed_origins: ``(M, 2)`` where the placements without an antipodal edge started.
+        missed_angles: ``(M,)`` their closing directions' angles (rad, ``atan2(dv, du)``).
     """
-    cos_max = math.cos(math.radians(config.antipodal_deg))
-    v = contour.vertices
-    nrm = contour.normals
+
+    centres: np.ndarray
+    directions: np.ndarray
+    widths: np.ndarray
+    antipodality: np.ndarray
+    sources: np.ndarray
+    missed_origins: np.ndarray
+    missed_angles: np.ndarray
+
+
+def _place_numpy(
+    *,
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    lengths: np.ndarray,
+    fractions: np.ndarray,
+    min_edge_px: float,
+    cos_max: float,
+    sweep_angles: np.ndarray,
+    sweep_directions: np.ndarray,
+    dedupe_px: float,
+    dedupe_tol: float,
+    vertex_antipodality: float,
+) -> Placements:
+    v = vertices
+    nrm = normals
     n_e = len(v)
-    fractions = np.asarray(config.fractions, dtype=np.float64)
-    long_edge = contour.lengths >= config.min_edge_px
+    long_edge = lengths >= min_edge_px
     # Placements: every fraction on long edges, the centre on short ones.
     ei = np.concatenate([np.repeat(np.nonzero(long_edge)[0], len(fractions)), np.nonzero(~long_edge)[0]])
     fi = np.concatenate([np.tile(fractions, int(long_edge.sum())), np.full(int((~long_edge).sum()), 0.5)])
     b = np.concatenate([v[1:], v[:1]])  # next vertices (np.roll without its overhead)
     inward = -nrm[ei]
     origins = v[ei] + fi[:, None] * (b[ei] - v[ei]) + 1e-3 * inward
-    t, j = _exits(origins, inward, contour, ei)
-    missed: list[tuple[tuple[float, float], float]] = []
+    t, j = _exits(origins, inward, v, nrm, ei)
     hit = np.isfinite(t)
     cos_j = np.where(hit, np.einsum("ij,ij->i", nrm[j], inward), -1.0)
     good = hit & (cos_j >= cos_max)
@@ -151,11 +187,9 @@ def place_tbeams(
     anti = np.minimum(np.einsum("ij,ij->i", -nrm[ei], d), np.einsum("ij,ij->i", nrm[j], d))
     # eq. (1): G = S + (c / 2) (cos delta, -sin delta), in pixels
     g = origins + 0.5 * np.where(hit, t, 0.0)[:, None] * inward
-    # Candidates are gathered as arrays (centres, directions, widths) and lists (antipodality, source), and
-    # become BeamCandidate objects only after deduplication.
-    cen_parts, dir_parts, wid_parts = [g[good]], [d[good]], [t[good]]
-    anti_l: list[float] = anti[good].tolist()
-    src_l = ["edge"] * len(anti_l)
+    # Candidates are gathered as arrays (centres, directions, widths, antipodality, sources) and deduplicated.
+    cen_parts, dir_parts, wid_parts, anti_parts = [g[good]], [d[good]], [t[good]], [anti[good]]
+    src_parts = [np.full(int(good.sum()), _EDGE, np.int8)]
     # Face-vertex placements: a ray from an edge that leaves through (or next to) a convex vertex whose two
     # edges both face it pinches that vertex against the flat face, e.g. a prism standing on its triangle.
     vtx_ok = np.zeros(len(good), bool)
@@ -173,56 +207,170 @@ def place_tbeams(
         cen_parts.append(origins[vtx_ok] + (0.5 * tv)[:, None] * inward[vtx_ok])
         dir_parts.append(inward[vtx_ok])
         wid_parts.append(tv)
-        anti_l += [config.vertex_antipodality] * len(tv)
-        src_l += ["vertex"] * len(tv)
+        anti_parts.append(np.full(len(tv), vertex_antipodality))
+        src_parts.append(np.full(len(tv), _VERTEX, np.int8))
     miss = ~good & ~vtx_ok
-    missed += zip(
-        map(tuple, origins[miss].tolist()),
-        map(math.atan2, inward[miss, 1].tolist(), inward[miss, 0].tolist()),
-        strict=True,
-    )
-    if config.sweep_directions > 0 and n_e >= 3:
+    miss_org = [origins[miss]]
+    miss_ang = [np.array(list(map(math.atan2, inward[miss, 1].tolist(), inward[miss, 0].tolist())), np.float64)]
+    if len(sweep_directions) and n_e >= 3:
         centroid = v.mean(axis=0)
-        ang, dd = _sweep(config.sweep_directions)
+        dd = sweep_directions
         org = np.repeat(centroid[None], len(dd), axis=0)
-        t1, j1 = _exits(org, dd, contour)
-        t2, j2 = _exits(org, -dd, contour)
+        t1, j1 = _exits(org, dd, v, nrm)
+        t2, j2 = _exits(org, -dd, v, nrm)
         ok = np.isfinite(t1) & np.isfinite(t2)
         a2 = np.minimum(np.einsum("ij,ij->i", nrm[j1], dd), np.einsum("ij,ij->i", -nrm[j2], dd))
-        c0, c1 = float(centroid[0]), float(centroid[1])
-        missed += [((c0, c1), a) for a in ang[ok & (a2 < cos_max)].tolist()]
+        sw_miss = ok & (a2 < cos_max)
+        miss_org.append(org[sw_miss])
+        miss_ang.append(sweep_angles[sw_miss])
         sw = ok & (a2 >= cos_max)
         cen_parts.append(centroid + (0.5 * (t1[sw] - t2[sw]))[:, None] * dd[sw])
         dir_parts.append(dd[sw])
         wid_parts.append(t1[sw] + t2[sw])
-        anti_l += a2[sw].tolist()
-        src_l += ["sweep"] * int(sw.sum())
+        anti_parts.append(a2[sw])
+        src_parts.append(np.full(int(sw.sum()), _SWEEP, np.int8))
     cen, dirs, wid = np.concatenate(cen_parts), np.concatenate(dir_parts), np.concatenate(wid_parts)
-    keep = _dedupe(cen, dirs, anti_l, config)
-    cen_l, dir_l, wid_l = cen.tolist(), dirs.tolist(), wid.tolist()
-    out: list[BeamCandidate] = []
-    for i in keep:
-        dx, dy = dir_l[i]
-        if dx < 0 or (dx == 0 and dy < 0):
-            dx, dy = -dx, -dy
-        out.append(BeamCandidate((cen_l[i][0], cen_l[i][1]), (dx, dy), wid_l[i], anti_l[i], src_l[i]))
+    anti_all, src = np.concatenate(anti_parts), np.concatenate(src_parts)
+    keep = np.array(_dedupe(cen, dirs, anti_all.tolist(), dedupe_px, dedupe_tol), np.intp)
+    # The closing direction canonical: du > 0, or du == 0 and dv >= 0.
+    kd = dirs[keep]
+    flip = (kd[:, 0] < 0) | ((kd[:, 0] == 0) & (kd[:, 1] < 0))
+    kd[flip] = -kd[flip]
+    return Placements(
+        cen[keep], kd, wid[keep], anti_all[keep], src[keep], np.concatenate(miss_org), np.concatenate(miss_ang)
+    )
+
+
+def _place_c(
+    ext: Any,
+    *,
+    vertices: np.ndarray,
+    normals: np.ndarray,
+    lengths: np.ndarray,
+    fractions: np.ndarray,
+    min_edge_px: float,
+    cos_max: float,
+    sweep_angles: np.ndarray,
+    sweep_directions: np.ndarray,
+    dedupe_px: float,
+    dedupe_tol: float,
+    vertex_antipodality: float,
+) -> Placements | None:
+    """tbeam.c ``tbeam_place``: the same float64 operations in the same order, in one pass (None: an input is
+    not finite, or not C-ordered float64 of the shapes the reference takes)."""
+    n = len(vertices)
+    ns = len(sweep_directions)
+    if not (
+        n >= 3
+        and vertices.dtype is _F64
+        and normals.dtype is _F64
+        and lengths.dtype is _F64
+        and fractions.dtype is _F64
+        and sweep_directions.dtype is _F64
+        and sweep_angles.dtype is _F64
+        and vertices.shape == normals.shape == (n, 2)
+        and lengths.shape == (n,)
+        and fractions.ndim == 1
+        and sweep_directions.shape == (ns, 2)
+        and sweep_angles.shape == (ns,)
+        and vertices.flags.c_contiguous
+        and normals.flags.c_contiguous
+        and lengths.flags.c_contiguous
+        and fractions.flags.c_contiguous
+        and sweep_directions.flags.c_contiguous
+        and sweep_angles.flags.c_contiguous
+    ):
+        return None
+    nf = len(fractions)
+    cap = max(nf, 1) * n + ns  # placements plus sweep directions: at most this many kept or missed
+    cen, dirs, miss = np.empty((cap, 2)), np.empty((cap, 2)), np.empty((cap, 2))
+    wid, anti, ang = np.empty(cap), np.empty(cap), np.empty(cap)
+    src = np.empty(cap, np.int8)
+    got = ext.tbeam_place(
+        vertices,
+        normals,
+        lengths,
+        n,
+        fractions,
+        nf,
+        float(min_edge_px),
+        float(cos_max),
+        sweep_angles,
+        sweep_directions,
+        ns,
+        float(dedupe_px),
+        float(dedupe_tol),
+        float(vertex_antipodality),
+        cen,
+        dirs,
+        wid,
+        anti,
+        src,
+        miss,
+        ang,
+        cap,
+    )
+    if got is None:
+        return None
+    k, m = got
+    return Placements(cen[:k], dirs[:k], wid[:k], anti[:k], src[:k], miss[:m], ang[:m])
+
+
+# The kept T-beam placements of a polygon (vertices, outward normals, edge lengths; pixels) and the missed ones.
+_place = dispatch("tbeam.place", _place_numpy, _place_c)
+
+
+def place_tbeams(
+    contour: Contour, config: TBeamConfig = TBeamConfig()
+) -> tuple[list[BeamCandidate], list[tuple[tuple[float, float], float]]]:
+    """All T-beam placements with an antipodal edge, and the placements without one.
+
+    Returns ``(candidates, no_antipodal)`` where ``no_antipodal`` lists ``((u, v), angle)`` for overlays.
+    Candidates are deduplicated; the closing direction is canonicalised to ``du > 0`` (or ``dv > 0``).
+    """
+    ang, dd = _sweep(config.sweep_directions)
+    p = _place(
+        vertices=contour.vertices,
+        normals=contour.normals,
+        lengths=contour.lengths,
+        fractions=np.asarray(config.fractions, dtype=np.float64),
+        min_edge_px=float(config.min_edge_px),
+        cos_max=math.cos(math.radians(config.antipodal_deg)),
+        sweep_angles=ang,
+        sweep_directions=dd,
+        dedupe_px=float(config.dedupe_px),
+        dedupe_tol=math.radians(config.dedupe_deg),
+        vertex_antipodality=float(config.vertex_antipodality),
+    )
+    names = _SOURCES
+    out = [
+        BeamCandidate((cx, cy), (dx, dy), w, a, names[k])
+        for (cx, cy), (dx, dy), w, a, k in zip(
+            p.centres.tolist(),
+            p.directions.tolist(),
+            p.widths.tolist(),
+            p.antipodality.tolist(),
+            p.sources.tolist(),
+            strict=True,
+        )
+    ]
+    missed = list(zip(map(tuple, p.missed_origins.tolist()), p.missed_angles.tolist(), strict=True))
     return out, missed
 
 
-def _dedupe(cen: np.ndarray, dirs: np.ndarray, anti: list[float], config: TBeamConfig) -> list[int]:
+def _dedupe(cen: np.ndarray, dirs: np.ndarray, anti: list[float], dedupe_px: float, tol: float) -> list[int]:
     """Indices of the placements kept, most antipodal first: each one drops the later ones closer than
-    ``dedupe_px`` (centre) and ``dedupe_deg`` (closing line, modulo 180 degrees)."""
+    ``dedupe_px`` (centre) and ``tol`` (closing line, radians, modulo pi)."""
     if not anti:
         return []
     # Prefer the most antipodal placement among near-duplicates (a stable sort: ties keep their order).
     order = sorted(range(len(anti)), key=lambda i: -anti[i])
     cen = cen[order]
     ang = np.array([math.atan2(dy, dx) % math.pi for dx, dy in dirs[order].tolist()])
-    tol = math.radians(config.dedupe_deg)
     # All pairs at once (row i: the placements near placement i), the same arithmetic as one row at a time.
     dang = np.abs((ang[None, :] - ang[:, None] + math.pi / 2) % math.pi - math.pi / 2)
     dx, dy = cen[None, :, 0] - cen[:, None, 0], cen[None, :, 1] - cen[:, None, 1]
-    near = (np.sqrt(dx * dx + dy * dy) < config.dedupe_px) & (dang < tol)  # == norm(cen - cen[i], axis=1) < px
+    near = (np.sqrt(dx * dx + dy * dy) < dedupe_px) & (dang < tol)  # == norm(cen - cen[i], axis=1) < px
     taken = np.zeros(len(order), dtype=bool)
     keep: list[int] = []
     for i, k in enumerate(order):

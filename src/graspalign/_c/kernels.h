@@ -221,6 +221,6 @@ static inline int lsq_plane_sel(const double *p, const unsigned char *sel, Py_ss
 extern PyMethodDef graspalign_depthprep_methods[], graspalign_linalg_methods[], graspalign_target_methods[],
     graspalign_surface_methods[], graspalign_contour_methods[], graspalign_planes_methods[],
     graspalign_realign_methods[], graspalign_collision_methods[];
-extern PyMethodDef graspalign_robot_methods[];
+extern PyMethodDef graspalign_robot_methods[], graspalign_tbeam_methods[];
 
 #endif

@@ -13,7 +13,8 @@ PyMODINIT_FUNC PyInit__ckernels(void)
         return NULL;
     PyMethodDef *tables[] = {graspalign_depthprep_methods, graspalign_linalg_methods, graspalign_target_methods,
                              graspalign_surface_methods, graspalign_contour_methods, graspalign_planes_methods,
-                             graspalign_realign_methods, graspalign_collision_methods, graspalign_robot_methods};
+                             graspalign_realign_methods, graspalign_collision_methods, graspalign_robot_methods,
+                             graspalign_tbeam_methods};
     for (size_t i = 0; i < sizeof tables / sizeof tables[0]; i++)
         if (PyModule_AddFunctions(m, tables[i]) < 0) {
             Py_DECREF(m);
