@@ -342,20 +342,36 @@ def place_tbeams(
         dedupe_tol=math.radians(config.dedupe_deg),
         vertex_antipodality=float(config.vertex_antipodality),
     )
-    names = _SOURCES
-    out = [
-        BeamCandidate((cx, cy), (dx, dy), w, a, names[k])
-        for (cx, cy), (dx, dy), w, a, k in zip(
-            p.centres.tolist(),
-            p.directions.tolist(),
-            p.widths.tolist(),
-            p.antipodality.tolist(),
-            p.sources.tolist(),
-            strict=True,
-        )
-    ]
     missed = list(zip(map(tuple, p.missed_origins.tolist()), p.missed_angles.tolist(), strict=True))
-    return out, missed
+    return _candidates(p), missed
+
+
+def _candidates(p: Placements) -> list[BeamCandidate]:
+    """The placements as BeamCandidate objects (Python floats, fields as the dataclass's __init__ sets them).
+
+    Each instance gets its attribute dict at once, as unpickling does, instead of through the frozen
+    dataclass's __init__ (one ``object.__setattr__`` call per field): about 0.4 us less a candidate, a third
+    of place_tbeams' time with the compiled kernel. BeamCandidate has no ``__post_init__`` that this skips
+    (tests/test_ctbeam.py checks that the objects equal the constructed ones).
+    """
+    new, set_dict, cls, names = object.__new__, object.__setattr__, BeamCandidate, _SOURCES
+    out = []
+    for (cx, cy), (dx, dy), w, a, k in zip(
+        p.centres.tolist(),
+        p.directions.tolist(),
+        p.widths.tolist(),
+        p.antipodality.tolist(),
+        p.sources.tolist(),
+        strict=True,
+    ):
+        c = new(cls)
+        set_dict(
+            c,
+            "__dict__",
+            {"centre": (cx, cy), "direction": (dx, dy), "width_px": w, "antipodality": a, "source": names[k]},
+        )
+        out.append(c)
+    return out
 
 
 def _dedupe(cen: np.ndarray, dirs: np.ndarray, anti: list[float], dedupe_px: float, tol: float) -> list[int]:
