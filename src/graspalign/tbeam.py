@@ -350,9 +350,9 @@ def _candidates(p: Placements) -> list[BeamCandidate]:
     """The placements as BeamCandidate objects (Python floats, fields as the dataclass's __init__ sets them).
 
     Each instance gets its attribute dict at once, as unpickling does, instead of through the frozen
-    dataclass's __init__ (one ``object.__setattr__`` call per field): about 0.4 us less a candidate, a third
-    of place_tbeams' time with the compiled kernel. BeamCandidate has no ``__post_init__`` that this skips
-    (tests/test_ctbeam.py checks that the objects equal the constructed ones).
+    dataclass's __init__ (one ``object.__setattr__`` call per field): 0.8 instead of 1.2 us a candidate
+    (timeit, 42 candidates), where the compiled kernel takes about 0.3 us a candidate. BeamCandidate has no
+    ``__post_init__`` that this skips (tests/test_ctbeam.py checks that the objects equal constructed ones).
     """
     new, set_dict, cls, names = object.__new__, object.__setattr__, BeamCandidate, _SOURCES
     out = []
