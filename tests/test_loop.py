@@ -111,3 +111,36 @@ def test_the_loop_is_still_found_where_it_was_before_it_moved_to_its_module() ->
     assert graspalign.grasp_loop is loop.grasp_loop and graspalign.LoopResult is loop.LoopResult
     with pytest.raises(AttributeError, match="no_such_name"):
         _ = pipeline.no_such_name
+
+
+def test_a_failed_grasp_is_not_offered_again(kinect, gripper, world_grasp):
+    """``avoid``: the first loop's grasp, given back as failed, is replaced by a different grasp of the same box
+    (centre 15 mm or more away, or closing axis 30 deg or more off); a memory of every grasp on offer leaves
+    none, and a memory of a pose far away changes nothing."""
+    box = BOXES[0]
+    view = make_view(Scene((box,)), kinect, 0)
+    first = grasp_loop(view, kinect, gripper, max_reorientations=0)
+    assert first.grasp is not None
+    again = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=[first.grasp_pose])
+    assert again.grasp is not None
+    moved = np.linalg.norm(again.grasp_pose[:3, 3] - first.grasp_pose[:3, 3])
+    turned = np.degrees(np.arccos(min(1.0, abs(float(again.grasp_pose[:3, 0] @ first.grasp_pose[:3, 0])))))
+    assert moved >= 0.015 or turned >= 30.0
+    # Still a grasp of the box: centred on it within its half-length.
+    assert np.linalg.norm(world_grasp(again.grasp, T0).position[:2] - box.c[:2]) <= max(box.size[:2]) / 2
+    # Every grasp the views offer, remembered as failed: none is left (no realignment allowed here).
+    offered = [p @ g.pose() for p, d in first.views for g in d.grasps]
+    none = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=offered, avoid_radius=0.1, avoid_angle_deg=90)
+    assert none.grasp is None and all(not d.grasps for _, d in none.views)
+    far = first.grasp_pose.copy()
+    far[:3, 3] += [0.3, 0.0, 0.0]
+    same = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=[far])
+    np.testing.assert_array_equal(same.grasp_pose, first.grasp_pose)
+
+
+@pytest.mark.parametrize("avoid", [[np.eye(3)], [np.full((4, 4), np.nan)], ["pose"]])
+def test_a_malformed_memory_is_refused(kinect, gripper, avoid):
+    from graspalign.errors import InputError
+
+    with pytest.raises(InputError, match="avoid"):
+        grasp_loop(make_view(Scene((BOXES[0],)), kinect, 0), kinect, gripper, avoid=avoid)

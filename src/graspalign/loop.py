@@ -7,7 +7,8 @@ forward; metres).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -20,7 +21,7 @@ from .pipeline import DetectConfig, detect
 from .results import Detection, Grasp, Realignment
 from .robot import reachable_realignment
 
-__all__ = ["LoopResult", "View", "centre_pose", "grasp_loop"]
+__all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any"]
 
 View = Callable[[np.ndarray], np.ndarray]
 
@@ -64,6 +65,27 @@ def _grasp_in(grasp: Grasp, pose: np.ndarray) -> Grasp:
     )
 
 
+def _poses(avoid: Sequence[np.ndarray]) -> np.ndarray:
+    """``avoid`` as a float ``(N, 4, 4)`` array of finite poses, or an :class:`InputError`."""
+    try:
+        a = np.asarray(avoid, dtype=np.float64).reshape(-1, 4, 4) if len(avoid) else np.zeros((0, 4, 4))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"avoid must be a sequence of 4x4 poses: {exc}") from None
+    if not np.isfinite(a).all():
+        raise InputError("avoid holds a pose that is not finite")
+    return a
+
+
+def near_any(pose: np.ndarray, avoid: np.ndarray, radius: float, angle_deg: float) -> bool:
+    """Whether grasp pose ``pose`` (4x4) repeats one of ``avoid`` (``(N, 4, 4)``, the same frame): its centre
+    within ``radius`` (m) of that one's and its closing axis (column 0, either sign) within ``angle_deg``."""
+    if not len(avoid):
+        return False
+    close = np.linalg.norm(avoid[:, :3, 3] - pose[:3, 3], axis=1) < radius
+    aligned = np.abs(avoid[:, :3, 0] @ pose[:3, 0]) > math.cos(math.radians(angle_deg))
+    return bool((close & aligned).any())
+
+
 def _risky(g: Grasp, min_depth: float, max_tilt_deg: float) -> bool:
     """A grasp worth improving on: a shallow pinch, or an approach far off the camera's axis (the camera
     then did not see the approach corridor)."""
@@ -85,6 +107,9 @@ def grasp_loop(
     risky_tilt_deg: float = 15.0,
     view_ok: Callable[[np.ndarray], bool] | None = None,
     grasp_ok: Callable[[np.ndarray], bool] | None = None,
+    avoid: Sequence[np.ndarray] = (),
+    avoid_radius: float = 0.015,
+    avoid_angle_deg: float = 30.0,
 ) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
@@ -97,6 +122,13 @@ def grasp_loop(
     takes the best candidate plane whose view passes) and ``grasp_ok(grasp pose)`` whether a grasp can (only
     those are kept); both poses are 4x4 in the initial camera frame.
 
+    ``avoid`` is the loop's memory of this scene: grasp poses (4x4, initial camera frame) that were tried
+    and failed. A grasp that repeats one of them (:func:`near_any`: centre within ``avoid_radius`` metres,
+    closing axis within ``avoid_angle_deg``) is not offered again; the view's next grasp is, and when none is
+    left the camera is realigned as for a view without a grasp. A grasp that failed on an object that has
+    not moved usually fails again the same way (the same pinch slips, the same finger meets the same
+    neighbour), and the clutter-removal benchmark ends a trial after two failed rounds in a row.
+
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
     the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
@@ -106,6 +138,11 @@ def grasp_loop(
     if max_reorientations < 0:
         raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
     on_failure = (config or DetectConfig()).realign_on_failure
+    failed = _poses(avoid)
+    if not (avoid_radius >= 0 and 0 <= avoid_angle_deg <= 90):
+        raise InputError(
+            f"avoid_radius must be >= 0 and avoid_angle_deg in [0, 90], got {avoid_radius}, {avoid_angle_deg}"
+        )
 
     def risky(g: Grasp | None) -> bool:
         return g is not None and _risky(g, risky_depth, risky_tilt_deg)
@@ -114,10 +151,13 @@ def grasp_loop(
         mask = workspace(pose) if workspace is not None else None
 
         def unreachable(g: Grasp) -> bool:
-            return grasp_ok is not None and not grasp_ok(pose @ g.pose())
+            if grasp_ok is None and not len(failed):
+                return False
+            T = pose @ g.pose()
+            return (grasp_ok is not None and not grasp_ok(T)) or near_any(T, failed, avoid_radius, avoid_angle_deg)
 
-        # A risky (or, for an arm, unreachable) grasp also gets a realignment, on the same target (the aimed
-        # one after a realignment).
+        # A risky (or, for an arm, unreachable; or an already failed) grasp also gets a realignment, on the
+        # same target (the aimed one after a realignment).
         d = detect(
             view(pose),
             camera,
@@ -128,7 +168,7 @@ def grasp_loop(
             seed_px=seed,
             realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
         )
-        if grasp_ok is not None:
+        if grasp_ok is not None or len(failed):
             d = replace(d, grasps=tuple(g for g in d.grasps if not unreachable(g)))
         return d
 

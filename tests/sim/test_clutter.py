@@ -133,6 +133,38 @@ def test_two_consecutive_failures_end_the_trial(monkeypatch: pytest.MonkeyPatch)
     assert recs[1]["remaining_before"] == recs[0]["remaining_before"]  # a failed round removes nothing
 
 
+def test_a_failed_round_is_not_repeated_by_the_next(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A scripted hand that fails without touching anything leaves the scene as it was: the next round is
+    given the failed grasp pose to avoid and executes another grasp (centre 15 mm or more away, or closing
+    axis 30 deg or more off); with ``avoid_failed=False`` it executes the same pose again."""
+    real = clutter_trial.grasp_loop
+    given: list[list[np.ndarray]] = []
+    executed: list[np.ndarray] = []
+
+    def loop(view, camera, gripper, **kw):  # type: ignore[no-untyped-def]
+        given.append([np.array(p) for p in kw["avoid"]])
+        return real(view, camera, gripper, **kw)
+
+    def fail(model, data, handles, T, opening, target, **kw):  # type: ignore[no-untyped-def]
+        executed.append(np.array(T))
+        return GraspOutcome(False, "empty_grasp", 0.0, (), 0.0, 0.0, 0.0)
+
+    monkeypatch.setattr(clutter_trial, "grasp_loop", loop)
+    monkeypatch.setattr(clutter_trial.hand_mod, "execute_grasp", fail)
+    recs = [r.record for r in run_clutter(_cfg(max_reorientations=0))]
+    assert [r["outcome"] for r in recs] == ["missed", "missed"]
+    assert len(given) == 2 and given[0] == [] and len(given[1]) == 1
+    a, b = executed
+    moved = np.linalg.norm(b[:3, 3] - a[:3, 3])
+    turned = np.degrees(np.arccos(min(1.0, abs(float(a[:3, 0] @ b[:3, 0])))))
+    assert moved >= 0.015 or turned >= 30.0
+    executed.clear()
+    given.clear()
+    run_clutter(_cfg(max_reorientations=0, avoid_failed=False))
+    assert given[1] == [] and len(executed) == 2
+    np.testing.assert_allclose(executed[1], executed[0], atol=1e-9)
+
+
 def test_no_grasp_after_the_realignments_ends_the_trial(monkeypatch: pytest.MonkeyPatch) -> None:
     real = clutter_trial.grasp_loop
     seen = []

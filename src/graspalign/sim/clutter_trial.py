@@ -75,6 +75,8 @@ class ClutterRunConfig:
         detect: detection parameters.
         max_failures: consecutive failed rounds that end the trial (benchmark: 2).
         max_rounds: safety cap on rounds (default ``2 * n_objects + 2``).
+        avoid_failed: the grasp loop is given the poses of the rounds that failed since the last success
+            (``grasp_loop(avoid=...)``), so that a round does not repeat the grasp that has just failed.
     """
 
     scene: str
@@ -89,6 +91,7 @@ class ClutterRunConfig:
     detect: DetectConfig = field(default_factory=DetectConfig)
     max_failures: int = 2
     max_rounds: int | None = None
+    avoid_failed: bool = True
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
     max_rounds = cfg.max_rounds if cfg.max_rounds is not None else 2 * cfg.n_objects + 2
     end = "cleared"
     T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
+    failed_poses: list[np.ndarray] = []  # grasp poses (initial camera frame) failed since the last success
     try:
         while remaining:
             if len(rounds) >= max_rounds:
@@ -227,6 +231,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     standoff=STANDOFF,
                     config=cfg.detect,
                     workspace=workspace,
+                    avoid=failed_poses,
                 )
             except InputError as exc:
                 # A realigned camera that sees no valid depth at all (e.g. closer than the sensor's minimum
@@ -314,7 +319,10 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 outcome = "success"
                 failures = 0
                 removed += len(lifted)
+                failed_poses.clear()
             else:
+                if cfg.avoid_failed:
+                    failed_poses.append(loop.grasp_pose)
                 outcome = failure_class(
                     out.reason, [scene.name_of(i) for i in toppled if i != target], target in toppled
                 )
