@@ -321,7 +321,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 removed += len(lifted)
                 failed_poses.clear()
             else:
-                if cfg.avoid_failed:
+                if cfg.avoid_failed and loop.grasp_pose is not None:
                     failed_poses.append(loop.grasp_pose)
                 outcome = failure_class(
                     out.reason, [scene.name_of(i) for i in toppled if i != target], target in toppled
