@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from graspalign.loop import grasp_loop
+from graspalign.loop import grasp_loop, near_any
 from graspalign.synthetic import Box, DepthNoise, Scene, render, to_camera, to_world, top_down_pose
 
 T0 = top_down_pose(0.65)
@@ -116,7 +116,7 @@ def test_the_loop_is_still_found_where_it_was_before_it_moved_to_its_module() ->
 def test_a_failed_grasp_is_not_offered_again(kinect, gripper, world_grasp):
     """``avoid``: the first loop's grasp, given back as failed, is replaced by a different grasp of the same box
     (centre 15 mm or more away, or closing axis 30 deg or more off); a memory of every grasp on offer leaves
-    none, and a memory of a pose far away changes nothing."""
+    only repeats, and the latest view's best is offered again; a memory of a pose far away changes nothing."""
     box = BOXES[0]
     view = make_view(Scene((box,)), kinect, 0)
     first = grasp_loop(view, kinect, gripper, max_reorientations=0)
@@ -128,10 +128,14 @@ def test_a_failed_grasp_is_not_offered_again(kinect, gripper, world_grasp):
     assert moved >= 0.015 or turned >= 30.0
     # Still a grasp of the box: centred on it within its half-length.
     assert np.linalg.norm(world_grasp(again.grasp, T0).position[:2] - box.c[:2]) <= max(box.size[:2]) / 2
-    # Every grasp the views offer, remembered as failed: none is left (no realignment allowed here).
+    # Every grasp the views offer, remembered as failed: only repeats are left (no realignment allowed
+    # here), and the latest view's best repeat is offered after all rather than nothing.
     offered = [p @ g.pose() for p, d in first.views for g in d.grasps]
-    none = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=offered, avoid_radius=0.1, avoid_angle_deg=90)
-    assert none.grasp is None and all(not d.grasps for _, d in none.views)
+    rep = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=offered, avoid_radius=0.1, avoid_angle_deg=90)
+    assert rep.grasp is not None and rep.grasp_view == len(rep.views) - 1
+    assert near_any(rep.grasp_pose, np.asarray(offered), 0.1, 90.0)
+    assert all(not d.grasps for _, d in rep.views[:-1])  # the earlier views keep their repeats dropped
+    np.testing.assert_allclose(rep.grasp_pose, first.grasp_pose, atol=1e-12)  # the same view, the same best
     far = first.grasp_pose.copy()
     far[:3, 3] += [0.3, 0.0, 0.0]
     same = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=[far])

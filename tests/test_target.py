@@ -148,3 +148,33 @@ def test_labelling_the_box_of_the_above_pixels_is_labelling_the_image(threads: i
             np.testing.assert_array_equal(stats2[1:], stats[1:])
     finally:
         cv2.setNumThreads(old)
+
+
+@pytest.mark.parametrize("lying_on", ["table", "cans"])
+def test_a_flat_object_across_the_workspace_is_not_the_support(kinect, lying_on):
+    """A box of 26 x 22 cm lying flat fills most of a 30 x 30 cm workspace mask (as in a heap of everyday
+    objects): its top holds more of the mask's pixels than the table around it. The support is the lowest
+    large plane (``TargetConfig.lowest_support``), so the box is the target, 30 mm (or, lying on two 40 mm cans,
+    70 mm) above the table; with its top as the support nothing would stand above it."""
+    from graspalign.config import DetectConfig
+    from graspalign.synthetic import Scene, render
+    from graspalign.target import TargetConfig
+
+    T = top_down_pose(0.7)
+    lift = 0.0 if lying_on == "table" else 0.04
+    shapes = [Box.on_table((0.26, 0.22, 0.03), yaw_deg=10.0, z0=lift)]
+    if lift:
+        shapes += [Cylinder.upright(0.03, lift, x=x, y=0.02) for x in (-0.07, 0.07)]
+    scene = Scene(tuple(shapes))
+    depth = render(scene, kinect, T).depth
+    corners = np.array([[x, y, 0.0] for x, y in ((-0.15, -0.15), (0.15, -0.15), (0.15, 0.15), (-0.15, 0.15))])
+    uv = kinect.project(to_camera(corners, T))
+    mask = np.zeros(depth.shape, np.uint8)
+    cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
+    mask = mask.astype(bool)
+    top = 0.03 + lift
+    det = detect(depth, kinect, mask=mask)
+    assert det.target is not None
+    assert det.target.height == pytest.approx(top, abs=0.004)
+    off = detect(depth, kinect, mask=mask, config=DetectConfig(target=TargetConfig(lowest_support=False)))
+    assert off.target is None or off.target.height < top - 0.02

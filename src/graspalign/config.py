@@ -32,6 +32,10 @@ class DetectConfig:
         realign_on_failure: compute a realignment when no grasp is found.
         silhouette_fallback: when the top surface offers no grasp, try the object's whole silhouette
             (beyond the paper; off = the paper's top-surface-only detection, for ablations).
+        local_tops: in the silhouette fallback, a placement whose own top lies lower than the silhouette's
+            highest point is measured from a support-parallel plane through its own top (a tilted can, a
+            bottle lying below a leaning box), so that the fingers reach ``finger_depth`` below the part they
+            close on rather than below the highest point (beyond the paper).
         slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
             way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
             beyond the paper).
@@ -57,6 +61,7 @@ class DetectConfig:
     downsample: float = 1.0
     realign_on_failure: bool = True
     silhouette_fallback: bool = True
+    local_tops: bool = True
     slab_sides: bool = True
     unknown_inside_top: bool = True
     auto_workspace: bool = True

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, cached_rays
 from .collision import evaluate_candidates, support_as_plane, unknown_as_top
 from .config import DetectConfig
 from .contour import Contour, extract_contour
@@ -22,7 +22,7 @@ from .gripper import Gripper
 from .results import Grasp, Rejection
 from .surface import Surface
 from .target import SupportPlane, TargetSelection
-from .tbeam import order_candidates, place_tbeams, split_too_wide
+from .tbeam import BeamCandidate, order_candidates, place_tbeams, split_too_wide
 
 __all__ = ["SHALLOW_PINCH", "SupportFlattened", "TargetGrasps", "add_times", "grasps_on_target"]
 
@@ -53,10 +53,12 @@ def _grasps_in_region(
     grip: Gripper,
     support_height: Callable[[np.ndarray], np.ndarray] | None,
     cfg: DetectConfig,
+    local_top: bool = False,
 ) -> _RegionGrasps:
     """contour -> T-beams -> collision check on one region (a bool mask, empty outside ``box``) whose grasps
     approach along ``-normal`` from the plane through ``point``; ``z_free`` is the depth the collision check
-    reads."""
+    reads. With ``local_top``, a placement whose own top lies lower (:func:`_local_drops`) is measured from a
+    parallel plane through that top instead."""
     timing: dict[str, float] = {}
     t_a = time.perf_counter()
     contour = extract_contour(region, cfg.contour, bbox=box)  # searched in the box only (same contour)
@@ -84,15 +86,58 @@ def _grasps_in_region(
     enough = cfg.top_k + 3 if cfg.stop_after is None else max(1, cfg.stop_after)
     batch = max(8, cfg.candidate_batch)
     for b0 in range(0, len(cands), batch):
-        got, rej = evaluate_candidates(
-            z_free, cam, cands[b0 : b0 + batch], normal, point, centroid, grip, support_height, cfg.collision
-        )
-        found += got
-        rejections += rej
+        part = cands[b0 : b0 + batch]
+        drops = _local_drops(z_free, cam, part, normal, point, grip) if local_top else np.zeros(len(part))
+        for drop in np.unique(drops)[::-1] if drops.any() else (0.0,):
+            group = [c for c, d in zip(part, drops, strict=True) if d == drop] if drops.any() else part
+            got, rej = evaluate_candidates(
+                z_free, cam, group, normal, point - drop * normal, centroid, grip, support_height, cfg.collision
+            )
+            found += got
+            rejections += rej
         if len(found) >= enough:
             break
     timing["collision"] = (time.perf_counter() - t_c) * 1e3
     return _RegionGrasps(found, contour, contour.vertices, rejections, timing)
+
+
+# A silhouette placement's own top must lie this far below the plane it is measured from before a parallel
+# plane through it is used instead, and the planes are this far apart (m): the placements share evaluations.
+LOCAL_TOP_MIN_DROP = 0.008
+LOCAL_TOP_STEP = 0.004
+
+
+def _local_drops(
+    z: np.ndarray, cam: Camera, cands: list[BeamCandidate], normal: np.ndarray, point: np.ndarray, grip: Gripper
+) -> np.ndarray:
+    """How far (m, along ``normal``, >= 0, in steps of :data:`LOCAL_TOP_STEP`; 0 when less than
+    :data:`LOCAL_TOP_MIN_DROP`) each placement's own top lies below the plane through ``point``: the
+    second-highest reading between its two edges, over the pad width across the closing line. A silhouette
+    is measured from its highest point; on a tilted can, a low part far from that point, or a lower
+    neighbour merged into the silhouette (a bottle under a leaning box), the fingers would otherwise stop at
+    the part's crest (a pinch of a few millimetres) or above it, while the gripper could reach
+    ``finger_depth`` below it."""
+    if not cands:
+        return np.zeros(0)
+    cen = np.array([c.centre for c in cands], dtype=np.float64)  # (C, 2)
+    dirs = np.array([c.direction for c in cands], dtype=np.float64)
+    half = np.array([c.width_px for c in cands], dtype=np.float64) / 2.0
+    perp = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
+    pad_px = 0.5 * grip.finger_width * cam.fx / max(float(point[2]), 1e-3)
+    t = np.linspace(-1.0, 1.0, 21)[None, :, None] * half[:, None, None]  # along the closing line, edge to edge
+    o = np.linspace(-1.0, 1.0, 3)[None, None, :] * pad_px  # across it, the pad width
+    u = cen[:, 0, None, None] + t * dirs[:, 0, None, None] + o * perp[:, 0, None, None]
+    v = cen[:, 1, None, None] + t * dirs[:, 1, None, None] + o * perp[:, 1, None, None]
+    ui = np.clip(np.rint(u).astype(np.intp), 0, cam.width - 1).reshape(len(cands), -1)
+    vi = np.clip(np.rint(v).astype(np.intp), 0, cam.height - 1).reshape(len(cands), -1)
+    zz = z[vi, ui].astype(np.float64)
+    xs, ys = cached_rays(cam)
+    h = zz * (normal[0] * xs[ui] + normal[1] * ys[vi] + normal[2]) - float(normal @ point)  # over the plane
+    h[zz <= 0] = -np.inf
+    top = np.sort(h, axis=1)[:, -2]  # the second highest: one speck of noise does not set the top
+    drop = np.where(np.isfinite(top), -top, 0.0)
+    drop = np.floor(np.maximum(drop, 0.0) / LOCAL_TOP_STEP) * LOCAL_TOP_STEP
+    return np.where(drop >= LOCAL_TOP_MIN_DROP, drop, 0.0)
 
 
 def _silhouette(selection: TargetSelection, seed: tuple[int, int], box: tuple[int, int, int, int]) -> np.ndarray:
@@ -244,7 +289,9 @@ def grasps_on_target(
     if (not grasps or shallow) and plane is not None and cfg.silhouette_fallback:
         comp = selection if silhouette is None else replace(selection, component=silhouette)
         whole = _silhouette(comp, selection.seed_px, box)
-        sil = _grasps_in_region(z_free, cam, whole, plane.normal, seed_point, box, grip, support_height, cfg)
+        sil = _grasps_in_region(
+            z_free, cam, whole, plane.normal, seed_point, box, grip, support_height, cfg, local_top=cfg.local_tops
+        )
         timing = dict(timing)
         add_times(timing, sil.timing)
         rejections = rejections + sil.rejections

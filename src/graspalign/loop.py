@@ -127,7 +127,9 @@ def grasp_loop(
     closing axis within ``avoid_angle_deg``) is not offered again; the view's next grasp is, and when none is
     left the camera is realigned as for a view without a grasp. A grasp that failed on an object that has
     not moved usually fails again the same way (the same pinch slips, the same finger meets the same
-    neighbour), and the clutter-removal benchmark ends a trial after two failed rounds in a row.
+    neighbour), and the clutter-removal benchmark ends a trial after two failed rounds in a row. When no
+    view offers anything but repeats, the latest view's repeats are offered after all (that view's detection
+    in ``views`` then holds them): what failed may have moved since, and no grasp ends the trial.
 
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
@@ -169,8 +171,15 @@ def grasp_loop(
             realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
         )
         if grasp_ok is not None or len(failed):
-            d = replace(d, grasps=tuple(g for g in d.grasps if not unreachable(g)))
+            kept = tuple(g for g in d.grasps if not unreachable(g))
+            reachable = d.grasps if grasp_ok is None else tuple(g for g in d.grasps if grasp_ok(pose @ g.pose()))
+            repeats.append(replace(d, grasps=reachable) if reachable and not kept else None)
+            d = replace(d, grasps=kept)
+        else:
+            repeats.append(None)
         return d
+
+    repeats: list[Detection | None] = []  # per view: its detection with the repeated grasps, if only those
 
     pose = np.eye(4)
     views = [(pose, look(pose, first=True))]
@@ -196,9 +205,16 @@ def grasp_loop(
         views.append((pose, look(pose, seed=aim)))
         k += 1
     with_grasp = [i for i, (_, d) in enumerate(views) if d.best is not None]
-    safe = [i for i in with_grasp if not risky(views[i][1].best)]
     if not with_grasp:
-        return LoopResult(None, None, tuple(views), k)
+        again = [(i, d) for i, d in enumerate(repeats) if d is not None]
+        if not again:
+            return LoopResult(None, None, tuple(views), k)
+        # Nothing but repeats: the latest view's repeat is still a chance (what it failed on may have
+        # moved since), where no grasp ends the trial.
+        i, d_again = again[-1]
+        views[i] = (views[i][0], d_again)
+        with_grasp = [i]
+    safe = [i for i in with_grasp if not risky(views[i][1].best)]
     i = (safe or with_grasp)[-1]
     pose, best = views[i][0], views[i][1].best
     assert best is not None

@@ -53,6 +53,10 @@ class TargetConfig:
             (a ``selection_stride``-pixel wall vanishes under it) and would otherwise leave "no object above
             the support" while it stands there. Only the first target of a view (a heap's further objects
             leave fringes around the ones masked out that the opening must remove).
+        lowest_support: with a mask or ROI, the support is the lowest large plane
+            (:func:`workspace.lowest_support`): a flat object lying across most of the workspace has a
+            larger top than the table visible around it, and with its top as the support nothing stands
+            above it. (Without a mask or ROI, the workspace stage already takes the lowest plane.)
         seed: RNG seed of the RANSAC.
     """
 
@@ -66,6 +70,7 @@ class TargetConfig:
     plateau_band: float = 0.005
     selection_stride: int = 2
     thin_walls: bool = True
+    lowest_support: bool = True
     seed: int = 0
 
 

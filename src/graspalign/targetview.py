@@ -21,7 +21,7 @@ from .heaps import HeapConfig, object_region
 from .results import Detection
 from .surface import Surface, segment_surface
 from .target import SupportPlane, TargetSelection, fit_support_plane, select_target
-from .workspace import Workspace, find_workspace
+from .workspace import Workspace, find_workspace, lowest_support
 
 __all__ = ["TargetView", "target_view", "with_workspace"]
 
@@ -125,6 +125,8 @@ def target_view(
         if source is not None:
             ws = Workspace(source, None, roi=roi)
         plane = fit_support_plane(z, cam, allowed, cfg.target)
+        if plane is not None and cfg.target.lowest_support:
+            plane = lowest_support(z, cam, plane, cfg.target, allowed=allowed)
     t2 = time.perf_counter()
     timing["support"] = (t2 - t1) * 1e3
     selection = select_target(z, cam, plane, allowed, cfg.target, prefer_px=seed_px, thin_walls=cfg.target.thin_walls)

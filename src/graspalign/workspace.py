@@ -368,18 +368,25 @@ def lowest_support(
     target: TargetConfig,
     min_below: float = 0.15,
     heights: np.ndarray | None = None,
+    allowed: np.ndarray | None = None,
 ) -> SupportPlane:
     """The support beneath ``plane``: while at least ``min_below`` of the valid (subsampled) pixels lie
     farther than 3 RANSAC thresholds below it, the plane fitted among those pixels (at most twice). In a
-    full bin the largest plane can be a big object's top; the floor is the lowest large plane.
-    ``heights``: ``height_map(z, cam, plane, stride=target.support_stride)`` when the caller has it."""
+    full bin, or under a large flat object lying across the workspace, the largest plane can be an object's
+    top; the floor is the lowest large plane.
+    ``heights``: ``height_map(z, cam, plane, stride=target.support_stride)`` when the caller has it;
+    ``allowed``: bool ``(H, W)``, the pixels that count (``None``: every pixel)."""
     s = max(1, target.support_stride)
+    inside = allowed[::s, ::s] if allowed is not None else None
     for i in range(2):
         h = heights if i == 0 and heights is not None else height_map(z, cam, plane, stride=s)
         valid = np.isfinite(h)
-        n_valid = int(np.count_nonzero(valid))
         with np.errstate(invalid="ignore"):
             below_s = h < -3.0 * target.support_threshold
+        if inside is not None:
+            valid &= inside
+            below_s &= inside
+        n_valid = int(np.count_nonzero(valid))
         if n_valid == 0 or np.count_nonzero(below_s) < min_below * n_valid:
             break
         below = np.zeros(z.shape, bool)
