@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from graspalign.config import DetectConfig
-from graspalign.grasp_search import LOCAL_TOP_MIN_DROP, LOCAL_TOP_STEP, _local_drops
+from graspalign.grasp_search import LOCAL_TOP_STEP, _local_drops
 from graspalign.heaps import HeapConfig
 from graspalign.pipeline import detect
 from graspalign.synthetic import Box, Cylinder, Scene, render, rot, to_world, top_down_pose
@@ -58,14 +58,12 @@ def test_the_drop_is_the_height_between_the_plane_and_the_placements_own_top(kin
     n = np.array([0.0, 0.0, -1.0])  # the support's normal in the camera frame (towards the camera)
     c = BeamCandidate((320.0, 240.0), (1.0, 0.0), 40.0, 1.0, "edge")
     top_cam = 0.6 - 0.05  # the top's depth from the camera (m)
-    for above in (0.0, 0.005, 0.009, 0.0215, 0.035, 0.084):  # 84 mm: beyond the fingers' reach from the plane
+    for above in (0.0, 0.005, 0.013, 0.0215, 0.035, 0.084):  # 84 mm: beyond the fingers' reach from the plane
         point = np.array([0.0, 0.0, top_cam - above])  # the plane measured from lies ``above`` over the top
         drop = _local_drops(z, kinect, [c], n, point, gripper)[0]
-        want = np.floor(above / LOCAL_TOP_STEP + 1e-6) * LOCAL_TOP_STEP
-        if want < LOCAL_TOP_MIN_DROP:
-            assert drop == 0.0  # near the plane: measured from it
-        else:
-            assert drop == pytest.approx(want, abs=1e-9)
+        # The lowest plane of the steps that still lies above the top (near the plane: the plane itself).
+        assert drop == pytest.approx(np.floor(above / LOCAL_TOP_STEP + 1e-6) * LOCAL_TOP_STEP, abs=1e-9)
+        assert 0.0 <= above - drop < LOCAL_TOP_STEP + 1e-6
     assert _local_drops(z, kinect, [], n, point, gripper).shape == (0,)
 
 

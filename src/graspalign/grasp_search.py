@@ -101,17 +101,18 @@ def _grasps_in_region(
     return _RegionGrasps(found, contour, contour.vertices, rejections, timing)
 
 
-# A silhouette placement's own top must lie this far below the plane it is measured from before a parallel
-# plane through it is used instead, and the planes are this far apart (m): the placements share evaluations.
-LOCAL_TOP_MIN_DROP = 0.008
-LOCAL_TOP_STEP = 0.004
+# The parallel planes a silhouette placement may be measured from lie this far apart below the plane through
+# its highest point (m); a placement is measured from the lowest one above its own top. Placements on one
+# plane share an evaluation, and each evaluation costs about 0.4 ms: finer steps would buy a few mm of
+# grasp depth at the price of the 10 ms detection budget on a heap's merged silhouette.
+LOCAL_TOP_STEP = 0.012
 
 
 def _local_drops(
     z: np.ndarray, cam: Camera, cands: list[BeamCandidate], normal: np.ndarray, point: np.ndarray, grip: Gripper
 ) -> np.ndarray:
-    """How far (m, along ``normal``, >= 0, in steps of :data:`LOCAL_TOP_STEP`; 0 when less than
-    :data:`LOCAL_TOP_MIN_DROP`) each placement's own top lies below the plane through ``point``: the
+    """How far (m, along ``normal``, rounded down to a multiple of :data:`LOCAL_TOP_STEP`) each placement's
+    own top lies below the plane through ``point``: the
     second-highest reading between its two edges, over the pad width across the closing line. A silhouette
     is measured from its highest point; on a tilted can, a low part far from that point, or a lower
     neighbour merged into the silhouette (a bottle under a leaning box), the fingers would otherwise stop at
@@ -136,8 +137,7 @@ def _local_drops(
     h[zz <= 0] = -np.inf
     top = np.sort(h, axis=1)[:, -2]  # the second highest: one speck of noise does not set the top
     drop = np.where(np.isfinite(top), -top, 0.0)
-    drop = np.floor(np.maximum(drop, 0.0) / LOCAL_TOP_STEP) * LOCAL_TOP_STEP
-    return np.where(drop >= LOCAL_TOP_MIN_DROP, drop, 0.0)
+    return np.floor(np.maximum(drop, 0.0) / LOCAL_TOP_STEP) * LOCAL_TOP_STEP
 
 
 def _silhouette(selection: TargetSelection, seed: tuple[int, int], box: tuple[int, int, int, int]) -> np.ndarray:
