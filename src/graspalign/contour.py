@@ -241,14 +241,23 @@ _polygon = dispatch("contour.polygon", _polygon_numpy, _polygon_c)
 
 
 def extract_contour(
-    mask: np.ndarray, config: ContourConfig = ContourConfig(), *, bbox: tuple[int, int, int, int] | None = None
+    mask: np.ndarray,
+    config: ContourConfig = ContourConfig(),
+    *,
+    bbox: tuple[int, int, int, int] | None = None,
+    hole_min_px: float = 0.0,
 ) -> Contour | None:
     """The outer polygon of the largest blob in a bool ``(H, W)`` mask, or ``None`` if it is too small.
 
     Vertices lie on the boundary between surface and background pixels (half a pixel outside the outermost
     surface pixel centres), so edge-to-edge distances equal the object's extent in pixels. ``bbox =
     (x0, y0, x1, y1)`` (pixels, inclusive-exclusive), when given, must contain every nonzero pixel: the
-    mask's bounding box is then searched there only (same result).
+    mask's bounding box is then searched there only (same result). With ``hole_min_px`` > 0, every hole of
+    at least that many pixels (after the smoothing) is joined to the outside by a one-pixel cut straight up
+    from its top, so that the polygon runs around the hole too: T-beams on the hole's edges then cross the
+    wall to the outer edge (a tape roll lying flat, a ring: a pinch of the wall with one finger in the
+    hole), where the outer polygon alone only offers closing lines across the whole ring with the hole at
+    their centre.
     """
     m: np.ndarray = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8)
     # Smooth and trace only the mask's bounding box plus a margin: the opening and closing reach 2 r pixels
@@ -272,6 +281,8 @@ def extract_contour(
     if r > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)
         m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k)
+    if hole_min_px > 0:
+        m = _cut_holes(m, hole_min_px)
     cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(x0, y0))
     if not cnts:
         return None
@@ -290,3 +301,22 @@ def extract_contour(
         return None
     v, normals, lengths = _polygon(bpts=bpts, order=order, eps=eps)
     return Contour(vertices=v, boundary=boundary, normals=normals, lengths=lengths)
+
+
+def _cut_holes(m: np.ndarray, min_area_px: float) -> np.ndarray:
+    """The uint8 mask ``m`` with every hole of at least ``min_area_px`` pixels joined to the outside by a
+    one-pixel cut straight up from the hole's top (``m`` itself when there is none)."""
+    cnts, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if hier is None:
+        return m
+    holes = [c for c, h in zip(cnts, hier[0], strict=True) if h[3] >= 0 and cv2.contourArea(c) >= min_area_px]
+    if not holes:
+        return m
+    out = m.copy()
+    for c in holes:
+        pts = c[:, 0, :]
+        u, v = (int(t) for t in pts[np.argmin(pts[:, 1])])  # the hole's topmost boundary pixel (in the mask)
+        free = np.nonzero(m[: v + 1, u] == 0)[0]
+        top = int(free[-1]) + 1 if free.size else 0  # the run of mask pixels above the hole starts here
+        out[top : v + 1, u] = 0
+    return out

@@ -66,7 +66,16 @@ def _grasps_in_region(
     timing["contour"] = (t_b - t_a) * 1e3
     if contour is None:
         return _RegionGrasps([], None, None, [], timing)
-    cands, missed = place_tbeams(contour, cfg.tbeam)
+    beams = contour
+    if cfg.ring_walls:
+        # Holes a finger fits in (a disc of its thickness and the minimum gap on both sides): their walls
+        # can be pinched. The polygon run around them places the T-beams only; the outline stays the outer one.
+        px_per_m = np.sqrt(cam.fx * cam.fy) / max(float(point[2]), 1e-3)
+        side = (grip.finger_thickness + 2 * cfg.collision.min_gap) * px_per_m
+        ring = extract_contour(region, cfg.contour, bbox=box, hole_min_px=np.pi / 4 * side * side)
+        if ring is not None and len(ring.boundary) > len(contour.boundary):
+            beams = ring
+    cands, missed = place_tbeams(beams, cfg.tbeam)
     t_c = time.perf_counter()
     timing["tbeam"] = (t_c - t_b) * 1e3
     rejections = [Rejection(p, a, "no_antipodal") for p, a in missed]
