@@ -37,8 +37,8 @@ class DetectConfig:
             bottle lying below a leaning box), so that the fingers reach ``finger_depth`` below the part they
             close on rather than below the highest point (beyond the paper).
         ring_walls: a region with a hole a finger fits in (a tape roll lying flat, a ring) gets its T-beams on
-            the hole's edges too (:func:`graspalign.contour.cut_holes`): pinches of the wall with one finger
-            in the hole (beyond the paper).
+            the hole's edges too (``graspalign.contour.extract_contour(hole_min_px=...)``): pinches of the
+            wall with one finger in the hole (beyond the paper).
         slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
             way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
             beyond the paper).

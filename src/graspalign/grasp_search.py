@@ -121,12 +121,11 @@ def _local_drops(
     z: np.ndarray, cam: Camera, cands: list[BeamCandidate], normal: np.ndarray, point: np.ndarray, grip: Gripper
 ) -> np.ndarray:
     """How far (m, along ``normal``, rounded down to a multiple of :data:`LOCAL_TOP_STEP`) each placement's
-    own top lies below the plane through ``point``: the
-    second-highest reading between its two edges, over the pad width across the closing line. A silhouette
-    is measured from its highest point; on a tilted can, a low part far from that point, or a lower
-    neighbour merged into the silhouette (a bottle under a leaning box), the fingers would otherwise stop at
-    the part's crest (a pinch of a few millimetres) or above it, while the gripper could reach
-    ``finger_depth`` below it."""
+    own top lies below the plane through ``point``: the second-highest reading between its two edges, over
+    the pad width across the closing line. A silhouette is measured from its highest point; on a tilted can,
+    a low part far from that point, or a lower neighbour merged into the silhouette (a bottle under a
+    leaning box), the fingers would otherwise stop at the part's crest (a pinch of a few millimetres) or
+    above it, while the gripper could reach ``finger_depth`` below it."""
     if not cands:
         return np.zeros(0)
     cen = np.array([c.centre for c in cands], dtype=np.float64)  # (C, 2)
