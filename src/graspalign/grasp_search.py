@@ -97,8 +97,8 @@ def _grasps_in_region(
     for b0 in range(0, len(cands), batch):
         part = cands[b0 : b0 + batch]
         drops = _local_drops(z_free, cam, part, normal, point, grip) if local_top else np.zeros(len(part))
-        for drop in np.unique(drops)[::-1] if drops.any() else (0.0,):
-            group = [c for c, d in zip(part, drops, strict=True) if d == drop] if drops.any() else part
+        for drop in np.unique(drops)[::-1]:  # one evaluation per plane, the highest (drop 0) first
+            group = [c for c, d in zip(part, drops, strict=True) if d == drop]
             got, rej = evaluate_candidates(
                 z_free, cam, group, normal, point - drop * normal, centroid, grip, support_height, cfg.collision
             )

@@ -171,9 +171,11 @@ def grasp_loop(
             realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
         )
         if grasp_ok is not None or len(failed):
-            kept = tuple(g for g in d.grasps if not unreachable(g))
-            reachable = d.grasps if grasp_ok is None else tuple(g for g in d.grasps if grasp_ok(pose @ g.pose()))
-            repeats.append(replace(d, grasps=reachable) if reachable and not kept else None)
+            # Each grasp's reachability asked once: the repeats, those the memory alone drops, keep it.
+            poses = [pose @ g.pose() for g in d.grasps]
+            reachable = [(g, T) for g, T in zip(d.grasps, poses, strict=True) if grasp_ok is None or grasp_ok(T)]
+            kept = tuple(g for g, T in reachable if not near_any(T, failed, avoid_radius, avoid_angle_deg))
+            repeats.append(replace(d, grasps=tuple(g for g, _ in reachable)) if reachable and not kept else None)
             d = replace(d, grasps=kept)
         else:
             repeats.append(None)

@@ -28,13 +28,11 @@ import numpy as np
 
 from ._linalg import cross3, plane_lsq
 from .camera import Camera, cached_rays
-from .target import SupportPlane, TargetConfig, _median, _seeded_rng, fit_support_plane, height_map
+from .target import _K3, SupportPlane, TargetConfig, _median, _seeded_rng, fit_support_plane, height_map
 
 __all__ = ["Container", "Wall", "Workspace", "WorkspaceConfig", "find_container", "find_walls", "find_workspace"]
 
 SIDES = ("top", "bottom", "left", "right")
-_K3 = np.ones((3, 3), np.uint8)  # the 3x3 structuring element of the closings and erosions below
-_K3.flags.writeable = False
 
 
 @dataclass(frozen=True)
