@@ -33,6 +33,7 @@ from hypothesis import strategies as st
 import graspalign as ga
 from graspalign import pipeline
 from graspalign.errors import InputError
+from graspalign.grasp_search import SHALLOW_PINCH
 from graspalign.pipeline import DetectConfig, realign_detection
 from graspalign.results import Detection, Grasp, Realignment
 
@@ -134,8 +135,10 @@ def check_detection(
                 assert allowed[v, u], "target outside the workspace ROI/mask"
             np.testing.assert_allclose(cam.backproject_pixels(u, v, p[2]), p, rtol=1e-6, atol=1e-12)
     assert len(det.grasps) <= top_k
-    scores = [g.score for g in det.grasps]
-    assert scores == sorted(scores, reverse=True)
+    # Best first (grasp_search.rank_grasps with the default deep_first): deeper grasps before pinches, by score
+    pinch = grip.min_depth + SHALLOW_PINCH
+    keys = [(g.depth < pinch, -g.score) for g in det.grasps]
+    assert keys == sorted(keys)
     for g in det.grasps:
         check_grasp(g, grip, cam)
     if det.realignment is not None:

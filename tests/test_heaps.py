@@ -157,11 +157,11 @@ def _g(score: float, tag: float) -> Grasp:
 
 
 def test_interleave_takes_each_objects_best_before_any_second_best():
-    a = (_g(0.5, 1), _g(0.9, 2), _g(0.7, 3))  # object 1 (highest)
+    a = (_g(0.9, 2), _g(0.5, 1), _g(0.7, 3))  # object 1 (highest), ranked by its detection (not by score)
     b = (_g(0.95, 4),)
-    c = (_g(0.2, 5), _g(0.3, 6))
+    c = (_g(0.3, 6), _g(0.2, 5))
     out = interleave([a, b, c], 5)
-    assert [g.position[0] for g in out] == [2, 4, 6, 3, 5]
+    assert [g.position[0] for g in out] == [2, 4, 6, 1, 5]  # each object's order kept
     assert interleave([], 5) == () and len(interleave([a], 2)) == 2
 
 

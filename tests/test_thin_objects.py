@@ -23,7 +23,7 @@ def test_thin_lying_box_is_grasped_with_fingertips_just_above_the_table(
     height, cam_h, seed, render_scene, kinect, gripper, world_grasp
 ):
     """Kinect noise on the table (1-2 mm at these ranges) must not keep the fingertips 5-7 mm up: the best
-    grasp's fingertips sit at the floor margin (3 mm) above the table, within 1 mm, and the pads span the box's
+    grasp's fingertips sit at the floor margin (1.5 mm) above the table, within 1 mm, and the pads span the box's
     short side."""
     box = Box.on_table((0.10, 0.03, height), yaw_deg=20.0 + 15.0 * seed)
     T = top_down_pose(cam_h)
@@ -42,13 +42,14 @@ def test_without_flattening_the_noise_blocks_the_deepest_grasp(render_scene, kin
     off = DetectConfig(collision=CollisionConfig(support_noise=0.0))
     box = Box.on_table((0.10, 0.03, 0.020), yaw_deg=20.0)
     T = top_down_pose(0.5)
+    margin = CollisionConfig().floor_margin
     heights = []
     for seed in range(3):
         det = detect(render_scene([box], pose=T, seed=seed).depth, kinect, gripper, config=off)
         heights.append(world_grasp(det.grasps[0], T).position[2])
-    assert max(heights) > 0.005
+    assert max(heights) > margin + 0.002, [round(h * 1e3, 1) for h in heights]
     exact = detect(render_scene([box], pose=T, noise=False).depth, kinect, gripper, config=off)
-    assert world_grasp(exact.grasps[0], T).position[2] == pytest.approx(0.003, abs=0.0005)
+    assert world_grasp(exact.grasps[0], T).position[2] == pytest.approx(margin, abs=0.0005)
 
 
 def test_support_as_plane_moves_only_readings_just_above_the_plane():

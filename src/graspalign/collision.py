@@ -53,7 +53,9 @@ class CollisionConfig:
         lanes: number of sample lanes across the pad width.
         levels: grasp depths tried, deepest first, between ``gripper.finger_depth`` and ``gripper.min_depth``.
         occupancy_tol: material counts as "above the fingertip" when this much above it (m): sensor noise.
-        floor_margin: fingertips stay at least this far above the support plane (m).
+        floor_margin: fingertips stay at least this far above the support plane (m): thin parts lying flat
+            (8-9 mm) are held below their widest line only this near the support (the support plane is fit
+            to thousands of points, far more accurately than one pixel's noise).
         support_noise: depth readings less than this above the support plane are the support itself (sensor
             noise: 3.5 sigma of the Kinect model at 0.7 m; below the target's ``min_height``), read as lying
             on its plane, so that noise does not block fingertips placed ``floor_margin`` above it (m); 0
@@ -80,7 +82,7 @@ class CollisionConfig:
     lanes: int = 5
     levels: int = 4
     occupancy_tol: float = 0.004
-    floor_margin: float = 0.003
+    floor_margin: float = 0.0015
     support_noise: float = 0.005
     min_gap: float = 0.004
     max_gap: float = 0.020

@@ -42,6 +42,9 @@ class DetectConfig:
         slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
             way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
             beyond the paper).
+        deep_first: grasps that only pinch (reach less than ``min_depth +``
+            :data:`graspalign.grasp_search.SHALLOW_PINCH` below the top) rank after every deeper grasp
+            (:func:`graspalign.grasp_search.rank_grasps`; beyond the paper); off = by score only.
         unknown_inside_top: the collision check takes invalid pixels inside the convex hull of the top
             surface as that surface (beyond the paper). Invalid depth is otherwise free space, as it must be
             for the projector shadows that border every object; but a patch of lost depth that bites into
@@ -67,6 +70,7 @@ class DetectConfig:
     local_tops: bool = True
     ring_walls: bool = True
     slab_sides: bool = True
+    deep_first: bool = True
     unknown_inside_top: bool = True
     auto_workspace: bool = True
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)

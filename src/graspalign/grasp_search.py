@@ -24,7 +24,7 @@ from .surface import Surface
 from .target import SupportPlane, TargetSelection
 from .tbeam import BeamCandidate, order_candidates, place_tbeams, split_too_wide
 
-__all__ = ["SHALLOW_PINCH", "SupportFlattened", "TargetGrasps", "add_times", "grasps_on_target"]
+__all__ = ["SHALLOW_PINCH", "SupportFlattened", "TargetGrasps", "add_times", "grasps_on_target", "rank_grasps"]
 
 # A top surface whose grasps all reach less than this beyond the gripper's minimum depth offers only pinches;
 # the whole silhouette is searched too, and its grasps replace the top's when they reach this much deeper (m).
@@ -212,6 +212,18 @@ class SupportFlattened:
             self._flat = support_as_plane(self._flat, self._cam, n.normal, n.offset, strip, self._tol)
         self._box = box
         return self._flat
+
+
+def rank_grasps(grasps: list[Grasp] | tuple[Grasp, ...], grip: Gripper, cfg: DetectConfig) -> list[Grasp]:
+    """Grasps best first: by score; with ``cfg.deep_first`` the pinches (reaching less than ``grip.min_depth +``
+    :data:`SHALLOW_PINCH` below the top) after every deeper grasp.
+
+    A pinch holds a few mm of an edge: on a thin part lying flat or a rounded rim the pads close above the
+    widest line and the part squeezes out of them while lifted, where a grasp reaching deeper holds it."""
+    if not cfg.deep_first:
+        return sorted(grasps, key=lambda g: -g.score)
+    pinch = grip.min_depth + SHALLOW_PINCH
+    return sorted(grasps, key=lambda g: (g.depth < pinch, -g.score))
 
 
 def _grown(box: tuple[int, int, int, int], cam: Camera, z: float, grip: Gripper) -> tuple[int, int, int, int]:

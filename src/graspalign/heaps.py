@@ -179,8 +179,9 @@ def add_discs(
 
 def interleave(per_object: list[tuple[Grasp, ...]], top_k: int) -> tuple[Grasp, ...]:
     """The ``top_k`` grasps of several objects: each object's best (objects in the order given: by height,
-    the z_min object first) before any object's second best, and so on; within an object by score."""
-    ranked = [sorted(gs, key=lambda g: -g.score) for gs in per_object]
+    the z_min object first) before any object's second best, and so on; within an object in the order given
+    (best first, :func:`graspalign.grasp_search.rank_grasps`)."""
+    ranked = [list(gs) for gs in per_object]
     out: list[Grasp] = []
     r = 0
     while len(out) < top_k and any(r < len(gs) for gs in ranked):

@@ -21,7 +21,7 @@ from .config import DetectConfig
 from .contour import Contour, ContourConfig, extract_contour
 from .depth_io import DepthImage, depth_and_camera
 from .depthprep import MAX_DEPTH, prepare_depth
-from .grasp_search import SupportFlattened, TargetGrasps, add_times, grasps_on_target
+from .grasp_search import SupportFlattened, TargetGrasps, add_times, grasps_on_target, rank_grasps
 from .gripper import Gripper
 from .heaps import add_discs, detect_heap
 from .realign import realign_target
@@ -167,7 +167,7 @@ def _detect_found(
     )
     timing = view.timing
     add_times(timing, found.timing)
-    best = tuple(sorted(found.grasps, key=lambda g: -g.score)[: cfg.top_k])
+    best = tuple(rank_grasps(found.grasps, grip, cfg)[: cfg.top_k])
     realignment = None
     want = realign_if(best[0] if best else None) if realign_if is not None else not best and cfg.realign_on_failure
     if want:

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from ..collision import CollisionConfig
 from ..gripper import Gripper
 
 __all__ = ["CONTACT_TOL", "body_parts_world", "graspable_points", "parallel_jaw_graspable"]
@@ -66,12 +67,13 @@ def graspable_points(points: np.ndarray, table_z: float, max_opening: float, min
 
 
 def parallel_jaw_graspable(
-    parts: Sequence[np.ndarray], table_z: float, gripper: Gripper, floor_margin: float = 0.003
+    parts: Sequence[np.ndarray], table_z: float, gripper: Gripper, floor_margin: float | None = None
 ) -> bool:
     """Whether a parallel jaw ``gripper`` can take an object whose collision shape is the convex ``parts``
     (each ``(N_i, 3)`` world points, m) on a table at ``table_z``: its hull or one of its parts fits a
-    closing axis (module docstring)."""
-    h = floor_margin + gripper.min_depth
+    closing axis (module docstring). ``floor_margin`` (m): the detector's, ``CollisionConfig.floor_margin``,
+    unless given."""
+    h = (CollisionConfig().floor_margin if floor_margin is None else floor_margin) + gripper.min_depth
     sets = [np.asarray(p, dtype=float) for p in parts if len(p)]
     if not sets:
         return False
