@@ -18,7 +18,7 @@ import mujoco
 from graspalign.gripper import Gripper
 from graspalign.sim.clutter_scenes import WORKSPACE_HALF, remove_and_wait
 from graspalign.sim.clutter_trial import _column_mask
-from graspalign.sim.graspable import body_parts_world, parallel_jaw_graspable
+from graspalign.sim.graspable import body_parts_world, parallel_jaw_graspable, support_below
 from graspalign.sim.kinect import KINECT_V1
 from graspalign.sim.mesh_objects import MeshObject, add_mesh_object, mass_properties_of_parts
 from graspalign.sim.physics import new_spec
@@ -87,6 +87,41 @@ def test_body_parts_world_follow_the_body_pose() -> None:
     pts = np.vstack(body_parts_world(m, d, m.body("obj_o0").id))
     np.testing.assert_allclose(pts.min(axis=0), [-0.10, -0.07, 0.0], atol=1e-6)
     np.testing.assert_allclose(pts.max(axis=0), [0.10, 0.07, 0.04], atol=1e-6)
+
+
+def test_a_flat_box_lying_on_another_is_judged_against_the_box_under_it() -> None:
+    """A 200 x 140 x 40 mm box settled on a 220 x 160 x 40 mm one: against the table (z = 0) a jaw could close
+    across its thickness, 40 mm up; against what lies under it (the lower box's top) it cannot. A 70 mm wide
+    box on the same lower box stays graspable across its width, and the lower box (on the table) is
+    ungraspable either way."""
+    spec = new_spec()
+    add_table(spec)
+    add_mesh_object(spec, _mesh((_box((0.22, 0.16, 0.04)),), 0.5), "o0", (0.0, 0.0, 0.02))
+    add_mesh_object(spec, _mesh((_box((0.20, 0.14, 0.04)),), 0.3), "o1", (0.0, 0.0, 0.061))
+    add_mesh_object(spec, _mesh((_box((0.20, 0.07, 0.04)),), 0.3), "o2", (0.5, 0.0, 0.02))
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    settle(m, d, max_time=1.0)
+    upper, lower = m.body("obj_o1").id, m.body("obj_o0").id
+    assert object_pose(m, d, "o1")[0][2] == pytest.approx(0.06, abs=0.003)  # resting on the lower box
+    below = support_below(m, d, upper)
+    pts = np.vstack(body_parts_world(m, d, upper))
+    np.testing.assert_allclose(below(pts), 0.04, atol=0.002)  # the lower box's top under every corner
+    assert parallel_jaw_graspable(body_parts_world(m, d, upper), 0.0, GRIP)
+    assert not parallel_jaw_graspable(body_parts_world(m, d, upper), below, GRIP)
+    assert not parallel_jaw_graspable(body_parts_world(m, d, lower), support_below(m, d, lower), GRIP)
+    np.testing.assert_allclose(support_below(m, d, lower)(np.vstack(body_parts_world(m, d, lower))), 0.0, atol=0.002)
+    # under the upper box, a ray started just above the lower box's top begins inside the upper box: its
+    # bottom face (facing down) is passed, and the table is what lies below
+    assert support_below(m, d, lower)(np.array([[0.0, 0.0, 0.04]]))[0] == pytest.approx(0.0, abs=0.002)
+    # the narrow box, moved onto the stack: across its 70 mm it is taken from the top
+    qadr = m.jnt_qposadr[m.body_jntadr[m.body("obj_o2").id]]
+    d.qpos[qadr : qadr + 3] = [0.0, 0.0, 0.101]
+    mujoco.mj_forward(m, d)
+    settle(m, d, max_time=1.0)
+    narrow = m.body("obj_o2").id
+    assert parallel_jaw_graspable(body_parts_world(m, d, narrow), support_below(m, d, narrow), GRIP)
 
 
 def test_an_object_resting_on_one_that_left_the_workspace_falls_before_the_next_view() -> None:

@@ -35,7 +35,7 @@ from ..gripper import Gripper
 from ..loop import LoopResult, grasp_loop
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
-from .graspable import body_parts_world, parallel_jaw_graspable
+from .graspable import body_parts_world, parallel_jaw_graspable, support_below
 from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
 from .object_sets import resolve_object_set
 from .objects import quat_to_matrix
@@ -354,7 +354,10 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
             scene.name_of(i)
             for i in remaining
             if not parallel_jaw_graspable(
-                body_parts_world(model, data, scene.bodies[i]), 0.0, cfg.gripper, cfg.detect.collision.floor_margin
+                body_parts_world(model, data, scene.bodies[i]),
+                support_below(model, data, scene.bodies[i]),
+                cfg.gripper,
+                cfg.detect.collision.floor_margin,
             )
         ]
     finally:

@@ -9,18 +9,20 @@ a point set fits a closing axis ``d`` (unit, sampled over the sphere) when
 
 * its extent along ``d`` is at most the gripper's maximum opening, and
 * on both sides the jaw's contact (the points within :data:`CONTACT_TOL` of the extreme plane along
-  ``+d`` / ``-d``) reaches at least ``floor_margin + min_depth`` above the table: a fingertip kept
-  ``floor_margin`` above the table with ``min_depth`` of finger against the object. A jaw that would have to
-  close under an object resting on the table (a vertical closing axis on a lying box, or a steep tilt whose
-  lower contact is the box's bottom edge) fails this.
+  ``+d`` / ``-d``) reaches at least ``floor_margin + min_depth`` above what lies under it: a fingertip kept
+  ``floor_margin`` above the support with ``min_depth`` of finger against the object. A jaw that would have
+  to close under an object resting on the table or on another object (a vertical closing axis on a lying
+  box, or a steep tilt whose lower contact is the box's bottom edge) fails this.
 
-Objects resting on other objects are judged against the table only (the support between them is not
-modelled), so the count of ungraspable objects is a lower bound.
+What lies under a point is the first surface straight below it (:func:`support_below`: the table or another
+object, by ray casting in the scene; a plain table height for point sets alone). The approach direction is
+not modelled (a box's edge overhanging a gap could be pinched from the side), so the count of ungraspable
+objects is a lower bound.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -28,9 +30,11 @@ import numpy as np
 from ..collision import CollisionConfig
 from ..gripper import Gripper
 
-__all__ = ["CONTACT_TOL", "body_parts_world", "graspable_points", "parallel_jaw_graspable"]
+__all__ = ["CONTACT_TOL", "body_parts_world", "graspable_points", "parallel_jaw_graspable", "support_below"]
 
 CONTACT_TOL = 0.002  # m: points this close to a jaw's plane touch its pad (pad compliance, mesh facets)
+RAY_LIFT = 0.003  # m: rays start this far above a point, so a contact's penetration does not start them inside
+Support = float | Callable[[np.ndarray], np.ndarray]  # a table height, or points (N, 3) -> heights below them (N,)
 _N_DIRS = 2000  # closing axes over the half sphere: ~2.3 deg apart
 
 
@@ -47,39 +51,71 @@ def _axes(n: int = _N_DIRS) -> np.ndarray:
 _AXES = _axes()
 
 
-def graspable_points(points: np.ndarray, table_z: float, max_opening: float, min_contact_height: float) -> bool:
-    """Whether some closing axis fits the convex set of ``points`` (``(N, 3)``, world, m) resting above a
-    table at height ``table_z``: extent <= ``max_opening`` and both jaws' contacts at least
-    ``min_contact_height`` above the table."""
+def graspable_points(points: np.ndarray, support: Support, max_opening: float, min_contact_height: float) -> bool:
+    """Whether some closing axis fits the convex set of ``points`` (``(N, 3)``, world, m): extent <=
+    ``max_opening`` and both jaws' contacts at least ``min_contact_height`` above the support under them
+    (``support``: a table height, or a function of the points giving the height of the surface below each)."""
     p = np.asarray(points, dtype=float)
     if len(p) == 0:
         return False
+    below = np.broadcast_to(np.asarray(support(p) if callable(support) else support, dtype=float), len(p))
     s = p @ _AXES.T  # (N, D) positions along each axis
     lo, hi = s.min(axis=0), s.max(axis=0)
     fits = hi - lo <= max_opening
     if not fits.any():
         return False
     s, lo, hi = s[:, fits], lo[fits], hi[fits]
-    h = (p[:, 2] - table_z)[:, None]
+    h = (p[:, 2] - below)[:, None]
     top_hi = np.where(s >= hi - CONTACT_TOL, h, -np.inf).max(axis=0)
     top_lo = np.where(s <= lo + CONTACT_TOL, h, -np.inf).max(axis=0)
     return bool(np.any((top_hi >= min_contact_height) & (top_lo >= min_contact_height)))
 
 
 def parallel_jaw_graspable(
-    parts: Sequence[np.ndarray], table_z: float, gripper: Gripper, floor_margin: float | None = None
+    parts: Sequence[np.ndarray], support: Support, gripper: Gripper, floor_margin: float | None = None
 ) -> bool:
     """Whether a parallel jaw ``gripper`` can take an object whose collision shape is the convex ``parts``
-    (each ``(N_i, 3)`` world points, m) on a table at ``table_z``: its hull or one of its parts fits a
-    closing axis (module docstring). ``floor_margin`` (m): the detector's, ``CollisionConfig.floor_margin``,
-    unless given."""
+    (each ``(N_i, 3)`` world points, m) above ``support`` (a table height, or :func:`support_below`): its hull
+    or one of its parts fits a closing axis (module docstring). ``floor_margin`` (m): the detector's,
+    ``CollisionConfig.floor_margin``, unless given."""
     h = (CollisionConfig().floor_margin if floor_margin is None else floor_margin) + gripper.min_depth
     sets = [np.asarray(p, dtype=float) for p in parts if len(p)]
     if not sets:
         return False
-    if graspable_points(np.concatenate(sets), table_z, gripper.max_opening, h):
+    if graspable_points(np.concatenate(sets), support, gripper.max_opening, h):
         return True
-    return len(sets) > 1 and any(graspable_points(p, table_z, gripper.max_opening, h) for p in sets)
+    return len(sets) > 1 and any(graspable_points(p, support, gripper.max_opening, h) for p in sets)
+
+
+def support_below(
+    model: mujoco.MjModel, data: mujoco.MjData, body: int, groups: Sequence[int] = (0, 1, 4)
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``f(points) -> (N,)``: the height (world z, m) of the first surface straight below each point that
+    does not belong to ``body``: the table or another object (static geoms and the geom ``groups``: the
+    scene's, the objects' drawn and collision-only geoms; the hand is not among them). ``-inf`` where
+    nothing lies below. Rays start :data:`RAY_LIFT` above each point; a surface facing down is passed (the
+    ray started inside an object resting on the point, such as a box lying on a tool's handle)."""
+    mask = np.zeros(6, np.uint8)
+    mask[list(groups)] = 1
+    down, lift = np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, RAY_LIFT])
+    hit = np.zeros(1, np.int32)
+    normal = np.zeros(3)
+
+    def f(points: np.ndarray) -> np.ndarray:
+        out = np.full(len(points), -np.inf)
+        for k, p in enumerate(np.asarray(points, dtype=float)):
+            start = p + lift
+            for _ in range(4):
+                d = mujoco.mj_ray(model, data, start, down, mask, 1, body, hit, normal)
+                if d < 0:
+                    break
+                if normal[2] > 0.0:
+                    out[k] = start[2] - d
+                    break
+                start = start + (d + 1e-4) * down
+        return out
+
+    return f
 
 
 def _geom_points(model: mujoco.MjModel, g: int) -> np.ndarray:
