@@ -171,7 +171,8 @@ class Detection:
     Attributes:
         width, height: image size in pixels.
         target: the selected object or ``None`` when nothing stands above the support plane.
-        grasps: accepted grasps, best first (possibly empty).
+        grasps: accepted grasps, best first (possibly empty): by score, pinches after every deeper grasp
+            (:func:`graspalign.grasp_search.rank_grasps`).
         realignment: filled by ``detect`` when there is no grasp (``None`` if no valid plane).
         rejections: rejected T-beam placements (not serialised).
         contour: ``(N, 2)`` float pixel polygon of the target surface (not serialised), or ``None``.
