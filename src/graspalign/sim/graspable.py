@@ -29,6 +29,7 @@ import numpy as np
 
 from ..collision import CollisionConfig
 from ..gripper import Gripper
+from .physics import GROUP_COLLISION, GROUP_OBJECT, GROUP_SCENE
 
 __all__ = ["CONTACT_TOL", "body_parts_world", "graspable_points", "parallel_jaw_graspable", "support_below"]
 
@@ -51,14 +52,15 @@ def _axes(n: int = _N_DIRS) -> np.ndarray:
 _AXES = _axes()
 
 
-def graspable_points(points: np.ndarray, support: Support, max_opening: float, min_contact_height: float) -> bool:
+def graspable_points(
+    points: np.ndarray, below: float | np.ndarray, max_opening: float, min_contact_height: float
+) -> bool:
     """Whether some closing axis fits the convex set of ``points`` (``(N, 3)``, world, m): extent <=
     ``max_opening`` and both jaws' contacts at least ``min_contact_height`` above the support under them
-    (``support``: a table height, or a function of the points giving the height of the surface below each)."""
+    (``below``: the support's height under every point, or one table height)."""
     p = np.asarray(points, dtype=float)
     if len(p) == 0:
         return False
-    below = np.broadcast_to(np.asarray(support(p) if callable(support) else support, dtype=float), len(p))
     s = p @ _AXES.T  # (N, D) positions along each axis
     lo, hi = s.min(axis=0), s.max(axis=0)
     fits = hi - lo <= max_opening
@@ -82,13 +84,21 @@ def parallel_jaw_graspable(
     sets = [np.asarray(p, dtype=float) for p in parts if len(p)]
     if not sets:
         return False
-    if graspable_points(np.concatenate(sets), support, gripper.max_opening, h):
+    every = np.concatenate(sets)
+    below = np.asarray(support(every), dtype=float) if callable(support) else np.full(len(every), float(support))
+    if graspable_points(every, below, gripper.max_opening, h):
         return True
-    return len(sets) > 1 and any(graspable_points(p, support, gripper.max_opening, h) for p in sets)
+    ends = np.cumsum([len(p) for p in sets])[:-1]
+    return len(sets) > 1 and any(
+        graspable_points(p, b, gripper.max_opening, h) for p, b in zip(sets, np.split(below, ends), strict=True)
+    )
 
 
 def support_below(
-    model: mujoco.MjModel, data: mujoco.MjData, body: int, groups: Sequence[int] = (0, 1, 4)
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    body: int,
+    groups: Sequence[int] = (GROUP_SCENE, GROUP_OBJECT, GROUP_COLLISION),
 ) -> Callable[[np.ndarray], np.ndarray]:
     """``f(points) -> (N,)``: the height (world z, m) of the first surface straight below each point that
     does not belong to ``body``: the table or another object (static geoms and the geom ``groups``: the
