@@ -366,6 +366,18 @@ def test_grasp_loop_keeps_only_reachable_grasps_and_views():
     for pose, det in picky.views:
         assert all(along_x(pose @ g.pose()) for g in det.grasps)
 
+    # grasp_ok (an IK call for an arm) is asked once per grasp pose of a view, although the best grasp is
+    # judged twice (for a realignment, then with the others)
+    asked: list[bytes] = []
+
+    def counted(p: np.ndarray) -> bool:
+        asked.append(p.tobytes())
+        return along_x(p)
+
+    again = grasp_loop(view, cam, max_reorientations=1, grasp_ok=counted)
+    assert asked and len(asked) == len(set(asked))
+    assert again.grasp_pose is None if picky.grasp_pose is None else np.array_equal(again.grasp_pose, picky.grasp_pose)
+
 
 def test_load_transform_refuses_a_pipe_and_a_device_without_blocking(tmp_path):
     """A named pipe with no writer would block a plain read forever; /dev/zero never ends."""

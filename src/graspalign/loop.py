@@ -152,11 +152,21 @@ def grasp_loop(
     def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> Detection:
         mask = workspace(pose) if workspace is not None else None
 
+        asked: dict[bytes, bool] = {}  # grasp_ok per pose: the best grasp is asked by realign_if and the filter
+
+        def reachable_pose(T: np.ndarray) -> bool:
+            if grasp_ok is None:
+                return True
+            key = T.tobytes()
+            if key not in asked:
+                asked[key] = bool(grasp_ok(T))
+            return asked[key]
+
         def unreachable(g: Grasp) -> bool:
             if grasp_ok is None and not len(failed):
                 return False
             T = pose @ g.pose()
-            return (grasp_ok is not None and not grasp_ok(T)) or near_any(T, failed, avoid_radius, avoid_angle_deg)
+            return not reachable_pose(T) or near_any(T, failed, avoid_radius, avoid_angle_deg)
 
         # A risky (or, for an arm, unreachable; or an already failed) grasp also gets a realignment, on the
         # same target (the aimed one after a realignment).
@@ -173,7 +183,7 @@ def grasp_loop(
         if grasp_ok is not None or len(failed):
             # Each grasp's reachability asked once: the repeats, those the memory alone drops, keep it.
             poses = [pose @ g.pose() for g in d.grasps]
-            reachable = [(g, T) for g, T in zip(d.grasps, poses, strict=True) if grasp_ok is None or grasp_ok(T)]
+            reachable = [(g, T) for g, T in zip(d.grasps, poses, strict=True) if reachable_pose(T)]
             kept = tuple(g for g, T in reachable if not near_any(T, failed, avoid_radius, avoid_angle_deg))
             repeats.append(replace(d, grasps=tuple(g for g, _ in reachable)) if reachable and not kept else None)
             d = replace(d, grasps=kept)
