@@ -16,6 +16,7 @@ from .errors import GraspAlignError, InputError
 from .gripper import PRESETS, Gripper, load_gripper
 from .loop import LoopResult, grasp_loop
 from .pipeline import DetectConfig, detect, realign
+from .push import Push, PushConfig, plan_push
 from .results import Detection, Grasp, Plane, Realignment, Target
 
 __version__ = "0.1.0"
@@ -32,6 +33,8 @@ __all__ = [
     "InputError",
     "LoopResult",
     "Plane",
+    "Push",
+    "PushConfig",
     "Realignment",
     "Target",
     "__version__",
@@ -41,5 +44,6 @@ __all__ = [
     "load_depth",
     "load_gripper",
     "load_mask",
+    "plan_push",
     "realign",
 ]

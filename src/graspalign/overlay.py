@@ -39,6 +39,7 @@ __all__ = [
     "BEST_COLOR",
     "REASON_COLORS",
     "colorize_depth",
+    "draw_push",
     "finger_footprints",
     "overlay_scale",
     "render_overlay",
@@ -50,6 +51,7 @@ BEST_COLOR = (0, 255, 0)
 OTHER_COLOR = (150, 255, 150)
 CONTOUR_COLOR = (255, 0, 255)  # magenta: visible on the bright (near) object top
 ARROW_COLOR = (255, 255, 0)  # cyan
+PUSH_COLOR = (0, 165, 255)  # orange: the stroke of a push
 REASON_COLORS: dict[str, tuple[int, int, int]] = {
     "too_wide": (0, 140, 255),  # orange
     "collision": (0, 0, 255),  # red
@@ -238,6 +240,21 @@ def _draw_realignment(img: np.ndarray, det: Detection, camera: Camera, s: int, f
     cv2.circle(img, tuple(b), max(3, 2 * s) * _ONE, ARROW_COLOR, 1, cv2.LINE_AA, _SHIFT)
     ox, oy = (a >> _SHIFT).tolist()
     _text(img, [f"tilt {r.tilt_deg:.0f} deg"], (ox + 6, oy + 6), fs, [ARROW_COLOR])
+
+
+def draw_push(img: np.ndarray, start: np.ndarray, end: np.ndarray, camera: Camera, scale: int = 1) -> None:
+    """Draw a push's stroke (camera-frame ``start`` -> ``end``, m) as an arrow on an overlay ``img`` rendered at
+    ``scale``, in place; nothing if a point lies behind the camera."""
+    uv = _project(camera, np.stack([np.asarray(start, float), np.asarray(end, float)]))
+    if uv is None:
+        return
+    a, b = _to_out(uv, scale)
+    length = float(np.hypot(*(uv[1] - uv[0]))) * scale
+    tip = 0.25 if length < 1 else min(0.35, 14.0 * scale / length)
+    cv2.arrowedLine(img, tuple(a), tuple(b), (0, 0, 0), max(3, scale) + 2, cv2.LINE_AA, _SHIFT, tip)
+    cv2.arrowedLine(img, tuple(a), tuple(b), PUSH_COLOR, max(3, scale), cv2.LINE_AA, _SHIFT, tip)
+    ox, oy = (a >> _SHIFT).tolist()
+    _text(img, ["push"], (ox + 6, oy + 6), 0.45 * scale, [PUSH_COLOR])
 
 
 def _header(det: Detection, gripper: Gripper) -> list[str]:

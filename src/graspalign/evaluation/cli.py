@@ -171,6 +171,14 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="clutter-removal: objects drawn per scene; default 5",
     )
     p.add_argument(
+        "--max-pushes",
+        type=_nonneg_int,
+        default=0,
+        metavar="P",
+        help="clutter-removal: pushes allowed per trial when detection offers no grasp (0: grasps only, the "
+        "benchmark's rule); default 0",
+    )
+    p.add_argument(
         "--objects",
         required=True,
         metavar="KEYS|DIR|household",
@@ -307,6 +315,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.setup is None:
         print("graspalign evaluate: error: --setup is required (or --protocol clutter-removal)", file=sys.stderr)
         return 2
+    if args.max_pushes:
+        print("graspalign evaluate: error: --max-pushes belongs to --protocol clutter-removal", file=sys.stderr)
+        return 2
 
     def config() -> EvalConfig:
         return EvalConfig(
@@ -385,6 +396,7 @@ def _run_clutter(args: argparse.Namespace) -> int:
             trials=args.trials,
             objects_per_scene=args.objects_per_scene,
             max_reorientations=args.max_reorientations,
+            max_pushes=args.max_pushes,
             seed=args.seed,
             gripper=load_gripper(args.gripper),
             noise=args.noise == "on",

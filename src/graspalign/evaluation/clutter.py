@@ -9,6 +9,9 @@ the benchmark defines them:
   detection offered no grasp end the trial and are not grasp attempts);
 - declutter rate (DR): objects removed by grasps / objects placed (after the scene settled in the workspace).
 
+With ``max_pushes`` > 0 a round whose detection offers no grasp pushes instead of ending the trial
+(:mod:`graspalign.push`); such rounds are counted apart (``pushes``): neither grasp attempts nor failures.
+
 Beside them, not replacing the DR: ``left_at_end`` counts the objects left at the trials' ends that no
 parallel-jaw grasp can take in their final pose (:mod:`graspalign.sim.graspable`: wider than the opening
 along every closing axis whose two contacts a fingertip can reach above the table), and
@@ -59,6 +62,7 @@ class ClutterConfig:
         trials: scenes to clear.
         objects_per_scene: objects drawn per scene (benchmark: 5).
         max_reorientations: realignments allowed per round (K; 0 = single view).
+        max_pushes: pushes allowed per trial when detection offers no grasp (0: grasps only, the benchmark).
         seed: master seed (>= 0).
         gripper: finger geometry shared by the detector and the simulated hand.
         noise: the Kinect v1 noise model.
@@ -73,6 +77,7 @@ class ClutterConfig:
     trials: int
     objects_per_scene: int = 5
     max_reorientations: int = 1
+    max_pushes: int = 0
     seed: int = 0
     gripper: Gripper = field(default_factory=Gripper)
     noise: bool = True
@@ -87,15 +92,15 @@ class ClutterConfig:
             raise InputError(f"scene must be one of {', '.join(SCENES)}, got {self.scene!r}")
         resolve_object_set(self.objects)  # validates
         object.__setattr__(self, "objects", str(self.objects))
-        for name in ("trials", "objects_per_scene", "max_reorientations", "seed", "keep_images"):
+        for name in ("trials", "objects_per_scene", "max_reorientations", "max_pushes", "seed", "keep_images"):
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
                 raise InputError(f"evaluation {name} must be an integer, got {val!r}")
             object.__setattr__(self, name, int(val))
         if self.trials < 1 or self.objects_per_scene < 1:
             raise InputError("trials and objects_per_scene must be >= 1")
-        if self.max_reorientations < 0 or self.seed < 0 or self.keep_images < 0:
-            raise InputError("max_reorientations, seed and keep_images must be >= 0")
+        if min(self.max_reorientations, self.max_pushes, self.seed, self.keep_images) < 0:
+            raise InputError("max_reorientations, max_pushes, seed and keep_images must be >= 0")
         if not isinstance(self.gripper, Gripper):
             raise InputError(f"gripper must be a Gripper, got {type(self.gripper).__name__}")
         if self.render_backend not in RENDER_BACKENDS:
@@ -154,6 +159,7 @@ def _run_config(cfg: ClutterConfig, task: Task) -> Any:
         n_objects=cfg.objects_per_scene,
         seed=task.seed,
         max_reorientations=cfg.max_reorientations,
+        max_pushes=cfg.max_pushes,
         gripper=cfg.gripper,
         noise=KinectNoise() if cfg.noise else KinectNoise.off(),
         backend=cfg.render_backend,
@@ -202,10 +208,23 @@ def execute_clutter_task(cfg: ClutterConfig, task: Task) -> TaskResult:
         images: list[tuple[str, bytes]] = []
         for i, r in enumerate(rounds):
             for v, (depth, det) in zip(r.image_views, r.images, strict=True):
-                images.append((f"{task.index:05d}_{task.task_id}_r{i:02d}_v{v}.png", _view_png(depth, det, cfg)))
+                push = _push_in_view(r.record, v)
+                images.append((f"{task.index:05d}_{task.task_id}_r{i:02d}_v{v}.png", _view_png(depth, det, cfg, push)))
         return TaskResult(task.task_id, records, tuple(images))
     except Exception:
         return clutter_error_result(cfg, task, traceback.format_exc())
+
+
+def _push_in_view(rec: Mapping[str, Any], view: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """A pushed round's stroke (start, end) in the camera frame of its view ``view``, for the overlay."""
+    push, views = rec.get("push"), rec.get("views") or []
+    if not push or view >= len(views):
+        return None
+    T = np.asarray(views[view]["camera_pose_world"], dtype=float)
+    start = np.asarray(push["start_world"], dtype=float)
+    end = start + float(push["travel"]) * np.asarray(push["direction_world"], dtype=float)
+    inv = np.linalg.inv(T)
+    return inv[:3, :3] @ start + inv[:3, 3], inv[:3, :3] @ end + inv[:3, 3]
 
 
 def round_class(r: Mapping[str, Any]) -> str:
@@ -254,7 +273,7 @@ def summarize_clutter(
     ends: Counter = Counter()
     placed_hist: Counter = Counter()
     backends: set[str] = set()
-    succ = att = removed = placed = wrong = no_grasp = 0
+    succ = att = removed = placed = wrong = no_grasp = pushes = pushes_moved = 0
     left = stuck = 0
     stuck_kinds: Counter = Counter()
     judged = True  # every completed trial says what it left (records written before the fields existed do not)
@@ -271,7 +290,10 @@ def summarize_clutter(
             o = per_obj.setdefault(str(r.get("object")), [0, 0])
             o[0] += ok
             o[1] += 1
-        if not r.get("success") and r.get("outcome") != "empty":
+        if r.get("outcome") == "pushed":
+            pushes += 1
+            pushes_moved += bool((r.get("push") or {}).get("moved"))
+        elif not r.get("success") and r.get("outcome") != "empty":
             fails[round_class(r)] += 1
             no_grasp += r.get("outcome") == "no_grasp"
             hits.update(r.get("hit") or [])
@@ -300,6 +322,7 @@ def summarize_clutter(
         "objects_per_scene": cfg.objects_per_scene,
         "trials": cfg.trials,
         "max_reorientations": cfg.max_reorientations,
+        "max_pushes": cfg.max_pushes,
         "seed": cfg.seed,
         "noise": cfg.noise,
         "gripper": cfg.gripper.to_dict(),
@@ -320,7 +343,10 @@ def summarize_clutter(
             "total": len([r for r in recs if r.get("outcome") != "empty"]),
             "executed": att,
             "no_grasp": no_grasp,
+            "pushed": pushes,
         },
+        # Rounds that pushed instead of grasping (--max-pushes): not grasp attempts, not failures.
+        "pushes": {"total": pushes, "moved_something": pushes_moved},
         "failures": {k: int(fails[k]) for k in sorted(fails)},
         "wrong_object": int(wrong),
         "collision_hits": {k: int(hits[k]) for k in sorted(hits)},

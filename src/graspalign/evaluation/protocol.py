@@ -349,15 +349,23 @@ def error_result(cfg: EvalConfig, task: Task, error: str) -> TaskResult:
     return TaskResult(task.task_id, recs)
 
 
-def _view_png(depth: np.ndarray, detection: Any, cfg: EvalConfig | ClutterConfig) -> bytes:
-    """One view as PNG: the detection overlay, or a colour-mapped depth if the overlay is unavailable."""
+def _view_png(
+    depth: np.ndarray,
+    detection: Any,
+    cfg: EvalConfig | ClutterConfig,
+    push: tuple[np.ndarray, np.ndarray] | None = None,
+) -> bytes:
+    """One view as PNG: the detection overlay (with a push's stroke, camera-frame start and end, when given),
+    or a colour-mapped depth if the overlay is unavailable."""
     import cv2
 
     try:
-        from ..overlay import render_overlay
+        from ..overlay import draw_push, render_overlay
         from ..sim.kinect import KINECT_V1
 
         img = render_overlay(depth, detection, KINECT_V1, cfg.gripper, scale=1)
+        if push is not None:
+            draw_push(img, push[0], push[1], KINECT_V1, scale=1)
     except Exception:  # overlay missing or failing must not cost the trial its record
         z = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         valid = z > 0

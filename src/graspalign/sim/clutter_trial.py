@@ -12,6 +12,10 @@ workspace are taken out (not counted as removed) and the rest settle again (VGN'
 The trial ends when the workspace is empty ("cleared"), after ``max_failures`` consecutive failed rounds
 ("failures"; the benchmark's 2), when detection offers no grasp after its realignments ("no_grasp"; such a
 round is recorded but is not a grasp attempt, as in the benchmark), or after ``max_rounds`` rounds.
+With ``max_pushes`` > 0, a round whose detection offers no grasp pushes instead, while pushes are left
+(:func:`graspalign.push.plan_push` on the start view, the object the detector targeted;
+:func:`.pushing.execute_push`): a "pushed" round, neither a grasp attempt nor a failure; a push that moved
+nothing is not repeated in the same direction. The benchmark has no pushes (``max_pushes = 0``).
 
 Failure classes of an executed round (``outcome``, :func:`failure_class`): "toppled" (a neighbour tipped
 over by more than 30 degrees, or the target did on a stopped approach), "collision" (the approach was
@@ -33,12 +37,14 @@ from ..config import DetectConfig
 from ..errors import InputError
 from ..gripper import Gripper
 from ..loop import LoopResult, grasp_loop
+from ..push import PushConfig, plan_push
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
 from .graspable import body_parts_world, parallel_jaw_graspable, support_below
 from .kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
 from .object_sets import resolve_object_set
 from .objects import quat_to_matrix
+from .pushing import execute_push
 from .scenes import object_pose, remove_object, settle
 from .trial import STANDOFF, _grasp_record, _hit_body, _top_down, _workspace_mask
 
@@ -46,7 +52,8 @@ __all__ = ["INITIAL_HEIGHT", "OUTCOMES", "TRIAL_ENDS", "ClutterRunConfig", "Roun
 
 INITIAL_HEIGHT = 0.70  # m above the table: the Kinect v1 sees the whole 30 x 30 cm workspace
 TOPPLE_DEG = 30.0
-OUTCOMES = ("success", "no_grasp", "slipped", "missed", "collision", "toppled", "unstable", "empty")
+OUTCOMES = ("success", "no_grasp", "pushed", "slipped", "missed", "collision", "toppled", "unstable", "empty")
+PUSH_MOVED = 0.01  # m: an object whose centre moved this far in a push counts as moved by it
 TRIAL_ENDS = ("cleared", "failures", "no_grasp", "max_rounds")
 _MISSED = {
     "empty_grasp": "missed",
@@ -77,6 +84,11 @@ class ClutterRunConfig:
         max_rounds: safety cap on rounds (default ``2 * n_objects + 2``).
         avoid_failed: the grasp loop is given the poses of the rounds that failed since the last success
             (``grasp_loop(avoid=...)``), so that a round does not repeat the grasp that has just failed.
+        max_pushes: pushes allowed per trial (0: grasps only, the benchmark's rule). A round whose detection
+            offers no grasp then pushes the object that offered none (:func:`graspalign.push.plan_push` on
+            the start view; :func:`.pushing.execute_push`) instead of ending the trial; a push is a round
+            ("pushed"), not a grasp attempt.
+        push: the push planner's parameters.
     """
 
     scene: str
@@ -92,6 +104,8 @@ class ClutterRunConfig:
     max_failures: int = 2
     max_rounds: int | None = None
     avoid_failed: bool = True
+    max_pushes: int = 0
+    push: PushConfig = field(default_factory=PushConfig)
 
 
 @dataclass(frozen=True)
@@ -193,11 +207,12 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
         "render_backend": sensor.backend,
     }
     rounds: list[Round] = []
-    failures = removed = 0
-    max_rounds = cfg.max_rounds if cfg.max_rounds is not None else 2 * cfg.n_objects + 2
+    failures = removed = pushes = 0
+    max_rounds = cfg.max_rounds if cfg.max_rounds is not None else 2 * cfg.n_objects + 2 + cfg.max_pushes
     end = "cleared"
     T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
     failed_poses: list[np.ndarray] = []  # grasp poses (initial camera frame) failed since the last success
+    futile_pushes: list[np.ndarray] = []  # world directions of pushes that moved nothing since then
     try:
         while remaining:
             if len(rounds) >= max_rounds:
@@ -271,28 +286,92 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     d = [np.linalg.norm(data.xipos[scene.bodies[i]] - Tg[:3, 3]) for i in remaining]
                     target = remaining[int(np.argmin(d))]
             if loop.grasp is None:
+                plan = None
+                if pushes < cfg.max_pushes and view_error is None and depths and loop.views:
+                    # Push the object that offered no grasp, planned on the start view over the workspace.
+                    p0, det0 = loop.views[0]
+                    plan = plan_push(
+                        depths[0],
+                        camera,
+                        cfg.gripper,
+                        cfg.push,
+                        allowed=workspace(p0),
+                        target_mask=det0.surface_mask,
+                        avoid=[(T0 @ p0)[:3, :3].T @ d for d in futile_pushes],
+                    )
+                if plan is None:
+                    rec.update(
+                        target=None,
+                        object=None,
+                        executed=False,
+                        success=False,
+                        outcome="no_grasp",
+                        reason="view_without_depth"
+                        if view_error
+                        else ("no_target" if not any(d.target for _, d in loop.views) else "no_grasp"),
+                        views_rendered=len(depths),
+                        lifted=[],
+                        wrong_object=False,
+                        hit=[],
+                        toppled=[],
+                        grasp=None,
+                        left_workspace=[],
+                    )
+                    timing["total"] = round(time.perf_counter() - t_round, 4)
+                    rec["timing_s"] = timing
+                    rounds.append(Round(rec, images, every))
+                    end = "no_grasp"
+                    break
+                pushes += 1
+                t_ex = time.perf_counter()
+                pos0 = {i: object_pose(model, data, i)[0].copy() for i in remaining}
+                T_push = T0 @ loop.views[0][0] @ plan.pose()
+                pout = execute_push(model, data, handles, T_push, plan.travel)
+                settle(model, data, max_time=1.0)
+                gone = remove_and_wait(model, data, remaining)
+                moved = [
+                    i
+                    for i in remaining
+                    if i in gone or np.linalg.norm(object_pose(model, data, i)[0] - pos0[i]) >= PUSH_MOVED
+                ]
+                timing["physics"] = round(time.perf_counter() - t_ex, 4)
+                failed_poses.clear()  # the scene changed: earlier failures say nothing about it
+                if not moved:  # the same push would move nothing again: try another direction next time
+                    futile_pushes.append(T_push[:3, 0].copy())
+                else:
+                    futile_pushes.clear()
                 rec.update(
                     target=None,
                     object=None,
                     executed=False,
                     success=False,
-                    outcome="no_grasp",
-                    reason="view_without_depth"
-                    if view_error
-                    else ("no_target" if not any(d.target for _, d in loop.views) else "no_grasp"),
+                    outcome="pushed",
+                    reason=pout.reason,
                     views_rendered=len(depths),
                     lifted=[],
                     wrong_object=False,
                     hit=[],
                     toppled=[],
                     grasp=None,
-                    left_workspace=[],
+                    left_workspace=[scene.name_of(i) for i in gone],
+                    push={
+                        "start_world": np.round(T_push[:3, 3], 5).tolist(),
+                        "direction_world": np.round(T_push[:3, 0], 5).tolist(),
+                        "travel": round(plan.travel, 4),
+                        "travelled": round(pout.travelled, 4),
+                        "height": round(plan.height, 4),
+                        "target_height": round(plan.target_height, 4),
+                        "blocked": round(plan.blocked, 3),
+                        "pixel": list(plan.pixel),
+                        "moved": [scene.name_of(i) for i in moved],
+                        "touched": [_label(n, scene, None) for n in pout.contacts],
+                    },
                 )
+                remaining = [i for i in remaining if i not in gone]
                 timing["total"] = round(time.perf_counter() - t_round, 4)
                 rec["timing_s"] = timing
                 rounds.append(Round(rec, images, every))
-                end = "no_grasp"
-                break
+                continue
             assert target is not None
             z0 = {i: float(data.xipos[scene.bodies[i], 2]) for i in remaining}
             up0 = {i: _up(model, data, i) for i in remaining}
@@ -320,6 +399,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 failures = 0
                 removed += len(lifted)
                 failed_poses.clear()
+                futile_pushes.clear()
             else:
                 if cfg.avoid_failed and loop.grasp_pose is not None:
                     failed_poses.append(loop.grasp_pose)
