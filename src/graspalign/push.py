@@ -43,6 +43,8 @@ from .workspace import lowest_support
 
 __all__ = ["Push", "PushConfig", "plan_push"]
 
+_GRID_REACH = 0.40  # m around the object's top beyond the longest stroke: the hand's start and the palm's sweep
+
 
 @dataclass(frozen=True)
 class PushConfig:
@@ -229,6 +231,21 @@ def plan_push(
     px, py = pts @ e1, pts @ e2  # the plane's coordinates of each point's foot
     if len(h) < 10:
         return None
+    # The object to push, as pixels.
+    in_allowed = np.ones(len(h), bool) if allowed is None else np.asarray(allowed, bool)[::s, ::s][ok]
+    if target_mask is not None:
+        sel = np.asarray(target_mask, bool)[::s, ::s][ok] & (h > cfg.min_height)
+    else:
+        sel = in_allowed & (h > cfg.min_height)
+    if not sel.any():
+        return None
+    top_i = int(np.argmax(np.where(sel, h, -np.inf)))
+    # The grid spans what the hand can reach around the object, not a far background.
+    reach = _GRID_REACH + cfg.max_travel
+    near = (np.abs(px - px[top_i]) < reach) & (np.abs(py - py[top_i]) < reach)
+    pts, h, px, py, us, vs = pts[near], h[near], px[near], py[near], us[near], vs[near]
+    in_allowed, sel = in_allowed[near], sel[near]
+    top_i = int(np.argmax(np.where(sel, h, -np.inf)))
     c = cfg.cell
     x0, y0 = px.min() - c, py.min() - c
     gx = ((px - x0) / c).astype(int)
@@ -249,21 +266,11 @@ def plan_push(
     unknown = ~known
     H = np.where(unknown, np.inf, filled)
 
-    # The object to push.
-    in_allowed = np.ones(len(h), bool) if allowed is None else np.asarray(allowed, bool)[::s, ::s][ok]
-    if target_mask is not None:
-        sel = np.asarray(target_mask, bool)[::s, ::s][ok] & (h > cfg.min_height)
-    else:
-        cand = in_allowed & (h > cfg.min_height)
-        if not cand.any():
-            return None
+    if target_mask is None:  # the highest object's upper half: its connected cells above half its top
         occ = ((H > cfg.min_height) & ~unknown).astype(np.uint8)
         _, labels = cv2.connectedComponents(occ, connectivity=8)
-        top = int(np.argmax(np.where(cand, h, -np.inf)))
-        lab = labels[gy[top], gx[top]]
-        sel = cand & (labels[gy, gx] == lab) & (h >= 0.5 * h[top])
-    if not sel.any():
-        return None
+        lab = labels[gy[top_i], gx[top_i]]
+        sel &= (labels[gy, gx] == lab) & (h >= 0.5 * h[top_i])
     tcell = np.zeros((gh, gw), bool)
     tcell[gy[sel], gx[sel]] = True
     others = (H > cfg.min_height) & ~tcell
@@ -274,7 +281,6 @@ def plan_push(
     ty, tx = np.nonzero(tcell)
     tpx, tpy = tx + 0.5, ty + 0.5
     th = H[ty, tx]
-    top_i = int(np.argmax(np.where(sel, h, -np.inf)))
     pixel = (int(us[top_i] * s), int(vs[top_i] * s))
     target_height = float(np.percentile(th, 95))
     cx, cy = float(tpx.mean()), float(tpy.mean())

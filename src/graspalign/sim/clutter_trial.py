@@ -15,7 +15,7 @@ round is recorded but is not a grasp attempt, as in the benchmark), or after ``m
 With ``max_pushes`` > 0, a round whose detection offers no grasp pushes instead, while pushes are left
 (:func:`graspalign.push.plan_push` on the start view, the object the detector targeted;
 :func:`.pushing.execute_push`): a "pushed" round, neither a grasp attempt nor a failure; a push that moved
-nothing is not repeated in the same direction. The benchmark has no pushes (``max_pushes = 0``).
+nothing or was stopped is not repeated in the same direction. The benchmark has no pushes (``max_pushes = 0``).
 
 Failure classes of an executed round (``outcome``, :func:`failure_class`): "toppled" (a neighbour tipped
 over by more than 30 degrees, or the target did on a stopped approach), "collision" (the approach was
@@ -336,7 +336,8 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 ]
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
                 failed_poses.clear()  # the scene changed: earlier failures say nothing about it
-                if not moved:  # the same push would move nothing again: try another direction next time
+                if not moved or pout.reason != "ok":
+                    # It moved nothing or was stopped (wedged, blocked): the same push would do so again.
                     futile_pushes.append(T_push[:3, 0].copy())
                 else:
                     futile_pushes.clear()
