@@ -131,6 +131,6 @@ def test_clutter_rounds_push_when_no_grasp_is_offered(monkeypatch: pytest.Monkey
     for i, r in enumerate(recs):
         r.update(task="t0", task_index=0, attempt=i)
     s = summarize_clutter(ClutterConfig(scene="pile", objects="a,b,l", trials=1, max_pushes=2), recs)
-    assert s["pushes"] == {"total": 2, "moved_something": 0}
+    assert s["pushes"] == {"total": 2, "moved_something": 0, "pushed_out": 0}
     assert s["gsr"]["attempts"] == 0 and s["failures"] == {"no_grasp": 1}
     assert s["rounds"]["pushed"] == 2

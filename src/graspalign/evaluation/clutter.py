@@ -273,7 +273,7 @@ def summarize_clutter(
     ends: Counter = Counter()
     placed_hist: Counter = Counter()
     backends: set[str] = set()
-    succ = att = removed = placed = wrong = no_grasp = pushes = pushes_moved = 0
+    succ = att = removed = placed = wrong = no_grasp = pushes = pushes_moved = pushed_out = 0
     left = stuck = 0
     stuck_kinds: Counter = Counter()
     judged = True  # every completed trial says what it left (records written before the fields existed do not)
@@ -293,6 +293,7 @@ def summarize_clutter(
         if r.get("outcome") == "pushed":
             pushes += 1
             pushes_moved += bool((r.get("push") or {}).get("moved"))
+            pushed_out += len(r.get("left_workspace") or [])
         elif not r.get("success") and r.get("outcome") != "empty":
             fails[round_class(r)] += 1
             no_grasp += r.get("outcome") == "no_grasp"
@@ -345,8 +346,9 @@ def summarize_clutter(
             "no_grasp": no_grasp,
             "pushed": pushes,
         },
-        # Rounds that pushed instead of grasping (--max-pushes): not grasp attempts, not failures.
-        "pushes": {"total": pushes, "moved_something": pushes_moved},
+        # Rounds that pushed instead of grasping (--max-pushes): not grasp attempts, not failures; objects that
+        # left the workspace in them are not removed (a trial whose last object was pushed out ends "cleared").
+        "pushes": {"total": pushes, "moved_something": pushes_moved, "pushed_out": pushed_out},
         "failures": {k: int(fails[k]) for k in sorted(fails)},
         "wrong_object": int(wrong),
         "collision_hits": {k: int(hits[k]) for k in sorted(hits)},

@@ -172,7 +172,12 @@ def write_clutter_report(dirs: Sequence[Path], summaries: Sequence[dict[str, Any
         hits = ", ".join(f"{k} {v}" for k, v in s.get("collision_hits", {}).items()) or "nothing"
         ends = ", ".join(f"{k} {v}" for k, v in s.get("trial_ends", {}).items())
         pushes = (s.get("pushes") or {}).get("total", 0)
-        pushed = f"; {pushes} pushes ({s['pushes']['moved_something']} moved something)" if pushes else ""
+        pushed = (
+            f"; {pushes} pushes ({s['pushes']['moved_something']} moved something, "
+            f"{s['pushes'].get('pushed_out', 0)} objects pushed out of the workspace)"
+            if pushes
+            else ""
+        )
         md.append(f"- `{d.name}`: {hits}; trials ended: {ends}{pushed}")
     for d in dirs:
         recs = [r for r in _records(d) if not r.get("success") and r.get("outcome") not in ("empty", "pushed")]
