@@ -177,3 +177,32 @@ def test_cli_detect_gives_three_distinct_objects_in_the_top_five_of_a_heap(frame
     api = detect_frame(frame)  # the API's defaults: what --objects 1 gives, grasp for grasp
     assert [g["pixel"] for g in got[2]] == [[round(p, 2) for p in g.pixel] for g in api.grasps]
     assert got[0][0] == got[2][0]  # the best grasp is the same either way
+
+
+PRIME_PARAMS = [p for p in PARAMS if p.values[0] is None or p.values[0].parent.parent == PRIME]
+
+
+@pytest.mark.parametrize("frame", PRIME_PARAMS)
+def test_push_on_a_real_frame_starts_on_the_table_and_slides_only_the_target(frame):
+    """plan_push on the detector's target of each PrimeSense frame, inside its automatic workspace: the
+    fingers start on the table (off the segmask, inside the image, not on the robot's parts at the image
+    bottom) and the stroke crosses the target's ground-truth object and no other."""
+    from graspalign.push import plan_push
+
+    det = detect_frame(frame)
+    cam = load_camera(_intrinsics(frame))
+    push = plan_push(_depth(frame), cam, Gripper(), allowed=det.workspace_mask, target_mask=det.surface_mask)
+    assert push is not None
+    uv = cam.project(np.stack([push.start, push.end]))
+    h, w = det.height, det.width
+    u, v = np.round(uv[0]).astype(int)
+    assert 0 <= u < w and 0 <= v < h
+    seg = cv2.dilate(segmask(frame).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    assert not seg[v, u]
+    assert det.workspace_mask is None or det.workspace_mask[v, u]
+    labels = objects(frame)
+    s = np.linspace(0.0, 1.0, 400)
+    q = np.round(uv[0][None] + s[:, None] * (uv[1] - uv[0])[None]).astype(int)
+    ok = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+    crossed = set(labels[q[ok, 1], q[ok, 0]].tolist()) - {0}
+    assert crossed == {_object_at(labels, det.target.pixel)}
