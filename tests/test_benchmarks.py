@@ -188,3 +188,14 @@ def test_speed_probe_and_drift_smoke(tmp_path: Path) -> None:
     assert res["pairs"] >= 1 and res["detect_ms"]["n"] == res["pairs"]
     out = bench_drift.main(["--seconds", "0", "--out", str(tmp_path)])
     assert json.loads((tmp_path / "drift.json").read_text())["pairs"] == out["pairs"]
+
+
+def test_push_bench_times_a_push_on_the_box_frame(tmp_path: Path) -> None:
+    import bench_push
+
+    frames = C.synthetic_frames(SMALL)[:2]
+    res = bench_push.run(1, frames)
+    assert len(res["frames"]) == 2
+    box = res["frames"][f"{frames[0].name}_{frames[0].group}"]
+    assert box["push"] and box["travel_m"] > 0.05 and math.isfinite(box["ms"]["median"])
+    assert frames[0].name in bench_push.table(res)
