@@ -37,7 +37,7 @@ from ..config import DetectConfig
 from ..errors import InputError
 from ..gripper import Gripper
 from ..loop import LoopResult, grasp_loop
-from ..push import PushConfig, plan_push
+from ..push import Push, PushConfig, plan_push
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
 from .graspable import body_parts_world, parallel_jaw_graspable, support_below
@@ -175,6 +175,60 @@ def _label(name: str, scene: ClutterScene, target: str | None) -> str:
     return "table" if name in ("world", "table") else name
 
 
+def _not_executed(outcome: str, reason: str, views_rendered: int) -> dict[str, Any]:
+    """The record fields of a round that executed no grasp ("no_grasp" or "pushed")."""
+    return {
+        "target": None,
+        "object": None,
+        "executed": False,
+        "success": False,
+        "outcome": outcome,
+        "reason": reason,
+        "views_rendered": views_rendered,
+        "lifted": [],
+        "wrong_object": False,
+        "hit": [],
+        "toppled": [],
+        "grasp": None,
+        "left_workspace": [],
+    }
+
+
+def _push(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    handles: hand_mod.HandHandles,
+    scene: ClutterScene,
+    remaining: list[str],
+    T_push: np.ndarray,
+    plan: Push,
+) -> tuple[dict[str, Any], list[str], bool]:
+    """Execute a planned push (world pose ``T_push``), let the scene settle and take out what left the
+    workspace. Returns the round's ``push`` record (with the hand's ``reason``), the instances taken out, and
+    whether the push was futile (moved nothing, or was stopped: repeating it would do the same)."""
+    pos0 = {i: object_pose(model, data, i)[0].copy() for i in remaining}
+    out = execute_push(model, data, handles, T_push, plan.travel)
+    settle(model, data, max_time=1.0)
+    gone = remove_and_wait(model, data, remaining)
+    moved = [
+        i for i in remaining if i in gone or np.linalg.norm(object_pose(model, data, i)[0] - pos0[i]) >= PUSH_MOVED
+    ]
+    rec = {
+        "reason": out.reason,
+        "start_world": np.round(T_push[:3, 3], 5).tolist(),
+        "direction_world": np.round(T_push[:3, 0], 5).tolist(),
+        "travel": round(plan.travel, 4),
+        "travelled": round(out.travelled, 4),
+        "height": round(plan.height, 4),
+        "target_height": round(plan.target_height, 4),
+        "blocked": round(plan.blocked, 3),
+        "pixel": list(plan.pixel),
+        "moved": [scene.name_of(i) for i in moved],
+        "touched": [_label(n, scene, None) for n in out.contacts],
+    }
+    return rec, gone, not moved or out.reason != "ok"
+
+
 def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
     """Run one trial; returns one :class:`Round` per round (at least one: an empty scene gives "empty")."""
     rng = np.random.default_rng(cfg.seed)
@@ -300,23 +354,10 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                         avoid=[(T0 @ p0)[:3, :3].T @ d for d in futile_pushes],
                     )
                 if plan is None:
-                    rec.update(
-                        target=None,
-                        object=None,
-                        executed=False,
-                        success=False,
-                        outcome="no_grasp",
-                        reason="view_without_depth"
-                        if view_error
-                        else ("no_target" if not any(d.target for _, d in loop.views) else "no_grasp"),
-                        views_rendered=len(depths),
-                        lifted=[],
-                        wrong_object=False,
-                        hit=[],
-                        toppled=[],
-                        grasp=None,
-                        left_workspace=[],
-                    )
+                    reason = "view_without_depth" if view_error else "no_grasp"
+                    if not view_error and not any(d.target for _, d in loop.views):
+                        reason = "no_target"
+                    rec.update(_not_executed("no_grasp", reason, len(depths)))
                     timing["total"] = round(time.perf_counter() - t_round, 4)
                     rec["timing_s"] = timing
                     rounds.append(Round(rec, images, every))
@@ -324,49 +365,18 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     break
                 pushes += 1
                 t_ex = time.perf_counter()
-                pos0 = {i: object_pose(model, data, i)[0].copy() for i in remaining}
                 T_push = T0 @ loop.views[0][0] @ plan.pose()
-                pout = execute_push(model, data, handles, T_push, plan.travel)
-                settle(model, data, max_time=1.0)
-                gone = remove_and_wait(model, data, remaining)
-                moved = [
-                    i
-                    for i in remaining
-                    if i in gone or np.linalg.norm(object_pose(model, data, i)[0] - pos0[i]) >= PUSH_MOVED
-                ]
+                push_rec, gone, futile = _push(model, data, handles, scene, remaining, T_push, plan)
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
                 failed_poses.clear()  # the scene changed: earlier failures say nothing about it
-                if not moved or pout.reason != "ok":
-                    # It moved nothing or was stopped (wedged, blocked): the same push would do so again.
+                if futile:  # the same push would do the same again: another direction next time
                     futile_pushes.append(T_push[:3, 0].copy())
                 else:
                     futile_pushes.clear()
                 rec.update(
-                    target=None,
-                    object=None,
-                    executed=False,
-                    success=False,
-                    outcome="pushed",
-                    reason=pout.reason,
-                    views_rendered=len(depths),
-                    lifted=[],
-                    wrong_object=False,
-                    hit=[],
-                    toppled=[],
-                    grasp=None,
+                    _not_executed("pushed", push_rec.pop("reason"), len(depths)),
                     left_workspace=[scene.name_of(i) for i in gone],
-                    push={
-                        "start_world": np.round(T_push[:3, 3], 5).tolist(),
-                        "direction_world": np.round(T_push[:3, 0], 5).tolist(),
-                        "travel": round(plan.travel, 4),
-                        "travelled": round(pout.travelled, 4),
-                        "height": round(plan.height, 4),
-                        "target_height": round(plan.target_height, 4),
-                        "blocked": round(plan.blocked, 3),
-                        "pixel": list(plan.pixel),
-                        "moved": [scene.name_of(i) for i in moved],
-                        "touched": [_label(n, scene, None) for n in pout.contacts],
-                    },
+                    push=push_rec,
                 )
                 remaining = [i for i in remaining if i not in gone]
                 timing["total"] = round(time.perf_counter() - t_round, 4)
