@@ -344,3 +344,29 @@ def test_evaluate_cli_rejects_mixed_or_missing_protocol_options(
 
     assert main(["evaluate", *argv, "--trials", "1", "--out", str(tmp_path / "o")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_picture_trial_montages_the_same_scene_as_the_evaluations_trial(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from graspalign.evaluation import clutter_report
+    from graspalign.evaluation.clutter import ClutterConfig, execute_clutter_task, make_clutter_tasks
+
+    cfg = ClutterConfig(scene="packed", objects=BLOCKS, trials=3, objects_per_scene=2, render_backend="raycast", seed=1)
+    out = clutter_report.picture_trial(cfg, 1, tmp_path / "m.png")
+    assert out is not None and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    seen: list[dict] = []
+    real = clutter_report.plot_trial_montage
+
+    def spy(run_dir: Path, path: Path) -> Path | None:
+        seen.extend(json.loads(x) for x in (run_dir / "trials.jsonl").read_text().splitlines())
+        assert len(list((run_dir / "views").glob("*.png"))) == sum(len(r["views"]) for r in seen)  # every view
+        return real(run_dir, path)
+
+    monkeypatch.setattr(clutter_report, "plot_trial_montage", spy)
+    clutter_report.picture_trial(cfg, 1, tmp_path / "m2.png")
+    # trial 1 of the whole evaluation: the same seed, scene and rounds
+    recs = execute_clutter_task(cfg, make_clutter_tasks(cfg)[1]).records
+    assert [(r["seed"], r["placed_objects"], r["outcome"]) for r in seen] == [
+        (r["seed"], r["placed_objects"], r["outcome"]) for r in recs
+    ]

@@ -13,7 +13,7 @@ from typing import Any
 
 from .clutter import FAILURE_CLASSES, round_class
 
-__all__ = ["plot_trial_montage", "write_clutter_report"]
+__all__ = ["picture_trial", "plot_trial_montage", "write_clutter_report"]
 
 _VIEW = re.compile(r"^(\d{5})_(.+)_r(\d{2})_v(\d+)\.png$")
 MAX_FAILED_SHOWN = 60
@@ -54,6 +54,26 @@ def _round_time(d: Path) -> str:
         return f"{t['per_attempt']['total']['median']:.2f}"
     except (OSError, ValueError, KeyError):
         return "—"
+
+
+def picture_trial(cfg: Any, trial: int, path: str | os.PathLike[str]) -> Path | None:
+    """The montage (:func:`plot_trial_montage`) of trial ``trial`` of the clutter-removal evaluation ``cfg``
+    (a :class:`graspalign.evaluation.clutter.ClutterConfig`), run alone with every round's views kept: the
+    same scene as that trial of a whole evaluation (task seeds depend on the trial number only)."""
+    import tempfile
+    from dataclasses import replace
+
+    from .clutter import execute_clutter_task, make_clutter_tasks
+
+    task = replace(make_clutter_tasks(replace(cfg, trials=trial + 1))[trial], index=0, keep_images=True)
+    res = execute_clutter_task(cfg, task)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp) / f"{cfg.scene}-{cfg.object_set_name}"  # the montage's title names its folder
+        (d / "views").mkdir(parents=True)
+        (d / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in res.records), encoding="utf-8")
+        for name, png in res.images:
+            (d / "views" / name).write_bytes(png)
+        return plot_trial_montage(d, path)
 
 
 def plot_trial_montage(run_dir: Path, path: str | os.PathLike[str]) -> Path | None:
@@ -104,7 +124,7 @@ def plot_trial_montage(run_dir: Path, path: str | os.PathLike[str]) -> Path | No
     fig.suptitle(
         f"{run_dir.name} · {task}: {rs[0].get('placed')} objects placed, ended '{rs[-1].get('trial_end')}'", fontsize=9
     )
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.3 / fig.get_figheight()))  # room for the title
     out = Path(path)
     fig.savefig(out)
     plt.close(fig)
