@@ -335,6 +335,7 @@ def test_a_view_without_valid_depth_ends_the_round_as_no_grasp(monkeypatch: pyte
         (["--protocol", "clutter-removal", "--scene", "pile", "--setup", "3", "--objects", "a-l"], "--setup"),
         (["--protocol", "clutter-removal", "--scene", "pile", "--objects", "/no/such/folder"], "does not exist"),
         (["--objects", "a-f"], "--setup is required"),
+        (["--setup", "1", "--objects", "a", "--max-pushes", "2"], "--max-pushes belongs to --protocol clutter-removal"),
     ],
 )
 def test_evaluate_cli_rejects_mixed_or_missing_protocol_options(

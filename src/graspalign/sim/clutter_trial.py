@@ -81,7 +81,7 @@ class ClutterRunConfig:
             came from and their last view.
         detect: detection parameters.
         max_failures: consecutive failed rounds that end the trial (benchmark: 2).
-        max_rounds: safety cap on rounds (default ``2 * n_objects + 2``).
+        max_rounds: safety cap on rounds (default ``2 * n_objects + 2 + max_pushes``).
         avoid_failed: the grasp loop is given the poses of the rounds that failed since the last success
             (``grasp_loop(avoid=...)``), so that a round does not repeat the grasp that has just failed.
         max_pushes: pushes allowed per trial (0: grasps only, the benchmark's rule). A round whose detection
@@ -266,7 +266,9 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
     end = "cleared"
     T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
     failed_poses: list[np.ndarray] = []  # grasp poses (initial camera frame) failed since the last success
-    futile_pushes: list[np.ndarray] = []  # world directions of pushes that moved nothing since then
+    # World directions of the futile pushes (moved nothing, or stopped) since the last grasp or push that moved
+    # something: the scene is the same, so they are not tried again.
+    futile_pushes: list[np.ndarray] = []
     try:
         while remaining:
             if len(rounds) >= max_rounds:
