@@ -232,14 +232,23 @@ def _draw_realignment(img: np.ndarray, det: Detection, camera: Camera, s: int, f
     uv = _project(camera, np.stack([tail, p]))
     if uv is None:
         return
-    a, b = _to_out(uv, s)
-    length = float(np.hypot(*(uv[1] - uv[0]))) * s
-    tip = 0.25 if length < 1 else min(0.35, 12.0 * s / length)
-    cv2.arrowedLine(img, tuple(a), tuple(b), (0, 0, 0), max(3, s) + 2, cv2.LINE_AA, _SHIFT, tip)
-    cv2.arrowedLine(img, tuple(a), tuple(b), ARROW_COLOR, max(3, s), cv2.LINE_AA, _SHIFT, tip)
+    a, b = _arrow(img, uv, s, ARROW_COLOR, 12.0)
     cv2.circle(img, tuple(b), max(3, 2 * s) * _ONE, ARROW_COLOR, 1, cv2.LINE_AA, _SHIFT)
     ox, oy = (a >> _SHIFT).tolist()
     _text(img, [f"tilt {r.tilt_deg:.0f} deg"], (ox + 6, oy + 6), fs, [ARROW_COLOR])
+
+
+def _arrow(
+    img: np.ndarray, uv: np.ndarray, s: int, color: tuple[int, int, int], head_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """An arrow from pixel ``uv[0]`` to ``uv[1]`` outlined in black, its head about ``head_px`` output pixels
+    (times ``s``) long; returns both ends in fixed-point output coordinates."""
+    a, b = _to_out(uv, s)
+    length = float(np.hypot(*(uv[1] - uv[0]))) * s
+    tip = 0.25 if length < 1 else min(0.35, head_px * s / length)
+    cv2.arrowedLine(img, tuple(a), tuple(b), (0, 0, 0), max(3, s) + 2, cv2.LINE_AA, _SHIFT, tip)
+    cv2.arrowedLine(img, tuple(a), tuple(b), color, max(3, s), cv2.LINE_AA, _SHIFT, tip)
+    return a, b
 
 
 def draw_push(img: np.ndarray, start: np.ndarray, end: np.ndarray, camera: Camera, scale: int = 1) -> None:
@@ -248,11 +257,7 @@ def draw_push(img: np.ndarray, start: np.ndarray, end: np.ndarray, camera: Camer
     uv = _project(camera, np.stack([np.asarray(start, float), np.asarray(end, float)]))
     if uv is None:
         return
-    a, b = _to_out(uv, scale)
-    length = float(np.hypot(*(uv[1] - uv[0]))) * scale
-    tip = 0.25 if length < 1 else min(0.35, 14.0 * scale / length)
-    cv2.arrowedLine(img, tuple(a), tuple(b), (0, 0, 0), max(3, scale) + 2, cv2.LINE_AA, _SHIFT, tip)
-    cv2.arrowedLine(img, tuple(a), tuple(b), PUSH_COLOR, max(3, scale), cv2.LINE_AA, _SHIFT, tip)
+    a, _ = _arrow(img, uv, scale, PUSH_COLOR, 14.0)
     ox, oy = (a >> _SHIFT).tolist()
     _text(img, ["push"], (ox + 6, oy + 6), 0.45 * scale, [PUSH_COLOR])
 

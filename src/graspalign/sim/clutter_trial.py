@@ -176,7 +176,7 @@ def _label(name: str, scene: ClutterScene, target: str | None) -> str:
 
 
 def _not_executed(outcome: str, reason: str, views_rendered: int) -> dict[str, Any]:
-    """The record fields of a round that executed no grasp ("no_grasp" or "pushed")."""
+    """The record fields of a round that executed no grasp ("no_grasp", "pushed" or "empty")."""
     return {
         "target": None,
         "object": None,
@@ -466,18 +466,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     "views": [],
                     "reorientations": 0,
                     "grasp_view": None,
-                    "target": None,
-                    "object": None,
-                    "executed": False,
-                    "success": False,
-                    "outcome": "empty",
-                    "reason": "empty_scene",
-                    "lifted": [],
-                    "wrong_object": False,
-                    "hit": [],
-                    "toppled": [],
-                    "grasp": None,
-                    "left_workspace": [],
+                    **_not_executed("empty", "empty_scene", 0),
                     "timing_s": {},
                 }
             )
