@@ -540,3 +540,36 @@ def test_absurd_focal_length_in_the_intrinsics_gives_one_line_naming_the_footpri
         rc, stdout, err = run([mode, str(tmp_path / "d.npy"), "--intrinsics", str(cam)], capsys)
         assert rc == 2 and stdout == "" and len(err) == 1, err
         assert err[0].startswith(f"{ERR}{tmp_path / 'd.npy'}: intrinsics fx=") and "footprint" in err[0], err[0]
+
+
+def test_detect_push_plans_a_push_when_a_lid_is_too_wide_and_none_when_a_grasp_exists(tmp_path, capsys):
+    """--push: a 200 x 150 mm lid (wider than the gripper every way) gets a push in the JSON (start on the
+    table beside it, horizontal, along the short side) and an arrow on the overlay; the graspable box gets
+    ``"push": null``."""
+    lid = Box((0.20, 0.15, 0.04), (0.0, 0.0, 0.02))
+    np.save(tmp_path / "lid.npy", render(Scene((lid,)), KINECT, POSE, noise=DepthNoise(), rng=0).depth)
+    np.save(tmp_path / "box.npy", box_depth())
+    out = tmp_path / "o"
+    rc, _, err = run(
+        ["detect", str(tmp_path / "lid.npy"), str(tmp_path / "box.npy"), "--push", "--out", str(out), "--overlay"],
+        capsys,
+    )
+    assert rc == 0 and error_lines(err) == []
+    lid_doc = json.loads((out / "lid.json").read_text())
+    assert lid_doc["grasps"] == [] and lid_doc["push"] is not None
+    p = lid_doc["push"]
+    start_w = POSE[:3, :3] @ np.array(p["start"]) + POSE[:3, 3]
+    d_w = POSE[:3, :3] @ np.array(p["direction"])
+    assert abs(d_w[2]) < 0.01 and abs(d_w[1]) > 0.98  # horizontal, across the 150 mm side
+    assert abs(start_w[1]) > 0.075 + 0.015 and 0.005 < start_w[2] < 0.04  # beside the lid, below its top
+    assert json.loads((out / "box.json").read_text())["push"] is None
+    # the arrow: push-coloured pixels on the lid's overlay only
+    from graspalign.overlay import PUSH_COLOR
+
+    def pushed_px(name: str) -> int:
+        img = cv2.imread(str(out / f"{name}.png"))
+        return int(np.count_nonzero(np.all(img == np.array(PUSH_COLOR, np.uint8), axis=2)))
+
+    assert pushed_px("lid") > 50 and pushed_px("box") == 0
+    rc, _, err = run(["realign", str(tmp_path / "lid.npy"), "--push"], capsys)
+    assert rc == 2 and "--push" in err[0]

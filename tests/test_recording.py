@@ -593,3 +593,22 @@ def test_outputs_never_overwrite_the_recording(tmp_path, capsys):
     rc, err = _run(["detect", mcap, "--no-timing", "--out", out], capsys)
     assert rc == 2 and len(_error_lines(err)) == 1 and "would overwrite an input file" in err
     assert mcap.read_bytes() == before
+
+
+def test_push_per_frame_of_a_recording(tmp_path, capsys):
+    """--push on a recording: the frame of the demo's wide box (no grasp) gets a push, the box frame none;
+    the same push as the API plans on the same array."""
+    from graspalign.push import plan_push
+
+    frames = _synthetic(("box", "wide_box"))
+    bag = write_stream(tmp_path / "seq", "mcap", frames, "32FC1", KINECT)
+    rc, err = _run(["detect", bag, "--no-timing", "--push", "--out", tmp_path / "out"], capsys)
+    assert rc == 0, err
+    box, wide = _docs(tmp_path / "out", "seq")
+    assert box["grasps"] and box["push"] is None
+    assert wide["grasps"] == [] and wide["push"] is not None
+    det = detect(np.nan_to_num(frames[1]), KINECT, config=DetectConfig(heap=HeapConfig(objects=CLI_OBJECTS)))
+    want = plan_push(
+        np.nan_to_num(frames[1]), KINECT, ga.Gripper(), allowed=det.workspace_mask, target_mask=det.surface_mask
+    )
+    assert want is not None and wide["push"] == want.to_json()

@@ -35,6 +35,7 @@ from .results import Detection
 
 if TYPE_CHECKING:  # the pipeline is imported lazily: `graspalign --help` stays fast
     from .pipeline import DetectConfig
+    from .push import Push
 
 __all__ = [
     "CLI_OBJECTS",
@@ -197,6 +198,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave 'timing_ms' out of the JSON (and the time out of the overlay): the same "
         "input then gives byte-identical output (for diffs, caches and regression tests)",
     )
+    common.add_argument(
+        "--push",
+        action="store_true",
+        help="detect: when no grasp is found, also plan a push of the target along the support "
+        "(graspalign.push): 'push' in the JSON (camera frame), an arrow on the overlay",
+    )
     common.add_argument("-q", "--quiet", action="store_true", help="no per-input summary on stderr")
     common.add_argument(
         "--robot",
@@ -302,6 +309,7 @@ class _Options:
     quiet: bool
     no_timing: bool = False
     base_from_camera: np.ndarray | None = None  # (4, 4) with --robot ur5e
+    push: bool = False
 
 
 def _detect_config(opts: _Options) -> DetectConfig:
@@ -311,6 +319,20 @@ def _detect_config(opts: _Options) -> DetectConfig:
     from .pipeline import DetectConfig
 
     return DetectConfig(top_k=opts.top_k, heap=HeapConfig(objects=opts.objects))
+
+
+def _push_for(depth: np.ndarray, cam: Camera, det: Detection, opts: _Options, mask: np.ndarray | None) -> Push | None:
+    """``--push``: the push of the detection's target when it offers no grasp, inside the workspace the
+    detection used (the automatic one, else the ROI and mask)."""
+    from .push import plan_push
+    from .target import workspace_mask
+
+    if det.grasps or det.target is None:
+        return None
+    allowed = det.workspace_mask
+    if allowed is None and (opts.roi is not None or mask is not None):
+        allowed = workspace_mask(depth.shape, opts.roi, mask)
+    return plan_push(depth, cam, opts.gripper, allowed=allowed, target_mask=det.surface_mask)
 
 
 def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) -> tuple[Camera, str | None]:
@@ -416,10 +438,13 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
             det = detect(img.depth, cam, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
         else:
             det = realign_detection(img.depth, cam, opts.roi, mask, cfg)
+        push = _push_for(img.depth, cam, det, opts, mask) if opts.push and opts.mode == "detect" else None
     except InputError as exc:
         _error(_prefixed(src, exc))
         return False
     doc = det.to_dict(source=src)
+    if opts.push and opts.mode == "detect":
+        doc["push"] = push.to_json() if push is not None else None
     if opts.base_from_camera is not None:
         from .robot import annotate
 
@@ -436,7 +461,9 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
                 from .overlay import save_overlay
 
                 shown = replace(det, timing_ms={}) if opts.no_timing else det  # no "... ms" caption either
-                png = save_overlay(outputs.overlay, img.depth, shown, cam, opts.gripper, roi=opts.roi, protect=keep)
+                png = save_overlay(
+                    outputs.overlay, img.depth, shown, cam, opts.gripper, roi=opts.roi, protect=keep, push=push
+                )
                 written.append(str(png))
         except InputError as exc:
             _error(str(exc))
@@ -461,6 +488,8 @@ def _options(args: argparse.Namespace) -> _Options:
     """Validate the options shared by all inputs (loads the intrinsics and the gripper once)."""
     if args.overlay and args.out is None:
         raise InputError("--overlay: needs --out DIR (the overlay is written as DIR/<stem>.png)")
+    if args.push and args.command != "detect":
+        raise InputError("--push: only with detect (a push is planned when no grasp is found)")
     if args.mask is not None:
         from .fileio import check_regular
 
@@ -494,6 +523,7 @@ def _options(args: argparse.Namespace) -> _Options:
         args.quiet,
         args.no_timing,
         base,
+        bool(args.push),
     )
 
 

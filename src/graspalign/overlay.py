@@ -34,6 +34,7 @@ from .results import Detection, Grasp
 
 if TYPE_CHECKING:
     from .depth_io import DepthImage
+    from .push import Push
 
 __all__ = [
     "BEST_COLOR",
@@ -307,6 +308,7 @@ def render_overlay(
     *,
     roi: tuple[int, int, int, int] | None = None,
     scale: int | None = None,
+    push: Push | None = None,
 ) -> np.ndarray:
     """Draw ``detection`` on the colour-mapped ``depth`` (see the module docstring).
 
@@ -319,6 +321,7 @@ def render_overlay(
         gripper: finger geometry (default: Robotiq 2F-85).
         roi: ``(x0, y0, x1, y1)`` workspace rectangle to outline, pixels, inclusive-exclusive.
         scale: integer upscale factor (default :func:`overlay_scale`).
+        push: a planned push (:func:`graspalign.push.plan_push`, same camera frame) to draw as an arrow.
     Returns:
         BGR uint8 ``(scale * H, scale * W, 3)``.
     Raises:
@@ -367,6 +370,8 @@ def render_overlay(
     if detection.best is not None:
         _draw_grasp(img, detection.best, cam, grip, s, best=True)
     _draw_realignment(img, detection, cam, s, fs)
+    if push is not None:
+        draw_push(img, push.start, push.end, cam, s)
 
     head = _header(detection, grip)
     _text(img, head, (0, 0), fs, [(255, 255, 255), (200, 200, 200)])
@@ -394,6 +399,7 @@ def save_overlay(
     roi: tuple[int, int, int, int] | None = None,
     scale: int | None = None,
     protect: Iterable[str | os.PathLike[str]] = (),
+    push: Push | None = None,
 ) -> Path:
     """Render the overlay (:func:`render_overlay`) and write it atomically; the extension picks the format.
 
@@ -412,5 +418,5 @@ def save_overlay(
     if isinstance(depth, DepthImage):
         protect, depth = (*protect, depth.path), depth.depth
     check_not_input(path, protect)  # before rendering
-    img = render_overlay(depth, detection, camera, gripper, roi=roi, scale=scale)
+    img = render_overlay(depth, detection, camera, gripper, roi=roi, scale=scale, push=push)
     return atomic_write_image(path, img, protect=protect)

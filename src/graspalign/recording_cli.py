@@ -120,7 +120,7 @@ def run_recording(
     ``--write-bag B``: a ROS 2 bag ``B`` (``B/<stem>`` for several recordings). A frame without any valid
     depth pixel is listed in the index with an ``error`` and no file, and does not stop the run.
     """
-    from .cli import _detect_config, _error, _prefixed
+    from .cli import _detect_config, _error, _prefixed, _push_for
     from .depth_io import load_mask
     from .pipeline import detect, realign_detection
     from .recording import ResultBagWriter, iter_recording
@@ -172,6 +172,7 @@ def run_recording(
                         det = detect(fr.depth, fr.camera, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
                     else:
                         det = realign_detection(fr.depth, fr.camera, opts.roi, mask, cfg)
+                    push = _push_for(fr.depth, fr.camera, det, opts, mask) if opts.push else None
                 except InputError as exc:  # e.g. a blank frame while the sensor starts: listed, not fatal
                     n_blank += 1
                     if index is not None:
@@ -192,6 +193,8 @@ def run_recording(
                     },
                     **doc,
                 }
+                if opts.push:
+                    doc["push"] = push.to_json() if push is not None else None
                 if opts.no_timing:
                     del doc["timing_ms"]
                 name = f"{stem}-{fr.index:06d}"
@@ -204,7 +207,9 @@ def run_recording(
 
                         check_not_input(out / f"{name}.png", inputs)
                         shown = replace(det, timing_ms={}) if opts.no_timing else det
-                        save_overlay(out / f"{name}.png", fr.depth, shown, fr.camera, opts.gripper, roi=opts.roi)
+                        save_overlay(
+                            out / f"{name}.png", fr.depth, shown, fr.camera, opts.gripper, roi=opts.roi, push=push
+                        )
                     index.write(_index_line(fr.index, fr.stamp_ns, f"{name}.json", det) + "\n")
                     index.flush()
                 else:
