@@ -135,3 +135,22 @@ def test_inputs_are_checked(kinect, gripper) -> None:
     # an empty table: nothing to push
     flat = np.full((480, 640), 0.7, np.float32)
     assert plan_push(flat, kinect, gripper) is None
+
+
+def test_grasp_loop_returns_a_push_only_without_a_grasp(render_scene, kinect, gripper) -> None:
+    """grasp_loop(push=...): the too-wide lid gets a push in the result (planned on the first view: on the
+    table beside the lid, below its top), the graspable box none; without push= the lid gets none either."""
+    from graspalign.loop import grasp_loop
+
+    def viewer(shapes):  # type: ignore[no-untyped-def]
+        return lambda pose: render_scene(shapes, pose=T @ pose, seed=0).depth
+
+    box = [Box((0.06, 0.04, 0.05), centre=(0.0, 0.0, 0.025))]
+    res = grasp_loop(viewer([LID]), kinect, gripper, max_reorientations=1, push=PushConfig())
+    assert res.grasp is None and res.push is not None
+    start, d, _ = _world(res.push)
+    assert 0.005 < start[2] < 0.04 and abs(d[2]) < 0.01
+    assert abs(start[0]) > 0.10 or abs(start[1]) > 0.075  # outside the lid's footprint
+    assert grasp_loop(viewer([LID]), kinect, gripper, max_reorientations=1).push is None
+    ok = grasp_loop(viewer(box), kinect, gripper, max_reorientations=1, push=PushConfig())
+    assert ok.grasp is not None and ok.push is None

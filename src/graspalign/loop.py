@@ -18,8 +18,10 @@ from .depth_io import loop_inputs
 from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
+from .push import Push, PushConfig, plan_push
 from .results import Detection, Grasp, Realignment
 from .robot import reachable_realignment
+from .target import workspace_mask
 
 __all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any"]
 
@@ -36,6 +38,8 @@ class LoopResult:
         views: ``(camera pose in the initial camera frame, Detection)`` for every view taken.
         reorientations: number of realignments performed.
         grasp_view: index into ``views`` of the view whose detection gave ``grasp``, or ``None``.
+        push: with ``grasp_loop(push=...)`` and no grasp in any view: the push of the first view's target
+            (:func:`graspalign.push.plan_push`, initial camera frame), or ``None``.
     """
 
     grasp: Grasp | None
@@ -43,6 +47,7 @@ class LoopResult:
     views: tuple[tuple[np.ndarray, Detection], ...]
     reorientations: int
     grasp_view: int | None = None
+    push: Push | None = None
 
 
 def centre_pose(point: np.ndarray, standoff: float | None = None) -> np.ndarray:
@@ -110,6 +115,8 @@ def grasp_loop(
     avoid: Sequence[np.ndarray] = (),
     avoid_radius: float = 0.015,
     avoid_angle_deg: float = 30.0,
+    push: PushConfig | None = None,
+    push_avoid: Sequence[np.ndarray] = (),
 ) -> LoopResult:
     """detect -> (realign -> detect)* for a caller that can move the camera.
 
@@ -135,6 +142,11 @@ def grasp_loop(
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
     the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
     latest non-risky one of any view, else the latest one.
+
+    With ``push`` (a :class:`graspalign.push.PushConfig`), when no view offers a grasp, the result carries a
+    push of the first view's target (:func:`graspalign.push.plan_push` on the first view, inside its workspace:
+    ``workspace``'s mask and ``roi``, else the automatic one), avoiding the push directions ``push_avoid``
+    (initial camera frame; e.g. those of pushes that moved nothing).
     """
     view, camera = loop_inputs(view, camera)  # each view's depth (array or DepthImage) is checked by detect
     if max_reorientations < 0:
@@ -149,8 +161,13 @@ def grasp_loop(
     def risky(g: Grasp | None) -> bool:
         return g is not None and _risky(g, risky_depth, risky_tilt_deg)
 
+    first_view: list[tuple[np.ndarray, np.ndarray | None]] = []  # the first view's depth and workspace mask
+
     def look(pose: np.ndarray, first: bool = False, seed: tuple[int, int] | None = None) -> Detection:
         mask = workspace(pose) if workspace is not None else None
+        depth = view(pose)
+        if first:
+            first_view.append((depth, mask))
 
         asked: dict[bytes, bool] = {}  # grasp_ok per pose: the best grasp is asked by realign_if and the filter
 
@@ -171,7 +188,7 @@ def grasp_loop(
         # A risky (or, for an arm, unreachable; or an already failed) grasp also gets a realignment, on the
         # same target (the aimed one after a realignment).
         d = detect(
-            view(pose),
+            depth,
             camera,
             gripper,
             roi=roi if first else None,
@@ -192,6 +209,20 @@ def grasp_loop(
         return d
 
     repeats: list[Detection | None] = []  # per view: its detection with the repeated grasps, if only those
+
+    def _push(first_depth: tuple[object, np.ndarray | None], det: Detection) -> Push | None:
+        if push is None or det.target is None:
+            return None
+        depth, mask = first_depth
+        z = np.asarray(getattr(depth, "depth", depth), dtype=np.float32)
+        allowed = mask
+        if roi is not None:
+            allowed = workspace_mask(z.shape, roi, mask)
+        if allowed is None:
+            allowed = det.workspace_mask
+        return plan_push(
+            z, camera, gripper or Gripper(), push, allowed=allowed, target_mask=det.surface_mask, avoid=push_avoid
+        )
 
     pose = np.eye(4)
     views = [(pose, look(pose, first=True))]
@@ -220,7 +251,7 @@ def grasp_loop(
     if not with_grasp:
         again = [(i, d) for i, d in enumerate(repeats) if d is not None]
         if not again:
-            return LoopResult(None, None, tuple(views), k)
+            return LoopResult(None, None, tuple(views), k, push=_push(first_view[0], views[0][1]))
         # Nothing but repeats: the latest view's repeat is still a chance (what it failed on may have
         # moved since), where no grasp ends the trial.
         i, d_again = again[-1]

@@ -17,7 +17,7 @@ pytest.importorskip("mujoco", reason="the simulation needs the [sim] extra")
 import mujoco
 
 from graspalign.gripper import Gripper
-from graspalign.pipeline import LoopResult, detect
+from graspalign.pipeline import detect
 from graspalign.push import plan_push
 from graspalign.sim import clutter_trial
 from graspalign.sim import hand as hand_mod
@@ -97,16 +97,10 @@ def test_a_push_that_meets_something_coming_down_moves_nothing(lid_on_bar) -> No
 
 
 def test_clutter_rounds_push_when_no_grasp_is_offered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Detection offers no grasp in any round; with two pushes allowed the trial pushes twice (a push that
-    moved nothing is not repeated in the same direction), then ends on "no_grasp". Pushes are neither grasp
-    attempts nor failures in the summary."""
+    """A 2 cm gripper finds no grasp on blocks at least 30 mm across; with two pushes allowed the trial
+    pushes twice (a push that moved nothing is not repeated in the same direction), then ends on "no_grasp".
+    Pushes are neither grasp attempts nor failures in the summary."""
     from graspalign.evaluation.clutter import ClutterConfig, summarize_clutter
-
-    real = clutter_trial.grasp_loop
-
-    def nothing(view, camera, gripper, **kw):  # type: ignore[no-untyped-def]
-        res = real(view, camera, gripper, **kw)
-        return LoopResult(None, None, res.views, res.reorientations)
 
     pushes: list[np.ndarray] = []
 
@@ -114,10 +108,17 @@ def test_clutter_rounds_push_when_no_grasp_is_offered(monkeypatch: pytest.Monkey
         pushes.append(np.asarray(T)[:3, 0].copy())
         return PushOutcome("ok", float(travel), (), 0.0, 0.0)
 
-    monkeypatch.setattr(clutter_trial, "grasp_loop", nothing)
     monkeypatch.setattr(clutter_trial, "execute_push", futile)
+    tiny = Gripper(max_opening=0.02, clearance=0.004, name="tiny")
     cfg = clutter_trial.ClutterRunConfig(
-        scene="pile", objects="a,b,l", n_objects=3, seed=4, backend="raycast", noise=KinectNoise.off(), max_pushes=2
+        scene="pile",
+        objects="a,b,l",
+        n_objects=3,
+        seed=4,
+        backend="raycast",
+        noise=KinectNoise.off(),
+        gripper=tiny,
+        max_pushes=2,
     )
     recs = [r.record for r in clutter_trial.run_clutter(cfg)]
     assert [r["outcome"] for r in recs] == ["pushed", "pushed", "no_grasp"]
@@ -130,7 +131,7 @@ def test_clutter_rounds_push_when_no_grasp_is_offered(monkeypatch: pytest.Monkey
     assert recs[1]["remaining_before"] == recs[0]["remaining_before"]
     for i, r in enumerate(recs):
         r.update(task="t0", task_index=0, attempt=i)
-    s = summarize_clutter(ClutterConfig(scene="pile", objects="a,b,l", trials=1, max_pushes=2), recs)
+    s = summarize_clutter(ClutterConfig(scene="pile", objects="a,b,l", trials=1, max_pushes=2, gripper=tiny), recs)
     assert s["pushes"] == {"total": 2, "moved_something": 0, "pushed_out": 0}
     assert s["gsr"]["attempts"] == 0 and s["failures"] == {"no_grasp": 1}
     assert s["rounds"]["pushed"] == 2

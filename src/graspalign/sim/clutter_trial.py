@@ -37,7 +37,7 @@ from ..config import DetectConfig
 from ..errors import InputError
 from ..gripper import Gripper
 from ..loop import LoopResult, grasp_loop
-from ..push import Push, PushConfig, plan_push
+from ..push import Push, PushConfig
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
 from .graspable import body_parts_world, parallel_jaw_graspable, support_below
@@ -303,6 +303,9 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     config=cfg.detect,
                     workspace=workspace,
                     avoid=failed_poses,
+                    # A push of the target that offered no grasp, planned on the start view, while pushes are left.
+                    push=cfg.push if pushes < cfg.max_pushes else None,
+                    push_avoid=[T0[:3, :3].T @ d for d in futile_pushes],
                 )
             except InputError as exc:
                 # A realigned camera that sees no valid depth at all (e.g. closer than the sensor's minimum
@@ -342,19 +345,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     d = [np.linalg.norm(data.xipos[scene.bodies[i]] - Tg[:3, 3]) for i in remaining]
                     target = remaining[int(np.argmin(d))]
             if loop.grasp is None:
-                plan = None
-                if pushes < cfg.max_pushes and view_error is None and depths and loop.views:
-                    # Push the object that offered no grasp, planned on the start view over the workspace.
-                    p0, det0 = loop.views[0]
-                    plan = plan_push(
-                        depths[0],
-                        camera,
-                        cfg.gripper,
-                        cfg.push,
-                        allowed=workspace(p0),
-                        target_mask=det0.surface_mask,
-                        avoid=[(T0 @ p0)[:3, :3].T @ d for d in futile_pushes],
-                    )
+                plan = loop.push
                 if plan is None:
                     reason = "view_without_depth" if view_error else "no_grasp"
                     if not view_error and not any(d.target for _, d in loop.views):
@@ -367,7 +358,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     break
                 pushes += 1
                 t_ex = time.perf_counter()
-                T_push = T0 @ loop.views[0][0] @ plan.pose()
+                T_push = T0 @ plan.pose()  # planned in the start view's frame
                 push_rec, gone, futile = _push(model, data, handles, scene, remaining, T_push, plan)
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
                 failed_poses.clear()  # the scene changed: earlier failures say nothing about it
