@@ -573,3 +573,15 @@ def test_detect_push_plans_a_push_when_a_lid_is_too_wide_and_none_when_a_grasp_e
     assert pushed_px("lid") > 50 and pushed_px("box") == 0
     rc, _, err = run(["realign", str(tmp_path / "lid.npy"), "--push"], capsys)
     assert rc == 2 and "--push" in err[0]
+
+
+def test_demo_simulation_runs_again_into_its_own_output(tmp_path, capsys):
+    """A second demo continues the first one's setup-2 evaluation instead of refusing its folder."""
+    pytest.importorskip("mujoco", reason="the simulated demo needs the [sim] extra")
+    from graspalign.cli import _demo_sim
+
+    assert _demo_sim(str(tmp_path)) == 0
+    first = json.loads((tmp_path / "sim-setup2" / "summary.json").read_text())
+    assert _demo_sim(str(tmp_path)) == 0
+    again = json.loads((tmp_path / "sim-setup2" / "summary.json").read_text())
+    assert again["overall"] == first["overall"] and again["overall"]["attempts"] == 12

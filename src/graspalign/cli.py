@@ -755,9 +755,11 @@ def _demo_sim(out: str) -> int:
 
     dest = str(Path(out) / "sim-setup2")
     print(f"\nSimulated evaluation, setup 2 (objects a-f, 2 runs) -> {dest}", file=sys.stderr)
-    return evaluate_main(
-        ["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0", "--out", dest]
-    )
+    argv = ["evaluate", "--setup", "2", "--objects", "a-f", "--trials", "2", "--seed", "0", "--out", dest]
+    # A second `make demo` continues the first one's evaluation (done: it only writes the report again).
+    if (Path(dest) / "config.json").is_file():
+        argv.append("--resume")
+    return evaluate_main(argv)
 
 
 # ---------------------------------------------------------------------------------------------------- main
