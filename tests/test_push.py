@@ -130,6 +130,8 @@ def test_inputs_are_checked(kinect, gripper) -> None:
         PushConfig(cell=0.0)
     with pytest.raises(InputError):
         PushConfig(min_travel=0.5)
+    with pytest.raises(InputError):
+        PushConfig(cell=True)  # a bool is not a length
     # nothing seen: no support, no push
     assert plan_push(np.zeros((480, 640), np.float32), kinect, gripper) is None
     # an empty table: nothing to push

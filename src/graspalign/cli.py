@@ -321,18 +321,13 @@ def _detect_config(opts: _Options) -> DetectConfig:
     return DetectConfig(top_k=opts.top_k, heap=HeapConfig(objects=opts.objects))
 
 
-def _push_for(depth: np.ndarray, cam: Camera, det: Detection, opts: _Options, mask: np.ndarray | None) -> Push | None:
-    """``--push``: the push of the detection's target when it offers no grasp, inside the workspace the
-    detection used (the automatic one, else the ROI and mask)."""
-    from .push import plan_push
-    from .target import workspace_mask
-
-    if det.grasps or det.target is None:
+def _push_of(depth: np.ndarray, cam: Camera, det: Detection, opts: _Options, mask: np.ndarray | None) -> Push | None:
+    """``--push``: the push of the detection's target when it offers no grasp (:func:`push.plan_target_push`)."""
+    if not (opts.push and opts.mode == "detect"):
         return None
-    allowed = det.workspace_mask
-    if allowed is None and (opts.roi is not None or mask is not None):
-        allowed = workspace_mask(depth.shape, opts.roi, mask)
-    return plan_push(depth, cam, opts.gripper, allowed=allowed, target_mask=det.surface_mask)
+    from .push import plan_target_push
+
+    return plan_target_push(depth, cam, opts.gripper, det, roi=opts.roi, mask=mask)
 
 
 def _camera_for(shape: tuple[int, int], K: np.ndarray | None, opts: _Options) -> tuple[Camera, str | None]:
@@ -438,7 +433,7 @@ def _process(src: str, outputs: _Outputs | None, opts: _Options, jsonl: bool, pr
             det = detect(img.depth, cam, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
         else:
             det = realign_detection(img.depth, cam, opts.roi, mask, cfg)
-        push = _push_for(img.depth, cam, det, opts, mask) if opts.push and opts.mode == "detect" else None
+        push = _push_of(img.depth, cam, det, opts, mask)
     except InputError as exc:
         _error(_prefixed(src, exc))
         return False

@@ -18,10 +18,9 @@ from .depth_io import loop_inputs
 from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
-from .push import Push, PushConfig, plan_push
+from .push import Push, PushConfig, plan_target_push
 from .results import Detection, Grasp, Realignment
 from .robot import reachable_realignment
-from .target import workspace_mask
 
 __all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any"]
 
@@ -210,20 +209,6 @@ def grasp_loop(
 
     repeats: list[Detection | None] = []  # per view: its detection with the repeated grasps, if only those
 
-    def _push(first_depth: tuple[object, np.ndarray | None], det: Detection) -> Push | None:
-        if push is None or det.target is None:
-            return None
-        depth, mask = first_depth
-        z = np.asarray(getattr(depth, "depth", depth), dtype=np.float32)
-        allowed = mask
-        if roi is not None:
-            allowed = workspace_mask(z.shape, roi, mask)
-        if allowed is None:
-            allowed = det.workspace_mask
-        return plan_push(
-            z, camera, gripper or Gripper(), push, allowed=allowed, target_mask=det.surface_mask, avoid=push_avoid
-        )
-
     pose = np.eye(4)
     views = [(pose, look(pose, first=True))]
     if views[-1][1].target is not None and centre:
@@ -251,7 +236,20 @@ def grasp_loop(
     if not with_grasp:
         again = [(i, d) for i, d in enumerate(repeats) if d is not None]
         if not again:
-            return LoopResult(None, None, tuple(views), k, push=_push(first_view[0], views[0][1]))
+            pushed = None
+            if push is not None:
+                depth0, mask0 = first_view[0]
+                pushed = plan_target_push(
+                    depth0,
+                    camera,
+                    gripper or Gripper(),
+                    views[0][1],
+                    roi=roi,
+                    mask=mask0,
+                    config=push,
+                    avoid=push_avoid,
+                )
+            return LoopResult(None, None, tuple(views), k, push=pushed)
         # Nothing but repeats: the latest view's repeat is still a chance (what it failed on may have
         # moved since), where no grasp ends the trial.
         i, d_again = again[-1]

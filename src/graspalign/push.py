@@ -35,13 +35,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .camera import Camera, cached_rays
+from ._validate import finite_real
+from .camera import Camera
 from .errors import InputError
 from .gripper import Gripper
-from .target import SupportPlane, TargetConfig, fit_support_plane
+from .results import Detection
+from .target import SupportPlane, TargetConfig, fit_support_plane, workspace_mask
 from .workspace import lowest_support
 
-__all__ = ["Push", "PushConfig", "plan_push"]
+__all__ = ["Push", "PushConfig", "plan_push", "plan_target_push"]
 
 _GRID_REACH = 0.40  # m around the object's top beyond the longest stroke: the hand's start and the palm's sweep
 
@@ -84,13 +86,13 @@ class PushConfig:
 
     def __post_init__(self) -> None:
         for name in ("cell", "min_height", "clearance", "contact_below_top", "min_push_height", "max_travel"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InputError(f"push config '{name}' must be a positive number, got {v!r}")
+            v = finite_real(getattr(self, name))
+            if v is None or v <= 0:
+                raise InputError(f"push config '{name}' must be a positive number, got {getattr(self, name)!r}")
         for name in ("min_travel", "margin", "room", "outside_weight"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise InputError(f"push config '{name}' must be a number >= 0, got {v!r}")
+            v = finite_real(getattr(self, name))
+            if v is None or v < 0:
+                raise InputError(f"push config '{name}' must be a number >= 0, got {getattr(self, name)!r}")
         if not isinstance(self.stride, int) or self.stride < 1:
             raise InputError(f"push config 'stride' must be an integer >= 1, got {self.stride!r}")
         if not isinstance(self.directions, int) or self.directions < 1:
@@ -221,13 +223,10 @@ def plan_push(
     e1, e2 = _basis(n)
     s = cfg.stride
     zs = z[::s, ::s]
-    xs, ys = cached_rays(camera)
-    rx, ry = np.meshgrid(xs[::s], ys[::s])
     ok = zs > 0
     vs, us = np.nonzero(ok)
-    zz = zs[ok].astype(float)
-    pts = np.column_stack([rx[ok] * zz, ry[ok] * zz, zz])
-    h = pts @ n + support.offset
+    pts = camera.backproject_pixels(us * s, vs * s, zs[ok])
+    h = support.height(pts)
     px, py = pts @ e1, pts @ e2  # the plane's coordinates of each point's foot
     if len(h) < 10:
         return None
@@ -356,3 +355,27 @@ def plan_push(
         if best is None or key < best[0]:
             best = (key, push)
     return None if best is None else best[1]
+
+
+def plan_target_push(
+    depth: np.ndarray,
+    camera: Camera,
+    gripper: Gripper,
+    detection: Detection,
+    *,
+    roi: tuple[int, int, int, int] | None = None,
+    mask: np.ndarray | None = None,
+    config: PushConfig | None = None,
+    avoid: Sequence[np.ndarray] = (),
+) -> Push | None:
+    """The push of ``detection``'s target (:func:`plan_push` with its top surface) when the detection offers no
+    grasp, inside the workspace it used: its automatic one, else the ``roi`` and ``mask`` it was given.
+    ``depth``: the image it ran on (an array or a ``DepthImage``). ``None`` when it offers a grasp or has no
+    target."""
+    if detection.grasps or detection.target is None:
+        return None
+    z = np.asarray(getattr(depth, "depth", depth), dtype=np.float32)
+    allowed = detection.workspace_mask
+    if allowed is None and (roi is not None or mask is not None):
+        allowed = workspace_mask(z.shape, roi, mask)
+    return plan_push(z, camera, gripper, config, allowed=allowed, target_mask=detection.surface_mask, avoid=avoid)

@@ -120,7 +120,7 @@ def run_recording(
     ``--write-bag B``: a ROS 2 bag ``B`` (``B/<stem>`` for several recordings). A frame without any valid
     depth pixel is listed in the index with an ``error`` and no file, and does not stop the run.
     """
-    from .cli import _detect_config, _error, _prefixed, _push_for
+    from .cli import _detect_config, _error, _prefixed, _push_of
     from .depth_io import load_mask
     from .pipeline import detect, realign_detection
     from .recording import ResultBagWriter, iter_recording
@@ -172,7 +172,7 @@ def run_recording(
                         det = detect(fr.depth, fr.camera, opts.gripper, roi=opts.roi, mask=mask, config=cfg)
                     else:
                         det = realign_detection(fr.depth, fr.camera, opts.roi, mask, cfg)
-                    push = _push_for(fr.depth, fr.camera, det, opts, mask) if opts.push else None
+                    push = _push_of(fr.depth, fr.camera, det, opts, mask)
                 except InputError as exc:  # e.g. a blank frame while the sensor starts: listed, not fatal
                     n_blank += 1
                     if index is not None:
