@@ -43,6 +43,7 @@ __all__ = [
     "execute_grasp",
     "hand_handles",
     "hand_pose",
+    "move_hand",
     "opening_of",
     "park_hand",
     "set_opening",
@@ -343,6 +344,37 @@ def _min_jerk(n: int) -> np.ndarray:
     return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
+def move_hand(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    h: HandHandles,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    n: int,
+    stop_force: float,
+    touched: set[int],
+    on_step: Callable[[mujoco.MjModel, mujoco.MjData], None] | None = None,
+) -> bool:
+    """Move the hand's mocap target from ``p0`` to ``p1`` (m) in ``n`` physics steps (minimum-jerk), like a
+    robot's collision stop: every ``CHECK_STEPS`` steps and at the end the bodies touched are added to
+    ``touched``, and when the total contact force on the hand exceeds ``stop_force`` (N) the target is set
+    where the hand is (so the weld does not keep shoving) and False is returned. ``on_step`` as in
+    :func:`execute_grasp`."""
+    path = p0 + _min_jerk(n)[:, None] * (p1 - p0)
+    for k in range(n):
+        data.mocap_pos[h.mocap] = path[k]
+        if on_step is not None:
+            on_step(model, data)
+        mujoco.mj_step(model, data)
+        if k % CHECK_STEPS == CHECK_STEPS - 1 or k == n - 1:
+            contacts = _hand_contacts(model, data, h)
+            touched.update(b for _, b, _ in contacts)
+            if sum(f for _, _, f in contacts) > stop_force:
+                data.mocap_pos[h.mocap] = data.xpos[h.body]
+                return False
+    return True
+
+
 def _hand_contacts(
     model: mujoco.MjModel,
     data: mujoco.MjData,
@@ -541,21 +573,7 @@ def execute_grasp(
 
     # --- approach with a collision stop
     n = max(1, round(pregrasp / approach_speed / dt))
-    path = p_pre + _min_jerk(n)[:, None] * (p_grasp - p_pre)
-    blocked = False
-    for k in range(n):
-        data.mocap_pos[h.mocap] = path[k]
-        if on_step is not None:
-            on_step(model, data)
-        mujoco.mj_step(model, data)
-        if k % CHECK_STEPS == CHECK_STEPS - 1 or k == n - 1:
-            contacts = _hand_contacts(model, data, h)
-            touched.update(b for _, b, _ in contacts)
-            if sum(f for _, _, f in contacts) > STOP_FORCE:
-                blocked = True
-                break
-    if blocked:  # stop where the hand is, so the weld does not keep shoving
-        data.mocap_pos[h.mocap] = data.xpos[h.body]
+    blocked = not move_hand(model, data, h, p_pre, p_grasp, n, STOP_FORCE, touched, on_step)
     for _ in range(round(SETTLE_S / dt)):
         if on_step is not None:
             on_step(model, data)

@@ -17,14 +17,15 @@ import numpy as np
 
 from ..errors import InputError
 from .hand import (
+    PRE_PENETRATION,
     STOP_FORCE,
     HandHandles,
     _check_pose,
     _hand_contacts,
-    _min_jerk,
     _quat_of,
     _state_ok,
     _teleport,
+    move_hand,
     park_hand,
     set_opening,
 )
@@ -106,25 +107,14 @@ def execute_push(
         return PushOutcome(reason, float(travelled), tuple(sorted(names)), float(data.time - t0), wall)
 
     def move(p0: np.ndarray, p1: np.ndarray, mean_speed: float, limit: float) -> bool:
-        """Minimum-jerk move of the mocap target; False when the contact force exceeded ``limit``."""
         n = max(1, round(float(np.linalg.norm(p1 - p0)) / mean_speed / dt))
-        path = p0 + _min_jerk(n)[:, None] * (p1 - p0)
-        for k in range(n):
-            data.mocap_pos[h.mocap] = path[k]
-            mujoco.mj_step(model, data)
-            if k % 5 == 4 or k == n - 1:
-                contacts = _hand_contacts(model, data, h)
-                touched.update(b for _, b, _ in contacts)
-                if sum(f for _, _, f in contacts) > limit:
-                    data.mocap_pos[h.mocap] = data.xpos[h.body]
-                    return False
-        return True
+        return move_hand(model, data, h, p0, p1, n, limit, touched)
 
     p_above = p_start - descent * T[:3, 2]
     _teleport(data, h, p_above, _quat_of(T[:3, :3]))
     set_opening(data, h, 0.0, teleport=True)
     mujoco.mj_forward(model, data)
-    if _hand_contacts(model, data, h, dist_below=-0.001):
+    if _hand_contacts(model, data, h, dist_below=-PRE_PENETRATION):  # spawned inside something
         return outcome("blocked_descent", 0.0)
     if not move(p_above, p_start, descent_speed, STOP_FORCE):
         return outcome("blocked_descent", 0.0)
