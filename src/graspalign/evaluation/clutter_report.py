@@ -64,15 +64,15 @@ def picture_trial(cfg: Any, trial: int, path: str | os.PathLike[str]) -> Path | 
     from dataclasses import replace
 
     from .clutter import execute_clutter_task, make_clutter_tasks
+    from .runner import store_result
 
     task = replace(make_clutter_tasks(replace(cfg, trials=trial + 1))[trial], index=0, keep_images=True)
     res = execute_clutter_task(cfg, task)
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp) / f"{cfg.scene}-{cfg.object_set_name}"  # the montage's title names its folder
-        (d / "views").mkdir(parents=True)
-        (d / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in res.records), encoding="utf-8")
-        for name, png in res.images:
-            (d / "views" / name).write_bytes(png)
+        d.mkdir()
+        with (d / "trials.jsonl").open("w", encoding="utf-8") as f:
+            store_result(d, f, res)
         return plot_trial_montage(d, path)
 
 

@@ -263,7 +263,15 @@ def _rewrite(path: Path, records: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
-def _append(f: Any, result: TaskResult) -> list[dict[str, Any]]:
+def store_result(out: Path, f: Any, result: TaskResult) -> list[dict[str, Any]]:
+    """Write one task's views to ``out/views`` and then append its records to the open journal ``f``
+    (flushed and fsync'ed): a kill between the two re-runs the task and rewrites its views. Returns the
+    records as written."""
+    if result.images:
+        views = out / "views"
+        views.mkdir(exist_ok=True)
+        for name, png in result.images:
+            (views / name).write_bytes(png)
     recs = [{**r, "task_records": len(result.records)} for r in result.records]
     f.write("".join(json.dumps(r) + "\n" for r in recs))
     f.flush()
@@ -339,7 +347,6 @@ def evaluate(
         raise InputError(f"{journal}: records of tasks not in this protocol ({', '.join(stray[:3])}, ...)")
     done = {r["task"] for r in records}
     todo = [t for t in tasks if t.task_id not in done]
-    views = out / "views"
 
     from tqdm import tqdm  # type: ignore[import-untyped]
 
@@ -358,11 +365,7 @@ def evaluate(
         ) as bar,
     ):
         for res in run_tasks(cfg, todo, workers=workers, backend=backend, ray_address=ray_address, task_fn=task_fn):
-            if res.images:  # images first: a kill between the two re-runs the task and rewrites them
-                views.mkdir(exist_ok=True)
-                for name, png in res.images:
-                    (views / name).write_bytes(png)
-            new = _append(f, res)
+            new = store_result(out, f, res)
             records += new
             succ += sum(bool(r["success"]) for r in new)
             att += len(new)
