@@ -27,6 +27,7 @@ from graspalign.synthetic import (
     face_normals,
     render,
     rot,
+    shape_vertices,
     to_camera,
     top_down_pose,
 )
@@ -220,6 +221,23 @@ def test_detect_fills_realignment_when_a_tilted_plate_is_too_wide(tmp_path, caps
     assert math.degrees(math.acos(min(1.0, np.dot(r["normal"], side)))) < 5.0
     assert abs(r["tilt_deg"] - 60.0) < 5.0
     assert "realign tilt" in err[0]
+
+
+def test_detect_reports_a_leaning_slab_to_be_taken_first(tmp_path, capsys):
+    # A 200 x 140 x 40 mm box tilted 25 deg, its low edge on the table and its underside on a 40 x 260 x 50 mm
+    # bar that sticks out on both sides: the bar offers grasps, and the box's raised side is to be faced first.
+    R = rot("y", -25.0)
+    x0, run_ = -0.10, 0.05 / math.tan(math.radians(25.0))
+    v = shape_vertices(Box((0.2, 0.14, 0.04), (0.0, 0.0, 0.0), R))
+    lo = v[np.argmin(v[:, 2])]
+    box = Box((0.2, 0.14, 0.04), (x0 - lo[0], 0.0, -lo[2]), R)
+    bar = Box((0.04, 0.26, 0.05), (x0 + run_ + 0.02, 0.0, 0.025))
+    np.save(tmp_path / "lean.npy", render(Scene((box, bar)), KINECT, POSE, noise=DepthNoise(), rng=0).depth)
+    rc, out, err = run(["detect", str(tmp_path / "lean.npy")], capsys)
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["grasps"] and doc["realignment"]["slab_first"] is True
+    assert "a leaning slab first: realign tilt" in err[0]
 
 
 def test_realign_on_a_lying_prism_faces_one_of_its_slanted_sides(tmp_path, capsys):

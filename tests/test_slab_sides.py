@@ -16,6 +16,7 @@ import pytest
 
 from graspalign.config import DetectConfig
 from graspalign.loop import grasp_loop
+from graspalign.pipeline import detect
 from graspalign.realign import top_too_wide
 from graspalign.synthetic import Box, DepthNoise, Scene, render, rot, shape_vertices, top_down_pose
 
@@ -84,3 +85,83 @@ def test_top_width_is_measured_on_its_plane(kinect):
     contour = Contour(uv, uv.astype(int), np.zeros_like(uv), np.ones(4))
     assert top_too_wide(contour, kinect, n, p0, 0.085)
     assert not top_too_wide(contour, kinect, n, p0, 0.095)
+
+
+# A slab leaning on a bar (``DetectConfig.slab_first``): the bar, 40 x 260 x 50 mm, sticks out on both sides of
+# the 200 x 140 x 40 mm box tilted 25 deg whose underside rests on the bar's near top edge and whose low edge
+# is on the table. The box is the nearest object and offers nothing from above; the bar offers grasps.
+BAR = (0.04, 0.26, 0.05)
+
+
+def _leaning_scene(tilt: float = TILT) -> tuple[Box, Box]:
+    R = rot("y", -tilt)
+    x0 = -0.10  # the box's low edge
+    run = BAR[2] / math.tan(math.radians(tilt))
+    bar = Box(BAR, centre=(x0 + run + BAR[0] / 2, 0.0, BAR[2] / 2))
+    v = shape_vertices(Box(SIZE, centre=(0.0, 0.0, 0.0), rotation=R))
+    low = v[np.argmin(v[:, 2])]
+    return Box(SIZE, centre=(x0 - low[0], 0.0, -low[2]), rotation=R), bar
+
+
+def _scene_view(shapes: tuple[Box, ...], camera, seed: int = 0):
+    def view(pose: np.ndarray) -> np.ndarray:
+        return render(Scene(shapes), camera, T0 @ pose, noise=DepthNoise(), rng=np.random.default_rng(seed)).depth
+
+    return view
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_slab_leaning_on_a_bar_is_taken_before_the_bar(seed, kinect, gripper, world_grasp):
+    box, bar = _leaning_scene()
+    view = _scene_view((box, bar), kinect, seed)
+    d = detect(view(np.eye(4)), kinect, gripper)
+    assert d.grasps, "the bar offers grasps"
+    assert all(abs(world_grasp(g, T0).position[0] - bar.centre[0]) < 0.03 for g in d.grasps)  # all on the bar
+    assert d.realignment is not None and d.realignment.slab_first
+    assert d.to_dict()["realignment"]["slab_first"] is True
+    res = grasp_loop(view, kinect, gripper, max_reorientations=1, standoff=0.5)
+    assert res.reorientations == 1 and res.grasp_view == len(res.views) - 1
+    assert _deg(T0[:3, :3] @ res.views[-1][0][:3, 2], -box.R[:, 0]) < 10.0  # facing the raised end
+    wg = world_grasp(res.grasp, T0)
+    assert res.grasp.width == pytest.approx(SIZE[2], abs=0.008)
+    assert min(_deg(wg.closing, box.R[:, 2]), _deg(-wg.closing, box.R[:, 2])) < 10.0  # across the thickness
+    assert wg.position[2] > BAR[2]  # at the raised end, above the bar
+
+
+def test_without_slab_first_the_bar_is_taken_at_once(kinect, gripper, world_grasp):
+    box, bar = _leaning_scene()
+    view = _scene_view((box, bar), kinect)
+    cfg = replace(DetectConfig(), slab_first=False)
+    assert detect(view(np.eye(4)), kinect, gripper, config=cfg).realignment is None
+    res = grasp_loop(view, kinect, gripper, max_reorientations=1, standoff=0.5, config=cfg)
+    assert res.reorientations == 0 and res.grasp is not None
+    assert abs(world_grasp(res.grasp, T0).position[0] - bar.centre[0]) < 0.03
+
+
+def test_a_slab_lying_flat_beside_a_bar_is_not_faced(kinect, gripper, world_grasp):
+    """Lying flat its sides are vertical, 90 deg from the optical axis (beyond ``PlaneConfig.max_tilt_deg``):
+    nothing to face, and the bar's grasp is taken at once."""
+    box = Box(SIZE, centre=(-0.03, 0.0, SIZE[2] / 2))
+    bar = Box((0.04, 0.26, 0.03), centre=(0.12, 0.0, 0.015))
+    view = _scene_view((box, bar), kinect)
+    d = detect(view(np.eye(4)), kinect, gripper)
+    assert d.grasps and d.realignment is None
+    res = grasp_loop(view, kinect, gripper, max_reorientations=1, standoff=0.5)
+    assert res.reorientations == 0 and abs(world_grasp(res.grasp, T0).position[0] - 0.12) < 0.03
+
+
+def test_a_realignment_without_grasps_is_not_marked(kinect, gripper):
+    """The tilted slab alone: the realignment of a view without a grasp is the ordinary one."""
+    d = detect(_view(_tilted_box(), kinect, 0)(np.eye(4)), kinect, gripper)
+    assert not d.grasps and d.realignment is not None and not d.realignment.slab_first
+    assert "slab_first" not in d.to_dict()["realignment"]
+
+
+def test_sides_only_needs_the_jaw_opening(kinect):
+    from graspalign.planes import PlaneConfig
+    from graspalign.realign import realign_target
+
+    z = np.full((kinect.height, kinect.width), 0.7, np.float32)
+    comp = np.ones_like(z, bool)
+    with pytest.raises(ValueError, match="max_opening"):
+        realign_target(z, kinect, (320, 240), comp, lambda: None, PlaneConfig(), sides_only=True)

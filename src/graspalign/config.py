@@ -42,6 +42,11 @@ class DetectConfig:
         slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
             way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
             beyond the paper).
+        slab_first: in a heap, when the z_min object is such a slab and other objects offer grasps, the
+            detection also carries the realignment facing the slab's raised side (``Realignment.slab_first``),
+            which :func:`graspalign.loop.grasp_loop` takes before those grasps: a slab tilted up on its
+            neighbours falls flat when they are lifted, and lying flat it offers no grasp at all (beyond the
+            paper; needs ``slab_sides`` and ``realign_on_failure``; off = the other objects' grasps at once).
         deep_first: grasps that only pinch (reach less than ``min_depth +``
             :data:`graspalign.grasp_search.SHALLOW_PINCH` below the top) rank after every deeper grasp
             (:func:`graspalign.grasp_search.rank_grasps`; beyond the paper); off = by score only.
@@ -70,6 +75,7 @@ class DetectConfig:
     local_tops: bool = True
     ring_walls: bool = True
     slab_sides: bool = True
+    slab_first: bool = True
     deep_first: bool = True
     unknown_inside_top: bool = True
     auto_workspace: bool = True

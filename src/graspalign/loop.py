@@ -19,7 +19,7 @@ from .errors import InputError
 from .gripper import Gripper
 from .pipeline import DetectConfig, detect
 from .push import Push, PushConfig, plan_target_push
-from .results import Detection, Grasp, Realignment
+from .results import Detection, Grasp
 from .robot import reachable_realignment
 
 __all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any"]
@@ -138,7 +138,9 @@ def grasp_loop(
     in ``views`` then holds them): what failed may have moved since, and no grasp ends the trial.
 
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
-    ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis); after a realignment
+    ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis), and when a heap's
+    nearest object is a slab leaning on the objects that offer the grasps (``Realignment.slab_first``: the
+    camera faces the slab's raised side before they are taken; ``DetectConfig.slab_first``); after a realignment
     the detection targets the plane the camera was aimed at (the image centre). The chosen grasp is the
     latest non-risky one of any view, else the latest one.
 
@@ -211,20 +213,20 @@ def grasp_loop(
 
     pose = np.eye(4)
     views = [(pose, look(pose, first=True))]
-    if views[-1][1].target is not None and centre:
+    first_real = views[-1][1].realignment
+    slab_first = first_real is not None and first_real.slab_first and max_reorientations > 0
+    # A leaning slab is faced from the first view: centring is on the object of the grasps, not on the slab.
+    if views[-1][1].target is not None and centre and not slab_first:
         centred = pose @ centre_pose(views[-1][1].target.point, standoff)
         if view_ok is None or view_ok(centred):
             pose = centred
             views.append((pose, look(pose)))
     aim = (round(camera.cx), round(camera.cy))
     k = 0
-    while (
-        (views[-1][1].best is None or risky(views[-1][1].best))
-        and views[-1][1].realignment is not None
-        and k < max_reorientations
-    ):
-        real: Realignment | None = views[-1][1].realignment
-        assert real is not None  # the loop condition (mypy does not narrow views[-1][1].realignment)
+    while (real := views[-1][1].realignment) is not None and k < max_reorientations:
+        best = views[-1][1].best
+        if best is not None and not risky(best) and not real.slab_first:
+            break
         if view_ok is not None:
             real = reachable_realignment(real, lambda p, _pose=pose: view_ok(_pose @ p))
             if real is None:  # no candidate plane's view can be reached

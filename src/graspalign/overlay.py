@@ -273,6 +273,8 @@ def _header(det: Detection, gripper: Gripper) -> list[str]:
             f"{n} grasp{'s' if n != 1 else ''} | best width {b.width * 1e3:.1f} mm, opening "
             f"{b.opening * 1e3:.0f}/{gripper.max_opening * 1e3:.0f} mm, score {b.score:.2f}"
         )
+        if det.realignment is not None and det.realignment.slab_first:
+            head += f" | slab first: realign tilt {det.realignment.tilt_deg:.1f} deg"
     elif det.realignment is not None:
         head = f"0 grasps | realign: tilt {det.realignment.tilt_deg:.1f} deg"
     else:

@@ -124,10 +124,40 @@ def detect(
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
+    def slab_first(best: Grasp) -> Realignment | None:
+        # The z_min object's raised side when it is a slab too wide for the jaw and the best grasp is not on
+        # its top; only in a view not aimed at something already (an aimed view's target is what the camera
+        # was turned to).
+        sel, surf = view.target, view.surf
+        if not (cfg.slab_first and cfg.slab_sides and cfg.realign_on_failure) or sel is None or seed_px is not None:
+            return None
+        u, v = _px(best)
+        if surf is not None and 0 <= v < surf.mask.shape[0] and 0 <= u < surf.mask.shape[1] and surf.mask[v, u]:
+            return None
+        t_s = time.perf_counter()
+        got = realign_target(
+            view.z,
+            view.cam,
+            sel.seed_px,
+            sel.component,
+            lambda: _top_contour(first_found, surf, cfg),
+            cfg.planes,
+            sel.bbox,
+            max_opening=grip.max_opening,
+            sides_only=True,
+        )
+        slab_ms.append((time.perf_counter() - t_s) * 1e3)
+        return None if got is None else replace(got, slab_first=True)
+
+    slab_ms: list[float] = []
     first_region = lambda: view.object_region([_px(g) for g in first.grasps], cfg.heap)  # noqa: E731
-    return with_workspace(
-        detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, first_region, realign_first), view
-    )
+    det = detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, first_region, realign_first)
+    if det.best is not None and det.realignment is None:
+        slab = slab_first(det.best)
+        if slab_ms:
+            timing = {**det.timing_ms, "slab_first": slab_ms[0], "total": det.timing_ms.get("total", 0.0) + slab_ms[0]}
+            det = replace(det, realignment=slab, timing_ms=timing)
+    return with_workspace(det, view)
 
 
 def _never(_: Grasp | None) -> bool:

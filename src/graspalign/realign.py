@@ -386,13 +386,15 @@ def realign_target(
     bbox: tuple[int, int, int, int] | None = None,
     *,
     max_opening: float | None = None,
+    sides_only: bool = False,
 ) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Slabs (beyond the paper, when ``max_opening`` (m) is given): when the largest plane around the seed is a top
     wider than ``max_opening`` every way (:func:`top_too_wide`), facing it again cannot offer a grasp; a
     qualifying plane at least 60 deg from it (a side face: a tilted box's raised edge) is faced instead, so that
-    the grasp search runs across the slab's thickness (:func:`side_plane`).
+    the grasp search runs across the slab's thickness (:func:`side_plane`). With ``sides_only`` that side face's
+    realignment or ``None``: no other plane is faced.
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
     are searched again around points just inside the top's boundary (the middles of its longest edges, moved
@@ -407,12 +409,16 @@ def realign_target(
     (default :class:`~graspalign.contour.ContourConfig`) or ``None``; ``bbox`` (x0, y0, x1, y1) contains
     ``component`` (default: the image).
     """
+    if sides_only and max_opening is None:
+        raise ValueError("realign_target: sides_only needs max_opening")
     found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
     best = choose_plane(found)
     if best is not None and max_opening is not None:
         side = side_plane(found, cam, contour_of, max_opening)
-        if side is not None:
+        if side is not None or sides_only:
             return side
+    if sides_only:
+        return None
     if best is not None:
         return best
     h, w = z.shape

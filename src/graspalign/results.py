@@ -147,21 +147,29 @@ class Realignment:
             rotation column) is ``-plane.normal``, looking at ``plane.point`` from the standoff distance.
         tilt_deg: angle between the old and the new optical axes (degrees).
         candidates: every accepted candidate plane, best first (``candidates[0] is plane``).
+        slab_first: the plane is the raised side face of a slab leaning on the objects that offer the
+            detection's grasps (``DetectConfig.slab_first``): the view it gives is worth taking before those
+            grasps, as lifting them would drop the slab flat, wider than the gripper every way. Serialised
+            only when set.
     """
 
     plane: Plane
     camera_pose: np.ndarray
     tilt_deg: float
     candidates: tuple[Plane, ...] = ()
+    slab_first: bool = False
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        d: dict[str, Any] = {
             "normal": _vec(self.plane.normal),
             "point": _vec(self.plane.point),
             "inliers": int(self.plane.inliers),
             "camera_pose": _vec(self.camera_pose),
             "tilt_deg": round(float(self.tilt_deg), 4),
         }
+        if self.slab_first:
+            d["slab_first"] = True
+        return d
 
 
 @dataclass(frozen=True)
@@ -173,7 +181,8 @@ class Detection:
         target: the selected object or ``None`` when nothing stands above the support plane.
         grasps: accepted grasps, best first (possibly empty): by score, pinches after every deeper grasp
             (:func:`graspalign.grasp_search.rank_grasps`).
-        realignment: filled by ``detect`` when there is no grasp (``None`` if no valid plane).
+        realignment: filled by ``detect`` when there is no grasp (``None`` if no valid plane), and beside the
+            grasps when the realignment is worth taking first (``Realignment.slab_first``).
         rejections: rejected T-beam placements (not serialised).
         contour: ``(N, 2)`` float pixel polygon of the target surface (not serialised), or ``None``.
         support_normal: unit normal of the fitted support plane in the camera frame, or ``None``.
