@@ -14,49 +14,28 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the simulation needs the [sim] extra")
 
-import mujoco
+from _tabletop import box_object, tabletop  # the shared box scenes (tests/sim/_tabletop.py)
 
 from graspalign.gripper import Gripper
 from graspalign.pipeline import detect
 from graspalign.push import plan_push
 from graspalign.sim import clutter_trial
 from graspalign.sim import hand as hand_mod
-from graspalign.sim.kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
-from graspalign.sim.mesh_objects import MeshObject, mass_properties_of_parts
-from graspalign.sim.object_sets import add_item
-from graspalign.sim.physics import new_spec
+from graspalign.sim.kinect import KINECT_V1, KinectNoise
 from graspalign.sim.pushing import PushOutcome, execute_push
-from graspalign.sim.scenes import add_table, object_pose, settle
+from graspalign.sim.scenes import object_pose, settle
 from graspalign.sim.trial import _top_down
 
 T0 = _top_down(0.0, 0.0, 0.7)
 
 
-def _box(name: str, size: tuple[float, float, float], mass: float) -> MeshObject:
-    lx, ly, lz = size
-    p = np.array([[x, y, z] for x in (-lx / 2, lx / 2) for y in (-ly / 2, ly / 2) for z in (-lz / 2, lz / 2)])
-    com, inertia = mass_properties_of_parts((p,), mass, None)
-    return MeshObject(name, (p,), mass, com, inertia, rolls=False, rgba=(0.6, 0.6, 0.6, 1.0))
-
-
 @pytest.fixture()
 def lid_on_bar():  # type: ignore[no-untyped-def]
     g = Gripper()
-    spec = new_spec()
-    add_table(spec)
-    add_item(spec, _box("bar", (0.10, 0.025, 0.025), 0.3), "bar", (0.0, 0.0, 0.0125))
-    add_item(spec, _box("lid", (0.20, 0.15, 0.04), 0.4), "lid", (0.0, 0.0, 0.025 + 0.02 + 0.002))
-    hand_mod.add_hand(spec, g)
-    add_camera(spec)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    h = hand_mod.hand_handles(model)
-    hand_mod.park_hand(model, data, h)
-    settle(model, data, max_time=1.0)
-    sensor = DepthSensor(model, KINECT_V1, backend="raycast", noise=KinectNoise.off())
-    yield g, model, data, h, sensor
-    sensor.close()
+    bar = (box_object("bar", (0.10, 0.025, 0.025), 0.3), (0.0, 0.0, 0.0125), (1.0, 0.0, 0.0, 0.0))
+    lid = (box_object("lid", (0.20, 0.15, 0.04), 0.4), (0.0, 0.0, 0.025 + 0.02 + 0.002), (1.0, 0.0, 0.0, 0.0))
+    with tabletop(g, (bar, lid)) as (model, data, h, sensor):
+        yield g, model, data, h, sensor
 
 
 def test_a_push_uncovers_the_bar_and_the_next_grasp_lifts_it(lid_on_bar) -> None:  # type: ignore[no-untyped-def]

@@ -17,30 +17,21 @@ import pytest
 pytest.importorskip("mujoco", reason="the simulation needs the [sim] extra")
 
 import mujoco
+from _tabletop import box_object, tabletop  # the shared box scenes (tests/sim/_tabletop.py)
 
 from graspalign.config import DetectConfig
 from graspalign.gripper import Gripper
 from graspalign.loop import grasp_loop
 from graspalign.pipeline import detect
 from graspalign.sim import hand as hand_mod
-from graspalign.sim.kinect import KINECT_V1, DepthSensor, KinectNoise, add_camera
-from graspalign.sim.mesh_objects import MeshObject, mass_properties_of_parts
-from graspalign.sim.object_sets import add_item
-from graspalign.sim.physics import new_spec
-from graspalign.sim.scenes import add_table, object_pose, remove_object, settle
+from graspalign.sim.kinect import KINECT_V1, DepthSensor
+from graspalign.sim.scenes import object_pose, remove_object, settle
 from graspalign.sim.trial import _top_down
 
 T0 = _top_down(0.0, 0.0, 0.7)
 TILT = 25.0
 BOX = (0.20, 0.14, 0.04)
 BAR = (0.04, 0.26, 0.05)
-
-
-def _box(name: str, size: tuple[float, float, float], mass: float) -> MeshObject:
-    lx, ly, lz = size
-    p = np.array([[x, y, z] for x in (-lx / 2, lx / 2) for y in (-ly / 2, ly / 2) for z in (-lz / 2, lz / 2)])
-    com, inertia = mass_properties_of_parts((p,), mass, None)
-    return MeshObject(name, (p,), mass, com, inertia, rolls=False, rgba=(0.6, 0.6, 0.6, 1.0))
 
 
 def _tilt(v: np.ndarray, deg: float) -> np.ndarray:
@@ -52,27 +43,16 @@ def _tilt(v: np.ndarray, deg: float) -> np.ndarray:
 @pytest.fixture()
 def slab_on_bar():  # type: ignore[no-untyped-def]
     g = Gripper()
-    spec = new_spec()
-    add_table(spec)
     # The box's low bottom edge at x = -0.10 on the table; its underside meets the bar's near top edge.
     x0 = -0.10
     run = BAR[2] / math.tan(math.radians(TILT))
-    add_item(spec, _box("bar", BAR, 0.4), "bar", (x0 + run + BAR[0] / 2, 0.0, BAR[2] / 2))
+    bar = (box_object("bar", BAR, 0.4), (x0 + run + BAR[0] / 2, 0.0, BAR[2] / 2), (1.0, 0.0, 0.0, 0.0))
     low = _tilt(np.array([-BOX[0] / 2, 0.0, -BOX[2] / 2]), TILT)
     half = math.radians(TILT) / 2
     quat = (math.cos(half), 0.0, -math.sin(half), 0.0)  # +x end up
-    add_item(spec, _box("slab", BOX, 0.3), "slab", (x0 - low[0], 0.0, 0.001 - low[2]), quat)
-    hand_mod.add_hand(spec, g)
-    add_camera(spec)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    h = hand_mod.hand_handles(model)
-    hand_mod.park_hand(model, data, h)
-    settle(model, data, max_time=1.5)
-    sensor = DepthSensor(model, KINECT_V1, backend="raycast", noise=KinectNoise.off())
-    yield g, model, data, h, sensor
-    sensor.close()
+    slab = (box_object("slab", BOX, 0.3), (x0 - float(low[0]), 0.0, 0.001 - float(low[2])), quat)
+    with tabletop(g, (bar, slab), settle_s=1.5) as (model, data, h, sensor):
+        yield g, model, data, h, sensor
 
 
 def _rotation(model: mujoco.MjModel, data: mujoco.MjData, instance: str) -> np.ndarray:
