@@ -86,7 +86,7 @@ def detect(
     if not heap:
         return with_workspace(_detect_found(view, camera, grip, cfg, realign_if)[0], view)
     # A heap: the next-highest objects too, each with the objects already tried masked out; the realignment
-    # waits until no object offers a grasp.
+    # waits until no object offers a grasp, unless the z_min object is a leaning slab (DetectConfig.slab_first).
     want = realign_if or (lambda g: g is None and cfg.realign_on_failure)
     # The objects share the view's depth and support plane: the support is flattened once for all of them.
     flat = None if view.plane is None else SupportFlattened(view.z, view.cam, view.plane, cfg.collision.support_noise)
@@ -124,39 +124,41 @@ def detect(
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
-    def slab_first(best: Grasp) -> Realignment | None:
-        # The z_min object's raised side when it is a slab too wide for the jaw and the best grasp is not on
-        # its top; only in a view not aimed at something already (an aimed view's target is what the camera
-        # was turned to).
-        sel, surf = view.target, view.surf
-        if not (cfg.slab_first and cfg.slab_sides and cfg.realign_on_failure) or sel is None or seed_px is not None:
-            return None
+    def leaning_slab(best: Grasp) -> bool:
+        # Worth facing the z_min object's raised side first: the grasps are on another object, in a view
+        # not aimed at something already (an aimed view's target is what the camera was turned to).
+        if not (cfg.slab_first and cfg.slab_sides and cfg.realign_on_failure) or view.target is None:
+            return False
         u, v = _px(best)
-        if surf is not None and 0 <= v < surf.mask.shape[0] and 0 <= u < surf.mask.shape[1] and surf.mask[v, u]:
-            return None
-        t_s = time.perf_counter()
+        mask = None if view.surf is None else view.surf.mask
+        on_top = mask is not None and 0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and bool(mask[v, u])
+        return seed_px is None and not on_top
+
+    def slab_side() -> Realignment | None:
+        # The z_min object's side face when its top is too wide for the jaw every way (realign.side_plane).
+        sel = view.target
+        assert sel is not None  # leaning_slab
         got = realign_target(
             view.z,
             view.cam,
             sel.seed_px,
             sel.component,
-            lambda: _top_contour(first_found, surf, cfg),
+            lambda: _top_contour(first_found, view.surf, cfg),
             cfg.planes,
             sel.bbox,
             max_opening=grip.max_opening,
             sides_only=True,
         )
-        slab_ms.append((time.perf_counter() - t_s) * 1e3)
         return None if got is None else replace(got, slab_first=True)
 
-    slab_ms: list[float] = []
     first_region = lambda: view.object_region([_px(g) for g in first.grasps], cfg.heap)  # noqa: E731
     det = detect_heap(detect_one, view.allowed, cfg.heap, cfg.top_k, first, first_region, realign_first)
-    if det.best is not None and det.realignment is None:
-        slab = slab_first(det.best)
-        if slab_ms:
-            timing = {**det.timing_ms, "slab_first": slab_ms[0], "total": det.timing_ms.get("total", 0.0) + slab_ms[0]}
-            det = replace(det, realignment=slab, timing_ms=timing)
+    if det.best is not None and det.realignment is None and leaning_slab(det.best):
+        t_s = time.perf_counter()
+        slab = slab_side()
+        ms = (time.perf_counter() - t_s) * 1e3
+        timing = {**det.timing_ms, "slab_first": ms, "total": det.timing_ms.get("total", 0.0) + ms}
+        det = replace(det, realignment=slab, timing_ms=timing)
     return with_workspace(det, view)
 
 
