@@ -165,3 +165,32 @@ def test_sides_only_needs_the_jaw_opening(kinect):
     comp = np.ones_like(z, bool)
     with pytest.raises(ValueError, match="max_opening"):
         realign_target(z, kinect, (320, 240), comp, lambda: None, PlaneConfig(), sides_only=True)
+
+
+def test_a_slab_top_lies_on_its_plane_and_a_merged_outline_does_not(kinect):
+    """``surface_on_plane``: a rendered box top (Kinect noise) lies on the plane through it; a mask that also
+    covers a neighbour's top tilted 30 deg (an outline merged from two objects) does not."""
+    from graspalign.planes import PlaneConfig
+    from graspalign.realign import surface_on_plane
+    from graspalign.results import Plane
+
+    flat = Box((0.10, 0.08, 0.04), centre=(-0.06, 0.0, 0.02))
+    tilted = Box((0.10, 0.08, 0.02), centre=(0.07, 0.0, 0.04), rotation=rot("y", 30.0))
+    depth = render(Scene((flat, tilted)), kinect, T0, noise=DepthNoise(), rng=np.random.default_rng(0)).depth
+    z = np.nan_to_num(depth).astype(np.float32)
+    vv, uu = np.mgrid[0 : kinect.height, 0 : kinect.width]
+    pts = (T0[:3, :3] @ kinect.backproject_pixels(uu.ravel(), vv.ravel(), z.ravel()).T).T + T0[:3, 3]
+    pts = pts.reshape(kinect.height, kinect.width, 3)
+    valid = z > 0
+    on_flat = valid & (np.abs(pts[..., 2] - 0.04) < 0.004) & (np.abs(pts[..., 0] + 0.06) < 0.045)
+    on_flat &= np.abs(pts[..., 1]) < 0.035
+    on_tilted = valid & (np.abs(pts[..., 0] - 0.07) < 0.04) & (np.abs(pts[..., 1]) < 0.035) & (pts[..., 2] > 0.045)
+    assert on_flat.sum() > 1000 and on_tilted.sum() > 0.5 * on_flat.sum()  # merged: under 2/3 on the flat top
+    # The flat top's plane in the camera frame (normal towards the camera), through its centre.
+    n_cam = T0[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    n_cam = -n_cam if n_cam[2] > 0 else n_cam
+    p_cam = T0[:3, :3].T @ (np.array([-0.06, 0.0, 0.04]) - T0[:3, 3])
+    top = Plane(n_cam, p_cam, int(on_flat.sum()))
+    assert surface_on_plane(top, z, kinect, on_flat, PlaneConfig())
+    assert not surface_on_plane(top, z, kinect, on_flat | on_tilted, PlaneConfig())
+    assert not surface_on_plane(top, z, kinect, np.zeros_like(on_flat), PlaneConfig())

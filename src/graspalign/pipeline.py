@@ -24,7 +24,7 @@ from .depthprep import MAX_DEPTH, prepare_depth
 from .grasp_search import SupportFlattened, TargetGrasps, add_times, grasps_on_target, rank_grasps
 from .gripper import Gripper
 from .heaps import add_discs, detect_heap
-from .realign import realign_target
+from .realign import realign_target, surface_on_plane
 from .results import Detection, Grasp, Realignment, Target
 from .surface import Surface, segment_surface
 from .targetview import TargetView, target_view, with_workspace
@@ -148,6 +148,10 @@ def detect(
             sel.bbox,
             max_opening=grip.max_opening,
             sides_only=True,
+            # one slab's top, not an outline merged from several objects' surfaces
+            top_fits=lambda top: (
+                view.surf is not None and surface_on_plane(top, view.z, view.cam, view.surf.mask, cfg.planes)
+            ),
         )
         return None if got is None else replace(got, slab_first=True)
 

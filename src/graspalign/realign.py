@@ -37,8 +37,8 @@ from ._native import dispatch
 from .camera import Camera, cached_rays
 from .contour import Contour
 from .errors import InputError
-from .planes import PlaneConfig, PlaneSet, find_planes
-from .results import Realignment
+from .planes import PlaneConfig, PlaneSet, find_planes, kinect_sigma
+from .results import Plane, Realignment
 
 __all__ = [
     "SIDE_MIN_DEG",
@@ -49,6 +49,7 @@ __all__ = [
     "realign",
     "realign_target",
     "side_plane",
+    "surface_on_plane",
     "top_too_wide",
 ]
 
@@ -387,14 +388,15 @@ def realign_target(
     *,
     max_opening: float | None = None,
     sides_only: bool = False,
+    top_fits: Callable[[Plane], bool] | None = None,
 ) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
     Slabs (beyond the paper, when ``max_opening`` (m) is given): when the largest plane around the seed is a top
     wider than ``max_opening`` every way (:func:`top_too_wide`), facing it again cannot offer a grasp; a
     qualifying plane at least 60 deg from it (a side face: a tilted box's raised edge) is faced instead, so that
-    the grasp search runs across the slab's thickness (:func:`side_plane`). With ``sides_only`` that side face's
-    realignment or ``None``: no other plane is faced.
+    the grasp search runs across the slab's thickness (:func:`side_plane`, with ``top_fits``). With ``sides_only``
+    that side face's realignment or ``None``: no other plane is faced.
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
     are searched again around points just inside the top's boundary (the middles of its longest edges, moved
@@ -414,7 +416,7 @@ def realign_target(
     found = find_planes(z, cam, seed, planes, mask=component, pixels=False)
     best = choose_plane(found)
     if best is not None and max_opening is not None:
-        side = side_plane(found, cam, contour_of, max_opening)
+        side = side_plane(found, cam, contour_of, max_opening, top_fits)
         if side is not None or sides_only:
             return side
     if sides_only:
@@ -476,7 +478,11 @@ def top_too_wide(
 
 
 def side_plane(
-    found: PlaneSet, cam: Camera, contour_of: Callable[[], Contour | None], max_opening: float
+    found: PlaneSet,
+    cam: Camera,
+    contour_of: Callable[[], Contour | None],
+    max_opening: float,
+    top_fits: Callable[[Plane], bool] | None = None,
 ) -> Realignment | None:
     """The realignment facing a side face of a slab whose top is too wide for the jaw, or ``None``.
 
@@ -484,6 +490,8 @@ def side_plane(
     ``max_opening`` (m) every way, the qualifying planes at least :data:`SIDE_MIN_DEG` from it are the slab's side
     faces, and the one with most inliers is faced: seen square on, its width is the slab's thickness, and the
     grasp search places the fingers on the top and bottom faces (the bottom finger reaches under a raised edge).
+    ``top_fits(top)``, when given, must also hold (e.g. :func:`surface_on_plane`: a "top" whose outline merges
+    several objects' surfaces is not one slab's).
     """
     if len(found.planes) < 2:
         return None
@@ -494,4 +502,28 @@ def side_plane(
         return None
     if not top_too_wide(contour_of(), cam, top.normal, top.point, max_opening):
         return None
+    if top_fits is not None and not top_fits(top):
+        return None
     return choose_plane(replace(found, planes=tuple(sides), pixels=()))
+
+
+def surface_on_plane(
+    plane: Plane,
+    z: np.ndarray,
+    cam: Camera,
+    mask: np.ndarray,
+    planes: PlaneConfig,
+    min_fraction: float = 0.8,
+) -> bool:
+    """Whether at least ``min_fraction`` of the surface ``mask`` (bool ``(H, W)``) lies on ``plane`` (camera
+    frame): within ``planes.inlier_sigmas`` sensor noise standard deviations at each pixel's depth (at least
+    ``planes.min_inlier_m``), as the plane's RANSAC inliers are. ``z``: depth (m), 0 invalid. A slab's top
+    passes (97-100 % of its pixels in the simulated Kinect frames); an outline that merged a sloped face with
+    a neighbour's top does not (15-46 %)."""
+    vs, us = np.nonzero(mask & (z > 0))
+    if not len(vs):
+        return False
+    d = z[vs, us].astype(np.float64)
+    pts = cam.backproject_pixels(us, vs, d)
+    tol = np.maximum(planes.inlier_sigmas * kinect_sigma(d, planes), planes.min_inlier_m)
+    return bool(np.mean(np.abs(plane.distance(pts)) <= tol) >= min_fraction)
