@@ -148,3 +148,28 @@ def test_a_malformed_memory_is_refused(kinect, gripper, avoid):
 
     with pytest.raises(InputError, match="avoid"):
         grasp_loop(make_view(Scene((BOXES[0],)), kinect, 0), kinect, gripper, avoid=avoid)
+
+
+def test_after_a_failure_another_object_is_taken_first(kinect, gripper, world_grasp):
+    """``avoid_object_radius``: both boxes offer grasps; the first loop takes the taller one. Given that grasp
+    back as failed, the loop takes the other box (the failed one is masked out of the re-detection); with the
+    option off it takes another grasp of the same box; with the other box gone it returns to the failed box."""
+    tall, low = BOXES
+    view = make_view(Scene((tall, low)), kinect, 0)
+    first = grasp_loop(view, kinect, gripper, max_reorientations=0)
+    assert first.grasp is not None
+
+    def on(box: Box, res) -> bool:
+        return bool(np.linalg.norm(world_grasp(res.grasp, T0).position[:2] - box.c[:2]) <= max(box.size[:2]) / 2)
+
+    assert on(tall, first)
+    other = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=[first.grasp_pose])
+    assert other.grasp is not None and on(low, other)
+    same = grasp_loop(view, kinect, gripper, max_reorientations=0, avoid=[first.grasp_pose], avoid_object_radius=0)
+    assert same.grasp is not None and on(tall, same)
+    alone = grasp_loop(
+        make_view(Scene((tall,)), kinect, 0), kinect, gripper, max_reorientations=0, avoid=[first.grasp_pose]
+    )
+    assert alone.grasp is not None and on(tall, alone)
+    with pytest.raises(Exception, match="avoid_object_radius"):
+        grasp_loop(view, kinect, gripper, avoid_object_radius=-1.0)

@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from .camera import Camera
@@ -90,6 +91,57 @@ def near_any(pose: np.ndarray, avoid: np.ndarray, radius: float, angle_deg: floa
     return bool((close & aligned).any())
 
 
+def _failed_pixels(camera: Camera, pose: np.ndarray, failed: np.ndarray) -> np.ndarray:
+    """``(M, 3)``: pixel ``(u, v)`` and depth (m) of the failed grasp centres (``(N, 4, 4)`` poses in the initial
+    camera frame) in front of the camera at ``pose`` (4x4, initial frame)."""
+    pts = (failed[:, :3, 3] - pose[:3, 3]) @ pose[:3, :3]  # in this view's optical frame
+    pts = pts[pts[:, 2] > 1e-6]
+    return np.column_stack([camera.project(pts), pts[:, 2]]) if len(pts) else np.zeros((0, 3))
+
+
+def _on_failed_object(d: Detection, pose: np.ndarray, camera: Camera, failed: np.ndarray, radius: float) -> bool:
+    """Whether the best grasp of ``d`` (a detection from the camera at ``pose``) is on an object a grasp failed
+    on: its centre within ``radius`` (m) of a failed one's, or a failed centre seen on its target surface."""
+    if radius <= 0 or not len(failed) or d.best is None:
+        return False
+    if (np.linalg.norm(failed[:, :3, 3] - (pose @ d.best.pose())[:3, 3], axis=1) < radius).any():
+        return True
+    if d.surface_mask is None:
+        return False
+    grown = _grown(d.surface_mask, 5)
+    h, w = grown.shape
+    for u, v, _ in _failed_pixels(camera, pose, failed):
+        if np.isfinite([u, v]).all() and 0 <= round(v) < h and 0 <= round(u) < w and grown[round(v), round(u)]:
+            return True
+    return False
+
+
+def _grown(mask: np.ndarray, px: int) -> np.ndarray:
+    """Bool ``mask`` dilated by ``px`` pixels."""
+    k = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    return cv2.dilate(np.asarray(mask, dtype=np.uint8), k).astype(bool)
+
+
+def _without_discs(
+    mask: np.ndarray | None,
+    shape: tuple[int, int],
+    camera: Camera,
+    pose: np.ndarray,
+    failed: np.ndarray,
+    radius: float,
+) -> np.ndarray:
+    """The allowed pixels ``mask`` (``None``: all of an image of ``shape``) less a disc of ``radius`` (m) around
+    each failed grasp centre (``failed``: ``(N, 4, 4)`` poses in the initial camera frame) seen from the camera
+    at ``pose`` (4x4, initial frame)."""
+    out = np.ones(shape, np.uint8) if mask is None else (np.asarray(mask) != 0).astype(np.uint8)
+    f = math.sqrt(camera.fx * camera.fy)
+    for u, v, z in _failed_pixels(camera, pose, failed):
+        r = radius * f / z
+        if np.isfinite([u, v, r]).all() and r < 4 * max(shape):
+            cv2.circle(out, (round(u), round(v)), max(1, round(r)), 0, -1)
+    return out.astype(bool)
+
+
 def _risky(g: Grasp, min_depth: float, max_tilt_deg: float) -> bool:
     """A grasp worth improving on: a shallow pinch, or an approach far off the camera's axis (the camera
     then did not see the approach corridor)."""
@@ -114,6 +166,7 @@ def grasp_loop(
     avoid: Sequence[np.ndarray] = (),
     avoid_radius: float = 0.015,
     avoid_angle_deg: float = 30.0,
+    avoid_object_radius: float = 0.04,
     push: PushConfig | None = None,
     push_avoid: Sequence[np.ndarray] = (),
 ) -> LoopResult:
@@ -135,7 +188,12 @@ def grasp_loop(
     not moved usually fails again the same way (the same pinch slips, the same finger meets the same
     neighbour), and the clutter-removal benchmark ends a trial after two failed rounds in a row. When no
     view offers anything but repeats, the latest view's repeats are offered after all (that view's detection
-    in ``views`` then holds them): what failed may have moved since, and no grasp ends the trial.
+    in ``views`` then holds them): what failed may have moved since, and no grasp ends the trial. A view
+    (not one aimed by a realignment) whose best grasp lies within ``avoid_object_radius`` metres of a failed
+    grasp's centre, or whose target surface holds one, is detected again with that surface and discs of that
+    radius around the failed centres masked out, and another object's grasps are offered when it has any
+    (the failed object is tried again once the others are taken, or when nothing else offers a grasp; 0 =
+    off).
 
     Beyond the paper, the camera is also realigned when the best grasp is risky (shallower than
     ``risky_depth`` or approaching more than ``risky_tilt_deg`` off the optical axis), and when a heap's
@@ -154,6 +212,8 @@ def grasp_loop(
         raise InputError(f"max_reorientations must be >= 0, got {max_reorientations}")
     on_failure = (config or DetectConfig()).realign_on_failure
     failed = _poses(avoid)
+    if not avoid_object_radius >= 0:
+        raise InputError(f"avoid_object_radius must be >= 0, got {avoid_object_radius}")
     if not (avoid_radius >= 0 and 0 <= avoid_angle_deg <= 90):
         raise InputError(
             f"avoid_radius must be >= 0 and avoid_angle_deg in [0, 90], got {avoid_radius}, {avoid_angle_deg}"
@@ -186,27 +246,38 @@ def grasp_loop(
             T = pose @ g.pose()
             return not reachable_pose(T) or near_any(T, failed, avoid_radius, avoid_angle_deg)
 
-        # A risky (or, for an arm, unreachable; or an already failed) grasp also gets a realignment, on the
-        # same target (the aimed one after a realignment).
-        d = detect(
-            depth,
-            camera,
-            gripper,
-            roi=roi if first else None,
-            mask=mask,
-            config=config,
-            seed_px=seed,
-            realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
-        )
-        if grasp_ok is not None or len(failed):
+        def run(allowed: np.ndarray | None) -> tuple[Detection, Detection | None]:
+            # A risky (or, for an arm, unreachable; or an already failed) grasp also gets a realignment, on the
+            # same target (the aimed one after a realignment).
+            d = detect(
+                depth,
+                camera,
+                gripper,
+                roi=roi if first else None,
+                mask=allowed,
+                config=config,
+                seed_px=seed,
+                realign_if=lambda g: on_failure if g is None else risky(g) or unreachable(g),
+            )
+            if grasp_ok is None and not len(failed):
+                return d, None
             # Each grasp's reachability asked once: the repeats, those the memory alone drops, keep it.
             poses = [pose @ g.pose() for g in d.grasps]
             reachable = [(g, T) for g, T in zip(d.grasps, poses, strict=True) if reachable_pose(T)]
             kept = tuple(g for g, T in reachable if not near_any(T, failed, avoid_radius, avoid_angle_deg))
-            repeats.append(replace(d, grasps=tuple(g for g, _ in reachable)) if reachable and not kept else None)
-            d = replace(d, grasps=kept)
-        else:
-            repeats.append(None)
+            again = replace(d, grasps=tuple(g for g, _ in reachable)) if reachable and not kept else None
+            return replace(d, grasps=kept), again
+
+        d, again = run(mask)
+        if seed is None and d.best is not None and _on_failed_object(d, pose, camera, failed, avoid_object_radius):
+            # The best grasp is on an object a grasp failed on: another object first, when one offers a grasp.
+            away = _without_discs(mask, (camera.height, camera.width), camera, pose, failed, avoid_object_radius)
+            if d.surface_mask is not None:
+                away &= ~_grown(d.surface_mask, 5)
+            other, other_again = run(away)
+            if other.best is not None:
+                d, again = other, other_again
+        repeats.append(again)
         return d
 
     repeats: list[Detection | None] = []  # per view: its detection with the repeated grasps, if only those
