@@ -99,19 +99,19 @@ def _failed_pixels(camera: Camera, pose: np.ndarray, failed: np.ndarray) -> np.n
     return np.column_stack([camera.project(pts), pts[:, 2]]) if len(pts) else np.zeros((0, 3))
 
 
-def _on_failed_object(d: Detection, pose: np.ndarray, camera: Camera, failed: np.ndarray, radius: float) -> bool:
-    """Whether the best grasp of ``d`` (a detection from the camera at ``pose``) is on an object a grasp failed
-    on: its centre within ``radius`` (m) of a failed one's, or a failed centre seen on its target surface."""
-    if radius <= 0 or not len(failed) or d.best is None:
-        return False
-    if (np.linalg.norm(failed[:, :3, 3] - (pose @ d.best.pose())[:3, 3], axis=1) < radius).any():
+def _on_failed_object(
+    best: Grasp, surface: np.ndarray | None, pose: np.ndarray, camera: Camera, failed: np.ndarray, radius: float
+) -> bool:
+    """Whether ``best`` (a grasp seen from the camera at ``pose``) is on an object a grasp failed on: its centre
+    within ``radius`` (m) of a failed one's, or a failed centre seen on its target ``surface`` (bool ``(H, W)``,
+    or ``None``)."""
+    if (np.linalg.norm(failed[:, :3, 3] - (pose @ best.pose())[:3, 3], axis=1) < radius).any():
         return True
-    if d.surface_mask is None:
+    if surface is None:
         return False
-    grown = _grown(d.surface_mask, 5)
-    h, w = grown.shape
+    h, w = surface.shape
     for u, v, _ in _failed_pixels(camera, pose, failed):
-        if np.isfinite([u, v]).all() and 0 <= round(v) < h and 0 <= round(u) < w and grown[round(v), round(u)]:
+        if np.isfinite([u, v]).all() and 0 <= round(v) < h and 0 <= round(u) < w and surface[round(v), round(u)]:
             return True
     return False
 
@@ -269,14 +269,16 @@ def grasp_loop(
             return replace(d, grasps=kept), again
 
         d, again = run(mask)
-        if seed is None and d.best is not None and _on_failed_object(d, pose, camera, failed, avoid_object_radius):
-            # The best grasp is on an object a grasp failed on: another object first, when one offers a grasp.
-            away = _without_discs(mask, (camera.height, camera.width), camera, pose, failed, avoid_object_radius)
-            if d.surface_mask is not None:
-                away &= ~_grown(d.surface_mask, 5)
-            other, other_again = run(away)
-            if other.best is not None:
-                d, again = other, other_again
+        if seed is None and d.best is not None and len(failed) and avoid_object_radius > 0:
+            surface = None if d.surface_mask is None else _grown(d.surface_mask, 5)
+            if _on_failed_object(d.best, surface, pose, camera, failed, avoid_object_radius):
+                # The best grasp is on an object a grasp failed on: another object first, when one offers one.
+                away = _without_discs(mask, (camera.height, camera.width), camera, pose, failed, avoid_object_radius)
+                if surface is not None:
+                    away &= ~surface
+                other, other_again = run(away)
+                if other.best is not None:
+                    d, again = other, other_again
         repeats.append(again)
         return d
 

@@ -25,7 +25,7 @@ from .grasp_search import SupportFlattened, TargetGrasps, add_times, grasps_on_t
 from .gripper import Gripper
 from .heaps import add_discs, detect_heap
 from .realign import realign_target, surface_on_plane
-from .results import Detection, Grasp, Realignment, Target
+from .results import Detection, Grasp, Plane, Realignment, Target
 from .surface import Surface, segment_surface
 from .targetview import TargetView, target_view, with_workspace
 
@@ -105,22 +105,31 @@ def detect(
         d = _detect_found(tv, camera, grip, c, _never, obj & tv.target.component, flat)[0]
         return d, add_discs(obj, tv.cam, tv.z, [_px(g) for g in d.grasps], cfg.heap)
 
-    def realign_first() -> Realignment | None:
-        sel, surf = view.target, view.surf
-        if not want(None) or sel is None:
-            return None
-        t_r = time.perf_counter()
-        contour = lambda: _top_contour(first_found, surf, cfg)  # noqa: E731
-        got = realign_target(
+    def realign_z_min(
+        max_opening: float | None, sides_only: bool = False, top_fits: Callable[[Plane], bool] | None = None
+    ) -> Realignment | None:
+        # realign.realign_target around the z_min object's seed, on its top as traced for the grasps.
+        sel = view.target
+        assert sel is not None  # callers check
+        return realign_target(
             view.z,
             view.cam,
             sel.seed_px,
             sel.component,
-            contour,
+            lambda: _top_contour(first_found, view.surf, cfg),
             cfg.planes,
             sel.bbox,
-            max_opening=grip.max_opening if cfg.slab_sides else None,  # no object offered a grasp
+            max_opening=max_opening,
+            sides_only=sides_only,
+            top_fits=top_fits,
         )
+
+    def realign_first() -> Realignment | None:
+        if not want(None) or view.target is None:
+            return None
+        t_r = time.perf_counter()
+        # no object offered a grasp
+        got = realign_z_min(max_opening=grip.max_opening if cfg.slab_sides else None)
         view.timing["realign"] = (time.perf_counter() - t_r) * 1e3
         return got
 
@@ -136,16 +145,7 @@ def detect(
 
     def slab_side() -> Realignment | None:
         # The z_min object's side face when its top is too wide for the jaw every way (realign.side_plane).
-        sel = view.target
-        assert sel is not None  # leaning_slab
-        got = realign_target(
-            view.z,
-            view.cam,
-            sel.seed_px,
-            sel.component,
-            lambda: _top_contour(first_found, view.surf, cfg),
-            cfg.planes,
-            sel.bbox,
+        got = realign_z_min(
             max_opening=grip.max_opening,
             sides_only=True,
             # one slab's top, not an outline merged from several objects' surfaces
