@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from graspalign.loop import grasp_loop, near_any
+from graspalign.loop import grasp_loop, near_any, unchanged_around
 from graspalign.synthetic import Box, DepthNoise, Scene, render, to_camera, to_world, top_down_pose
 
 T0 = top_down_pose(0.65)
@@ -173,3 +173,39 @@ def test_after_a_failure_another_object_is_taken_first(kinect, gripper, world_gr
     assert alone.grasp is not None and on(tall, alone)
     with pytest.raises(Exception, match="avoid_object_radius"):
         grasp_loop(view, kinect, gripper, avoid_object_radius=-1.0)
+
+
+def test_unchanged_around_sees_what_moved_within_the_hands_reach(kinect, gripper):
+    """``unchanged_around``: the first box's grasp, looked at again after the other box (13 cm away) was taken:
+    unchanged (a new noise draw too); after the first box moved 2 cm, or with a third box put 4 cm beside it:
+    changed; at the other box's place once it is gone: changed. A centre behind the camera, or looked at
+    outside the image: never the same; images of another size are refused."""
+    near, far = BOXES
+    assert np.linalg.norm(near.c[:2] - far.c[:2]) > 0.13
+    reach = gripper.max_opening / 2 + gripper.finger_width
+
+    def depth(boxes: tuple[Box, ...], seed: int = 0) -> np.ndarray:
+        return render(Scene(boxes), kinect, T0, noise=DepthNoise(), rng=np.random.default_rng(seed)).depth
+
+    before = depth((near, far))
+    res = grasp_loop(make_view(Scene((near, far)), kinect, 0), kinect, gripper, max_reorientations=0, centre=False)
+    assert res.grasp is not None
+    pose = res.grasp_pose
+    assert np.linalg.norm(to_world(pose[:3, 3], T0)[:2] - near.c[:2]) < 0.03  # the grasp is on the taller box
+    assert unchanged_around(pose, before, depth((near, far), seed=1), kinect, reach)
+    assert unchanged_around(pose, before, depth((near,), seed=2), kinect, reach)
+    moved = Box.on_table(near.size, x=near.c[0] + 0.02, y=near.c[1], yaw_deg=25.0)
+    assert not unchanged_around(pose, before, depth((moved,)), kinect, reach)
+    beside = Box.on_table((0.03, 0.03, 0.04), x=near.c[0], y=near.c[1] + 0.06)
+    assert not unchanged_around(pose, before, depth((near, beside)), kinect, reach)
+    at_far = np.eye(4)
+    at_far[:3, 3] = to_camera(np.array([far.c[0], far.c[1], far.size[2]]), T0)
+    assert not unchanged_around(at_far, before, depth((near,)), kinect, reach)
+    behind = pose.copy()
+    behind[2, 3] = -0.5
+    assert not unchanged_around(behind, before, before, kinect, reach)
+    off = pose.copy()
+    off[0, 3] += 5.0
+    assert not unchanged_around(off, before, before, kinect, reach)
+    with pytest.raises(Exception, match="depth images"):
+        unchanged_around(pose, before, before[:-1], kinect, reach)

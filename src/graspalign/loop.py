@@ -23,7 +23,7 @@ from .push import Push, PushConfig, plan_target_push
 from .results import Detection, Grasp
 from .robot import reachable_realignment
 
-__all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any"]
+__all__ = ["LoopResult", "View", "centre_pose", "grasp_loop", "near_any", "unchanged_around"]
 
 View = Callable[[np.ndarray], np.ndarray]
 
@@ -89,6 +89,47 @@ def near_any(pose: np.ndarray, avoid: np.ndarray, radius: float, angle_deg: floa
     close = np.linalg.norm(avoid[:, :3, 3] - pose[:3, 3], axis=1) < radius
     aligned = np.abs(avoid[:, :3, 0] @ pose[:3, 0]) > math.cos(math.radians(angle_deg))
     return bool((close & aligned).any())
+
+
+def unchanged_around(
+    pose: np.ndarray,
+    before: np.ndarray,
+    after: np.ndarray,
+    camera: Camera,
+    radius: float,
+    tol: float = 0.008,
+    max_changed: float = 0.05,
+) -> bool:
+    """Whether the scene within ``radius`` (m) of grasp pose ``pose`` (4x4, in the frame of the camera that
+    took both depth images) is the same in ``before`` and ``after`` (``(H, W)`` depth, m, 0/NaN invalid; the
+    same camera pose): at most ``max_changed`` of the disc's pixels valid in both differ by more than ``tol``
+    (m, scaled by ``max(1, z)^2`` like the sensor noise), and at least half of the disc is valid in both.
+
+    A grasp that failed stays worth avoiding after another object was taken elsewhere only while nothing
+    it touched or neighboured has moved (``radius``: the hand's reach around the grasp centre). A centre
+    behind the camera or a disc outside the image is never the same.
+    """
+    before, after = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
+    if before.shape != after.shape or before.shape != (camera.height, camera.width):
+        raise InputError(f"depth images must both be {camera.height}x{camera.width}, got {before.shape}, {after.shape}")
+    x, y, z = np.asarray(pose, dtype=np.float64)[:3, 3]
+    if not z > 1e-6:
+        return False
+    u, v = camera.project(np.array([[x, y, z]]))[0]
+    r = radius * math.sqrt(camera.fx * camera.fy) / z
+    disc = np.zeros(before.shape, np.uint8)
+    if not (np.isfinite([u, v, r]).all() and r < 4 * max(before.shape)):
+        return False
+    cv2.circle(disc, (round(u), round(v)), max(1, round(r)), 1, -1)
+    inside = disc.astype(bool)
+    with np.errstate(invalid="ignore"):
+        valid = inside & (before > 0) & (after > 0) & np.isfinite(before) & np.isfinite(after)
+    n_disc, n = int(inside.sum()), int(valid.sum())
+    if n_disc == 0 or n < 0.5 * n_disc:
+        return False
+    b, a = before[valid], after[valid]
+    changed = np.abs(a - b) > tol * np.maximum(1.0, b) ** 2
+    return bool(changed.mean() <= max_changed)
 
 
 def _failed_pixels(camera: Camera, pose: np.ndarray, failed: np.ndarray) -> np.ndarray:

@@ -165,6 +165,75 @@ def test_a_failed_round_is_not_repeated_by_the_next(monkeypatch: pytest.MonkeyPa
     np.testing.assert_allclose(executed[1], executed[0], atol=1e-9)
 
 
+@pytest.mark.parametrize("same", [True, False])
+def test_a_failure_is_remembered_over_a_success_while_its_place_is_unchanged(
+    monkeypatch: pytest.MonkeyPatch, same: bool
+) -> None:
+    """A scripted hand fails the first grasp without touching anything, then lifts each target (carries it
+    10 cm up). The round after the success is given the failed pose to avoid when the start view around it is
+    unchanged (``unchanged_around``, scripted here: ``same``), not when it changed; the start view it is judged
+    on is the loop's first view (rendered once). ``remember_failures=False`` forgets it at the success."""
+    import mujoco
+
+    real = clutter_trial.grasp_loop
+    given: list[list[np.ndarray]] = []
+    first_views: list[np.ndarray] = []
+    judged: list[tuple[np.ndarray, np.ndarray]] = []
+    executed: list[np.ndarray] = []
+
+    def loop(view, camera, gripper, **kw):  # type: ignore[no-untyped-def]
+        given.append([np.array(p) for p in kw["avoid"]])
+        calls = []
+
+        def seen(pose):  # type: ignore[no-untyped-def]
+            d = view(pose)
+            if not calls:
+                first_views.append(d)
+            calls.append(pose)
+            return d
+
+        return real(seen, camera, gripper, **kw)
+
+    def judge(pose, before, after, camera, radius):  # type: ignore[no-untyped-def]
+        judged.append((np.array(pose), after))
+        assert radius == pytest.approx(Gripper().max_opening / 2 + Gripper().finger_width)
+        return same
+
+    def hand(model, data, handles, T, opening, target, **kw):  # type: ignore[no-untyped-def]
+        executed.append(np.array(T))
+        if len(executed) == 1:
+            return GraspOutcome(False, "empty_grasp", 0.0, (), 0.0, 0.0, 0.0)
+        data.qpos[model.jnt_qposadr[model.body_jntadr[int(target)]] + 2] += 0.10
+        mujoco.mj_forward(model, data)
+        return GraspOutcome(True, "ok", 0.1, (), 0.0, 0.0, 0.0)
+
+    monkeypatch.setattr(clutter_trial, "grasp_loop", loop)
+    monkeypatch.setattr(clutter_trial, "unchanged_around", judge)
+    monkeypatch.setattr(clutter_trial.hand_mod, "execute_grasp", hand)
+    monkeypatch.setattr(
+        clutter_trial,
+        "_held",
+        lambda model, data, h, bodies, z0: [i for i, b in bodies.items() if data.xipos[b, 2] - z0[i] >= 0.05],
+    )
+    recs = [r.record for r in run_clutter(_cfg(max_reorientations=0))]
+    assert [r["outcome"] for r in recs[:2]] == ["missed", "success"] and len(recs) >= 3
+    assert len(given[1]) == 1  # the failure, right after it
+    failed_pose = given[1][0]
+    assert len(judged) >= 1
+    np.testing.assert_array_equal(judged[0][0], failed_pose)
+    assert judged[0][1] is first_views[2]  # judged on the third round's start view, the one its loop saw
+    if same:
+        assert len(given[2]) == 1
+        np.testing.assert_array_equal(given[2][0], failed_pose)
+    else:
+        assert given[2] == []
+    given.clear()
+    judged.clear()
+    executed.clear()
+    run_clutter(_cfg(max_reorientations=0, remember_failures=False))
+    assert len(given[1]) == 1 and given[2] == [] and judged == []
+
+
 def test_no_grasp_after_the_realignments_ends_the_trial(monkeypatch: pytest.MonkeyPatch) -> None:
     real = clutter_trial.grasp_loop
     seen = []

@@ -36,7 +36,7 @@ import numpy as np
 from ..config import DetectConfig
 from ..errors import InputError
 from ..gripper import Gripper
-from ..loop import LoopResult, grasp_loop
+from ..loop import LoopResult, grasp_loop, unchanged_around
 from ..push import Push, PushConfig
 from . import hand as hand_mod
 from .clutter_scenes import SCALES, WORKSPACE_HALF, ClutterScene, build_clutter_scene, in_workspace, remove_and_wait
@@ -84,6 +84,10 @@ class ClutterRunConfig:
         max_rounds: safety cap on rounds (default ``2 * n_objects + 2 + max_pushes``).
         avoid_failed: the grasp loop is given the poses of the rounds that failed since the last success
             (``grasp_loop(avoid=...)``), so that a round does not repeat the grasp that has just failed.
+        remember_failures: with ``avoid_failed``, a failed grasp is also avoided after another object's
+            success while the start view's depth within the hand's reach of it (half the largest opening
+            plus a finger's width) is unchanged since the round it failed in (:func:`graspalign.loop.unchanged_around`):
+            nothing it met has moved, so it would fail the same way. Off: the memory is cleared on every success.
         max_pushes: pushes allowed per trial (0: grasps only, the benchmark's rule). A round whose detection
             offers no grasp then pushes the object that offered none (:func:`graspalign.push.plan_push` on
             the start view; :func:`.pushing.execute_push`) instead of ending the trial; a push is a round
@@ -104,6 +108,7 @@ class ClutterRunConfig:
     max_failures: int = 2
     max_rounds: int | None = None
     avoid_failed: bool = True
+    remember_failures: bool = True
     max_pushes: int = 0
     push: PushConfig = field(default_factory=PushConfig)
 
@@ -265,7 +270,11 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
     max_rounds = cfg.max_rounds if cfg.max_rounds is not None else 2 * cfg.n_objects + 2 + cfg.max_pushes
     end = "cleared"
     T0 = _top_down(0.0, 0.0, INITIAL_HEIGHT)
-    failed_poses: list[np.ndarray] = []  # grasp poses (initial camera frame) failed since the last success
+    # Grasp poses (initial camera frame) failed since the last success, each with its round's start view; and
+    # those failed before it, kept while the start view around them is unchanged (remember_failures).
+    failed: list[tuple[np.ndarray, np.ndarray]] = []
+    carried: list[tuple[np.ndarray, np.ndarray]] = []
+    reach = cfg.gripper.max_opening / 2 + cfg.gripper.finger_width
     # World directions of the futile pushes (moved nothing, or stopped) since the last grasp or push that moved
     # something: the scene is the same, so they are not tried again.
     futile_pushes: list[np.ndarray] = []
@@ -291,10 +300,20 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 return _column_mask(camera, T0 @ pose, poly)
 
             t_det = time.perf_counter()
+            cached: list[np.ndarray] = []
+            if carried:  # the start view, rendered as the loop's first view would be, tells what has moved
+                cached.append(view(np.eye(4)))
+                failed = [f for f in carried if unchanged_around(f[0], f[1], cached[0], camera, reach)] + failed
+                carried = []
+
+            def view_once(pose: np.ndarray, _c: list = cached) -> np.ndarray:
+                # The loop's first view is the start view already rendered for the memory.
+                return _c.pop() if _c and np.array_equal(pose, np.eye(4)) else view(pose)
+
             view_error = None
             try:
                 loop: LoopResult = grasp_loop(
-                    view,
+                    view_once,
                     camera,
                     cfg.gripper,
                     max_reorientations=cfg.max_reorientations,
@@ -302,7 +321,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                     standoff=STANDOFF,
                     config=cfg.detect,
                     workspace=workspace,
-                    avoid=failed_poses,
+                    avoid=[p for p, _ in failed],
                     # A push of the target that offered no grasp, planned on the start view, while pushes are left.
                     push=cfg.push if pushes < cfg.max_pushes else None,
                     push_avoid=[T0[:3, :3].T @ d for d in futile_pushes],
@@ -361,7 +380,7 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 T_push = T0 @ plan.pose()  # planned in the start view's frame
                 push_rec, gone, futile = _push(model, data, handles, scene, remaining, T_push, plan)
                 timing["physics"] = round(time.perf_counter() - t_ex, 4)
-                failed_poses.clear()  # the scene changed: earlier failures say nothing about it
+                failed, carried = [], []  # the scene changed: earlier failures say nothing about it
                 if futile:  # the same push would do the same again: another direction next time
                     futile_pushes.append(T_push[:3, 0].copy())
                 else:
@@ -402,11 +421,11 @@ def run_clutter(cfg: ClutterRunConfig, trial: int = 0) -> list[Round]:
                 outcome = "success"
                 failures = 0
                 removed += len(lifted)
-                failed_poses.clear()
+                carried, failed = (failed if cfg.remember_failures else []), []
                 futile_pushes.clear()
             else:
                 if cfg.avoid_failed and loop.grasp_pose is not None:
-                    failed_poses.append(loop.grasp_pose)
+                    failed.append((loop.grasp_pose, depths[0]))
                 outcome = failure_class(
                     out.reason, [scene.name_of(i) for i in toppled if i != target], target in toppled
                 )
