@@ -240,6 +240,20 @@ def test_detect_reports_a_leaning_slab_to_be_taken_first(tmp_path, capsys):
     assert "a leaning slab first: realign tilt" in err[0]
 
 
+def test_detect_reports_the_raised_edge_of_a_box_lying_on_a_hidden_block(tmp_path, capsys):
+    # A 200 x 140 x 40 mm box lying flat on a 100 x 60 x 50 mm block hidden under its middle: no grasp from
+    # above and no side face in view; the realignment looks at its raised edge from the side.
+    scene = Scene((Box.on_table((0.2, 0.14, 0.04), z0=0.05), Box.on_table((0.1, 0.06, 0.05))))
+    np.save(tmp_path / "raised.npy", render(scene, KINECT, POSE, noise=DepthNoise(), rng=0).depth)
+    rc, out, err = run(["detect", str(tmp_path / "raised.npy")], capsys)
+    assert rc == 0
+    doc = json.loads(out)
+    r = doc["realignment"]
+    assert doc["grasps"] == [] and r["raised_edge"] is True and r["inliers"] == 0 and "slab_first" not in r
+    assert 60.0 <= r["tilt_deg"] <= 75.0
+    assert "(a raised edge, from the side)" in err[0]
+
+
 def test_realign_on_a_lying_prism_faces_one_of_its_slanted_sides(tmp_path, capsys):
     tri = np.array([[-0.03, 0.0], [0.03, 0.0], [0.0, 0.03 * math.sqrt(3.0)]])
     prism = Prism.lying(tri, 0.10, yaw_deg=15.0)

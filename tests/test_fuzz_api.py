@@ -110,7 +110,8 @@ def check_realignment(r: Realignment) -> None:
     np.testing.assert_allclose(pose[:3, 2], -plane.normal, atol=1e-6)
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(pose[2, 2])))))
     assert abs(tilt - r.tilt_deg) < 1e-3
-    assert plane.inliers > 0
+    # A raised edge's face is constructed, not fitted (realign.raised_edge): no inliers.
+    assert plane.inliers > 0 if not r.raised_edge else (plane.inliers == 0 and plane.rms == 0.0)
     if r.candidates:
         assert r.candidates[0] is plane
 

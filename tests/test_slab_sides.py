@@ -140,14 +140,19 @@ def test_without_slab_first_the_bar_is_taken_at_once(kinect, gripper, world_gras
 
 def test_a_slab_lying_flat_beside_a_bar_is_not_faced(kinect, gripper, world_grasp):
     """Lying flat its sides are vertical, 90 deg from the optical axis (beyond ``PlaneConfig.max_tilt_deg``):
-    nothing to face, and the bar's grasp is taken at once."""
+    nothing to face first, and the bar's grasp is taken. (The view centred on the bar offers no grasp and asks
+    for a realignment: the box's edge, looked at from the side, ``realign.raised_edge``, offers none either, the
+    box lying on the table, so the first view's grasp on the bar stays the one taken.)"""
     box = Box(SIZE, centre=(-0.03, 0.0, SIZE[2] / 2))
     bar = Box((0.04, 0.26, 0.03), centre=(0.12, 0.0, 0.015))
     view = _scene_view((box, bar), kinect)
     d = detect(view(np.eye(4)), kinect, gripper)
     assert d.grasps and d.realignment is None
     res = grasp_loop(view, kinect, gripper, max_reorientations=1, standoff=0.5)
-    assert res.reorientations == 0 and abs(world_grasp(res.grasp, T0).position[0] - 0.12) < 0.03
+    assert res.grasp is not None and abs(world_grasp(res.grasp, T0).position[0] - 0.12) < 0.03
+    assert all(not d.grasps for _, d in res.views[res.grasp_view + 1 :])
+    for _, d in res.views[:-1]:
+        assert d.realignment is None or (d.realignment.raised_edge and not d.realignment.slab_first)
 
 
 def test_a_realignment_without_grasps_is_not_marked(kinect, gripper):

@@ -285,7 +285,8 @@ def _describe(det: Detection, mode: Mode) -> str:
             parts.append(f"best width {det.best.width * 1e3:.1f} mm score {det.best.score:.2f}")
     r = det.realignment
     if det.best is None:
-        parts.append(f"realign tilt {r.tilt_deg:.1f} deg" if r is not None else "no plane to realign to")
+        edge = " (a raised edge, from the side)" if r is not None and r.raised_edge else ""
+        parts.append(f"realign tilt {r.tilt_deg:.1f} deg{edge}" if r is not None else "no plane to realign to")
     elif r is not None and r.slab_first:
         parts.append(f"a leaning slab first: realign tilt {r.tilt_deg:.1f} deg")
     return ", ".join(parts)

@@ -40,8 +40,9 @@ class DetectConfig:
             the hole's edges too (``graspalign.contour.extract_contour(hole_min_px=...)``): pinches of the
             wall with one finger in the hole (beyond the paper).
         slab_sides: when the target offers no grasp and the realigned-around top is wider than the gripper every
-            way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`;
-            beyond the paper).
+            way, face a side face of it instead (a tilted slab's raised edge, :func:`graspalign.realign.side_plane`),
+            or, with no side face in view (a slab lying flat on other objects), look at its most raised edge from
+            the side (:func:`graspalign.realign.raised_edge`); beyond the paper.
         slab_first: in a heap, when the z_min object is such a slab and other objects offer grasps, the
             detection also carries the realignment facing the slab's raised side (``Realignment.slab_first``),
             which :func:`graspalign.loop.grasp_loop` takes before those grasps: a slab tilted up on its

@@ -276,7 +276,8 @@ def _header(det: Detection, gripper: Gripper) -> list[str]:
         if det.realignment is not None and det.realignment.slab_first:
             head += f" | slab first: realign tilt {det.realignment.tilt_deg:.1f} deg"
     elif det.realignment is not None:
-        head = f"0 grasps | realign: tilt {det.realignment.tilt_deg:.1f} deg"
+        edge = ", a raised edge" if det.realignment.raised_edge else ""
+        head = f"0 grasps | realign: tilt {det.realignment.tilt_deg:.1f} deg{edge}"
     else:
         head = "0 grasps | no plane to realign to"
     total = det.timing_ms.get("total")

@@ -122,6 +122,7 @@ def detect(
             max_opening=max_opening,
             sides_only=sides_only,
             top_fits=top_fits,
+            edge_top=None if sides_only else _surface_fits(view.surf, view.z, view.cam, cfg),
         )
 
     def realign_first() -> Realignment | None:
@@ -149,9 +150,7 @@ def detect(
             max_opening=grip.max_opening,
             sides_only=True,
             # one slab's top, not an outline merged from several objects' surfaces
-            top_fits=lambda top: (
-                view.surf is not None and surface_on_plane(top, view.z, view.cam, view.surf.mask, cfg.planes)
-            ),
+            top_fits=_surface_fits(view.surf, view.z, view.cam, cfg),
         )
         return None if got is None else replace(got, slab_first=True)
 
@@ -164,6 +163,11 @@ def detect(
         timing = {**det.timing_ms, "slab_first": ms, "total": det.timing_ms.get("total", 0.0) + ms}
         det = replace(det, realignment=slab, timing_ms=timing)
     return with_workspace(det, view)
+
+
+def _surface_fits(surf: Surface | None, z: np.ndarray, cam: Camera, cfg: DetectConfig) -> Callable[[Plane], bool]:
+    """Whether a plane is the traced top ``surf``'s own (:func:`realign.surface_on_plane`)."""
+    return lambda top: surf is not None and surface_on_plane(top, z, cam, surf.mask, cfg.planes)
 
 
 def _never(_: Grasp | None) -> bool:
@@ -218,6 +222,7 @@ def _detect_found(
             selection.bbox,
             # a slab's side only when its top offers nothing (a risky grasp's realignment keeps the paper's)
             max_opening=grip.max_opening if cfg.slab_sides and not best else None,
+            edge_top=_surface_fits(surf, view.z, view.cam, cfg),
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
     return _detection(camera, view, seed_point, best, realignment, found), found

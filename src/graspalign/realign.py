@@ -46,6 +46,7 @@ __all__ = [
     "edge_window_counts",
     "look_along",
     "new_side_counts",
+    "raised_edge",
     "realign",
     "realign_target",
     "side_plane",
@@ -54,6 +55,9 @@ __all__ = [
 ]
 
 SIDE_MIN_DEG = 60.0  # a side face: its normal at least this far from the top's (a box's faces: 90 deg)
+RAISED_EDGE_MIN_DROP = 0.02  # m: below a raised edge the scene drops at least this far (a finger and its gap)
+RAISED_EDGE_MIN_LENGTH = 0.04  # m: an edge the jaw's pads fit along
+RAISED_EDGE_MAX_TOP_TILT = 30.0  # deg: a top seen more obliquely is faced first (its outline and plane are poor)
 
 # Kernel guards compare dtypes by identity (numpy's native dtypes are singletons; an unusual dtype then runs
 # the reference): a third of the time of ``==`` with a type, on every kernel call.
@@ -389,6 +393,7 @@ def realign_target(
     max_opening: float | None = None,
     sides_only: bool = False,
     top_fits: Callable[[Plane], bool] | None = None,
+    edge_top: Callable[[Plane], bool] | None = None,
 ) -> Realignment | None:
     """Realignment around the z_min seed, restricted to the target's pixels (paper Fig. 5: no floor points).
 
@@ -396,7 +401,11 @@ def realign_target(
     wider than ``max_opening`` every way (:func:`top_too_wide`), facing it again cannot offer a grasp; a
     qualifying plane at least 60 deg from it (a side face: a tilted box's raised edge) is faced instead, so that
     the grasp search runs across the slab's thickness (:func:`side_plane`, with ``top_fits``). With ``sides_only``
-    that side face's realignment or ``None``: no other plane is faced.
+    that side face's realignment or ``None``: no other plane is faced. When no side face is in view and
+    ``edge_top(top)`` holds (the largest plane is the traced top's own: e.g. :func:`surface_on_plane`), the top's
+    most raised edge is looked at from the side (:func:`raised_edge`) instead of facing the top again (or
+    nothing), when the top is seen within :data:`RAISED_EDGE_MAX_TOP_TILT` of square-on (a top seen more obliquely
+    is faced first, as the paper does); a fitted plane other than the top stays the choice.
 
     Beyond the paper: when the seed lies inside a flat top whose window sees no neighbouring face, the planes
     are searched again around points just inside the top's boundary (the middles of its longest edges, moved
@@ -421,8 +430,36 @@ def realign_target(
             return side
     if sides_only:
         return None
+    top = found.planes[0] if found.planes else None
+
+    def edge_view() -> Realignment | None:
+        # A slab too wide every way whose side faces are out of sight: its raised edge, seen from the side.
+        if max_opening is None or edge_top is None or top is None:
+            return None
+        if -float(top.normal[2]) < math.cos(math.radians(RAISED_EDGE_MAX_TOP_TILT)) or not edge_top(top):
+            return None
+        return raised_edge(top, contour_of(), z, cam, max_opening, planes)
+
     if best is not None:
-        return best
+        # The top faced again offers nothing when it is too wide: its raised edge first. Another face stays chosen.
+        edge = edge_view() if best.plane is top else None
+        return edge if edge is not None else best
+    got = _edge_windows(z, cam, seed, component, contour_of, planes, bbox, found)
+    return got if got is not None else edge_view()
+
+
+def _edge_windows(
+    z: np.ndarray,
+    cam: Camera,
+    seed: tuple[int, int],
+    component: np.ndarray,
+    contour_of: Callable[[], Contour | None],
+    planes: PlaneConfig,
+    bbox: tuple[int, int, int, int] | None,
+    found: PlaneSet,
+) -> Realignment | None:
+    """:func:`realign_target`'s search just inside the top's boundary (arguments as there; ``found``: the
+    planes of the seed's window), or ``None``."""
     h, w = z.shape
     box = bbox if bbox is not None else (0, 0, w, h)
     r = max(1, math.ceil(planes.window_px * cam.width / planes.reference_width) - 1)  # planes' window
@@ -475,6 +512,113 @@ def top_too_wide(
     flat = np.column_stack([pts @ e1, pts @ e2]).astype(np.float32)
     (_, _), (w, h), _ = cv2.minAreaRect(flat)
     return bool(min(w, h) > max_opening)
+
+
+def raised_edge(
+    top: Plane,
+    contour: Contour | None,
+    z: np.ndarray,
+    cam: Camera,
+    max_opening: float,
+    planes: PlaneConfig,
+    *,
+    aim_below: float = 0.012,
+) -> Realignment | None:
+    """The view of a slab's raised edge from the side, for a top wider than ``max_opening`` (m) every way
+    (:func:`top_too_wide`) whose side faces are not in view (a slab lying flat, seen from above, shows them
+    edge-on: RANSAC finds no side plane to face), or ``None``.
+
+    Along every edge of the top's ``contour`` (px) at least :data:`RAISED_EDGE_MIN_LENGTH` long, the scene just
+    outside (6, 10 and 14 px beyond it at five places along it; at least half of them valid in ``z``, the depth
+    in m) is measured below the ``top`` plane; the edge with the largest median drop, at least
+    :data:`RAISED_EDGE_MIN_DROP`, is the most raised: a slab lying on other objects (a box on mugs, on a tool, on
+    another box) has air under it there, into which the lower finger can reach. The camera is turned to look at
+    that edge's side face from outside and from just above it: along the edge's outward direction in the top's
+    plane tilted towards the top's normal by the least elevation (15 deg or more, in 5 deg steps up to 45) that
+    keeps the view within ``planes.max_tilt_deg`` of the current optical axis, aimed at the edge's middle
+    ``min(aim_below, drop / 2)`` below the top, from the current distance. From there the grasp search runs on
+    the side face, across the slab's thickness, and its collision checks see whether the lower finger has room
+    (a slab lying on the table leaves none: no grasp is offered there). The returned plane is that face's
+    assumed plane (``inliers = 0``: constructed, not fitted); ``Realignment.raised_edge`` is set.
+    Frames: the current camera's, metres.
+    """
+    if contour is None or len(contour.vertices) < 3:
+        return None
+    n = np.asarray(top.normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    if not top_too_wide(contour, cam, n, top.point, max_opening):
+        return None
+    h, w = z.shape
+    p0 = np.asarray(top.point, dtype=np.float64)
+
+    def on_top(uv: np.ndarray) -> np.ndarray | None:
+        # The pixel rays met with the top's plane.
+        rays = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))])
+        den = rays @ n
+        if np.any(np.abs(den) < 1e-6):
+            return None
+        return rays * ((p0 @ n) / den)[:, None]
+
+    verts = np.asarray(contour.vertices, dtype=np.float64)
+    best: tuple[float, np.ndarray, np.ndarray, float] | None = None  # drop, face normal, aim point, tilt
+    for i in range(len(verts)):
+        a, b = verts[i], verts[(i + 1) % len(verts)]
+        ends = on_top(np.array([a, b]))
+        if ends is None or np.linalg.norm(ends[1] - ends[0]) < RAISED_EDGE_MIN_LENGTH:
+            continue
+        out = np.asarray(contour.normals[i], dtype=np.float64)
+        along = a + np.outer((0.1, 0.3, 0.5, 0.7, 0.9), b - a)
+        px = (along[:, None, :] + np.asarray((6.0, 10.0, 14.0))[None, :, None] * out).reshape(-1, 2)
+        ui, vi = np.round(px[:, 0]).astype(int), np.round(px[:, 1]).astype(int)
+        inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        d = np.zeros(len(px))
+        d[inside] = z[vi[inside], ui[inside]]
+        ok = np.isfinite(d) & (d > 0)
+        if ok.sum() * 2 < len(px):
+            continue
+        drop = float(np.median(-top.distance(cam.backproject_pixels(px[ok, 0], px[ok, 1], d[ok]))))
+        if drop < RAISED_EDGE_MIN_DROP or (best is not None and drop <= best[0]):
+            continue
+        view = _edge_view(on_top, (a + b) / 2, out, n, drop, aim_below, planes.max_tilt_deg)
+        if view is not None:
+            best = (drop, *view)
+    if best is None:
+        return None
+    _, f, aim, tilt = best
+    # The up hint of choose_plane: the new x axis the projection of the old one (minimal roll).
+    pose = look_along(f, aim, float(np.linalg.norm(aim)), np.array([0.0, f[2], -f[1]]))
+    face = Plane(f, aim, 0, 0.0)
+    return Realignment(face, pose, tilt, (face,), raised_edge=True)
+
+
+def _edge_view(
+    on_top: Callable[[np.ndarray], np.ndarray | None],
+    mid_uv: np.ndarray,
+    out_uv: np.ndarray,
+    n: np.ndarray,
+    drop: float,
+    aim_below: float,
+    max_tilt_deg: float,
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """:func:`raised_edge`'s view of one edge: the face normal to look along, the point to aim at and the view's
+    tilt from the current optical axis, or ``None`` when no elevation up to 45 deg keeps the view within
+    ``max_tilt_deg`` or the face would not face the current camera (planes facing away are never chosen)."""
+    pts = on_top(np.array([mid_uv, mid_uv + 10.0 * out_uv]))
+    if pts is None:
+        return None
+    o = pts[1] - pts[0]
+    o -= (o @ n) * n
+    if not np.linalg.norm(o) > 0:
+        return None
+    o /= np.linalg.norm(o)
+    aim = pts[0] - min(aim_below, drop / 2) * n
+    for elevation in (15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0):
+        e = math.radians(elevation)
+        f = math.cos(e) * o + math.sin(e) * n
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, -float(f[2])))))
+        if tilt <= max_tilt_deg and float(f @ aim) < 0:
+            return f, aim, tilt
+    return None
 
 
 def side_plane(

@@ -151,6 +151,9 @@ class Realignment:
             detection's grasps (``DetectConfig.slab_first``): the view it gives is worth taking before those
             grasps, as lifting them would drop the slab flat, wider than the gripper every way. Serialised
             only when set.
+        raised_edge: the plane is not fitted but constructed: the side face below the most raised edge of a
+            slab too wide every way whose side faces are out of sight (:func:`graspalign.realign.raised_edge`;
+            ``plane.inliers == 0``). Serialised only when set.
     """
 
     plane: Plane
@@ -158,6 +161,7 @@ class Realignment:
     tilt_deg: float
     candidates: tuple[Plane, ...] = ()
     slab_first: bool = False
+    raised_edge: bool = False
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -169,6 +173,8 @@ class Realignment:
         }
         if self.slab_first:
             d["slab_first"] = True
+        if self.raised_edge:
+            d["raised_edge"] = True
         return d
 
 
