@@ -122,7 +122,7 @@ def detect(
             max_opening=max_opening,
             sides_only=sides_only,
             top_fits=top_fits,
-            edge_top=None if sides_only else _surface_fits(view.surf, view.z, view.cam, cfg),
+            edge_top=None if sides_only else _surface_fits(view.surf, view.z, view.cam, cfg, EDGE_TOP_POINTS),
         )
 
     def realign_first() -> Realignment | None:
@@ -165,9 +165,16 @@ def detect(
     return with_workspace(det, view)
 
 
-def _surface_fits(surf: Surface | None, z: np.ndarray, cam: Camera, cfg: DetectConfig) -> Callable[[Plane], bool]:
-    """Whether a plane is the traced top ``surf``'s own (:func:`realign.surface_on_plane`)."""
-    return lambda top: surf is not None and surface_on_plane(top, z, cam, surf.mask, cfg.planes)
+# A raised edge's top is judged on at most this many of its pixels (a fraction: a few thousand pin it to 1-2 %).
+EDGE_TOP_POINTS = 4096
+
+
+def _surface_fits(
+    surf: Surface | None, z: np.ndarray, cam: Camera, cfg: DetectConfig, max_points: int | None = None
+) -> Callable[[Plane], bool]:
+    """Whether a plane is the traced top ``surf``'s own (:func:`realign.surface_on_plane`, ``max_points`` as
+    there)."""
+    return lambda top: surf is not None and surface_on_plane(top, z, cam, surf.mask, cfg.planes, max_points=max_points)
 
 
 def _never(_: Grasp | None) -> bool:
@@ -222,7 +229,7 @@ def _detect_found(
             selection.bbox,
             # a slab's side only when its top offers nothing (a risky grasp's realignment keeps the paper's)
             max_opening=grip.max_opening if cfg.slab_sides and not best else None,
-            edge_top=_surface_fits(surf, view.z, view.cam, cfg),
+            edge_top=_surface_fits(surf, view.z, view.cam, cfg, EDGE_TOP_POINTS),
         )
         timing["realign"] = (time.perf_counter() - t_r) * 1e3
     return _detection(camera, view, seed_point, best, realignment, found), found

@@ -436,9 +436,9 @@ def realign_target(
         # A slab too wide every way whose side faces are out of sight: its raised edge, seen from the side.
         if max_opening is None or edge_top is None or top is None:
             return None
-        if -float(top.normal[2]) < math.cos(math.radians(RAISED_EDGE_MAX_TOP_TILT)) or not edge_top(top):
+        if -float(top.normal[2]) < math.cos(math.radians(RAISED_EDGE_MAX_TOP_TILT)):
             return None
-        return raised_edge(top, contour_of(), z, cam, max_opening, planes)
+        return raised_edge(top, contour_of(), z, cam, max_opening, planes, top_fits=edge_top)
 
     if best is not None:
         # The top faced again offers nothing when it is too wide: its raised edge first. Another face stays chosen.
@@ -523,6 +523,7 @@ def raised_edge(
     planes: PlaneConfig,
     *,
     aim_below: float = 0.012,
+    top_fits: Callable[[Plane], bool] | None = None,
 ) -> Realignment | None:
     """The view of a slab's raised edge from the side, for a top wider than ``max_opening`` (m) every way
     (:func:`top_too_wide`) whose side faces are not in view (a slab lying flat, seen from above, shows them
@@ -540,48 +541,55 @@ def raised_edge(
     the side face, across the slab's thickness, and its collision checks see whether the lower finger has room
     (a slab lying on the table leaves none: no grasp is offered there). The returned plane is that face's
     assumed plane (``inliers = 0``: constructed, not fitted); ``Realignment.raised_edge`` is set.
+    ``top_fits(top)``, when given, must also hold (checked once the top is known to be too wide).
     Frames: the current camera's, metres.
     """
     if contour is None or len(contour.vertices) < 3:
         return None
     n = np.asarray(top.normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
-    if not top_too_wide(contour, cam, n, top.point, max_opening):
+    if not top_too_wide(contour, cam, n, top.point, max_opening) or (top_fits is not None and not top_fits(top)):
         return None
     h, w = z.shape
     p0 = np.asarray(top.point, dtype=np.float64)
 
-    def on_top(uv: np.ndarray) -> np.ndarray | None:
-        # The pixel rays met with the top's plane.
+    def on_top(uv: np.ndarray) -> np.ndarray:
+        # The pixel rays met with the top's plane (NaN where a ray runs along it).
         rays = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))])
         den = rays @ n
-        if np.any(np.abs(den) < 1e-6):
-            return None
-        return rays * ((p0 @ n) / den)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(np.abs(den) < 1e-6, np.nan, (p0 @ n) / den)
+        return rays * t[:, None]
 
+    # Every edge at once: its length on the top's plane, and the drop below the top just outside it.
     verts = np.asarray(contour.vertices, dtype=np.float64)
+    nxt = np.roll(verts, -1, axis=0)
+    out = np.asarray(contour.normals, dtype=np.float64)
+    ends = on_top(verts)
+    length = np.linalg.norm(np.roll(ends, -1, axis=0) - ends, axis=1)  # NaN for a degenerate end
+    along = verts[:, None, :] + np.asarray((0.1, 0.3, 0.5, 0.7, 0.9))[None, :, None] * (nxt - verts)[:, None, :]
+    px = along[:, :, None, :] + np.asarray((6.0, 10.0, 14.0))[None, None, :, None] * out[:, None, None, :]
+    px = px.reshape(len(verts), -1, 2)
+    ui, vi = np.round(px[..., 0]).astype(int), np.round(px[..., 1]).astype(int)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    d = np.zeros(ui.shape)
+    d[inside] = z[vi[inside], ui[inside]]
+    ok = np.isfinite(d) & (d > 0)
+    drops = np.full(ui.shape, np.nan)
+    drops[ok] = -top.distance(cam.backproject_pixels(px[ok][:, 0], px[ok][:, 1], d[ok]))
+    usable = (length >= RAISED_EDGE_MIN_LENGTH) & (ok.sum(axis=1) * 2 >= ui.shape[1])
+    if not usable.any():
+        return None
+    drop = np.full(len(verts), -np.inf)
+    drop[usable] = np.nanmedian(drops[usable], axis=1)
     best: tuple[float, np.ndarray, np.ndarray, float] | None = None  # drop, face normal, aim point, tilt
-    for i in range(len(verts)):
-        a, b = verts[i], verts[(i + 1) % len(verts)]
-        ends = on_top(np.array([a, b]))
-        if ends is None or np.linalg.norm(ends[1] - ends[0]) < RAISED_EDGE_MIN_LENGTH:
-            continue
-        out = np.asarray(contour.normals[i], dtype=np.float64)
-        along = a + np.outer((0.1, 0.3, 0.5, 0.7, 0.9), b - a)
-        px = (along[:, None, :] + np.asarray((6.0, 10.0, 14.0))[None, :, None] * out).reshape(-1, 2)
-        ui, vi = np.round(px[:, 0]).astype(int), np.round(px[:, 1]).astype(int)
-        inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-        d = np.zeros(len(px))
-        d[inside] = z[vi[inside], ui[inside]]
-        ok = np.isfinite(d) & (d > 0)
-        if ok.sum() * 2 < len(px):
-            continue
-        drop = float(np.median(-top.distance(cam.backproject_pixels(px[ok, 0], px[ok, 1], d[ok]))))
-        if drop < RAISED_EDGE_MIN_DROP or (best is not None and drop <= best[0]):
-            continue
-        view = _edge_view(on_top, (a + b) / 2, out, n, drop, aim_below, planes.max_tilt_deg)
+    for i in np.argsort(-drop, kind="stable"):  # the most raised first; among equals the first edge
+        if not drop[i] >= RAISED_EDGE_MIN_DROP:
+            break
+        view = _edge_view(on_top, (verts[i] + nxt[i]) / 2, out[i], n, float(drop[i]), aim_below, planes.max_tilt_deg)
         if view is not None:
-            best = (drop, *view)
+            best = (float(drop[i]), *view)
+            break
     if best is None:
         return None
     _, f, aim, tilt = best
@@ -592,7 +600,7 @@ def raised_edge(
 
 
 def _edge_view(
-    on_top: Callable[[np.ndarray], np.ndarray | None],
+    on_top: Callable[[np.ndarray], np.ndarray],
     mid_uv: np.ndarray,
     out_uv: np.ndarray,
     n: np.ndarray,
@@ -604,7 +612,7 @@ def _edge_view(
     tilt from the current optical axis, or ``None`` when no elevation up to 45 deg keeps the view within
     ``max_tilt_deg`` or the face would not face the current camera (planes facing away are never chosen)."""
     pts = on_top(np.array([mid_uv, mid_uv + 10.0 * out_uv]))
-    if pts is None:
+    if not np.isfinite(pts).all():
         return None
     o = pts[1] - pts[0]
     o -= (o @ n) * n
@@ -658,15 +666,22 @@ def surface_on_plane(
     mask: np.ndarray,
     planes: PlaneConfig,
     min_fraction: float = 0.8,
+    max_points: int | None = None,
 ) -> bool:
     """Whether at least ``min_fraction`` of the surface ``mask`` (bool ``(H, W)``) lies on ``plane`` (camera
     frame): within ``planes.inlier_sigmas`` sensor noise standard deviations at each pixel's depth (at least
     ``planes.min_inlier_m``), as the plane's RANSAC inliers are. ``z``: depth (m), 0 invalid. A slab's top
     passes (97-100 % of its pixels in the simulated Kinect frames); an outline that merged a sloped face with
-    a neighbour's top does not (15-46 %)."""
-    vs, us = np.nonzero(mask & (z > 0))
+    a neighbour's top does not (15-46 %). ``max_points``: a larger surface is judged on every k-th of its pixels
+    (row-major), at most that many."""
+    x, y, bw, bh = cv2.boundingRect(np.asarray(mask, dtype=np.uint8))  # the mask's box: the same pixels, in order
+    vs, us = np.nonzero(mask[y : y + bh, x : x + bw] & (z[y : y + bh, x : x + bw] > 0))
     if not len(vs):
         return False
+    if max_points is not None and len(vs) > max_points:
+        k = -(-len(vs) // max_points)
+        vs, us = vs[::k], us[::k]
+    vs, us = vs + y, us + x
     d = z[vs, us].astype(np.float64)
     pts = cam.backproject_pixels(us, vs, d)
     tol = np.maximum(planes.inlier_sigmas * kinect_sigma(d, planes), planes.min_inlier_m)
