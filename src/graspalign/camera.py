@@ -136,6 +136,18 @@ class Camera:
         z = float(z)
         return np.array([(float(u) - self.cx) / self.fx * z, (float(v) - self.cy) / self.fy * z, z])
 
+    def pixels_on_plane(self, px: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """Points ``(..., 3)`` where the rays of the pixels ``px`` (``(..., 2)``, ``(u, v)``) meet the plane
+        through ``point`` with normal ``normal`` (optical frame, m); NaN where a ray runs along the plane
+        (``|ray . normal| < 1e-6``)."""
+        px = np.asarray(px, dtype=np.float64)
+        n = np.asarray(normal, dtype=np.float64)
+        r = np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy, np.ones(px.shape[:-1])], -1)
+        den = r @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(np.abs(den) < 1e-6, np.nan, (np.asarray(point, dtype=np.float64) @ n) / den)
+        return r * t[..., None]
+
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(..., 2)`` as ``(u, v)`` of points ``(..., 3)`` in the optical frame."""
         p = np.asarray(points, dtype=np.float64)

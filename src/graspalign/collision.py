@@ -114,15 +114,6 @@ score_weights: dict[str, float] = {
 }
 
 
-def _lift(camera: Camera, px: np.ndarray, n: np.ndarray, p0: np.ndarray) -> np.ndarray:
-    """3-D points ``(..., 3)`` where the pixel rays ``(..., 2)`` meet the plane through p0 with normal n."""
-    r = np.stack(
-        [(px[..., 0] - camera.cx) / camera.fx, (px[..., 1] - camera.cy) / camera.fy, np.ones(px.shape[:-1])], axis=-1
-    )
-    t = (p0 @ n) / (r @ n)
-    return r * t[..., None]
-
-
 def _sample(
     depth: np.ndarray,
     camera: Camera,
@@ -494,8 +485,8 @@ def _frame(
     """Beam centres ``g0``, closing axes ``cl`` and jaw axes ``(C, 3)`` of T-beam placements at pixels
     ``cen_px (C, 2)`` closing along ``dir_px (C, 2)``, on the top plane through ``p0`` with unit normal ``n``
     (towards the camera). The columns (closing, jaw, approach = -n) are right-handed."""
-    g0 = _lift(camera, cen_px, n, p0)  # (C, 3) on the top plane
-    cl = _lift(camera, cen_px + 5.0 * dir_px, n, p0) - g0
+    g0 = camera.pixels_on_plane(cen_px, n, p0)  # (C, 3) on the top plane
+    cl = camera.pixels_on_plane(cen_px + 5.0 * dir_px, n, p0) - g0
     cl /= np.linalg.norm(cl, axis=1, keepdims=True)  # closing axis, in the top plane
     return g0, cl, cross3(-n, cl)  # closing x jaw = approach
 

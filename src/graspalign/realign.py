@@ -500,12 +500,9 @@ def top_too_wide(
         return False
     n = np.asarray(normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
-    uv = np.asarray(contour.vertices, dtype=np.float64)
-    rays = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))])
-    den = rays @ n
-    if np.any(np.abs(den) < 1e-6):
+    pts = cam.pixels_on_plane(np.asarray(contour.vertices, dtype=np.float64), n, point)
+    if not np.isfinite(pts).all():
         return False
-    pts = rays * ((np.asarray(point, dtype=np.float64) @ n) / den)[:, None]
     e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
@@ -552,20 +549,11 @@ def raised_edge(
         return None
     h, w = z.shape
     p0 = np.asarray(top.point, dtype=np.float64)
-
-    def on_top(uv: np.ndarray) -> np.ndarray:
-        # The pixel rays met with the top's plane (NaN where a ray runs along it).
-        rays = np.column_stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, np.ones(len(uv))])
-        den = rays @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(np.abs(den) < 1e-6, np.nan, (p0 @ n) / den)
-        return rays * t[:, None]
-
     # Every edge at once: its length on the top's plane, and the drop below the top just outside it.
     verts = np.asarray(contour.vertices, dtype=np.float64)
     nxt = np.roll(verts, -1, axis=0)
     out = np.asarray(contour.normals, dtype=np.float64)
-    ends = on_top(verts)
+    ends = cam.pixels_on_plane(verts, n, p0)
     length = np.linalg.norm(np.roll(ends, -1, axis=0) - ends, axis=1)  # NaN for a degenerate end
     along = verts[:, None, :] + np.asarray((0.1, 0.3, 0.5, 0.7, 0.9))[None, :, None] * (nxt - verts)[:, None, :]
     px = along[:, :, None, :] + np.asarray((6.0, 10.0, 14.0))[None, None, :, None] * out[:, None, None, :]
@@ -586,7 +574,8 @@ def raised_edge(
     for i in np.argsort(-drop, kind="stable"):  # the most raised first; among equals the first edge
         if not drop[i] >= RAISED_EDGE_MIN_DROP:
             break
-        view = _edge_view(on_top, (verts[i] + nxt[i]) / 2, out[i], n, float(drop[i]), aim_below, planes.max_tilt_deg)
+        mid = (verts[i] + nxt[i]) / 2
+        view = _edge_view(cam, mid, out[i], n, p0, float(drop[i]), aim_below, planes.max_tilt_deg)
         if view is not None:
             best = (float(drop[i]), *view)
             break
@@ -600,18 +589,20 @@ def raised_edge(
 
 
 def _edge_view(
-    on_top: Callable[[np.ndarray], np.ndarray],
+    cam: Camera,
     mid_uv: np.ndarray,
     out_uv: np.ndarray,
     n: np.ndarray,
+    p0: np.ndarray,
     drop: float,
     aim_below: float,
     max_tilt_deg: float,
 ) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """:func:`raised_edge`'s view of one edge: the face normal to look along, the point to aim at and the view's
+    """:func:`raised_edge`'s view of one edge (the middle ``mid_uv`` and outward normal ``out_uv`` in pixels, on
+    the top's plane ``(n, p0)``): the face normal to look along, the point to aim at and the view's
     tilt from the current optical axis, or ``None`` when no elevation up to 45 deg keeps the view within
     ``max_tilt_deg`` or the face would not face the current camera (planes facing away are never chosen)."""
-    pts = on_top(np.array([mid_uv, mid_uv + 10.0 * out_uv]))
+    pts = cam.pixels_on_plane(np.array([mid_uv, mid_uv + 10.0 * out_uv]), n, p0)
     if not np.isfinite(pts).all():
         return None
     o = pts[1] - pts[0]
